@@ -1,0 +1,5 @@
+import sys
+
+from flightrl.cli import main
+
+sys.exit(main())

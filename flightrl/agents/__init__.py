@@ -1,0 +1,1 @@
+"""flightrl.agents"""

@@ -1,0 +1,63 @@
+"""The ``flightrl`` command: one sub-command per module in this folder.
+
+Each module defines ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``,
+and keeps heavy imports (torch, lerobot) inside ``run`` so that ``flightrl --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from flightrl.errors import FlightrlError
+
+COMMANDS = ("demo", "inspect", "ingest", "validate", "train", "eval", "reproduce", "view", "export")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flightrl",
+        description=(
+            "Turn drone flight recordings (ROS1/ROS2 bags, MCAP, video + telemetry) into LeRobot "
+            "datasets, replay them as a gimbal-tracking RL environment, train DDPG against a tuned "
+            "PID, and look at it all in rerun. Start with `flightrl demo`."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        module = importlib.import_module(f"flightrl.cli.{name}")
+        cmd = sub.add_parser(name, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP),
+                             formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        cmd.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                         help="show full tracebacks on errors")
+        module.add_arguments(cmd)
+        cmd.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._module.run(args) or 0)
+    except FlightrlError as err:
+        if getattr(args, "debug", False):
+            raise
+        print(f"error: {err.one_line()}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def not_built(command: str, issue: str) -> int:
+    """What a sub-command that does not exist yet says: plainly, with exit status 2."""
+    print(f"error: `flightrl {command}` is not built yet ({issue}); see the README for what works today",
+          file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

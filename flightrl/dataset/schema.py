@@ -1,0 +1,47 @@
+"""The data contract: feature names, units, shapes. The one place they are spelled.
+
+A flightrl dataset is a LeRobot v3.0 dataset whose frames carry the gimbal camera image, the
+gimbal angles, the tracked target's box and the gimbal rate command. Everything else (writer,
+validator, loader, replay environment, viewer) derives from the constants here.
+
+Angle conventions (see docs/DESIGN.md): yaw in degrees, positive turning right (clockwise seen
+from above, as DJI and most gimbal SDKs report it), unwrapped (may exceed ±180); pitch in
+degrees, 0 = horizon, negative looking down, −90 = straight down.
+"""
+
+from __future__ import annotations
+
+SCHEMA_VERSION = "flightrl/1"
+CODEBASE_VERSION = "v3.0"  # lerobot's dataset format version this schema is written for
+
+IMAGE = "observation.images.gimbal"
+STATE = "observation.state"
+TARGET = "observation.target"
+ACTION = "action"
+
+STATE_NAMES = ("gimbal_yaw_deg", "gimbal_pitch_deg")
+TARGET_NAMES = ("center_x", "center_y", "width", "height", "confidence", "visible")
+ACTION_NAMES = ("yaw_rate_dps", "pitch_rate_dps")
+
+# Column positions inside observation.target, so no code indexes it with bare numbers.
+TX, TY, TW, TH, TCONF, TVIS = range(6)
+
+METADATA_FILE = "meta/flightrl.json"  # flight metadata, beside lerobot's own meta/info.json
+
+# Defaults of the domain (SPEC §1); datasets record their own values in the flight metadata.
+PITCH_LIMITS_DEG = (-110.0, 70.0)
+DEFAULT_HFOV_DEG = 80.0
+DEFAULT_FIXED_ANGLES_DEG = (0.0, -90.0)  # yaw, pitch: a camera looking straight down
+
+
+def features(height: int, width: int) -> dict[str, dict]:
+    """The LeRobot features dict for a flightrl dataset with frames of height × width."""
+    return {
+        IMAGE: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]},
+        STATE: {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": list(STATE_NAMES)},
+        TARGET: {"dtype": "float32", "shape": (len(TARGET_NAMES),), "names": list(TARGET_NAMES)},
+        ACTION: {"dtype": "float32", "shape": (len(ACTION_NAMES),), "names": list(ACTION_NAMES)},
+    }
+
+
+NUMERIC_FEATURES = (STATE, TARGET, ACTION)
