@@ -25,8 +25,10 @@ VIDEO_BACKEND = "pyav"  # torchcodec needs system FFmpeg libraries; PyAV ships i
 
 def quiet_lerobot() -> None:
     """Keep lerobot's and datasets' INFO logs and "Map" progress bars out of the user's terminal."""
+    import av
     import datasets
 
+    av.logging.set_level(av.logging.ERROR)  # libx264 prints its settings and stats at INFO
     datasets.disable_progress_bars()
     datasets.logging.set_verbosity_error()
     for name in ("lerobot", "datasets", "huggingface_hub", "libav", "PIL"):
