@@ -1,0 +1,113 @@
+"""Classical baselines on the image error: a per-axis PID and the IBVS proportional law.
+
+Both read the replay environment's observation (docs/DESIGN.md: obs[0] = err_x, obs[1] = err_y
+in [−1, 1], obs[4] = visible) and return actions in [−1, 1]² (yaw rate, pitch rate as a share
+of the gimbal's maximum rate). They are batched over N environments, like the vector env.
+
+Sign convention (DESIGN.md): a target right of centre (err_x > 0) is reduced by turning right
+(positive yaw rate); a target below centre (err_y > 0) is reduced by pitching down (negative
+pitch rate). Hence yaw follows +err_x and pitch follows −err_y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+ERR_X, ERR_Y, VISIBLE = 0, 1, 4
+AXIS_SIGN = np.array([1.0, -1.0])  # error → rate command sign, per axis (yaw, pitch)
+
+
+@dataclass
+class PIDGains:
+    """Gains per axis, in action units per unit of normalised image error (and per second)."""
+
+    kp: tuple[float, float] = (1.0, 1.0)
+    """Proportional gain (yaw, pitch)."""
+    ki: tuple[float, float] = (0.0, 0.0)
+    """Integral gain (yaw, pitch), per second."""
+    kd: tuple[float, float] = (0.05, 0.05)
+    """Derivative gain (yaw, pitch), seconds."""
+    derivative_tau_s: float = 0.05
+    """Time constant of the first-order filter on the derivative term."""
+    output_limit: float = 1.0
+    """Commands are clipped to ±output_limit (the action space is [−1, 1])."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> PIDGains:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+
+class PIDController:
+    """Per-axis PID with a filtered derivative (on the error) and conditional-integration anti-windup."""
+
+    def __init__(self, gains: PIDGains, dt: float, num_envs: int = 1):
+        self.gains, self.dt, self.num_envs = gains, float(dt), num_envs
+        self.kp, self.ki, self.kd = (np.asarray(g, dtype=np.float64) for g in (gains.kp, gains.ki, gains.kd))
+        self.reset()
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the state of all environments, or of those where ``mask`` is true (vector autoreset)."""
+        if mask is None:
+            self.integral = np.zeros((self.num_envs, 2))
+            self.derivative = np.zeros((self.num_envs, 2))
+            self.prev_error = np.zeros((self.num_envs, 2))
+            self.has_prev = np.zeros(self.num_envs, dtype=bool)
+            return
+        mask = np.asarray(mask, dtype=bool)
+        for arr in (self.integral, self.derivative, self.prev_error):
+            arr[mask] = 0.0
+        self.has_prev[mask] = False
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.atleast_2d(obs)
+        error = obs[:, [ERR_X, ERR_Y]].astype(np.float64) * AXIS_SIGN
+        visible = obs[:, VISIBLE] > 0.5
+        g = self.gains
+
+        raw_derivative = np.where(self.has_prev[:, None], (error - self.prev_error) / self.dt, 0.0)
+        alpha = self.dt / (g.derivative_tau_s + self.dt)
+        self.derivative += alpha * (raw_derivative - self.derivative)
+        self.prev_error = error
+        self.has_prev[:] = True
+
+        unsaturated = self.kp * error + self.ki * self.integral + self.kd * self.derivative
+        command = np.clip(unsaturated, -g.output_limit, g.output_limit)
+        # Anti-windup: integrate only while the target is seen and the output is not pushing further
+        # into saturation, so a long miss or a saturated slew does not leave a huge integral behind.
+        pushing_out = (np.abs(unsaturated) > g.output_limit) & (np.sign(error) == np.sign(unsaturated))
+        integrate = visible[:, None] & ~pushing_out
+        self.integral += np.where(integrate, error * self.dt, 0.0)
+        return command.astype(np.float32)
+
+
+@dataclass
+class IBVSGains:
+    gain: float = 2.0
+    """λ of the image-based visual-servoing law: angular rate = λ · angular image error."""
+    hfov_deg: float = 80.0
+    aspect: float = 2.0
+    """Image width / height, to turn err_y into an angle."""
+    max_rate_dps: float = 120.0
+
+
+class IBVSController:
+    """Image-based visual servoing, proportional law: rate = λ · atan(pixel offset / f), per axis."""
+
+    def __init__(self, gains: IBVSGains, num_envs: int = 1):
+        self.gains, self.num_envs = gains, num_envs
+
+    def reset(self, mask: np.ndarray | None = None) -> None:  # stateless
+        return None
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.atleast_2d(obs)
+        g = self.gains
+        half_w = np.tan(np.radians(g.hfov_deg) / 2.0)  # half image width in focal lengths
+        offsets = obs[:, [ERR_X, ERR_Y]] * np.array([half_w, half_w / g.aspect])
+        angle_error_deg = np.degrees(np.arctan(offsets)) * AXIS_SIGN
+        return np.clip(g.gain * angle_error_deg / g.max_rate_dps, -1.0, 1.0).astype(np.float32)
