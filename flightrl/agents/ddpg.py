@@ -1,0 +1,394 @@
+"""DDPG with the TD3 and RLPD refinements as switches, as a library (after CleanRL's
+``ddpg_continuous_action.py``).
+
+Reading order: `DDPGConfig` (every knob, one line each), the exploration noises, then
+`DDPGAgent`: ``act`` (what the training loop calls every env step) and ``update`` (one gradient
+step on one batch; the loop calls it ``utd_ratio`` times per env step).
+
+How a training loop uses it (``flightrl/train/train.py``)::
+
+    agent = DDPGAgent(obs_dim, act_dim, config)
+    online = ReplayBuffer(config.buffer_size, obs_dim, act_dim, num_envs=N, n_step=config.n_step,
+                          gamma=config.gamma, seed=config.seed)
+    sampler = MixedSampler(offline, online, config.offline_ratio, config.offline_ratio_decay_steps)
+    for _ in range(config.bc_warmstart_steps):                  # optional: learn the pilot first
+        agent.update(offline.sample(config.batch_size))         # agent.in_warmstart is True here
+    for step in range(total_steps):
+        action = agent.random_action(N) if step < config.learning_starts else agent.act(obs, explore=True)
+        next_obs, reward, terminated, truncated, info = envs.step(action)
+        online.add_batch(obs, action, reward, real_next_obs, terminated, truncated)
+        agent.reset_noise(terminated | truncated)               # OU noise restarts with the episode
+        if step >= config.learning_starts:
+            for _ in range(config.utd_ratio):
+                metrics = agent.update(sampler.sample(config.batch_size, step))
+
+``update`` returns its metrics as 0-d tensors so that nothing waits on a ``.item()`` per
+update; call ``float()`` on them when you log.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from flightrl.agents.buffers import Batch
+from flightrl.agents.networks import Actor, Critic
+from flightrl.errors import CheckpointError, ConfigError, FlightrlError
+
+
+@dataclass
+class DDPGConfig:
+    """Hyperparameters of DDPG (+ TD3, RLPD switches). Defaults: CleanRL's DDPG."""
+
+    gamma: float = 0.99
+    """discount factor of future rewards"""
+    tau: float = 0.005
+    """target networks move this fraction towards the online ones per actor update"""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor"""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critic"""
+    batch_size: int = 256
+    """transitions per gradient step"""
+    hidden: tuple[int, ...] = (256, 256)
+    """hidden layer widths of both actor and critic"""
+    buffer_size: int = 1_000_000
+    """capacity of the online replay buffer (transitions)"""
+    learning_starts: int = 25_000
+    """env steps of uniform random actions before learning starts"""
+    noise: str = "gaussian"
+    """exploration noise: 'gaussian' (independent per step) or 'ou' (Ornstein-Uhlenbeck, correlated)"""
+    noise_sigma: float = 0.1
+    """std of the exploration noise, in units of the action scale"""
+    ou_theta: float = 0.15
+    """OU mean reversion per step (only for noise='ou')"""
+    policy_noise: float = 0.0
+    """TD3 target smoothing: std of the noise added to the target action (0 = DDPG)"""
+    noise_clip: float = 0.5
+    """TD3 target smoothing: the target noise is clipped to ±this"""
+    policy_delay: int = 2
+    """actor and targets update once every this many critic updates (CleanRL's policy_frequency)"""
+    twin_critics: bool = False
+    """TD3: two Q heads, the target takes their minimum (fights over-estimation)"""
+    critic_layernorm: bool = False
+    """LayerNorm in the critic's hidden layers (RLPD: stable with offline data and high UTD)"""
+    n_step: int = 1
+    """n-step returns in the replay buffer (stop at episode ends)"""
+    utd_ratio: int = 1
+    """gradient updates per env step (update-to-data ratio)"""
+    offline_ratio: float = 0.5
+    """share of each batch drawn from recorded flights (RLPD's symmetric sampling)"""
+    offline_ratio_decay_steps: int = 0
+    """env steps over which offline_ratio decays linearly to 0 (0 = never)"""
+    bc_warmstart_steps: int = 0
+    """first updates train the actor by behaviour cloning of the offline actions"""
+    seed: int = 0
+    """seeds network init, exploration noise and TD3 target noise"""
+    device: str = "cpu"
+    """torch device"""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (tuples become lists)."""
+        data = asdict(self)
+        data["hidden"] = list(self.hidden)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DDPGConfig:
+        """The config `to_dict` wrote; unknown keys are an error that lists the known ones."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown DDPG config keys {unknown}", where="ddpg config",
+                              fix=f"use only: {', '.join(sorted(known))}")
+        data = dict(data)
+        if "hidden" in data:
+            data["hidden"] = tuple(int(h) for h in data["hidden"])
+        return cls(**data)
+
+    def __post_init__(self):
+        if self.noise not in ("gaussian", "ou"):
+            raise ConfigError(f"unknown exploration noise {self.noise!r}", where="noise", fix="use 'gaussian' or 'ou'")
+        if self.policy_delay < 1 or self.utd_ratio < 1 or self.n_step < 1:
+            raise ConfigError("policy_delay, utd_ratio and n_step must be at least 1", where="ddpg config",
+                              fix="use 1 for the plain algorithm")
+
+
+class NonFiniteBatchError(FlightrlError):
+    """A batch with NaN or Inf values reached the update: usually a broken env or recording."""
+
+
+# ---- exploration noise ---------------------------------------------------------------------
+
+
+class GaussianNoise:
+    """Independent N(0, σ²) per step and action component."""
+
+    def __init__(self, sigma: float, act_dim: int):
+        self.sigma, self.act_dim = sigma, act_dim
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return rng.normal(0.0, self.sigma, size=(n, self.act_dim))
+
+    def reset(self, done: np.ndarray | None = None) -> None:
+        pass
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
+
+
+class OrnsteinUhlenbeckNoise:
+    """x ← x − θ x + σ N(0, 1): temporally correlated noise (the original DDPG paper's choice),
+    which moves a slow gimbal more usefully than white noise. One process per env."""
+
+    def __init__(self, sigma: float, theta: float, act_dim: int):
+        self.sigma, self.theta, self.act_dim = sigma, theta, act_dim
+        self.x = np.zeros((0, act_dim))
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        if self.x.shape[0] != n:  # first call, or the number of envs changed
+            self.x = np.zeros((n, self.act_dim))
+        self.x = self.x - self.theta * self.x + self.sigma * rng.normal(size=self.x.shape)
+        return self.x.copy()
+
+    def reset(self, done: np.ndarray | None = None) -> None:
+        """Restart the processes of the envs whose episode ended (all when ``done`` is None)."""
+        if done is None:
+            self.x[:] = 0.0
+        elif self.x.shape[0] == np.size(done):
+            self.x[np.asarray(done, bool).reshape(-1)] = 0.0
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"x": self.x.tolist()}  # JSON floats round-trip float64 exactly
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.x = np.asarray(state["x"], dtype=np.float64).reshape(-1, self.act_dim)
+
+
+# ---- the agent -----------------------------------------------------------------------------
+
+
+def _adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with one fused kernel for all parameters where torch has it (CPU since 2.4)."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):  # older torch or a device without a fused kernel
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+@dataclass
+class _Counters:
+    updates: int = 0  # critic updates done (behaviour-cloning warm start included)
+    actor_updates: int = 0  # actor (and target) updates done
+
+
+class DDPGAgent:
+    """Actor, critic, their targets and optimizers, exploration noise and counters.
+
+    Actions live in [action_low, action_high] (the env's Box; flightrl's is [−1, 1]²).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config: DDPGConfig | None = None, *,
+                 action_low: float = -1.0, action_high: float = 1.0):
+        self.config = config = config or DDPGConfig()
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.action_low, self.action_high = float(action_low), float(action_high)
+        self.device = torch.device(config.device)
+        # Network init draws from a forked global RNG: seeded here, the caller's RNG untouched.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            self.actor = Actor(obs_dim, act_dim, config.hidden, action_low, action_high).to(self.device)
+            self.critic = Critic(obs_dim, act_dim, config.hidden, num_q=2 if config.twin_critics else 1,
+                                 layernorm=config.critic_layernorm).to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_optimizer = _adam(self.actor.parameters(), config.actor_lr)
+        self.critic_optimizer = _adam(self.critic.parameters(), config.critic_lr)
+        # Flat lists for the one-call soft updates (buffers too: the action scale never changes,
+        # but lerp keeps it equal anyway).
+        self._online_params = [*self.actor.parameters(), *self.critic.parameters()]
+        self._target_params = [*self.actor_target.parameters(), *self.critic_target.parameters()]
+        self._actor_params = list(self.actor.parameters())
+        # Randomness the agent owns, saved in its state: exploration (numpy) and TD3 target noise (torch).
+        self.rng = np.random.default_rng(config.seed)
+        self.torch_rng = torch.Generator(device=self.device).manual_seed(config.seed)
+        self.noise = (OrnsteinUhlenbeckNoise(config.noise_sigma, config.ou_theta, act_dim) if config.noise == "ou"
+                      else GaussianNoise(config.noise_sigma, act_dim))
+        self.counters = _Counters()
+
+    # ---- acting ----------------------------------------------------------------------------
+
+    @property
+    def action_scale(self) -> float:
+        return (self.action_high - self.action_low) / 2
+
+    def random_action(self, n: int) -> np.ndarray:
+        """Uniform random actions for the first ``learning_starts`` steps: (n, act_dim)."""
+        return self.rng.uniform(self.action_low, self.action_high, size=(n, self.act_dim)).astype(np.float32)
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
+        """Actions for a batch of observations (N, obs_dim) → (N, act_dim), or one (obs_dim,) → (act_dim,).
+
+        ``explore`` adds the exploration noise and clips to the action bounds.
+        """
+        obs = np.asarray(obs, dtype=np.float32)
+        single = obs.ndim == 1
+        obs_t = torch.from_numpy(obs.reshape(-1, self.obs_dim)).to(self.device)
+        action = self.actor(obs_t).cpu().numpy()
+        if explore:
+            action = action + self.action_scale * self.noise.sample(self.rng, len(action))
+            action = np.clip(action, self.action_low, self.action_high)
+        action = action.astype(np.float32)
+        return action[0] if single else action
+
+    def reset_noise(self, done: np.ndarray | None = None) -> None:
+        """Restart the exploration noise of the envs whose episode ended (all when None)."""
+        self.noise.reset(done)
+
+    # ---- learning --------------------------------------------------------------------------
+
+    @property
+    def in_warmstart(self) -> bool:
+        """True while updates train the actor by behaviour cloning (feed them offline batches)."""
+        return self.counters.updates < self.config.bc_warmstart_steps
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One critic step, and every ``policy_delay``-th call an actor step plus soft target update.
+
+        Raises `NonFiniteBatchError` (before any optimizer step) if the batch holds NaN or Inf.
+        Returns 0-d tensors: ``critic_loss``, ``q_mean``, and ``actor_loss`` (or ``bc_loss``
+        during the warm start) on the calls that update the actor.
+        """
+        check_finite(batch)
+        cfg = self.config
+        obs, action, reward, next_obs, discount = (
+            torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).to(self.device)
+            for a in (batch.obs, batch.action, batch.reward, batch.next_obs, batch.discount))
+
+        # ---- critic: regress Q(s, a) on r + discount · min_i Q_target_i(s', π_target(s')) ----
+        with torch.no_grad():
+            next_action = self.actor_target(next_obs)
+            if cfg.policy_noise > 0:  # TD3 target policy smoothing
+                noise = torch.randn(next_action.shape, generator=self.torch_rng, device=self.device)
+                noise = (noise * cfg.policy_noise).clamp_(-cfg.noise_clip, cfg.noise_clip) * self.action_scale
+                next_action = (next_action + noise).clamp_(self.action_low, self.action_high)
+            next_q = self.critic_target(next_obs, next_action).min(dim=0).values
+            target_q = reward + discount * next_q
+        q = self.critic(obs, action)  # (num_q, B)
+        critic_loss = F.mse_loss(q, target_q.expand_as(q)) * q.shape[0]  # sum over heads, mean over batch
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+        self.counters.updates += 1
+        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
+
+        # ---- actor (delayed): maximise Q1(s, π(s)), or imitate the pilot during the warm start ----
+        warm = self.counters.updates <= cfg.bc_warmstart_steps
+        if warm or self.counters.updates % cfg.policy_delay == 0:
+            pi = self.actor(obs)
+            if warm:
+                actor_loss = F.mse_loss(pi, action)
+                metrics["bc_loss"] = actor_loss.detach()
+            else:
+                actor_loss = -self.critic(obs, pi)[0].mean()
+                metrics["actor_loss"] = actor_loss.detach()
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            # Gradients for the actor only: the critic's weight gradients are never computed.
+            actor_loss.backward(inputs=self._actor_params)
+            self.actor_optimizer.step()
+            self.counters.actor_updates += 1
+            self.soft_update_targets()
+        return metrics
+
+    @torch.no_grad()
+    def soft_update_targets(self) -> None:
+        """θ_target ← θ_target + τ (θ − θ_target) for every parameter, in one call."""
+        torch._foreach_lerp_(self._target_params, self._online_params, self.config.tau)
+
+    # ---- saving ----------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue bit-exactly: networks, optimizers, noise, RNGs, counters.
+
+        Tensors stay tensors; everything else is JSON-ready (see `flightrl.train.checkpoint`).
+        """
+        return {
+            "dims": {"obs_dim": self.obs_dim, "act_dim": self.act_dim,
+                     "action_low": self.action_low, "action_high": self.action_high},
+            "config": self.config.to_dict(),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "noise": self.noise.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": self.torch_rng.get_state(),
+            "counters": asdict(self.counters),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore `state_dict` (same dims and network sizes: see `describe_mismatch`)."""
+        problems = describe_mismatch(self.state_dict(), state)
+        if problems:
+            raise CheckpointError(f"agent state does not fit this agent: {'; '.join(problems)}",
+                                where="DDPGAgent.load_state_dict", fix="build the agent with the saved config")
+        for name in ("actor", "critic", "actor_target", "critic_target", "actor_optimizer", "critic_optimizer"):
+            getattr(self, name).load_state_dict(state[name])
+        self.noise.load_state_dict(state["noise"])
+        self.rng.bit_generator.state = state["rng"]
+        self.torch_rng.set_state(state["torch_rng"])
+        self.counters = _Counters(**state["counters"])
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, Any]) -> DDPGAgent:
+        """A new agent built from the saved dims and config, then restored."""
+        dims = state["dims"]
+        agent = cls(dims["obs_dim"], dims["act_dim"], DDPGConfig.from_dict(state["config"]),
+                    action_low=dims["action_low"], action_high=dims["action_high"])
+        agent.load_state_dict(state)
+        return agent
+
+
+def describe_mismatch(expected: dict[str, Any], saved: dict[str, Any]) -> list[str]:
+    """What differs between two agents' structure (dims, hidden sizes, critic heads, LayerNorm)."""
+    problems = []
+    for key in ("obs_dim", "act_dim"):
+        if expected["dims"][key] != saved["dims"][key]:
+            problems.append(f"{key} {saved['dims'][key]} saved, {expected['dims'][key]} here")
+    for key in ("hidden", "twin_critics", "critic_layernorm"):
+        a, b = expected["config"].get(key), saved["config"].get(key)
+        if key == "hidden":
+            a, b = list(a), list(b)
+        if a != b:
+            problems.append(f"{key} {b} saved, {a} here")
+    return problems
+
+
+def check_finite(batch: Batch) -> None:
+    """Raise `NonFiniteBatchError` naming each field with NaN/Inf values and how many."""
+    bad = []
+    for name in ("obs", "action", "reward", "next_obs", "discount"):
+        values = getattr(batch, name)
+        if not np.isfinite(values).all():
+            finite = np.isfinite(values)
+            bad.append(f"{name}: {int(np.isnan(values).sum())} NaN, {int((~finite).sum() - np.isnan(values).sum())} Inf"
+                       f" of {values.size}")
+    if bad:
+        raise NonFiniteBatchError(f"non-finite values in the training batch ({'; '.join(bad)}); no update was made",
+                                  where="replay batch",
+                                  fix="check the env's observations/rewards and the recording the offline data came from")
+
+
+__all__ = ["DDPGAgent", "DDPGConfig", "GaussianNoise", "NonFiniteBatchError", "OrnsteinUhlenbeckNoise",
+           "check_finite", "describe_mismatch"]

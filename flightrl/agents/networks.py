@@ -1,0 +1,93 @@
+"""The two networks of DDPG/TD3: a deterministic actor and a (twin) Q critic.
+
+The actor is a plain MLP so that it exports to ONNX and to numpy weights unchanged
+(`flightrl.train.export`). The critic is an *ensemble*: its Q heads (one for DDPG, two for TD3's
+twin critics) keep their weights stacked as ``(num_q, in, out)`` tensors and run together in one
+batched matrix multiply per layer, instead of one small matmul per head.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class Actor(nn.Module):
+    """obs → action: MLP with ReLU, then ``tanh`` scaled into [action_low, action_high]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256),
+                 action_low: float | Sequence[float] = -1.0, action_high: float | Sequence[float] = 1.0):
+        super().__init__()
+        sizes = [obs_dim, *hidden]
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        self.mu = nn.Linear(sizes[-1], act_dim)
+        low = torch.as_tensor(action_low, dtype=torch.float32).expand(act_dim)
+        high = torch.as_tensor(action_high, dtype=torch.float32).expand(act_dim)
+        # Buffers, not parameters: saved with the weights, never trained, exported as constants.
+        self.register_buffer("action_scale", (high - low) / 2)
+        self.register_buffer("action_bias", (high + low) / 2)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs
+        for layer in self.hidden:
+            x = F.relu(layer(x))
+        return torch.tanh(self.mu(x)) * self.action_scale + self.action_bias
+
+
+class EnsembleLinear(nn.Module):
+    """``num`` independent linear layers applied at once: (num, B, in) → (num, B, out)."""
+
+    def __init__(self, num: int, in_features: int, out_features: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(num, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(num, 1, out_features))
+        # The same initialisation as nn.Linear (uniform ±1/sqrt(fan_in) for weight and bias).
+        bound = 1.0 / math.sqrt(in_features)
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleLayerNorm(nn.Module):
+    """LayerNorm over the features with a separate gain and offset for each ensemble member."""
+
+    def __init__(self, num: int, features: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(num, 1, features))
+        self.bias = nn.Parameter(torch.zeros(num, 1, features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.addcmul(self.bias, F.layer_norm(x, x.shape[-1:]), self.weight)
+
+
+class Critic(nn.Module):
+    """(obs, action) → Q values of shape (num_q, B): ``num_q`` = 2 for TD3's twin critics.
+
+    ``layernorm`` adds LayerNorm after every hidden layer (RLPD: keeps Q bounded when training on
+    offline data with a high update-to-data ratio).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256),
+                 num_q: int = 1, layernorm: bool = False):
+        super().__init__()
+        self.num_q = num_q
+        sizes = [obs_dim + act_dim, *hidden]
+        self.hidden = nn.ModuleList(EnsembleLinear(num_q, a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        self.norms = nn.ModuleList(EnsembleLayerNorm(num_q, b) for b in hidden) if layernorm else None
+        self.q = EnsembleLinear(num_q, sizes[-1], 1)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        # Every head sees the same input: expand is a view, no copy.
+        x = torch.cat([obs, action], dim=-1).expand(self.num_q, -1, -1)
+        for i, layer in enumerate(self.hidden):
+            x = layer(x)
+            if self.norms is not None:
+                x = self.norms[i](x)
+            x = F.relu(x)
+        return self.q(x).squeeze(-1)
