@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import time
 import uuid
 from pathlib import Path
 
@@ -29,12 +30,37 @@ def quiet_lerobot() -> None:
     import datasets
 
     av.logging.set_level(av.logging.ERROR)  # libx264 prints its settings and stats at INFO
+    # lerobot's streaming encoder calls av.logging.restore_default_callback() after each episode,
+    # which hands logging back to FFmpeg's own printer: quieten that one too.
+    av.logging.set_libav_level(av.logging.ERROR)
     datasets.disable_progress_bars()
     datasets.logging.set_verbosity_error()
     for name in ("lerobot", "datasets", "huggingface_hub", "libav", "PIL"):
         logging.getLogger(name).setLevel(logging.WARNING)
     # lerobot logs through the root logger in places; leave WARNING and above visible.
     logging.getLogger().setLevel(logging.WARNING)
+
+
+def skip_empty_image_embedding() -> None:
+    """Make lerobot's per-episode ``embed_images`` a no-op when the table has nothing to embed.
+
+    lerobot 0.6.1 runs ``datasets.map(embed_table_storage)`` row by row on every saved episode,
+    about 6 ms a frame whatever the frame holds: half of ingest's time budget. Our tables never
+    hold image bytes (frames live in the MP4 files), so datasets' own ``require_storage_embed``
+    check says there is nothing to do; tables that do hold images go through unchanged.
+    """
+    from datasets.features.features import require_storage_embed
+    from lerobot.datasets import dataset_writer
+
+    original = dataset_writer.embed_images
+    if getattr(original, "skips_empty", False):
+        return
+
+    def embed_images(dataset):
+        return original(dataset) if require_storage_embed(dataset.features) else dataset
+
+    embed_images.skips_empty = True
+    dataset_writer.embed_images = embed_images
 
 
 def encoder_config(vcodec: str = "h264", preset: str | None = "ultrafast", crf: int = 23, gop: int = 10):
@@ -77,6 +103,7 @@ class DatasetWriter:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         quiet_lerobot()
+        skip_empty_image_embedding()
         self.out.parent.mkdir(parents=True, exist_ok=True)
         fps = int(round(self.fps))
         if abs(fps - self.fps) > 1e-6:
@@ -92,6 +119,7 @@ class DatasetWriter:
 
     def add_frame(self, image: np.ndarray, state, target, action) -> None:
         """One dataset frame: an H×W×3 uint8 RGB image and the three numeric features."""
+        self._wait_for_encoder()
         self.dataset.add_frame({
             schema.IMAGE: image,
             schema.STATE: np.asarray(state, dtype=np.float32),
@@ -100,6 +128,19 @@ class DatasetWriter:
             "task": self.task,
         })
         self.frames_in_episode += 1
+
+    def _wait_for_encoder(self) -> None:
+        """Block while the streaming encoder's queue is full.
+
+        lerobot's streaming encoder is made for live cameras: when its queue is full it *drops*
+        the frame (with a warning) rather than slow the robot down. A recording can wait, and
+        a dropped frame would leave the video shorter than the table, so wait for room instead.
+        """
+        encoder = getattr(self.dataset.writer, "_streaming_encoder", None)  # lerobot 0.6.1 internals
+        queue = getattr(encoder, "_frame_queues", {}).get(schema.IMAGE) if encoder is not None else None
+        thread = encoder._threads.get(schema.IMAGE) if queue is not None else None
+        while queue is not None and queue.full() and thread.is_alive():
+            time.sleep(0.0005)
 
     def end_episode(self) -> None:
         if self.frames_in_episode == 0:
