@@ -1,0 +1,172 @@
+"""Which topic feeds which stream role: auto-detection by message type, and the overrides.
+
+Pure functions over a recording's channel list, so ``flightrl inspect`` and ingest pick the same
+topics and give the same reasons. The rules, in order:
+
+- **image**: ``sensor_msgs/Image`` or ``CompressedImage``. Depth-like names (depth, disparity)
+  lose to any other; then the most messages wins (highest rate); on a tie the raw image wins over
+  the compressed one (the same camera, lossless).
+- **command**: ``Vector3Stamped`` or ``TwistStamped`` whose name says command (cmd, command,
+  setpoint); the most messages wins.
+- **gimbal**: ``JointState``, ``Vector3Stamped`` or ``QuaternionStamped`` not already taken as
+  the command. Names that say gimbal (gimbal, ptz, pan_tilt, camera_mount) beat neutral names;
+  names that say the aircraft (attitude, imu, odom, vehicle) are never auto-picked, because
+  the aircraft's attitude is not the camera's (force one with ``--gimbal-topic``). Then the
+  most messages wins.
+- **detections**: ``vision_msgs/Detection2DArray``; the most messages wins.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from flightrl.errors import SourceError
+
+ROLES = ("image", "gimbal", "detections", "command")
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+GIMBAL_TYPES = ("sensor_msgs/msg/JointState", "geometry_msgs/msg/Vector3Stamped",
+                "geometry_msgs/msg/QuaternionStamped")
+DETECTION_TYPES = ("vision_msgs/msg/Detection2DArray",)
+COMMAND_TYPES = ("geometry_msgs/msg/Vector3Stamped", "geometry_msgs/msg/TwistStamped")
+ROLE_TYPES = {"image": IMAGE_TYPES, "gimbal": GIMBAL_TYPES, "detections": DETECTION_TYPES,
+              "command": COMMAND_TYPES}
+ROLE_FLAGS = {"image": "--image-topic", "gimbal": "--gimbal-topic", "detections": "--detections-topic",
+              "command": "--command-topic"}
+
+COMMAND_WORDS = re.compile(r"cmd|command|setpoint|set_point", re.IGNORECASE)
+GIMBAL_WORDS = re.compile(r"gimbal|ptz|pan_?tilt|camera_mount|mount", re.IGNORECASE)
+AIRCRAFT_WORDS = re.compile(r"attitude|imu|odom|vehicle|aircraft|body|base_link", re.IGNORECASE)
+DEPTH_WORDS = re.compile(r"depth|disparity", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One topic of a recording, as the reader's index describes it."""
+
+    topic: str
+    msgtype: str
+    count: int
+    rate_hz: float
+
+
+def normalise_msgtype(name: str) -> str:
+    """'sensor_msgs/Image' and 'sensor_msgs/msg/Image' both as 'sensor_msgs/msg/Image'."""
+    parts = name.strip().split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else name.strip()
+
+
+def short_type(msgtype: str) -> str:
+    return msgtype.rsplit("/", 1)[-1]
+
+
+@dataclass
+class Choice:
+    """The topic chosen for every role, and a reason for every topic."""
+
+    selection: dict[str, str | None]
+    roles: dict[str, str | None]
+    """topic → role it feeds (None: unused)."""
+    why: dict[str, str]
+    """topic → why it was or was not picked."""
+
+
+def _list_topics(channels: list[Channel]) -> str:
+    return ", ".join(f"{c.topic} ({short_type(c.msgtype)})" for c in channels) or "none"
+
+
+def _override(role: str, topic: str, channels: list[Channel], where: Path | str) -> Channel:
+    """The channel an override names, checked to exist and to have a type the role can read."""
+    by_topic = {c.topic: c for c in channels}
+    flag = ROLE_FLAGS[role]
+    if topic not in by_topic:
+        raise SourceError(f"{flag} {topic!r} is not a topic of this recording", where=where,
+                          fix=f"topics there: {_list_topics(channels)}")
+    channel = by_topic[topic]
+    if channel.msgtype not in ROLE_TYPES[role]:
+        raise SourceError(
+            f"{flag} {topic!r} is a {channel.msgtype}, which cannot be the {role} stream", where=where,
+            fix=f"pick a topic of type {', '.join(map(short_type, ROLE_TYPES[role]))}")
+    return channel
+
+
+def _image_key(c: Channel):
+    return (not DEPTH_WORDS.search(c.topic), c.count, c.msgtype == "sensor_msgs/msg/Image")
+
+
+def _gimbal_score(c: Channel) -> int:
+    if GIMBAL_WORDS.search(c.topic):
+        return 2
+    if AIRCRAFT_WORDS.search(c.topic):
+        return -1
+    return 1 if c.msgtype == "sensor_msgs/msg/JointState" else 0
+
+
+def choose_topics(channels: list[Channel], overrides: dict[str, str | None], where: Path | str) -> Choice:
+    """Pick a topic per role (overrides first, then the rules in the module docstring)."""
+    selection: dict[str, str | None] = dict.fromkeys(ROLES)
+    why: dict[str, str] = {}
+    for role in ROLES:
+        if overrides.get(role):
+            selection[role] = _override(role, overrides[role], channels, where).topic
+            why[selection[role]] = f"{role}: set by {ROLE_FLAGS[role]} / profile"
+
+    def pick(role: str, candidates: list[Channel], key, reason) -> None:
+        if selection[role] or not candidates:
+            return
+        best = max(candidates, key=key)
+        selection[role] = best.topic
+        why[best.topic] = f"{role}: {reason(best, candidates)}"
+        for other in candidates:
+            why.setdefault(other.topic, f"{role} candidate, not picked: {best.topic} ranks higher")
+
+    images = [c for c in channels if c.msgtype in IMAGE_TYPES]
+
+    def image_reason(best, cands):
+        if len(cands) == 1:
+            return "the only image topic"
+        tied = [c for c in cands if c.count == best.count and c is not best]
+        if tied and DEPTH_WORDS.search(tied[0].topic) is None:
+            return f"most messages ({best.count}); raw preferred over compressed on a tie"
+        return f"most messages ({best.count}) among {len(cands)} image topics (highest rate)"
+
+    pick("image", images, _image_key, image_reason)
+    if selection["image"] is None:
+        raise SourceError("no camera image topic (sensor_msgs/Image or CompressedImage) in this recording",
+                          where=where, fix=f"record the camera, or name it with --image-topic; topics there: "
+                                           f"{_list_topics(channels)}")
+
+    taken = {t for t in selection.values() if t}
+    commands = [c for c in channels if c.msgtype in COMMAND_TYPES and COMMAND_WORDS.search(c.topic)
+                and c.topic not in taken]
+    pick("command", commands, lambda c: c.count,
+         lambda b, cs: f"rate-command type with a command name ({short_type(b.msgtype)})")
+
+    taken = {t for t in selection.values() if t}
+    gimbals = [c for c in channels if c.msgtype in GIMBAL_TYPES and c.topic not in taken
+               and not COMMAND_WORDS.search(c.topic)]
+    for c in gimbals:
+        if _gimbal_score(c) < 0:
+            why[c.topic] = ("gimbal candidate, not picked: the name says aircraft attitude, not the gimbal "
+                            "(use --gimbal-topic to force it)")
+    usable = [c for c in gimbals if _gimbal_score(c) >= 0]
+
+    def gimbal_reason(best, cands):
+        named = "the name says gimbal" if _gimbal_score(best) == 2 else f"{short_type(best.msgtype)} angles"
+        rivals = [c.topic for c in gimbals if c is not best]
+        return named + (f", preferred over {', '.join(rivals)}" if rivals else "")
+
+    pick("gimbal", usable, lambda c: (_gimbal_score(c), c.count), gimbal_reason)
+
+    detections = [c for c in channels if c.msgtype in DETECTION_TYPES]
+    pick("detections", detections, lambda c: c.count,
+         lambda b, cs: "the only Detection2DArray topic" if len(cs) == 1 else f"most messages ({b.count})")
+
+    roles = {c.topic: None for c in channels}
+    for role, topic in selection.items():
+        if topic:
+            roles[topic] = role
+    for c in channels:
+        why.setdefault(c.topic, f"not used ({short_type(c.msgtype)} is no role's type)")
+    return Choice(selection=selection, roles=roles, why=why)
