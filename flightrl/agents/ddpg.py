@@ -343,8 +343,11 @@ class DDPGAgent:
         if problems:
             raise CheckpointError(f"agent state does not fit this agent: {'; '.join(problems)}",
                                 where="DDPGAgent.load_state_dict", fix="build the agent with the saved config")
-        for name in ("actor", "critic", "actor_target", "critic_target", "actor_optimizer", "critic_optimizer"):
+        for name in ("actor", "critic", "actor_target", "critic_target"):
             getattr(self, name).load_state_dict(state[name])
+        # Optimizers keep the tensors they are given: copy them, or two agents would share moments.
+        self.actor_optimizer.load_state_dict(copy.deepcopy(state["actor_optimizer"]))
+        self.critic_optimizer.load_state_dict(copy.deepcopy(state["critic_optimizer"]))
         self.noise.load_state_dict(state["noise"])
         self.rng.bit_generator.state = state["rng"]
         self.torch_rng.set_state(state["torch_rng"])

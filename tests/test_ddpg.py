@@ -1,0 +1,209 @@
+"""DDPG agent: it learns a 1-D pointing task, refuses broken batches, and its parts do their job."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from flightrl.agents.buffers import Batch, ReplayBuffer
+from flightrl.agents.ddpg import DDPGAgent, DDPGConfig, NonFiniteBatchError, OrnsteinUhlenbeckNoise
+from flightrl.errors import CheckpointError, ConfigError
+
+
+class PointingTask:
+    """N copies of the smallest tracking problem: obs = target offset x, the action moves the aim
+    by 0.5·a, reward = −|x| after the move. Optimal: cancel the offset (a = −2x, clipped)."""
+
+    def __init__(self, num_envs: int, seed: int, horizon: int = 10):
+        self.num_envs, self.horizon = num_envs, horizon
+        self.rng = np.random.default_rng(seed)
+        self.x = self.rng.uniform(-1, 1, num_envs)
+        self.t = np.zeros(num_envs, int)
+
+    def obs(self) -> np.ndarray:
+        return self.x[:, None].astype(np.float32)
+
+    def step(self, action: np.ndarray):
+        """(next_obs, reward, terminated, truncated); envs past the horizon restart."""
+        self.x = np.clip(self.x + 0.5 * action[:, 0], -2, 2)
+        self.t += 1
+        next_obs, reward = self.obs(), -np.abs(self.x)
+        truncated = self.t >= self.horizon
+        self.x = np.where(truncated, self.rng.uniform(-1, 1, self.num_envs), self.x)
+        self.t = np.where(truncated, 0, self.t)
+        return next_obs, reward, np.zeros(self.num_envs, bool), truncated
+
+    def state(self) -> dict:
+        return {"x": self.x.tolist(), "t": self.t.tolist(), "rng": self.rng.bit_generator.state}
+
+    def load(self, state: dict) -> None:
+        self.x, self.t = np.array(state["x"]), np.array(state["t"])
+        self.rng.bit_generator.state = state["rng"]
+
+
+POINTING_CONFIG = DDPGConfig(hidden=(64, 64), gamma=0.9, learning_starts=256, batch_size=128, policy_delay=1,
+                             actor_lr=1e-3, critic_lr=1e-3, noise_sigma=0.2, utd_ratio=4, seed=0)
+
+
+def train_steps(agent: DDPGAgent, env: PointingTask, buffer: ReplayBuffer, start: int, stop: int) -> None:
+    """The training loop of `flightrl.agents.ddpg`'s docstring, on the pointing task."""
+    cfg = agent.config
+    for step in range(start, stop):
+        obs = env.obs()
+        warming = step * env.num_envs < cfg.learning_starts
+        action = agent.random_action(env.num_envs) if warming else agent.act(obs, explore=True)
+        next_obs, reward, terminated, truncated = env.step(action)
+        buffer.add_batch(obs, action, reward, next_obs, terminated, truncated)
+        agent.reset_noise(terminated | truncated)
+        if not warming:
+            for _ in range(cfg.utd_ratio):
+                agent.update(buffer.sample(cfg.batch_size))
+
+
+def mean_offset(agent: DDPGAgent, steps: int = 5) -> float:
+    """Mean |offset| over `steps` greedy moves from 101 evenly spread starts."""
+    x = np.linspace(-1, 1, 101)
+    total = 0.0
+    for _ in range(steps):
+        x = np.clip(x + 0.5 * agent.act(x[:, None].astype(np.float32))[:, 0], -2, 2)
+        total += np.abs(x).mean()
+    return total / steps
+
+
+def test_ddpg_learns_the_pointing_task_to_near_optimal():
+    torch.set_num_threads(1)
+    agent = DDPGAgent(1, 1, POINTING_CONFIG)
+    env = PointingTask(8, seed=0)
+    buffer = ReplayBuffer(20_000, 1, 1, num_envs=8, gamma=POINTING_CONFIG.gamma)
+    before = mean_offset(agent)
+    train_steps(agent, env, buffer, 0, 300)  # ~1100 updates
+    # Optimal: first move leaves max(0, |x|-0.5) (mean 0.125 over the starts), then 0: 0.025 per step.
+    # Doing nothing scores 0.5.
+    after = mean_offset(agent)
+    assert after < 0.04, (before, after)
+    assert agent.counters.updates == agent.counters.actor_updates > 1000
+
+
+def small_batch(rng, n=32, obs_dim=3, act_dim=2) -> Batch:
+    return Batch(obs=rng.normal(size=(n, obs_dim)).astype(np.float32),
+                 action=rng.uniform(-1, 1, (n, act_dim)).astype(np.float32),
+                 reward=rng.normal(size=n).astype(np.float32),
+                 next_obs=rng.normal(size=(n, obs_dim)).astype(np.float32),
+                 discount=np.full(n, 0.99, np.float32))
+
+
+def parameters(agent: DDPGAgent) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in agent._online_params + agent._target_params]
+
+
+@pytest.mark.parametrize(("field", "value", "expected"), [("reward", np.nan, "reward: 3 NaN"),
+                                                          ("obs", np.inf, "obs: 0 NaN, 3 Inf"),
+                                                          ("action", -np.inf, "action: 0 NaN, 3 Inf")])
+def test_non_finite_batch_is_refused_before_any_optimizer_step(field, value, expected):
+    agent = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), policy_delay=1))
+    rng = np.random.default_rng(0)
+    agent.update(small_batch(rng))
+    before, steps_before = parameters(agent), agent.critic_optimizer.state_dict()["state"][0]["step"].clone()
+    batch = small_batch(rng)
+    getattr(batch, field).reshape(-1)[[0, 5, 7]] = value
+    with pytest.raises(NonFiniteBatchError, match=expected):
+        agent.update(batch)
+    for a, b in zip(before, parameters(agent), strict=True):
+        assert torch.equal(a, b)
+    assert agent.critic_optimizer.state_dict()["state"][0]["step"] == steps_before
+    assert agent.counters.updates == 1
+
+
+def test_act_is_batched_bounded_and_deterministic_without_exploration():
+    agent = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), noise_sigma=5.0), action_low=-2.0, action_high=2.0)
+    obs = np.random.default_rng(0).normal(size=(10, 3)).astype(np.float32)
+    greedy = agent.act(obs)
+    assert greedy.shape == (10, 2) and greedy.dtype == np.float32
+    np.testing.assert_array_equal(agent.act(obs), greedy)
+    np.testing.assert_allclose(agent.act(obs[0]), greedy[0], atol=1e-6)  # one row: other matmul rounding
+    noisy = agent.act(obs, explore=True)
+    assert np.all(np.abs(noisy) <= 2.0) and not np.allclose(noisy, greedy)
+    assert np.abs(noisy).max() == 2.0  # σ = 5 action scales: some actions hit the bounds and are clipped
+
+
+def test_soft_update_moves_targets_tau_of_the_way():
+    agent = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), tau=0.25))
+    with torch.no_grad():
+        for p in agent._online_params:
+            p.add_(1.0)
+    before = [t.clone() for t in agent._target_params]
+    agent.soft_update_targets()
+    for old, new, online in zip(before, agent._target_params, agent._online_params, strict=True):
+        torch.testing.assert_close(new, old + 0.25 * (online - old))
+
+
+def test_td3_twin_critics_layernorm_and_smoothing_update():
+    cfg = DDPGConfig(hidden=(32, 32), twin_critics=True, critic_layernorm=True, policy_noise=0.2, policy_delay=2)
+    agent = DDPGAgent(3, 2, cfg)
+    rng = np.random.default_rng(1)
+    q = agent.critic(torch.zeros(5, 3), torch.zeros(5, 2))
+    assert q.shape == (2, 5) and not torch.equal(q[0], q[1])  # two independent heads
+    actor_before = [p.detach().clone() for p in agent.actor.parameters()]
+    first = agent.update(small_batch(rng))
+    assert "actor_loss" not in first  # delayed: the actor waits for the second critic update
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
+    second = agent.update(small_batch(rng))
+    assert torch.isfinite(second["actor_loss"]) and agent.counters.actor_updates == 1
+    assert not all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
+
+
+def test_behaviour_cloning_warm_start_imitates_the_offline_actions():
+    agent = DDPGAgent(1, 1, DDPGConfig(hidden=(32, 32), bc_warmstart_steps=400, actor_lr=3e-3, policy_delay=4))
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (2000, 1)).astype(np.float32)
+    pilot = np.clip(-2 * obs, -1, 1)  # the pilot's (optimal) answer on the pointing task
+    offline = ReplayBuffer(2000, 1, 1)
+    offline.extend(obs, pilot, -np.abs(obs[:, 0]), obs, np.zeros(2000, bool), np.ones(2000, bool))
+    while agent.in_warmstart:
+        metrics = agent.update(offline.sample(128))
+        assert "bc_loss" in metrics  # every warm-start update trains the actor, whatever policy_delay
+    assert agent.counters.actor_updates == 400
+    test = np.linspace(-0.9, 0.9, 19, dtype=np.float32)[:, None]
+    np.testing.assert_allclose(agent.act(test), np.clip(-2 * test, -1, 1), atol=0.1)
+    assert "bc_loss" not in agent.update(offline.sample(128))  # warm start over: plain DDPG
+
+
+def test_ou_noise_is_correlated_and_resets_per_env():
+    noise = OrnsteinUhlenbeckNoise(sigma=0.2, theta=0.05, act_dim=1)
+    rng = np.random.default_rng(0)
+    samples = np.array([noise.sample(rng, 2) for _ in range(2000)])[:, 0, 0]
+    lag1 = np.corrcoef(samples[:-1], samples[1:])[0, 1]
+    assert lag1 > 0.8  # white noise would give ≈ 0
+    noise.reset(np.array([True, False]))
+    assert noise.x[0, 0] == 0.0 and noise.x[1, 0] != 0.0
+
+
+def test_config_round_trips_through_json_and_rejects_unknown_keys():
+    cfg = DDPGConfig(hidden=(64, 32), twin_critics=True, n_step=3, noise="ou")
+    assert DDPGConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ConfigError, match="lerning_rate"):
+        DDPGConfig.from_dict({"lerning_rate": 1e-3})
+    with pytest.raises(ConfigError, match="noise"):
+        DDPGConfig(noise="pink")
+
+
+def test_state_dict_restores_and_refuses_another_architecture():
+    cfg = DDPGConfig(hidden=(16, 16), noise="ou", policy_delay=1)
+    agent = DDPGAgent(3, 2, cfg)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        agent.update(small_batch(rng))
+    agent.act(np.zeros((4, 3)), explore=True)
+    clone = DDPGAgent.from_state_dict(agent.state_dict())
+    batch = small_batch(rng)
+    obs = np.ones((4, 3), np.float32)
+    np.testing.assert_array_equal(clone.act(obs, explore=True), agent.act(obs, explore=True))
+    clone.update(batch), agent.update(batch)
+    for a, b in zip(parameters(agent), parameters(clone), strict=True):
+        assert torch.equal(a, b)
+    other = DDPGAgent(4, 2, DDPGConfig(hidden=(32, 16)))
+    with pytest.raises(CheckpointError, match=r"obs_dim 3 saved, 4 here.*hidden \[16, 16\] saved, \[32, 16\] here"):
+        other.load_state_dict(agent.state_dict())
