@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -360,6 +361,10 @@ def check_episode_bounds(ds: _Dataset, report: ValidationReport) -> None:
         ds.bounds = list(zip(edges[:-1], edges[1:], strict=True))
 
 
+def _frames(count: int) -> str:
+    return f"{count} frame{'s' * (count != 1)}"
+
+
 def _first_per_episode(rows: np.ndarray, episode_of_row: np.ndarray) -> list[int]:
     """The first of ``rows`` in each episode: one problem per episode, not one per frame."""
     if len(rows) == 0:
@@ -389,7 +394,7 @@ def check_indices(ds: _Dataset, report: ValidationReport) -> None:
         bad = np.flatnonzero(frame != expected)
         for row in _first_per_episode(bad, episode):
             count = int(np.sum(episode[bad] == episode[row]))
-            report.add("frame_index", ds.where(row), f"{count} frames of episode {episode[row]} out of order "
+            report.add("frame_index", ds.where(row), f"{_frames(count)} of episode {episode[row]} out of order "
                                                      f"(frame_index {frame[row]} where {expected[row]} belongs)")
 
 
@@ -456,17 +461,17 @@ def check_boxes(ds: _Dataset, report: ValidationReport) -> None:
         if len(rows):
             row = int(rows[0])
             box = ", ".join(f"{n}={target[row, i]:.4g}" for i, n in enumerate(schema.TARGET_NAMES))
-            report.add(check, ds.where(row), f"{len(rows)} frames {what} (here {box})")
+            report.add(check, ds.where(row), f"{_frames(len(rows))} {what} (here {box})")
 
-    report_rows("visible", (vis != 0) & (vis != 1) & np.isfinite(vis), "have visible not 0 or 1")
-    report_rows("confidence", (conf < 0) | (conf > 1), "have confidence outside [0, 1]")
+    report_rows("visible", (vis != 0) & (vis != 1) & np.isfinite(vis), "with visible not 0 or 1")
+    report_rows("confidence", (conf < 0) | (conf > 1), "with confidence outside [0, 1]")
     shown = vis == 1
     outside = ((cx < 0) | (cx > 1) | (cy < 0) | (cy > 1) | (w <= 0) | (w > 1) | (h <= 0) | (h > 1)
                | (cx - w / 2 < -tol) | (cx + w / 2 > 1 + tol) | (cy - h / 2 < -tol) | (cy + h / 2 > 1 + tol))
-    report_rows("box_range", shown & outside, "have a visible box not inside the image")
+    report_rows("box_range", shown & outside, "with a visible box not inside the image")
     hidden = vis == 0
     report_rows("box_hidden", hidden & np.any(target[:, :schema.TVIS] != 0, axis=1),
-                "have visible = 0 but a non-zero box or confidence")
+                "with visible = 0 but a non-zero box or confidence")
 
 
 def check_pitch(ds: _Dataset, report: ValidationReport) -> None:
@@ -481,7 +486,7 @@ def check_pitch(ds: _Dataset, report: ValidationReport) -> None:
     rows = np.flatnonzero((pitch < lo - PITCH_TOLERANCE_DEG) | (pitch > hi + PITCH_TOLERANCE_DEG))
     if len(rows):
         row = int(rows[0])
-        report.add("pitch_range", ds.where(row), f"{len(rows)} frames have gimbal pitch outside the limits "
+        report.add("pitch_range", ds.where(row), f"{_frames(len(rows))} with gimbal pitch outside the limits "
                                                  f"{lo}..{hi}° (here {pitch[row]:.2f}°)")
 
 
@@ -669,6 +674,9 @@ def check_lerobot_load(ds: _Dataset, report: ValidationReport, repo_id: str) -> 
     from flightrl.dataset.writer import VIDEO_BACKEND, quiet_lerobot
 
     quiet_lerobot()
+    datasets_log = logging.getLogger("datasets")
+    level = datasets_log.level
+    datasets_log.setLevel(logging.CRITICAL)  # it logs a failed parquet cast in full; the report says it once
     try:
         with _hub_offline():
             dataset = LeRobotDataset(repo_id, root=ds.root, video_backend=VIDEO_BACKEND)
@@ -676,9 +684,11 @@ def check_lerobot_load(ds: _Dataset, report: ValidationReport, repo_id: str) -> 
         if "offline" in str(err).lower():  # lerobot's way of saying "files missing": it asked the Hub
             message = "LeRobotDataset cannot open it: files it needs are missing (it tried the Hub for them)"
         else:
-            message = f"LeRobotDataset cannot open it: {type(err).__name__}: {err}"
+            message = f"LeRobotDataset cannot open it: {_describe(err)}"
         report.add("load", str(ds.root), message)
         return
+    finally:
+        datasets_log.setLevel(level)
     if not report.ok:
         return  # reading frames of a dataset already found broken adds noise, not news
     for i in sorted({0, len(dataset) - 1}):
@@ -687,3 +697,16 @@ def check_lerobot_load(ds: _Dataset, report: ValidationReport, repo_id: str) -> 
         except Exception as err:  # noqa: BLE001
             report.add("load", f"{ds.root}, index {i}", f"LeRobotDataset cannot read it: {type(err).__name__}: {err}")
             return
+
+
+def _describe(err: BaseException) -> str:
+    """An exception and its root cause, first lines only: what went wrong, not the traceback."""
+    text = f"{type(err).__name__}: {str(err).strip().splitlines()[0] if str(err).strip() else ''}"
+    cause = err
+    while cause.__cause__ is not None or (cause.__context__ is not None and not cause.__suppress_context__):
+        cause = cause.__cause__ or cause.__context__
+    if cause is not err:
+        lines = str(cause).strip().splitlines()
+        reason = f" {lines[-1]}" if lines and lines[-1].startswith("because") else ""
+        text += f" (cause: {type(cause).__name__}: {lines[0] if lines else ''}{reason})"
+    return text
