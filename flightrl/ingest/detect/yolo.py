@@ -1,0 +1,374 @@
+"""YOLO object detection from an ONNX file, on the CPU with onnxruntime.
+
+No ultralytics or yolov5 code is needed at ingest: export the model once, then pass the file
+with ``--weights``::
+
+    yolo export model=yolov8n.pt format=onnx            # ultralytics (YOLOv8 / YOLO11)
+    python export.py --weights yolov5n.pt --include onnx # yolov5 repository
+
+Both exporters write the class names into the ONNX metadata (``names``), which lets
+``--classes`` take names as well as ids.
+
+The pipeline per batch of frames is: letterbox (keep the aspect ratio, pad with grey 114 up to
+the model's input size, or to the next multiple of the stride for models with dynamic height
+and width) → RGB float32 NCHW in [0, 1] → inference → decode → confidence threshold → class
+filter → non-maximum suppression per class → boxes mapped back to the original frame by
+inverting the letterbox.
+
+Output layouts understood, recognised from the output tensor's shape (B = batch, N = anchors,
+nc = number of classes):
+
+* ``yolov8``: ``[B, 4 + nc, N]``: rows cx, cy, w, h (input pixels), then one score per class
+  (already sigmoid). Confidence = the best class score. YOLOv8, YOLO11 and later.
+* ``yolov5``: ``[B, N, 5 + nc]``: columns cx, cy, w, h, objectness, then class scores.
+  Confidence = objectness × best class score. YOLOv5, YOLOv7.
+
+The attribute axis is the shorter of the last two. When the model names its classes, a
+``[B, N, 4 + nc]`` output (a transposed YOLOv8 export) is recognised too; without names an
+attribute-last output is read as YOLOv5. Exports with NMS built in (``nms=True``, end-to-end
+heads such as YOLOv10 ``[B, 300, 6]``) are not supported: export without NMS.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from flightrl.errors import ConfigError, SourceError
+from flightrl.ingest.records import Box
+
+SUPPORTED_LAYOUTS = (
+    "yolov8 [batch, 4+classes, anchors] (YOLOv8/YOLO11: xywh + class scores)",
+    "yolov5 [batch, anchors, 5+classes] (YOLOv5/YOLOv7: xywh + objectness + class scores)",
+)
+PAD_VALUE = 114  # the grey both ultralytics and yolov5 letterbox with
+MAX_DETECTIONS = 300  # per frame, after NMS
+MAX_CANDIDATES = 30000  # per frame, before NMS (highest confidence first)
+
+
+# --- letterbox: pure functions, so the inverse can be tested to round-trip ---------------------
+
+
+@dataclass(frozen=True)
+class Letterbox:
+    """How a frame was placed in the network input: scaled by ``scale``, shifted by the pads."""
+
+    scale: float
+    pad_x: int
+    pad_y: int
+    new_size: tuple[int, int]
+    """(width, height) of the scaled frame inside the input."""
+    input_size: tuple[int, int]
+    """(width, height) of the network input."""
+
+
+def letterbox_geometry(
+    image_size: tuple[int, int], input_size: tuple[int, int] | None, *, imgsz: int = 640, stride: int = 32
+) -> Letterbox:
+    """Where a (width, height) frame goes in the network input.
+
+    ``input_size`` is the model's fixed (width, height); ``None`` for dynamic spatial axes, in
+    which case the frame is scaled to fit ``imgsz`` and padded only to the next stride multiple.
+    """
+    width, height = image_size
+    box_w, box_h = input_size if input_size is not None else (imgsz, imgsz)
+    scale = min(box_w / width, box_h / height)
+    new_w, new_h = round(width * scale), round(height * scale)
+    if input_size is None:  # minimal padding, stride-aligned (ultralytics' auto=True)
+        box_w = int(np.ceil(new_w / stride) * stride)
+        box_h = int(np.ceil(new_h / stride) * stride)
+    # Split the padding evenly, the odd pixel going right/bottom (as ultralytics does).
+    pad_x = (box_w - new_w) // 2
+    pad_y = (box_h - new_h) // 2
+    return Letterbox(scale, pad_x, pad_y, (new_w, new_h), (box_w, box_h))
+
+
+def letterbox_image(image: np.ndarray, geometry: Letterbox) -> np.ndarray:
+    """The frame resized and padded into the network input (H × W × 3 uint8)."""
+    new_w, new_h = geometry.new_size
+    in_w, in_h = geometry.input_size
+    if (image.shape[1], image.shape[0]) != (new_w, new_h):
+        image = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
+    canvas = np.full((in_h, in_w, 3), PAD_VALUE, np.uint8)
+    canvas[geometry.pad_y : geometry.pad_y + new_h, geometry.pad_x : geometry.pad_x + new_w] = image
+    return canvas
+
+
+def to_letterbox(xyxy: np.ndarray, geometry: Letterbox) -> np.ndarray:
+    """Original-frame pixel corners (…, 4) → network-input pixel corners."""
+    offset = np.array([geometry.pad_x, geometry.pad_y, geometry.pad_x, geometry.pad_y], np.float64)
+    return np.asarray(xyxy, np.float64) * geometry.scale + offset
+
+
+def from_letterbox(xyxy: np.ndarray, geometry: Letterbox, image_size: tuple[int, int]) -> np.ndarray:
+    """Network-input pixel corners (…, 4) → original-frame pixel corners, clipped to the frame."""
+    offset = np.array([geometry.pad_x, geometry.pad_y, geometry.pad_x, geometry.pad_y], np.float64)
+    out = (np.asarray(xyxy, np.float64) - offset) / geometry.scale
+    width, height = image_size
+    return np.clip(out, 0.0, [width, height, width, height])
+
+
+# --- decoding and NMS: pure numpy ----------------------------------------------------------------
+
+
+def detect_layout(shape: tuple[int, ...], num_names: int | None = None) -> str:
+    """'yolov8', 'yolov8t' (transposed, attribute-last) or 'yolov5' for a raw output shape.
+
+    Raises ValueError when the shape is neither; the caller turns it into a user error.
+    """
+    if len(shape) != 3 or min(shape[1:]) < 5:
+        raise ValueError(f"output shape {list(shape)}")
+    attrs_first = shape[1] < shape[2]
+    attrs = shape[1] if attrs_first else shape[2]
+    if attrs_first:
+        if num_names is not None and attrs != 4 + num_names:
+            raise ValueError(f"output shape {list(shape)} does not match the model's {num_names} class names")
+        return "yolov8"
+    if num_names is not None and attrs == 4 + num_names:
+        return "yolov8t"
+    if attrs < 6 or (num_names is not None and attrs != 5 + num_names):
+        raise ValueError(f"output shape {list(shape)}")
+    return "yolov5"
+
+
+def decode(raw: np.ndarray, layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One frame's raw output → (xyxy (N, 4), confidence (N,), class id (N,)), input pixels."""
+    pred = raw.T if layout == "yolov8" else raw  # → (N, attributes)
+    xywh = pred[:, :4].astype(np.float64)
+    scores = pred[:, 5:] * pred[:, 4:5] if layout == "yolov5" else pred[:, 4:]  # yolov5: × objectness
+    class_id = scores.argmax(1)
+    confidence = scores[np.arange(len(scores)), class_id].astype(np.float64)
+    half = xywh[:, 2:4] / 2
+    xyxy = np.concatenate([xywh[:, :2] - half, xywh[:, :2] + half], 1)
+    return xyxy, confidence, class_id
+
+
+def iou_one_to_many(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """IoU of one xyxy box with each of (M, 4) boxes."""
+    ix0 = np.maximum(box[0], boxes[:, 0])
+    iy0 = np.maximum(box[1], boxes[:, 1])
+    ix1 = np.minimum(box[2], boxes[:, 2])
+    iy1 = np.minimum(box[3], boxes[:, 3])
+    inter = np.clip(ix1 - ix0, 0, None) * np.clip(iy1 - iy0, 0, None)
+    area = (box[2] - box[0]) * (box[3] - box[1])
+    areas = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    return inter / np.maximum(area + areas - inter, 1e-12)
+
+
+def nms(xyxy: np.ndarray, confidence: np.ndarray, class_id: np.ndarray, iou: float) -> np.ndarray:
+    """Indices kept by greedy non-maximum suppression, per class, most confident first.
+
+    Boxes of different classes never suppress each other: each class is shifted to its own
+    region of the plane (the usual offset trick), so one pass does every class.
+    """
+    if len(xyxy) == 0:
+        return np.zeros(0, np.int64)
+    span = float(np.abs(xyxy).max()) * 2 + 1
+    shifted = xyxy + (class_id.astype(np.float64) * span)[:, None]
+    order = np.argsort(-confidence, kind="stable")
+    keep = []
+    while order.size and len(keep) < MAX_DETECTIONS:
+        best, order = order[0], order[1:]
+        keep.append(best)
+        order = order[iou_one_to_many(shifted[best], shifted[order]) <= iou]
+    return np.array(keep, np.int64)
+
+
+# --- the detector ---------------------------------------------------------------------------------
+
+
+def cpu_threads() -> int:
+    """Cores this process may use (the affinity mask, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _class_names(metadata: dict[str, str]) -> list[str] | None:
+    """The class names both exporters store as a dict literal ``{0: 'person', ...}``."""
+    text = metadata.get("names")
+    if not text:
+        return None
+    try:
+        names = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return None
+    if isinstance(names, dict):
+        return [str(names[k]) for k in sorted(names)]
+    if isinstance(names, list | tuple):
+        return [str(n) for n in names]
+    return None
+
+
+class YoloDetector:
+    """A YOLO ONNX model as a flightrl detector: ``detect(frames) -> boxes per frame``."""
+
+    name = "yolo"
+
+    def __init__(
+        self,
+        weights: str | Path,
+        *,
+        classes: list[int | str] | None = None,
+        conf: float = 0.25,
+        iou: float = 0.45,
+        imgsz: int = 640,
+        batch: int = 8,
+        threads: int | None = None,
+    ):
+        import onnxruntime as ort
+
+        self.weights = Path(weights)
+        if not self.weights.is_file():
+            raise ConfigError("weights file not found", where=self.weights, fix="pass --weights FILE.onnx")
+        options = ort.SessionOptions()
+        # One inference at a time, its convolutions spread over every core we are allowed.
+        options.intra_op_num_threads = threads or cpu_threads()
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        # Idle worker threads sleep instead of spinning: ingest decodes video beside inference,
+        # and on a busy 2-core machine spinning threads steal the cores the decoder needs.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(
+                str(self.weights), options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:  # onnxruntime raises its own Fail/InvalidProtobuf types
+            raise SourceError(
+                f"not a loadable ONNX model ({type(exc).__name__})",
+                where=self.weights,
+                fix="export the model to ONNX: `yolo export model=yolov8n.pt format=onnx` or yolov5 "
+                "`python export.py --include onnx`",
+            ) from None
+
+        model_input = self.session.get_inputs()[0]
+        self.input_name = model_input.name
+        self.input_dtype = np.float16 if "float16" in model_input.type else np.float32
+        _, _, in_h, in_w = model_input.shape
+        self.input_size = (in_w, in_h) if isinstance(in_w, int) and isinstance(in_h, int) else None
+        self.fixed_batch = model_input.shape[0] if isinstance(model_input.shape[0], int) else None
+
+        meta = self.session.get_modelmeta().custom_metadata_map
+        self.class_names = _class_names(meta)
+        self.stride = int(meta.get("stride", 32)) if str(meta.get("stride", "32")).isdigit() else 32
+
+        output_shape = tuple(self.session.get_outputs()[0].shape)
+        self.layout: str | None = None
+        if all(isinstance(d, int) for d in output_shape):  # else: decided on the first output
+            self.layout = self._layout(output_shape)
+
+        self.class_filter = self._class_filter(classes)
+        self.conf, self.iou, self.imgsz = float(conf), float(iou), int(imgsz)
+        self.batch = max(1, int(batch)) if self.fixed_batch is None else self.fixed_batch
+        self.settings = {
+            "weights": self.weights.name,
+            "layout": self.layout,
+            "classes": list(classes) if classes else None,
+            "conf": self.conf,
+            "iou": self.iou,
+            "imgsz": list(self.input_size) if self.input_size else self.imgsz,
+            "batch": self.batch,
+            "class_names": self.class_names,
+        }
+
+    def _layout(self, shape: tuple[int, ...]) -> str:
+        try:
+            return detect_layout(shape, len(self.class_names) if self.class_names else None)
+        except ValueError as exc:
+            raise SourceError(
+                f"unsupported YOLO output layout: {exc}",
+                where=self.weights,
+                fix="supported layouts: " + "; ".join(SUPPORTED_LAYOUTS) + ". Export without NMS",
+            ) from None
+
+    def _class_filter(self, classes: list[int | str] | None) -> np.ndarray | None:
+        """Class ids to keep, from ids or names; None keeps every class."""
+        if not classes:
+            return None
+        ids = []
+        for c in classes:
+            if isinstance(c, int | np.integer) or str(c).isdigit():
+                ids.append(int(c))
+            elif self.class_names and c in self.class_names:
+                ids.append(self.class_names.index(c))
+            else:
+                known = ", ".join(self.class_names) if self.class_names else "none (the model has no names)"
+                raise ConfigError(
+                    f"unknown class {c!r}",
+                    where="--classes",
+                    fix=f"give class ids or one of the names: {known}",
+                )
+        return np.array(sorted(set(ids)), np.int64)
+
+    def class_label(self, class_id: int) -> str:
+        if self.class_names and 0 <= class_id < len(self.class_names):
+            return self.class_names[class_id]
+        return str(class_id)
+
+    # The pipeline's entry point.
+    def detect(self, images: list[np.ndarray]) -> list[list[Box]]:
+        results: list[list[Box]] = []
+        for start in range(0, len(images), self.batch):
+            chunk = images[start : start + self.batch]
+            geometries = [
+                letterbox_geometry(
+                    (im.shape[1], im.shape[0]), self.input_size, imgsz=self.imgsz, stride=self.stride
+                )
+                for im in chunk
+            ]
+            # A batch shares one input size; with dynamic axes, frames of another size run alone.
+            groups: dict[tuple[int, int], list[int]] = {}
+            for i, g in enumerate(geometries):
+                groups.setdefault(g.input_size, []).append(i)
+            chunk_results: list[list[Box]] = [[] for _ in chunk]
+            for members in groups.values():
+                batch = np.stack([letterbox_image(chunk[i], geometries[i]) for i in members])
+                if self.fixed_batch is not None and len(members) < self.fixed_batch:  # pad a fixed batch
+                    filler = np.full((self.fixed_batch - len(members), *batch.shape[1:]), PAD_VALUE, np.uint8)
+                    batch = np.concatenate([batch, filler])
+                raw = self._infer(batch)
+                for row, i in enumerate(members):
+                    size = (chunk[i].shape[1], chunk[i].shape[0])
+                    chunk_results[i] = self._boxes(raw[row], geometries[i], size)
+            results.extend(chunk_results)
+        return results
+
+    def _infer(self, batch_hwc: np.ndarray) -> np.ndarray:
+        tensor = np.ascontiguousarray(batch_hwc.transpose(0, 3, 1, 2), dtype=self.input_dtype)
+        tensor /= self.input_dtype(255.0)
+        raw = self.session.run(None, {self.input_name: tensor})[0]
+        if self.layout is None:
+            self.layout = self._layout(raw.shape)
+            self.settings["layout"] = self.layout
+        return raw.astype(np.float32, copy=False)
+
+    def _boxes(self, raw: np.ndarray, geometry: Letterbox, image_size: tuple[int, int]) -> list[Box]:
+        xyxy, confidence, class_id = decode(raw, self.layout)
+        keep = confidence >= self.conf
+        if self.class_filter is not None:
+            keep &= np.isin(class_id, self.class_filter)
+        xyxy, confidence, class_id = xyxy[keep], confidence[keep], class_id[keep]
+        if len(confidence) > MAX_CANDIDATES:
+            top = np.argsort(-confidence)[:MAX_CANDIDATES]
+            xyxy, confidence, class_id = xyxy[top], confidence[top], class_id[top]
+        kept = nms(xyxy, confidence, class_id, self.iou)
+        corners = from_letterbox(xyxy[kept], geometry, image_size)
+        return [
+            Box(
+                cx=float((x0 + x1) / 2),
+                cy=float((y0 + y1) / 2),
+                w=float(x1 - x0),
+                h=float(y1 - y0),
+                confidence=float(c),
+                class_id=self.class_label(int(k)),
+            )
+            for (x0, y0, x1, y1), c, k in zip(corners, confidence[kept], class_id[kept], strict=True)
+        ]
