@@ -41,6 +41,9 @@ class MessageSource:
 
     # --- the Source protocol ----------------------------------------------------------------------
     def __enter__(self) -> MessageSource:
+        if getattr(self.overrides, "telemetry", None):
+            raise SourceError("--telemetry applies to a video source; a message log carries its own topics",
+                              where=self.path, fix="name the gimbal topic with --gimbal-topic instead")
         self._channels = self._open()
         try:
             wanted = {role: getattr(self.overrides, role, None) for role in ("image", "gimbal", "detections",

@@ -1,0 +1,202 @@
+"""A video file plus gimbal telemetry (a CSV, or a DJI ``.SRT``) as a Source.
+
+Frames stream through PyAV, one decoded RGB frame at a time; each frame's time is its
+presentation timestamp (PTS − first PTS) × time base: seconds from the video's first frame.
+
+Telemetry, found with ``--telemetry FILE`` or beside the video with the same stem
+(``flight.mp4`` + ``flight.csv`` / ``flight.SRT``):
+
+- **CSV**, one row per sample, a header naming the columns::
+
+      time_s,gimbal_yaw_deg,gimbal_pitch_deg[,gimbal_roll_deg]
+      0.000,12.5,-45.0
+      0.100,12.9,-45.2
+
+  ``time_s`` is seconds on the video's clock (0 = first frame). Angles in degrees, DESIGN.md
+  convention (yaw positive right, pitch negative down). Accepted aliases: ``time``, ``t``,
+  ``timestamp``, ``t_s`` for the time; ``yaw``, ``yaw_deg``, ``gimbal_yaw`` and ``pitch``,
+  ``pitch_deg``, ``gimbal_pitch`` (likewise roll) for the angles.
+- **DJI SRT**: see ``flightrl.ingest.sources.srt``.
+
+Without telemetry the video still ingests: ``selection()["gimbal"]`` is None.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+from flightrl.errors import SourceError
+from flightrl.ingest.records import CommandRecord, DetectionRecord, GimbalRecord, ImageRecord, TopicInfo
+from flightrl.ingest.sources.srt import parse_srt
+
+VIDEO_TOPIC = "video"
+TELEMETRY_TOPIC = "telemetry"
+CSV_FORMAT = "time_s,gimbal_yaw_deg,gimbal_pitch_deg[,gimbal_roll_deg] (seconds from the video start, degrees)"
+CSV_ALIASES = {
+    "time_s": ("time_s", "time", "t", "t_s", "timestamp", "timestamp_s", "seconds"),
+    "yaw": ("gimbal_yaw_deg", "yaw_deg", "gimbal_yaw", "yaw"),
+    "pitch": ("gimbal_pitch_deg", "pitch_deg", "gimbal_pitch", "pitch"),
+    "roll": ("gimbal_roll_deg", "roll_deg", "gimbal_roll", "roll"),
+}
+
+
+def _column(header: list[str], role: str) -> int | None:
+    names = [h.strip().lower() for h in header]
+    for alias in CSV_ALIASES[role]:
+        if alias in names:
+            return names.index(alias)
+    return None
+
+
+def read_telemetry_csv(path: str | Path) -> list[GimbalRecord]:
+    """Gimbal angles from a telemetry CSV (format in the module docstring), sorted by time."""
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.reader(f))
+    except FileNotFoundError as err:
+        raise SourceError("telemetry file not found", where=path, fix="check the --telemetry path") from err
+    if not rows:
+        raise SourceError("telemetry CSV is empty", where=path, fix=f"write the columns {CSV_FORMAT}")
+    header = rows[0]
+    cols = {role: _column(header, role) for role in CSV_ALIASES}
+    missing = [role for role in ("time_s", "yaw", "pitch") if cols[role] is None]
+    if missing:
+        raise SourceError(f"telemetry CSV has no {'/'.join(missing)} column (header: {','.join(header)})",
+                          where=path, fix=f"name the columns {CSV_FORMAT}")
+    records = []
+    for line, row in enumerate(rows[1:], start=2):
+        if not any(cell.strip() for cell in row):
+            continue
+        try:
+            values = {role: float(row[i]) for role, i in cols.items() if i is not None}
+        except (ValueError, IndexError) as err:
+            raise SourceError(f"line {line} is not numeric: {','.join(row)}", where=path,
+                              fix=f"each row must hold numbers for {CSV_FORMAT}") from err
+        if not all(math.isfinite(v) for v in values.values()):
+            continue  # a gap in the log; sync interpolates across it
+        records.append(GimbalRecord(t=values["time_s"], yaw_deg=values["yaw"], pitch_deg=values["pitch"],
+                                    roll_deg=values.get("roll", 0.0)))
+    records.sort(key=lambda r: r.t)
+    return records
+
+
+def find_telemetry(video: Path) -> Path | None:
+    """A telemetry file beside the video with the same stem (.csv, .srt, .SRT), if there is one."""
+    for suffix in (".csv", ".CSV", ".srt", ".SRT"):
+        candidate = video.with_suffix(suffix)
+        if candidate.exists():
+            return candidate
+    return None
+
+
+class VideoSource:
+    format = "video"
+
+    def __init__(self, path: str | Path, overrides=None):
+        self.path = str(path)
+        self.overrides = overrides
+        telemetry = getattr(overrides, "telemetry", None)
+        if telemetry and not Path(telemetry).exists():
+            raise SourceError("telemetry file not found", where=telemetry, fix="check the --telemetry path")
+        self.telemetry = Path(telemetry) if telemetry else find_telemetry(Path(path))
+        self._container = None
+        self._gimbal: list[GimbalRecord] | None = None
+
+    def __enter__(self) -> VideoSource:
+        import av
+
+        try:
+            self._container = av.open(self.path)
+        except Exception as err:  # PyAV raises InvalidDataError, FileNotFoundError, ...
+            raise SourceError(f"cannot open video: {err}", where=self.path,
+                              fix="the file is damaged or not a video; check it plays") from err
+        if not self._container.streams.video:
+            self._container.close()
+            raise SourceError("the file has no video stream", where=self.path, fix="pass a video file")
+        for role in ("image", "gimbal", "detections", "command"):
+            if getattr(self.overrides, role, None):
+                self.close()
+                raise SourceError(f"--{role}-topic does not apply to a video file", where=self.path,
+                                  fix="a video's gimbal angles come from --telemetry FILE.csv|FILE.SRT")
+        if self.telemetry is not None:
+            suffix = self.telemetry.suffix.lower()
+            self._gimbal = parse_srt(self.telemetry) if suffix == ".srt" else read_telemetry_csv(self.telemetry)
+        return self
+
+    def close(self) -> None:
+        if self._container is not None:
+            self._container.close()
+            self._container = None
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def _stream(self):
+        if self._container is None:
+            raise RuntimeError("open the source with `with open_source(...) as src:` first")
+        return self._container.streams.video[0]
+
+    @property
+    def fps(self) -> float:
+        rate = self._stream.average_rate or self._stream.guessed_rate
+        return float(rate) if rate else 0.0
+
+    def frame_count(self) -> int:
+        stream = self._stream
+        if stream.frames:
+            return int(stream.frames)
+        duration = float(stream.duration * stream.time_base) if stream.duration else 0.0
+        return int(round(duration * self.fps))
+
+    def topics(self) -> list[TopicInfo]:
+        stream = self._stream
+        topics = [TopicInfo(name=VIDEO_TOPIC, msgtype=f"video/{stream.codec_context.name}",
+                            count=self.frame_count(), rate_hz=self.fps, role="image",
+                            why=f"the video's frames ({stream.codec_context.width}×{stream.codec_context.height})")]
+        if self._gimbal is not None:
+            span = self._gimbal[-1].t - self._gimbal[0].t if len(self._gimbal) > 1 else 0.0
+            rate = (len(self._gimbal) - 1) / span if span > 0 else 0.0
+            topics.append(TopicInfo(name=TELEMETRY_TOPIC, msgtype=f"telemetry/{self.telemetry.suffix.lstrip('.')}",
+                                    count=len(self._gimbal), rate_hz=rate, role="gimbal" if self._gimbal else None,
+                                    why=f"gimbal angles from {self.telemetry}" if self._gimbal
+                                    else f"{self.telemetry} holds no gimbal angles"))
+        return topics
+
+    def selection(self) -> dict[str, str | None]:
+        return {"image": VIDEO_TOPIC, "gimbal": TELEMETRY_TOPIC if self._gimbal else None,
+                "detections": None, "command": None}
+
+    def images(self) -> Iterator[ImageRecord]:
+        stream = self._stream
+        stream.thread_type = "AUTO"
+        self._container.seek(0)
+        start = stream.start_time or 0  # PTS of the first frame: the telemetry's t = 0
+        try:
+            for index, frame in enumerate(self._container.decode(stream)):
+                pts = frame.pts if frame.pts is not None else start + round(index / (self.fps or 30.0)
+                                                                               / stream.time_base)
+                t = float((pts - start) * stream.time_base)
+                yield ImageRecord(t=t, data=frame.to_ndarray(format="rgb24"), encoding="rgb8")
+        except Exception as err:
+            if isinstance(err, SourceError | GeneratorExit):
+                raise
+            raise SourceError(f"decoding the video failed: {err}", where=self.path,
+                              fix="the file is damaged; re-copy it or re-encode it with ffmpeg") from err
+
+    def image_size(self) -> tuple[int, int]:
+        ctx = self._stream.codec_context
+        return int(ctx.width), int(ctx.height)
+
+    def gimbal(self) -> list[GimbalRecord]:
+        return list(self._gimbal or [])
+
+    def commands(self) -> list[CommandRecord]:
+        return []
+
+    def detections(self) -> list[DetectionRecord]:
+        return []
