@@ -1,13 +1,58 @@
 """`flightrl inspect SOURCE`: topics, types, counts, rates, and what ingest would pick."""
 
-from flightrl.cli import not_built
+from __future__ import annotations
+
+import json
+
+from flightrl.ingest.sources import TopicOverrides, add_override_arguments
 
 HELP = "list a recording's topics, types, counts and rates, and what ingest would use"
+DESCRIPTION = (
+    "List every topic of a recording (ROS1 .bag, ROS2 bag folder, .mcap, or a video with telemetry) "
+    "with its message type, count and mean rate, and the stream role ingest would give it "
+    "(image, gimbal, detections, command) with the reason. The override flags are the ones "
+    "`flightrl ingest` takes, so you can try them here first."
+)
 
 
 def add_arguments(p):
     p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder or .mcap, or a video file")
+    add_override_arguments(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+
+
+def inspect_source(path, overrides: TopicOverrides | None = None) -> dict:
+    """What ``flightrl inspect`` reports, as a JSON-ready dict."""
+    from flightrl.ingest.sources import open_source
+
+    with open_source(path, overrides) as source:
+        topics = source.topics()
+        return {
+            "source": str(path),
+            "format": source.format,
+            "selection": source.selection(),
+            "topics": [{"name": t.name, "type": t.msgtype, "count": t.count, "rate_hz": round(t.rate_hz, 3),
+                        "role": t.role, "why": t.why} for t in topics],
+        }
+
+
+def format_report(report: dict) -> str:
+    rows = [("topic", "type", "count", "rate Hz", "role", "why")]
+    for t in report["topics"]:
+        rows.append((t["name"], t["type"], str(t["count"]), f"{t['rate_hz']:.2f}", t["role"] or "-", t["why"]))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    lines = [f"{report['source']} ({report['format']})", ""]
+    for r in rows:
+        lines.append("  ".join(cell.ljust(w) for cell, w in zip(r[:5], widths, strict=True)) + "  " + r[5])
+    lines.append("")
+    for role, topic in report["selection"].items():
+        lines.append(f"{role:>10}: {topic or '(none)'}")
+    if report["selection"].get("gimbal") is None:
+        lines.append("no gimbal angles: ingest records fixed angles (see `flightrl ingest --help`)")
+    return "\n".join(lines)
 
 
 def run(args) -> int:
-    return not_built("inspect", "issue 2")
+    report = inspect_source(args.source, TopicOverrides.from_args(args))
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
