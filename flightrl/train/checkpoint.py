@@ -1,0 +1,247 @@
+"""Checkpoints a killed run resumes from bit-exactly.
+
+Layout of a run folder::
+
+    RUN_DIR/checkpoints/step-<n>/model.safetensors   every tensor: networks, optimizer moments, torch RNGs
+                                 state.json          everything else: configs, counters, RNG states, shapes
+                                 buffer-<name>.npz   each replay buffer (with its sampling RNG)
+    RUN_DIR/checkpoints/latest                       "step-<n>": the newest complete checkpoint
+
+Crash safety: a checkpoint is written into ``ckpt-<n>.tmp/``, renamed into place with
+``os.replace`` once complete, and only then does ``latest`` move to it (itself replaced
+atomically). A crash at any point leaves ``latest`` naming a whole checkpoint.
+
+What "everything" means: the agent (`DDPGAgent.state_dict`), the replay buffers, the torch
+global RNG, any RNGs of the caller (numpy Generators, torch Generators, or an env's RNG state as
+a JSON-ready dict) and the caller's counters (env steps, episodes...). Restoring them all and
+running on gives the same weights as a run that was never interrupted (tests/test_checkpoint.py).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import asdict, dataclass, field, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from flightrl.agents.buffers import ReplayBuffer
+from flightrl.agents.ddpg import DDPGAgent, describe_mismatch
+from flightrl.errors import CheckpointError
+
+CHECKPOINTS = "checkpoints"
+LATEST = "latest"
+MODEL_FILE = "model.safetensors"
+STATE_FILE = "state.json"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint: the restored agent and buffers plus what the training loop saved."""
+
+    path: Path
+    step: int
+    agent: DDPGAgent
+    buffers: dict[str, ReplayBuffer] = field(default_factory=dict)
+    rngs: dict[str, Any] = field(default_factory=dict)  # as passed to save: Generators restored, dicts as saved
+    counters: dict[str, Any] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)  # the run's config, as a dict
+
+
+def checkpoint_dir(run_dir: str | os.PathLike) -> Path:
+    return Path(run_dir) / CHECKPOINTS
+
+
+def save_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent, buffers: dict[str, ReplayBuffer] | None = None,
+                    rngs: dict[str, Any] | None = None, counters: dict[str, Any] | None = None,
+                    config: Any = None, *, step: int | None = None, keep_last: int | None = 2) -> Path:
+    """Write a complete checkpoint and point ``latest`` at it; returns its folder.
+
+    ``step`` defaults to ``counters["step"]``, else the agent's update count. ``config`` is the
+    run's config (a dataclass or a dict), saved for the record. ``keep_last`` older checkpoints
+    are kept (None keeps all).
+    """
+    counters = dict(counters or {})
+    step = int(step if step is not None else counters.get("step", agent.counters.updates))
+    root = checkpoint_dir(run_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    tmp, final = root / f"ckpt-{step}.tmp", root / f"step-{step}"
+    shutil.rmtree(tmp, ignore_errors=True)  # left by an earlier crash
+    tmp.mkdir()
+    try:
+        tensors: dict[str, torch.Tensor] = {}
+        state = {
+            "format": FORMAT_VERSION,
+            "step": step,
+            "agent": _split_tensors(agent.state_dict(), "agent", tensors),
+            "rngs": _save_rngs({"torch_global": torch.get_rng_state(), **(rngs or {})}, tensors),
+            "counters": counters,
+            "config": _as_dict(config),
+            "buffers": sorted(buffers or {}),
+        }
+        save_file(tensors, tmp / MODEL_FILE)
+        (tmp / STATE_FILE).write_text(json.dumps(state, indent=1))
+        for name, buffer in (buffers or {}).items():
+            buffer.save(tmp / f"buffer-{name}.npz")
+        if final.exists():  # the same step saved again: the new one wins
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _write_atomically(root / LATEST, final.name)  # last: only now does the new checkpoint count
+    if keep_last is not None:
+        for old in sorted(_steps(root))[:-keep_last]:
+            if old != step:
+                shutil.rmtree(root / f"step-{old}", ignore_errors=True)
+    return final
+
+
+def latest_checkpoint(run_dir: str | os.PathLike) -> Path:
+    """The folder ``latest`` names; CheckpointError when the run folder or checkpoint is missing."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CheckpointError("run folder not found", where=run_dir,
+                              fix="pass the --out folder of a `flightrl train` run")
+    pointer = checkpoint_dir(run_dir) / LATEST
+    if not pointer.is_file():
+        raise CheckpointError("no checkpoint in this run folder", where=run_dir,
+                              fix="train first (`flightrl train ... --out RUN_DIR`), or pick another folder")
+    path = checkpoint_dir(run_dir) / pointer.read_text().strip()
+    if not (path / STATE_FILE).is_file() or not (path / MODEL_FILE).is_file():
+        raise CheckpointError("the latest checkpoint is incomplete or was deleted", where=path,
+                              fix="delete checkpoints/latest to start over, or restore the folder")
+    return path
+
+
+def load_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent | None = None, *,
+                    obs_dim: int | None = None, act_dim: int | None = None,
+                    restore_torch_rng: bool = True) -> Checkpoint:
+    """Restore the latest checkpoint of ``run_dir``.
+
+    With ``agent``, its weights and state are replaced in place (its dims and network sizes must
+    match: CheckpointError says what differs); without, a new agent is built from the saved
+    config. ``obs_dim``/``act_dim`` check the saved agent fits an env. The torch global RNG is
+    set back too (``restore_torch_rng``).
+    """
+    path = latest_checkpoint(run_dir)
+    try:
+        state = json.loads((path / STATE_FILE).read_text())
+        tensors = load_file(path / MODEL_FILE)
+    except (OSError, ValueError) as err:
+        raise CheckpointError(f"cannot read checkpoint: {err}", where=path, fix="the file is damaged; "
+                              "delete this checkpoint folder and checkpoints/latest, or train again") from err
+    agent_state = _join_tensors(state["agent"], tensors)
+    saved = agent_state["dims"]
+    wanted = {"obs_dim": obs_dim, "act_dim": act_dim}
+    problems = [f"{key} {saved[key]} saved, {value} expected" for key, value in wanted.items()
+                if value is not None and value != saved[key]]
+    if agent is not None:
+        problems += describe_mismatch(agent.state_dict(), agent_state)
+    if problems:
+        raise CheckpointError(f"checkpoint is from another config: {'; '.join(problems)}", where=path,
+                              fix="use the same observation/action sizes and network sizes, or train a new run")
+    if agent is None:
+        agent = DDPGAgent.from_state_dict(agent_state)
+    else:
+        agent.load_state_dict(agent_state)
+    rngs = _load_rngs(state["rngs"], tensors)
+    torch_global = rngs.pop("torch_global")
+    if restore_torch_rng:
+        torch.set_rng_state(torch_global)
+    buffers = {name: ReplayBuffer.load(path / f"buffer-{name}.npz") for name in state["buffers"]}
+    return Checkpoint(path=path, step=state["step"], agent=agent, buffers=buffers, rngs=rngs,
+                      counters=state["counters"], config=state["config"])
+
+
+# ---- plumbing: tensors apart from JSON, RNG states, atomic files -----------------------------
+
+
+def _split_tensors(tree: Any, prefix: str, tensors: dict[str, torch.Tensor]) -> Any:
+    """``tree`` as JSON, each tensor replaced by {"__tensor__": key} and stored in ``tensors``.
+
+    Dicts with integer keys (optimizer states) are kept as {"__int_keys__": [[k, v], ...]}.
+    """
+    if isinstance(tree, torch.Tensor):
+        tensors[prefix] = tree.detach().cpu().contiguous().clone()
+        return {"__tensor__": prefix}
+    if isinstance(tree, dict):
+        if tree and all(isinstance(k, int) for k in tree):
+            return {"__int_keys__": [[k, _split_tensors(v, f"{prefix}.{k}", tensors)] for k, v in tree.items()]}
+        return {k: _split_tensors(v, f"{prefix}.{k}", tensors) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return [_split_tensors(v, f"{prefix}.{i}", tensors) for i, v in enumerate(tree)]
+    return tree
+
+
+def _join_tensors(tree: Any, tensors: dict[str, torch.Tensor]) -> Any:
+    """The inverse of `_split_tensors`."""
+    if isinstance(tree, dict):
+        if set(tree) == {"__tensor__"}:
+            return tensors[tree["__tensor__"]]
+        if set(tree) == {"__int_keys__"}:
+            return {int(k): _join_tensors(v, tensors) for k, v in tree["__int_keys__"]}
+        return {k: _join_tensors(v, tensors) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_join_tensors(v, tensors) for v in tree]
+    return tree
+
+
+def _save_rngs(rngs: dict[str, Any], tensors: dict[str, torch.Tensor]) -> dict[str, Any]:
+    saved = {}
+    for name, rng in rngs.items():
+        if isinstance(rng, np.random.Generator):
+            saved[name] = {"kind": "numpy", "state": rng.bit_generator.state}
+        elif isinstance(rng, torch.Generator):
+            tensors[f"rng.{name}"] = rng.get_state()
+            saved[name] = {"kind": "torch_generator", "device": str(rng.device)}
+        elif isinstance(rng, torch.Tensor):  # a torch RNG state (torch.get_rng_state())
+            tensors[f"rng.{name}"] = rng.clone()
+            saved[name] = {"kind": "torch_state"}
+        else:  # an env's RNG state or any JSON-ready value
+            saved[name] = {"kind": "json", "state": rng}
+    return saved
+
+
+def _load_rngs(saved: dict[str, Any], tensors: dict[str, torch.Tensor]) -> dict[str, Any]:
+    rngs = {}
+    for name, entry in saved.items():
+        kind = entry["kind"]
+        if kind == "numpy":
+            bit_generator = getattr(np.random, entry["state"]["bit_generator"])()
+            bit_generator.state = entry["state"]
+            rngs[name] = np.random.Generator(bit_generator)
+        elif kind == "torch_generator":
+            rngs[name] = torch.Generator(device=entry["device"])
+            rngs[name].set_state(tensors[f"rng.{name}"])
+        elif kind == "torch_state":
+            rngs[name] = tensors[f"rng.{name}"]
+        else:
+            rngs[name] = entry["state"]
+    return rngs
+
+
+def _as_dict(config: Any) -> Any:
+    if config is None or isinstance(config, dict):
+        return config or {}
+    if hasattr(config, "to_dict"):
+        return config.to_dict()
+    if is_dataclass(config):
+        return json.loads(json.dumps(asdict(config), default=str))
+    raise TypeError(f"config must be a dataclass or a dict, not {type(config).__name__}")
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _steps(root: Path) -> list[int]:
+    return [int(p.name.removeprefix("step-")) for p in root.glob("step-*") if p.name.removeprefix("step-").isdigit()]
