@@ -1,0 +1,130 @@
+"""The trained actor for onboard computers: as ONNX, or as plain numpy weights.
+
+- `export_onnx`: the actor network as an ONNX graph (opset 17, any batch size), for
+  onnxruntime / TensorRT on the drone's companion computer.
+- `export_numpy` + `NumpyPolicy`: the same MLP as a handful of arrays in an ``.npz`` and a
+  20-line numpy forward pass, for machines where neither torch nor onnxruntime is installed.
+  This module imports torch only inside the export functions, so
+  ``from flightrl.train.export import NumpyPolicy`` stays numpy-only.
+
+Both take a `DDPGAgent` or a run folder (its latest checkpoint).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from flightrl.agents.ddpg import DDPGAgent
+
+ONNX_OPSET = 17
+NUMPY_FORMAT = "flightrl-actor-mlp-v1"
+
+
+def _agent(run_dir_or_agent) -> DDPGAgent:
+    from flightrl.agents.ddpg import DDPGAgent
+    from flightrl.train.checkpoint import load_checkpoint
+
+    if isinstance(run_dir_or_agent, DDPGAgent):
+        return run_dir_or_agent
+    return load_checkpoint(run_dir_or_agent, restore_torch_rng=False).agent
+
+
+def export_onnx(run_dir_or_agent, path: str | os.PathLike, *, opset: int = ONNX_OPSET) -> Path:
+    """Write the actor as ONNX: input ``obs`` (batch, obs_dim) float32 → output ``action`` (batch, act_dim)."""
+    import onnx
+    import torch
+
+    agent = _agent(run_dir_or_agent)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    actor = copy.deepcopy(agent.actor).cpu().eval()  # a copy: the agent keeps its device
+    dummy = torch.zeros(1, agent.obs_dim)
+    tmp = path.with_name(path.name + ".tmp")
+    with warnings.catch_warnings():  # the TorchScript exporter is deprecated in favour of dynamo (needs onnxscript)
+        warnings.simplefilter("ignore")
+        torch.onnx.export(actor, (dummy,), str(tmp), dynamo=False, opset_version=opset,
+                          input_names=["obs"], output_names=["action"],
+                          dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}})
+    model = onnx.load(str(tmp))
+    onnx.helper.set_model_props(model, {"producer": "flightrl", "obs_dim": str(agent.obs_dim),
+                                        "act_dim": str(agent.act_dim),
+                                        "action_range": f"{agent.action_low},{agent.action_high}"})
+    onnx.checker.check_model(model)
+    onnx.save(model, str(tmp))
+    os.replace(tmp, path)
+    return path
+
+
+def export_numpy(run_dir_or_agent, path: str | os.PathLike) -> Path:
+    """Write the actor's layers as ``w<i>`` (in, out) and ``b<i>`` arrays plus the action scale."""
+    agent = _agent(run_dir_or_agent)
+    actor = agent.actor
+    layers = [*actor.hidden, actor.mu]
+    arrays = {}
+    for i, layer in enumerate(layers):
+        arrays[f"w{i}"] = layer.weight.detach().cpu().numpy().T.copy()  # x @ w, as numpy writes it
+        arrays[f"b{i}"] = layer.bias.detach().cpu().numpy().copy()
+    arrays["action_scale"] = actor.action_scale.cpu().numpy()
+    arrays["action_bias"] = actor.action_bias.cpu().numpy()
+    meta = {"format": NUMPY_FORMAT, "layers": len(layers), "hidden_activation": "relu", "output": "tanh",
+            "obs_dim": agent.obs_dim, "act_dim": agent.act_dim}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+class NumpyPolicy:
+    """The exported actor, numpy only: ``NumpyPolicy.load("actor.npz").act(obs)``."""
+
+    def __init__(self, weights: list[np.ndarray], biases: list[np.ndarray], action_scale: np.ndarray,
+                 action_bias: np.ndarray):
+        self.weights, self.biases = weights, biases
+        self.action_scale, self.action_bias = action_scale, action_bias
+        self.obs_dim, self.act_dim = weights[0].shape[0], weights[-1].shape[1]
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> NumpyPolicy:
+        from flightrl.errors import CheckpointError
+
+        path = Path(path)
+        if not path.is_file():
+            raise CheckpointError("exported policy not found", where=path, fix="run `flightrl export RUN_DIR --npz FILE`")
+        with np.load(path) as data:
+            meta = json.loads(str(data["meta"])) if "meta" in data else {}
+            if meta.get("format") != NUMPY_FORMAT:
+                raise CheckpointError(f"not a flightrl numpy policy (format {meta.get('format')!r})", where=path,
+                                      fix="export it again with `flightrl export`")
+            n = meta["layers"]
+            return cls([data[f"w{i}"] for i in range(n)], [data[f"b{i}"] for i in range(n)],
+                       data["action_scale"], data["action_bias"])
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions for (N, obs_dim) → (N, act_dim), or (obs_dim,) → (act_dim,); float32."""
+        x = np.asarray(obs, dtype=np.float32)
+        for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
+            x = np.maximum(x @ w + b, 0.0)
+        x = np.tanh(x @ self.weights[-1] + self.biases[-1])
+        return (x * self.action_scale + self.action_bias).astype(np.float32)
+
+
+def onnx_max_error(run_dir_or_agent, path: str | os.PathLike, *, samples: int = 256, seed: int = 0) -> float:
+    """Largest |onnxruntime − torch| action difference on random observations (a parity check)."""
+    import onnxruntime
+
+    agent = _agent(run_dir_or_agent)
+    obs = np.random.default_rng(seed).normal(size=(samples, agent.obs_dim)).astype(np.float32)
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (onnx_action,) = session.run(["action"], {"obs": obs})
+    return float(np.abs(onnx_action - agent.act(obs)).max())
