@@ -251,3 +251,26 @@ def test_not_a_dataset(tmp_path, capsys, make):
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and str(folder) in err
     assert folder.exists() == (make == "empty")  # validating never creates the folder
+
+
+# --- real flight frames -----------------------------------------------------------------------
+
+def test_dataset_of_real_flight_frames_is_sound(tmp_path):
+    """Real camera frames (GoPro Karma flight), not the factory's drawing, through the real writer."""
+    from flightrl.dataset.writer import DatasetWriter
+    from tests.conftest import shared_file
+    from tests.factory import make_metadata, synthetic_arrays
+
+    width, height, frames = 214, 120, 12
+    with av.open(str(shared_file("real/gopro_karma/karma.mp4"))) as video:
+        images = [f.to_ndarray(format="rgb24", width=width, height=height)
+                  for _, f in zip(range(frames), video.decode(video=0), strict=False)]
+    state, target, action = synthetic_arrays(frames)
+    out = tmp_path / "karma"
+    with DatasetWriter(out, fps=FPS, height=height, width=width, task="track the coast") as writer:
+        for i, image in enumerate(images):
+            writer.add_frame(image, state[i], target[i], action[i] * FPS)
+        writer.commit(make_metadata(width, height, FPS, [frames], target))
+    report = validate_dataset(out)
+    assert report.ok, report.to_text()
+    assert (report.frames, report.episodes) == (frames, 1)

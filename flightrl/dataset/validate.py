@@ -213,6 +213,11 @@ def read_data(ds: _Dataset, report: ValidationReport) -> None:
     missing = [k for k in expected if k not in ds.columns]
     if missing:
         report.add("features", ds.row_file[0], f"columns {missing} declared in {INFO_FILE} are not in the data")
+    for key, names in _NUMERIC_NAMES.items():
+        values = ds.columns.get(key)
+        if values is not None and (values.ndim != 2 or values.shape[1] != len(names)):
+            report.add("features", ds.row_file[0], f"column {key} holds {values.shape[1:] or 'scalar'} values "
+                                                   f"per frame, the flightrl schema {len(names)}")
 
 
 def read_episodes(ds: _Dataset, report: ValidationReport) -> None:
