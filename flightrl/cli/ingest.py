@@ -1,14 +1,82 @@
 """`flightrl ingest SOURCE --out DATASET_DIR`: a flight recording into a LeRobot v3.0 dataset."""
 
-from flightrl.cli import not_built
+from __future__ import annotations
+
+import sys
 
 HELP = "convert a flight recording into a LeRobot v3.0 dataset"
+DESCRIPTION = """\
+Convert a flight recording (ROS1 .bag, ROS2 bag folder, .mcap, or a video with a telemetry
+CSV / DJI .SRT) into a LeRobot v3.0 dataset: the gimbal camera as video, gimbal angles,
+the tracked target's box and the gimbal rate command, resampled onto one clock.
+
+Topics are found by message type; the flags or a --profile YAML name them instead. The dataset
+is written beside --out and moved into place only when complete; an existing dataset is
+replaced only with --overwrite. Prints how well each stream lined up with the camera."""
+
+DETECTORS = ("log", "pad", "yolo", "none")
 
 
-def add_arguments(p):
-    p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder or .mcap, or a video file")
-    p.add_argument("--out", required=True, help="dataset folder to create")
+def add_arguments(p) -> None:
+    from flightrl.ingest.sources import add_override_arguments
+
+    p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder, an .mcap file, or a video file")
+    p.add_argument("--out", required=True, metavar="DATASET_DIR", help="dataset folder to create")
+    p.add_argument("--repo-id", metavar="local/NAME", help="LeRobot repo id (default: local/<name of --out>)")
+    p.add_argument("--fps", type=int, metavar="N",
+                   help="dataset frame rate (default: the camera's median rate, rounded)")
+    add_override_arguments(p)  # --image-topic --gimbal-topic --detections-topic --command-topic
+    #                            --telemetry --angle-units --profile
+    p.add_argument("--detector", choices=DETECTORS, default=None,
+                   help="where the target boxes come from: log (the recording's Detection2DArray), pad "
+                        "(landing-pad finder), yolo (ONNX model, --weights), none (default: log if the "
+                        "recording has detections, else none)")
+    p.add_argument("--weights", metavar="FILE.onnx", help="YOLO model exported to ONNX, for --detector yolo")
+    p.add_argument("--classes", nargs="+", metavar="C", help="detector classes to keep (names or ids)")
+    p.add_argument("--target-class", metavar="C",
+                   help="class of the target to track (default: the most confident box's class)")
+    p.add_argument("--fixed-angles", nargs=2, type=float, metavar=("YAW", "PITCH"), default=None,
+                   help="gimbal angles in degrees for a recording without any (default: 0 -90, looking "
+                        "straight down)")
+    p.add_argument("--hfov", type=float, metavar="DEG", help="camera horizontal field of view (default: 80)")
+    p.add_argument("--altitude", type=float, metavar="M", help="hover height above the target (default: 10)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
-    return not_built("ingest", "issue 2")
+    from flightrl.dataset import schema
+    from flightrl.errors import ConfigError
+    from flightrl.ingest.pipeline import ingest
+    from flightrl.ingest.sources import TopicOverrides
+    from flightrl.ingest.sync import format_report
+
+    if args.fps is not None and args.fps <= 0:
+        raise ConfigError(f"--fps must be a positive integer, got {args.fps}", where="--fps",
+                          fix="pass e.g. --fps 30, or leave it out to use the camera's rate")
+    if args.hfov is not None and not 1.0 <= args.hfov < 180.0:
+        raise ConfigError(f"--hfov {args.hfov} is not a field of view", where="--hfov",
+                          fix="pass the horizontal field of view in degrees, between 1 and 180")
+    if args.altitude is not None and args.altitude <= 0:
+        raise ConfigError(f"--altitude {args.altitude} must be above the ground", where="--altitude",
+                          fix="pass the hover height in metres, e.g. --altitude 10")
+    if args.detector == "yolo" and not args.weights:
+        raise ConfigError("--detector yolo needs a model", where="--weights",
+                          fix="pass --weights FILE.onnx (a YOLO model exported to ONNX)")
+
+    result = ingest(
+        args.source, args.out, overrides=TopicOverrides.from_args(args), fps=args.fps, detector=args.detector,
+        weights=args.weights, classes=args.classes, target_class=args.target_class,
+        fixed_angles=tuple(args.fixed_angles) if args.fixed_angles else schema.DEFAULT_FIXED_ANGLES_DEG,
+        hfov_deg=args.hfov, altitude_m=args.altitude, overwrite=args.overwrite, repo_id=args.repo_id,
+        progress=not args.no_progress,
+    )
+    meta = result.metadata
+    print(format_report(meta.sync.streams, meta.topics))
+    angles = "fixed angles" if meta.gimbal.angles_source == "fixed" else "recorded angles"
+    visible = meta.detector.stats.visible_frames
+    print(f"wrote {result.out}: {result.frames} frames, {result.episodes} episode(s) at {int(meta.sync.fps)} fps, "
+          f"{meta.camera.width}×{meta.camera.height}, {angles}, {meta.gimbal.action_source} actions, "
+          f"target visible in {visible}/{result.frames} frames ({meta.detector.name}), "
+          f"{result.seconds:.1f} s", file=sys.stdout)
+    return 0

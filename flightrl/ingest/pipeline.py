@@ -1,0 +1,359 @@
+"""``ingest()``: a flight recording into a flightrl LeRobot dataset, start to finish.
+
+    source ──(pass 1: timestamps, angles, commands, logged boxes)──▶ sync ──▶ dataset clock
+    source ──(pass 2: pixels, frame by frame)──▶ detector ──▶ tracker ──▶ DatasetWriter ──▶ commit
+
+The camera stream is read twice and never held in memory: the first pass takes only the frame
+timestamps, the second decodes each frame the dataset keeps, runs the detector on it when one
+is asked for, and hands it straight to lerobot's streaming video encoder. Everything is written
+into a hidden folder beside ``out`` (``DatasetWriter``) and moved into place by the last step,
+so a failure anywhere leaves ``out`` as it was.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flightrl.dataset import schema
+from flightrl.dataset.metadata import (
+    CameraInfo,
+    DetectionStats,
+    DetectorInfo,
+    EpisodeInfo,
+    FlightMetadata,
+    GimbalInfo,
+    SourceInfo,
+)
+from flightrl.errors import ConfigError, DatasetError, SourceError
+from flightrl.ingest.records import Box, DetectionRecord, ImageRecord
+from flightrl.ingest.sync import SyncConfig, SyncResult, finite_difference_rates, synchronize
+
+DEFAULT_ALTITUDE_M = 10.0
+DETECT_BATCH = 8
+"""Frames handed to a detector at once (YOLO on the CPU runs faster in small batches)."""
+
+
+@dataclass
+class IngestResult:
+    out: Path
+    metadata: FlightMetadata
+    frames: int
+    episodes: int
+    seconds: float
+    """Wall time of the whole ingest (source read, detection, encoding, commit)."""
+    sync: SyncResult = field(repr=False, default=None)
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+
+# --- small helpers ---------------------------------------------------------------------------
+
+
+def sha256_of(path: str | Path) -> str:
+    """sha256 of a file, or of a folder's files (relative names and contents, in sorted order)."""
+    path = Path(path)
+    digest = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    for file in files:
+        if path.is_dir():
+            digest.update(str(file.relative_to(path)).encode() + b"\0")
+        with file.open("rb") as f:
+            while chunk := f.read(1 << 20):
+                digest.update(chunk)
+    return digest.hexdigest()
+
+
+def decode_frame(record: ImageRecord, where: str) -> np.ndarray:
+    """An image record's pixels as H×W×3 uint8 RGB (compressed bytes decoded here, lazily)."""
+    if isinstance(record.data, np.ndarray) and record.encoding == "rgb8":
+        return record.data
+    from flightrl.ingest.messages import decode_compressed
+
+    return decode_compressed(record.data, where=where)
+
+
+def in_row_order(records: Iterator[ImageRecord], frame_index: np.ndarray) -> Iterator[tuple[int, ImageRecord]]:
+    """(row, record) for every dataset row in order, reading the image stream once.
+
+    Rows are in time order and the stream in log order; where stamps jitter the two differ a
+    little, so a record needed by a later row waits (still encoded) until that row's turn. A
+    frame used by two rows (an fps above the camera's) is yielded twice.
+    """
+    rows_of: dict[int, list[int]] = {}
+    for row, index in enumerate(frame_index.tolist()):
+        rows_of.setdefault(index, []).append(row)
+    held: dict[int, ImageRecord] = {}
+    next_row, total = 0, len(frame_index)
+    for index, record in enumerate(records):
+        for row in rows_of.get(index, ()):
+            held[row] = record
+        while next_row in held:
+            yield next_row, held.pop(next_row)
+            next_row += 1
+        if next_row == total:
+            return
+    if next_row < total:
+        raise SourceError(f"the image stream ended after {index + 1 if total else 0} frames on the second "
+                          f"read, before frame {int(frame_index[next_row])}", where="image topic",
+                          fix="the recording changed while it was read; copy it and ingest the copy")
+
+
+def normalised_target(box: Box | None, image_size: tuple[int, int]) -> np.ndarray:
+    """One ``observation.target`` row: the box normalised by the image size, confidence, visible."""
+    row = np.zeros(len(schema.TARGET_NAMES), np.float32)  # unseen: all zeros (DESIGN.md)
+    if box is not None:
+        width, height = image_size
+        row[[schema.TX, schema.TY, schema.TW, schema.TH]] = box.cx / width, box.cy / height, box.w / width, \
+            box.h / height
+        row[schema.TCONF], row[schema.TVIS] = box.confidence, 1.0
+    return row
+
+
+def actions_for(sync: SyncResult) -> tuple[np.ndarray, str]:
+    """(N, 2) deg/s and where they came from: the commanded rate, else derived from the angles."""
+    if sync.command is not None:
+        return sync.command, "commanded"
+    if sync.angles is not None:
+        return finite_difference_rates(sync.tick_time, sync.angles, sync.episode), "derived"
+    return np.zeros((sync.num_frames, 2)), "derived"  # fixed angles: the gimbal never moves
+
+
+def check_paths(source: Path, out: Path, overwrite: bool) -> None:
+    """Refuse an --out that exists (without --overwrite) or that would swallow the recording."""
+    if out.exists() and not overwrite:
+        raise DatasetError("already exists", where=out, fix="choose another --out or pass --overwrite to replace it")
+    if out.exists() and not out.is_dir():
+        raise DatasetError("exists and is not a folder", where=out, fix="choose another --out")
+    if out == source or out in source.parents:
+        raise ConfigError("--out would replace the recording itself", where=out,
+                          fix="write the dataset to a folder outside the recording")
+    if out.exists() and any(out.iterdir()) and not (out / "meta" / "info.json").exists():
+        raise DatasetError("exists and is not a dataset; --overwrite replaces only datasets", where=out,
+                           fix="choose another --out, or empty the folder yourself")
+
+
+# --- detection -------------------------------------------------------------------------------
+
+
+class TargetSource:
+    """One target box per dataset row, from logged detections or a detector run on the frames."""
+
+    def __init__(self, detector, logged: Sequence[DetectionRecord], detection_index: np.ndarray | None,
+                 target_class: str | None, image_size: tuple[int, int]):
+        from flightrl.ingest.detect import TargetTracker
+
+        self.detector = detector
+        self.logged = logged
+        self.detection_index = detection_index
+        self.image_size = image_size
+        self.tracker = TargetTracker(target_class=target_class)
+
+    def new_episode(self) -> None:
+        self.tracker.reset()
+
+    def boxes(self, rows: list[int], images: list[np.ndarray]) -> list[tuple[list[Box], tuple[int, int]]]:
+        """Every box of each row's frame, and the image size the boxes are in."""
+        if self.detector is not None:
+            return [(list(b), self.image_size) for b in self.detector.detect(images)]
+        out = []
+        for row in rows:
+            index = -1 if self.detection_index is None else int(self.detection_index[row])
+            record = self.logged[index] if index >= 0 else None
+            size = record.image_size if record is not None and record.image_size else self.image_size
+            out.append((list(record.boxes) if record is not None else [], size))
+        return out
+
+    def targets(self, rows: list[int], images: list[np.ndarray]) -> list[np.ndarray]:
+        rows_out = []
+        for boxes, size in self.boxes(rows, images):
+            rows_out.append(normalised_target(self.tracker.update(boxes, size), size))
+        return rows_out
+
+
+def resolve_detector(name: str | None, has_logged: bool, *, weights, classes):
+    """(detector to run or None, name recorded); fails early, before any frame is read."""
+    if name is None:  # auto: the recording's own boxes when it has them
+        name = "log" if has_logged else "none"
+    if name == "log" and not has_logged:
+        raise SourceError("--detector log, but the recording has no detections topic", where="--detector",
+                          fix="pass --detections-topic T, or --detector pad|yolo to detect, or none")
+    from flightrl.ingest.detect import make_detector
+
+    try:
+        return make_detector(name, weights=weights, classes=classes), name
+    except ImportError as err:  # a detector whose module (or its dependency) is not installed
+        raise ConfigError(f"the {name} detector is not available ({err})", where="--detector",
+                          fix="use --detector log or none") from err
+
+
+# --- the pipeline ----------------------------------------------------------------------------
+
+
+def ingest(
+    source_path: str | Path,
+    out: str | Path,
+    *,
+    overrides=None,
+    fps: int | None = None,
+    detector: str | None = None,
+    weights: str | Path | None = None,
+    classes: list[str] | None = None,
+    target_class: str | None = None,
+    fixed_angles: tuple[float, float] = schema.DEFAULT_FIXED_ANGLES_DEG,
+    hfov_deg: float | None = None,
+    altitude_m: float | None = None,
+    overwrite: bool = False,
+    repo_id: str | None = None,
+    progress: bool = True,
+    gimbal: GimbalInfo | None = None,
+    sync_config: SyncConfig | None = None,
+) -> IngestResult:
+    """Convert one recording into a dataset at ``out``; see the module docstring for the stages.
+
+    ``detector``: ``log`` (the recording's Detection2DArray boxes), ``pad``, ``yolo`` (with
+    ``weights``), ``none``, or None for log-if-present-else-none. ``gimbal`` carries limits and
+    the maximum rate to record (defaults otherwise); ``sync_config`` tolerances beyond ``fps``.
+    """
+    from flightrl.dataset.writer import DatasetWriter
+    from flightrl.ingest.sources import TopicOverrides, open_source
+
+    started = time.perf_counter()
+    source_path, out = Path(source_path), Path(out).resolve()
+    overrides = overrides or TopicOverrides()
+    check_paths(source_path.resolve(), out, overwrite)
+    sync_config = sync_config or SyncConfig()
+    if fps is not None:
+        sync_config.fps = fps
+
+    with open_source(source_path, overrides) as src:
+        selection = src.selection()
+        where = f"{source_path} topic {selection.get('image')}"
+
+        # Pass 1: everything but the pixels (the first frame is decoded, for the camera size).
+        times, first = [], None
+        for record in src.images():
+            times.append(record.t)
+            if first is None:
+                first = decode_frame(record, where)
+        if first is None:
+            raise SourceError("the image stream holds no frames", where=where, fix="pick another --image-topic")
+        height, width = first.shape[:2]
+        gimbal_records, commands, logged = src.gimbal(), src.commands(), src.detections()
+        run_detector, detector_name = resolve_detector(detector, bool(logged), weights=weights, classes=classes)
+        sync = synchronize(times, gimbal=gimbal_records, commands=commands,
+                           detections=logged if run_detector is None else (), config=sync_config, where=where)
+
+        state = sync.angles if sync.angles is not None else np.tile(np.asarray(fixed_angles, float),
+                                                                    (sync.num_frames, 1))
+        action, action_source = actions_for(sync)
+        targets = TargetSource(run_detector, logged, sync.detection_index, target_class, (width, height))
+        task = f"track the {target_class}" if target_class else "track the target"
+
+        # Pass 2: decode, detect, write, frame by frame.
+        target_rows = np.zeros((sync.num_frames, len(schema.TARGET_NAMES)), np.float32)
+        with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=repo_id, task=task,
+                           overwrite=overwrite) as writer:
+            bar = _progress_bar(sync.num_frames, progress)
+            pending: list[tuple[int, np.ndarray]] = []
+
+            def flush() -> None:
+                rows = [r for r, _ in pending]
+                for (row, image), target in zip(pending, targets.targets(rows, [im for _, im in pending]),
+                                                strict=True):
+                    target_rows[row] = target
+                    writer.add_frame(image, state[row], target, action[row])
+                bar.update(len(pending))
+                pending.clear()
+
+            batch = DETECT_BATCH if run_detector is not None else 1
+            for row, record in in_row_order(src.images(), sync.frame_index):
+                if row > 0 and sync.episode[row] != sync.episode[row - 1]:
+                    flush()
+                    writer.end_episode()
+                    targets.new_episode()
+                image = decode_frame(record, where)
+                if image.shape != (height, width, 3):
+                    raise SourceError(f"frame {int(sync.frame_index[row])} is {image.shape[1]}×{image.shape[0]}, "
+                                      f"the first was {width}×{height}", where=where,
+                                      fix="a dataset needs one camera size; split the recording")
+                pending.append((row, image))
+                if len(pending) >= batch:
+                    flush()
+            flush()
+            bar.close()
+
+            metadata = FlightMetadata(
+                source=_source_info(source_path, src, overrides),
+                topics={role: selection.get(role) for role in ("image", "gimbal", "detections", "command")},
+                sync=sync.info(),
+                camera=CameraInfo(width=int(width), height=int(height),
+                                  hfov_deg=float(hfov_deg) if hfov_deg is not None else schema.DEFAULT_HFOV_DEG,
+                                  hfov_source="flag" if hfov_deg is not None else "default"),
+                gimbal=_gimbal_info(gimbal, src, selection, overrides, sync, fixed_angles, action_source),
+                detector=_detector_info(detector_name, run_detector, weights, classes, target_class,
+                                        targets.tracker, target_rows, sync),
+                episodes=[EpisodeInfo(index=i, frames=s.stop - s.start, start_time_s=float(sync.tick_time[s.start]
+                                                                                            - sync.tick_time[0]))
+                          for i, s in enumerate(sync.episode_slices())],
+                altitude_m=float(altitude_m) if altitude_m is not None else DEFAULT_ALTITUDE_M,
+            )
+            writer.commit(metadata)
+
+    return IngestResult(out=out, metadata=metadata, frames=sync.num_frames, episodes=sync.num_episodes,
+                        seconds=time.perf_counter() - started, sync=sync)
+
+
+def _progress_bar(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", desc="ingest", disable=not enabled, file=sys.stderr,
+                dynamic_ncols=True, leave=False)
+
+
+def _source_info(path: Path, src, overrides) -> SourceInfo:
+    telemetry = getattr(overrides, "telemetry", None)
+    return SourceInfo(path=str(path), sha256=sha256_of(path), format=getattr(src, "format", "?"),
+                      telemetry=str(telemetry) if telemetry else None,
+                      telemetry_sha256=sha256_of(telemetry) if telemetry and Path(telemetry).is_file() else None)
+
+
+def _gimbal_info(base: GimbalInfo | None, src, selection, overrides, sync: SyncResult, fixed_angles,
+                 action_source: str) -> GimbalInfo:
+    info = GimbalInfo(**vars(base)) if base is not None else GimbalInfo()
+    info.action_source = action_source
+    if sync.angles is None:
+        info.angles_source, info.fixed_angles_deg = "fixed", tuple(float(a) for a in fixed_angles)
+        info.angle_message, info.angle_units = None, "deg"
+        return info
+    info.angles_source, info.fixed_angles_deg = "recorded", None
+    topic = selection.get("gimbal")
+    msgtype = next((t.msgtype for t in src.topics() if t.name == topic), None) if topic else None
+    info.angle_message = msgtype.rsplit("/", 1)[-1] if msgtype else getattr(src, "angle_message", None)
+    # Units found in the source: the reader's finding where it reports one, else the override,
+    # else what the message type fixes (JointState and quaternions are radians by definition).
+    info.angle_units = getattr(src, "angle_units", None) or getattr(overrides, "angle_units", None) or "rad"
+    return info
+
+
+def _detector_info(name: str, detector, weights, classes, target_class, tracker, target_rows,
+                   sync: SyncResult) -> DetectorInfo:
+    from flightrl.ingest.detect import detection_stats
+
+    settings = dict(getattr(detector, "settings", {}) or {})
+    if weights is not None:
+        settings.setdefault("weights", str(weights))
+    if classes:
+        settings.setdefault("classes", [str(c) for c in classes])
+    bounds = [(s.start, s.stop) for s in sync.episode_slices()]
+    stats = detection_stats(target_rows, bounds) if len(target_rows) else DetectionStats()
+    return DetectorInfo(name=name, settings=settings,
+                        target_class=target_class or getattr(tracker, "class_id", None), stats=stats)

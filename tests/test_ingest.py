@@ -1,0 +1,230 @@
+"""`flightrl ingest` end to end on real bags written by tests/bagfactory.py.
+
+Every expected value comes from the flight the bag was written from (bagfactory.Flight), worked
+out here independently of flightrl's sync code: angles by np.interp at the frame times, actions
+as the latest command before each frame, boxes through the real TargetTracker.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightrl.cli import main
+from flightrl.dataset import schema
+from flightrl.dataset.metadata import FlightMetadata
+from flightrl.ingest.detect.tracker import TargetTracker
+from tests import bagfactory
+
+N_FRAMES = 12  # 10 Hz camera: 1.1 s
+FORMATS = ("ros1", "ros2_sqlite3", "ros2_mcap")
+
+
+def ingest_cli(*args: str) -> int:
+    return main(["ingest", *map(str, args), "--no-progress"])
+
+
+def load(out: Path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset(f"local/{out.name}", root=out, video_backend="pyav")
+    table = ds.hf_dataset.with_format("numpy")
+    return ds, {k: np.asarray(table[k]) for k in (*schema.NUMERIC_FEATURES, "episode_index")}
+
+
+def expected_angles(flight: bagfactory.Flight) -> np.ndarray:
+    gt = np.array(flight.gimbal_times)
+    yaw, pitch = np.array(flight.angles_deg)[:, 0], np.array(flight.angles_deg)[:, 1]
+    t = np.array(flight.image_times)
+    return np.stack([np.interp(t, gt, yaw), np.interp(t, gt, pitch)], 1)
+
+
+def expected_targets(flight: bagfactory.Flight) -> np.ndarray:
+    tracker = TargetTracker()
+    w, h = flight.size
+    rows = np.zeros((len(flight.boxes), 6))
+    for i, boxes in enumerate(flight.boxes):
+        box = tracker.update(boxes, (w, h))
+        if box is not None:
+            rows[i] = [box.cx / w, box.cy / h, box.w / w, box.h / h, box.confidence, 1.0]
+    return rows
+
+
+def listing(root: Path) -> dict[str, int]:
+    return {str(p.relative_to(root)): p.stat().st_mtime_ns for p in sorted(root.rglob("*"))}
+
+
+def leftovers(parent: Path, name: str) -> list[str]:
+    """Hidden partial/old folders the writer might have left beside --out."""
+    return [p.name for p in parent.iterdir() if p.name.startswith(f".{name}.")]
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return bagfactory.make_flight(N_FRAMES, width=48, height=32, fps=10.0)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_ingest_each_bag_format_round_trips(tmp_path, flight, fmt):
+    name = "flight.bag" if fmt == "ros1" else "flight"  # ROS2 bags are folders
+    written = bagfactory.WRITERS[fmt](tmp_path / name, flight, image_encoding="jpeg")
+    out = tmp_path / "ds"
+    assert ingest_cli(written.path, "--out", out) == 0
+
+    ds, cols = load(out)
+    assert ds.num_frames == N_FRAMES and ds.num_episodes == 1
+    assert ds.fps == 10
+    np.testing.assert_allclose(cols[schema.STATE], expected_angles(flight), atol=1e-3)
+    np.testing.assert_allclose(cols[schema.TARGET], expected_targets(flight), atol=1e-5)
+    # Commands arrive 7 ms after each frame: frame i acts on command i−1, frame 0 has none yet.
+    rates = np.array(flight.rates_dps)
+    np.testing.assert_allclose(cols[schema.ACTION], np.vstack([[0.0, 0.0], rates[:-1]]), atol=1e-3)
+
+    # The pixels survive JPEG + H.264 (lossy: compare on average).
+    image = ds[5][schema.IMAGE].numpy().transpose(1, 2, 0) * 255.0
+    assert np.abs(image - flight.frames[5]).mean() < 12.0
+
+    meta = FlightMetadata.load(out)
+    assert meta.topics == written.topics
+    assert meta.gimbal.action_source == "commanded" and meta.gimbal.angles_source == "recorded"
+    assert meta.sync.streams["image"].matched == N_FRAMES
+    assert meta.detector.name == "log" and meta.detector.stats.frames == N_FRAMES
+    assert len(meta.source.sha256) == 64
+    assert [e.frames for e in meta.episodes] == [N_FRAMES]
+
+
+def test_fps_flag_resamples_and_overrides_pick_topics(tmp_path, flight):
+    # The aircraft attitude is a second Vector3Stamped: auto-detection must not take it, and
+    # naming it with --gimbal-topic must.
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight, attitude_distractor=True)
+    out = tmp_path / "ds"
+    attitude = bagfactory.DEFAULT_TOPICS["attitude"]
+    assert ingest_cli(written.path, "--out", out, "--fps", 5, "--gimbal-topic", attitude,
+                      "--detector", "none") == 0
+    ds, cols = load(out)
+    assert ds.fps == 5 and ds.num_frames == 6  # ticks every 0.2 s over 1.1 s
+    # The distractor holds yaw 1°, pitch 2° (as radians, like the gimbal topic).
+    np.testing.assert_allclose(cols[schema.STATE], np.tile([1.0, 2.0], (6, 1)), atol=1e-3)
+    assert not cols[schema.TARGET].any()  # --detector none: never visible
+    meta = FlightMetadata.load(out)
+    assert meta.topics["gimbal"] == attitude and meta.detector.name == "none"
+
+
+def test_no_gimbal_stream_records_fixed_angles(tmp_path):
+    flight = bagfactory.make_flight(8, width=32, height=24, gimbal=False, commands=False, detections=False)
+    written = bagfactory.write_ros2_bag(tmp_path / "f", flight, storage="sqlite3")
+    out = tmp_path / "ds"
+    assert ingest_cli(written.path, "--out", out, "--fixed-angles", 15, -70) == 0
+    _, cols = load(out)
+    np.testing.assert_allclose(cols[schema.STATE], np.tile([15.0, -70.0], (8, 1)))
+    np.testing.assert_allclose(cols[schema.ACTION], 0.0)
+    meta = FlightMetadata.load(out)
+    assert meta.gimbal.angles_source == "fixed" and meta.gimbal.fixed_angles_deg == (15.0, -70.0)
+    assert meta.detector.name == "none" and meta.topics["gimbal"] is None
+
+
+def test_camera_gap_splits_episodes_and_derived_actions(tmp_path):
+    flight = bagfactory.make_flight(10, width=32, height=24, commands=False, detections=False)
+    # A 3 s hole after frame 5 (longer than gap_s = 1 s); the gimbal stream covers both parts.
+    flight.image_times = [t + (3.0 if i >= 5 else 0.0) for i, t in enumerate(flight.image_times)]
+    flight.gimbal_times = [bagfactory.T0 + 0.01 * i for i in range(450)]
+    flight.angles_deg = [(0.5 * i, -45.0 + 0.1 * i, 0.0) for i in range(450)]  # 50 °/s yaw, 10 °/s pitch
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight, angle_units="deg")
+    out = tmp_path / "ds"
+    assert ingest_cli(written.path, "--out", out) == 0
+    ds, cols = load(out)
+    assert ds.num_episodes == 2
+    assert cols["episode_index"].tolist() == [0] * 5 + [1] * 5
+    np.testing.assert_allclose(cols[schema.ACTION], np.tile([50.0, 10.0], (10, 1)), atol=1e-2)
+    assert FlightMetadata.load(out).gimbal.action_source == "derived"
+
+
+def test_existing_dataset_is_kept_without_overwrite_and_replaced_with_it(tmp_path, flight, capsys):
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
+    out = tmp_path / "ds"
+    assert ingest_cli(written.path, "--out", out) == 0
+    before = listing(out)
+    capsys.readouterr()
+
+    assert ingest_cli(written.path, "--out", out, "--fps", 5) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "already exists" in err and "--overwrite" in err and "\n" not in err
+    assert listing(out) == before
+
+    assert ingest_cli(written.path, "--out", out, "--fps", 5, "--overwrite") == 0
+    ds, _ = load(out)
+    assert ds.fps == 5 and ds.num_frames == 6
+    assert leftovers(tmp_path, "ds") == []
+
+
+def rewrite_ros1(src: Path, dst: Path, change) -> None:
+    """Copy a ROS1 bag, passing each message through ``change(topic, i, msg) -> msg | None``."""
+    from rosbags.rosbag1 import Reader, Writer
+
+    from flightrl.ingest.sources.rostypes import make_typestore
+
+    store = make_typestore(ros1=True, legacy_vision=True)
+    counts: dict[str, int] = {}
+    with Reader(src) as reader, Writer(dst) as writer:
+        conns = {}
+        for conn, ns, raw in reader.messages():
+            i = counts[conn.topic] = counts.get(conn.topic, -1) + 1
+            msg = change(conn.topic, i, store.deserialize_ros1(raw, conn.msgtype))
+            if msg is None:
+                continue
+            if conn.topic not in conns:
+                conns[conn.topic] = writer.add_connection(conn.topic, conn.msgtype, typestore=store)
+            writer.write(conns[conn.topic], ns, store.serialize_ros1(msg, conn.msgtype))
+
+
+def assert_failed_cleanly(rc: int, capsys, out: Path, *words: str) -> None:
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "\n" not in err, err
+    for word in words:
+        assert word in err, err
+    assert not out.exists()
+    assert leftovers(out.parent, out.name) == []
+
+
+def test_failures_leave_nothing_at_out(tmp_path, flight, capsys):
+    good = bagfactory.write_ros1_bag(tmp_path / "good.bag", flight, image_encoding="jpeg")
+    image_topic = good.topics["image"]
+    out = tmp_path / "ds"
+
+    # A frame that is not JPEG, half way through: fails while the dataset is being written.
+    def corrupt(topic, i, msg):
+        if topic == image_topic and i == 7:
+            return dataclasses.replace(msg, data=np.frombuffer(b"not a jpeg" * 8, np.uint8))
+        return msg
+
+    rewrite_ros1(good.path, tmp_path / "corrupt_frame.bag", corrupt)
+    assert_failed_cleanly(ingest_cli(tmp_path / "corrupt_frame.bag", "--out", out), capsys, out,
+                          "could not be decoded")
+
+    # No camera at all.
+    rewrite_ros1(good.path, tmp_path / "no_camera.bag", lambda topic, i, msg: None if topic == image_topic else msg)
+    assert_failed_cleanly(ingest_cli(tmp_path / "no_camera.bag", "--out", out), capsys, out, "no_camera.bag")
+
+    # A truncated bag file.
+    data = good.path.read_bytes()
+    (tmp_path / "truncated.bag").write_bytes(data[: len(data) // 3])
+    assert_failed_cleanly(ingest_cli(tmp_path / "truncated.bag", "--out", out), capsys, out, "truncated.bag")
+
+    # A topic override naming a topic that is not there.
+    assert_failed_cleanly(ingest_cli(good.path, "--out", out, "--image-topic", "/nope"), capsys, out, "/nope")
+
+    # --detector log on a recording without detections.
+    plain = bagfactory.make_flight(4, width=32, height=24, detections=False)
+    no_det = bagfactory.write_ros1_bag(tmp_path / "no_det.bag", plain)
+    assert_failed_cleanly(ingest_cli(no_det.path, "--out", out, "--detector", "log"), capsys, out, "--detector")
+
+
+def test_out_inside_the_recording_is_refused(tmp_path, flight, capsys):
+    written = bagfactory.write_ros2_bag(tmp_path / "bag", flight)
+    rc = ingest_cli(written.path, "--out", written.path, "--overwrite")
+    assert rc == 2 and "recording" in capsys.readouterr().err
+    assert (written.path / "metadata.yaml").exists()
