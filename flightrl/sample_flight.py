@@ -23,12 +23,15 @@ Topics of the bag (ROS2, MCAP storage by default):
 |---|---|---|
 | ``/camera/image/compressed`` | sensor_msgs/msg/CompressedImage | JPEG frames, ``fps`` Hz |
 | ``/gimbal/angles`` | geometry_msgs/msg/Vector3Stamped | (x, y, z) = (roll, pitch, yaw) in **radians**, 2×fps Hz |
-| ``/gimbal/cmd_rate`` | geometry_msgs/msg/Vector3Stamped | x = yaw rate, y = pitch rate in **deg/s**, z = 0 |
+| ``/gimbal/cmd_rate`` | geometry_msgs/msg/Vector3Stamped | (x, y, z) = (roll, pitch, yaw) **rate** in **rad/s** |
 | ``/detections`` | vision_msgs/msg/Detection2DArray | class_id ``landing_pad``, pixel boxes, every frame |
 
 The gimbal angles are stored in DESIGN.md's convention, only in radians: pitch negative looking down,
 yaw positive turning right (clockwise seen from above), roll always 0 (the model has no roll), so
 ``degrees(vector.y)`` is the dataset's pitch and ``degrees(vector.z)`` its yaw, with no sign flips.
+The rate commands use the same layout, signs and SI units (rad/s; roll rate always 0): one rule
+for every Vector3Stamped, which is how ``flightrl.ingest.messages`` reads them (radians unless a
+value exceeds 2π), so the dataset's ``action`` is ``degrees((vector.z, vector.y))`` in deg/s.
 Pixel coordinates are continuous (the image spans 0…W, 0…H; its centre is (W/2, H/2)), the same as
 DESIGN.md's projection formula. Everything is drawn from one seed: the same arguments give
 byte-identical bags.
@@ -65,31 +68,13 @@ TOPICS = {"image": IMAGE_TOPIC, "gimbal": GIMBAL_TOPIC, "command": COMMAND_TOPIC
 START_TIME_NS = 1_700_000_000 * 10**9
 """Recording clock at the first frame (a fixed epoch, so the bag is reproducible)."""
 
-# vision_msgs 4.x (ROS 2 Humble and later) is not in rosbags' built-in stores: its definitions, as .msg text.
-VISION_MSGS = {
-    "vision_msgs/msg/Point2D": "float64 x\nfloat64 y\n",
-    "vision_msgs/msg/Pose2D": "vision_msgs/Point2D position\nfloat64 theta\n",
-    "vision_msgs/msg/BoundingBox2D": "vision_msgs/Pose2D center\nfloat64 size_x\nfloat64 size_y\n",
-    "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
-    "vision_msgs/msg/ObjectHypothesisWithPose": (
-        "vision_msgs/ObjectHypothesis hypothesis\ngeometry_msgs/PoseWithCovariance pose\n"),
-    "vision_msgs/msg/Detection2D": (
-        "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\n"
-        "vision_msgs/BoundingBox2D bbox\nstring id\n"),
-    "vision_msgs/msg/Detection2DArray": "std_msgs/Header header\nvision_msgs/Detection2D[] detections\n",
-}
 
 
 def vision_msgs_typestore():
-    """rosbags' ROS 2 Humble typestore with vision_msgs (Detection2DArray and its parts) registered."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    """rosbags' ROS 2 Humble typestore with vision_msgs 4.x (Detection2DArray and its parts) registered."""
+    from flightrl.ingest.sources.rostypes import make_typestore
 
-    typestore = get_typestore(Stores.ROS2_HUMBLE)
-    types = {}
-    for name, text in VISION_MSGS.items():
-        types.update(get_types_from_msg(text, name))
-    typestore.register(types)
-    return typestore
+    return make_typestore(ros1=False)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -652,10 +637,10 @@ def _write_bag(path: Path, cfg: SampleFlightConfig, sim: SimulatedFlight, render
     for k, t in enumerate(sim.frame_t):
         queue.append((ns(t + cfg.detector_latency_s), 2, DETECTIONS_TOPIC,
                       _detection_array(typestore, ns(t), sim.detections[k])))
-        yaw_rate, pitch_rate = sim.command_dps[k]
+        yaw_rate, pitch_rate = np.radians(sim.command_dps[k])  # (roll, pitch, yaw) rates, rad/s, as the angles
         queue.append((ns(sim.command_t[k]), 3, COMMAND_TOPIC,
-                      _vector3_stamped(typestore, ns(sim.command_t[k]), "gimbal", float(yaw_rate),
-                                       float(pitch_rate), 0.0)))
+                      _vector3_stamped(typestore, ns(sim.command_t[k]), "gimbal", 0.0, float(pitch_rate),
+                                       float(yaw_rate))))
     queue.sort(key=lambda item: (item[0], item[1]))
     frame_rng = np.random.default_rng([cfg.seed, 2])
     CompressedImage = typestore.types["sensor_msgs/msg/CompressedImage"]

@@ -94,13 +94,14 @@ def test_rate_commands_turn_the_gimbal_toward_the_detected_pad(small_bag):
     for command, (_, detections) in zip(commands, messages[sf.DETECTIONS_TOPIC], strict=True):
         tracked = [(d.results[0].hypothesis.score, d.bbox.center.position) for d in detections.detections
                    if d.results[0].hypothesis.score >= threshold]
-        assert command.z == 0
+        assert command.x == 0  # (roll, pitch, yaw) rates: no roll
         if not tracked:
-            assert command.x == 0 and command.y == 0  # nothing to follow: hold still
+            assert command.y == 0 and command.z == 0  # nothing to follow: hold still
             continue
         best = max(tracked, key=lambda sc: sc[0])[1]
-        assert np.sign(command.x) == np.sign(best.x - SMALL["width"] / 2)
+        assert np.sign(command.z) == np.sign(best.x - SMALL["width"] / 2)
         assert np.sign(command.y) == -np.sign(best.y - SMALL["height"] / 2)
+        assert max(abs(command.y), abs(command.z)) < math.radians(60)  # rad/s, within the rate limit
         followed += 1
     assert followed > 0.8 * len(commands)
 
@@ -213,3 +214,26 @@ def test_bad_requests_raise_errors_that_say_what_to_do(tmp_path):
         sf.render_sample_flight(tmp_path / "odd", seconds=1.0, fps=5, width=63, height=32)
     with pytest.raises(ConfigError, match="storage"):
         sf.render_sample_flight(tmp_path / "x", seconds=1.0, fps=5, width=64, height=32, storage="zip")
+
+
+def test_flightrl_sources_read_the_bag_as_the_truth_says(small_bag):
+    """The project's own reader picks every topic and gets the angles, commands and boxes back in DESIGN units."""
+    from flightrl.ingest.sources import open_source
+
+    bag, truth = small_bag
+    with open_source(bag) as src:
+        assert src.selection() == sf.TOPICS
+        gimbal, commands, detections = src.gimbal(), src.commands(), src.detections()
+        assert src.image_size() == (SMALL["width"], SMALL["height"])
+    by_time = {round(g.t, 6): g for g in gimbal}
+    frame_t = truth.stamp_ns / 1e9
+    at_frames = [by_time[round(t, 6)] for t in frame_t]
+    np.testing.assert_allclose([g.yaw_deg for g in at_frames], truth.gimbal_yaw_deg, atol=1e-6)
+    np.testing.assert_allclose([g.pitch_deg for g in at_frames], truth.gimbal_pitch_deg, atol=1e-6)
+    rates = np.array([(c.yaw_rate_dps, c.pitch_rate_dps) for c in commands])
+    assert 0.5 < np.abs(rates).max() < 60  # deg/s after the reader's unit rule, not 57× off
+    seen = [(d, k) for k, d in enumerate(detections) if truth.detected[k]]
+    for record, k in seen:
+        best = max(record.boxes, key=lambda b: b.confidence)
+        np.testing.assert_allclose([best.cx, best.cy, best.w, best.h], truth.detection_box_px[k])
+        assert best.class_id == sf.PAD_CLASS
