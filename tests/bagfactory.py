@@ -281,7 +281,7 @@ def _messages(
     for t, angles in zip(flight.gimbal_times, flight.angles_deg, strict=True):
         out.append((topics["gimbal"], gimbal_types[angle_msg], t,
                     _gimbal_msg(store, stamp(t), angles, angle_msg, angle_units)))
-        if attitude_distractor:  # the aircraft's own attitude: same type, must not be taken as gimbal
+        if attitude_distractor:  # aircraft attitude, yaw/pitch/roll 1°/2°/3°: must not be taken as gimbal
             out.append((topics["attitude"], "geometry_msgs/msg/Vector3Stamped", t,
                         _gimbal_msg(store, stamp(t), (1.0, 2.0, 3.0), "vector3", "rad")))
     for t, boxes in zip(flight.detection_times, flight.boxes, strict=True):

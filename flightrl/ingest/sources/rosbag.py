@@ -15,8 +15,10 @@ from flightrl.ingest.sources.base import MessageSource, rate_hz
 from flightrl.ingest.sources.rostypes import make_typestore
 from flightrl.ingest.sources.select import Channel, normalise_msgtype
 
-FIX_DAMAGED = ("the file is damaged or not a bag: re-copy it, or repair it (ROS1: `rosbag reindex`; "
-               "ROS2: `ros2 bag reindex`)")
+FIX_DAMAGED = {
+    "rosbag1": "the file is damaged or not a bag: re-copy it, or repair it with `rosbag reindex`",
+    "rosbag2": "the bag is damaged: re-copy the folder, or repair it with `ros2 bag reindex`",
+}
 
 
 class RosbagSource(MessageSource):
@@ -34,7 +36,7 @@ class RosbagSource(MessageSource):
             reader.open()
         except Exception as err:  # rosbags raises several types; all mean "cannot read this file"
             raise SourceError(f"cannot read {self.format} recording: {err}", where=self.path,
-                              fix=FIX_DAMAGED) from err
+                              fix=FIX_DAMAGED[self.format]) from err
         self._reader = reader
         counts: dict[str, int] = {}
         types: dict[str, str] = {}
@@ -59,4 +61,4 @@ class RosbagSource(MessageSource):
         except SourceError:
             raise
         except Exception as err:
-            raise SourceError(f"reading {topic} failed: {err}", where=self.path, fix=FIX_DAMAGED) from err
+            raise SourceError(f"reading {topic} failed: {err}", where=self.path, fix=FIX_DAMAGED[self.format]) from err
