@@ -240,6 +240,19 @@ def test_wrong_flight_schema_version(dataset):
     assert "other/9" in hit["message"]
 
 
+def test_broken_info_json_is_a_problem_not_a_crash(dataset, capsys):
+    (dataset / "meta/info.json").write_text("{not json")
+    assert find(problems(dataset), "info")[0]["where"] == "meta/info.json"
+    assert run_cli(capsys, str(dataset))[0] == 1
+
+
+def test_missing_episode_table(dataset):
+    shutil.rmtree(dataset / "meta/episodes")
+    found = problems(dataset)
+    assert find(found, "episodes")[0]["where"] == "meta/episodes"
+    assert "unreadable" not in {p["check"] for p in found}  # every check copes with its absence
+
+
 @pytest.mark.parametrize("make", ["empty", "missing"])
 def test_not_a_dataset(tmp_path, capsys, make):
     folder = tmp_path / "nothing"

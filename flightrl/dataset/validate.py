@@ -108,11 +108,19 @@ class _Dataset:
 
     @property
     def fps(self) -> float:
-        return float(self.info.get("fps") or 0)
+        fps = self.info.get("fps")
+        return float(fps) if isinstance(fps, int | float) else 0.0
+
+    @property
+    def features(self) -> dict[str, dict]:
+        """info.json's features, keeping only well-formed entries (check_features reports the rest)."""
+        features = self.info.get("features")
+        if not isinstance(features, dict):
+            return {}
+        return {k: f for k, f in features.items() if isinstance(f, dict)}
 
     def image_shape(self) -> tuple[int, int] | None:
-        feature = self.info.get("features", {}).get(schema.IMAGE, {})
-        shape = feature.get("shape")
+        shape = self.features.get(schema.IMAGE, {}).get("shape")
         return (int(shape[0]), int(shape[1])) if shape and len(shape) == 3 else None
 
     def where(self, row: int) -> str:
@@ -144,23 +152,23 @@ def validate_dataset(root: str | Path, *, decode_video: bool = True, load_with_l
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         report.add("info", INFO_FILE, f"not valid JSON ({err})")
         return report
+    if not isinstance(info, dict):
+        report.add("info", INFO_FILE, "holds no JSON object")
+        return report
     ds = _Dataset(root=root, info=info)
 
-    check_features(ds, report)
-    read_data(ds, report)
-    read_episodes(ds, report)
-    check_totals(ds, report)
-    check_episode_bounds(ds, report)
-    check_indices(ds, report)
-    check_timestamps(ds, report)
-    check_finite(ds, report)
-    check_boxes(ds, report)
-    check_metadata(ds, report)
-    check_pitch(ds, report)
-    check_stats(ds, report)
-    check_videos(ds, report, decode=decode_video)
+    steps = [check_features, read_data, read_episodes, check_totals, check_episode_bounds, check_indices,
+             check_timestamps, check_finite, check_boxes, check_metadata, check_pitch, check_stats,
+             lambda ds, report: check_videos(ds, report, decode=decode_video)]
     if load_with_lerobot:
-        check_lerobot_load(ds, report, repo_id or f"local/{root.name}")
+        steps.append(lambda ds, report: check_lerobot_load(ds, report, repo_id or f"local/{root.name}"))
+    for step in steps:
+        try:
+            step(ds, report)
+        except Exception as err:  # noqa: BLE001 - a file malformed in a way no check foresaw
+            # Report it rather than crash: the user still gets every other finding.
+            report.add("unreadable", str(root), f"a check stopped on something malformed: "
+                                                f"{type(err).__name__}: {err}")
     return report
 
 
@@ -206,18 +214,25 @@ def read_data(ds: _Dataset, report: ValidationReport) -> None:
             report.add("parquet", rel, f"columns {table.schema.names} differ from {ds.row_file[0]}'s {names}")
             return
     table = pa.concat_tables(tables)
+    for name in names:
+        nulls = table.column(name).null_count
+        if nulls:
+            report.add("nan", ds.row_file[0], f"column {name} holds {nulls} null values")
+            table = table.drop_columns([name])  # the checks that need it are skipped, its absence reported
+    names = table.schema.names
     ds.row_file_id = np.concatenate(file_ids)
     ds.columns = {name: _column_to_numpy(table.column(name)) for name in names}
     report.frames = table.num_rows
-    expected = [*(k for k, f in ds.info.get("features", {}).items() if f.get("dtype") not in ("video", "image"))]
+    expected = [k for k, f in ds.features.items() if f.get("dtype") not in ("video", "image")]
     missing = [k for k in expected if k not in ds.columns]
     if missing:
         report.add("features", ds.row_file[0], f"columns {missing} declared in {INFO_FILE} are not in the data")
-    for key, names in _NUMERIC_NAMES.items():
+    for key, labels in _NUMERIC_NAMES.items():
         values = ds.columns.get(key)
-        if values is not None and (values.ndim != 2 or values.shape[1] != len(names)):
-            report.add("features", ds.row_file[0], f"column {key} holds {values.shape[1:] or 'scalar'} values "
-                                                   f"per frame, the flightrl schema {len(names)}")
+        if values is not None and (values.ndim != 2 or values.shape[1] != len(labels)):
+            width = values.shape[1] if values.ndim == 2 else 1
+            report.add("features", ds.row_file[0], f"column {key} holds {width} values per frame, "
+                                                   f"the flightrl schema {len(labels)}")
 
 
 def read_episodes(ds: _Dataset, report: ValidationReport) -> None:
@@ -243,10 +258,10 @@ def read_episodes(ds: _Dataset, report: ValidationReport) -> None:
 
 def check_features(ds: _Dataset, report: ValidationReport) -> None:
     """info.json's features are the flightrl schema (plus lerobot's own columns), nothing else."""
-    features = ds.info.get("features")
-    if not isinstance(features, dict):
+    if not isinstance(ds.info.get("features"), dict):
         report.add("features", INFO_FILE, "no features dict")
         return
+    features = ds.features
     shape = ds.image_shape()
     height, width = shape if shape else (0, 0)
     expected = schema.features(height, width)
@@ -301,7 +316,7 @@ def check_totals(ds: _Dataset, report: ValidationReport) -> None:
     fps = info.get("fps")
     if not isinstance(fps, int | float) or fps <= 0:
         report.add("totals", f"{INFO_FILE}: fps", f"fps {fps!r} is not a positive number")
-    video_fps = info.get("features", {}).get(schema.IMAGE, {}).get("info", {}).get("video.fps")
+    video_fps = (ds.features.get(schema.IMAGE, {}).get("info") or {}).get("video.fps")
     if video_fps is not None and fps and abs(float(video_fps) - float(fps)) > 1e-6:
         report.add("totals", f"{INFO_FILE}: {schema.IMAGE}", f"video.fps {video_fps} differs from fps {fps}")
 
@@ -326,12 +341,16 @@ def _count_tasks(ds: _Dataset, report: ValidationReport) -> int | None:
 def check_episode_bounds(ds: _Dataset, report: ValidationReport) -> None:
     """meta/episodes' from/to/length tile the data rows exactly, in episode order."""
     eps = ds.episodes
-    if eps is None or not ds.columns:
+    if "episode_index" not in ds.columns:
+        return
+    if eps is None:  # reported by read_episodes; group the rows by the data's own episode_index
+        ds.bounds = _bounds_from_data(ds)
         return
     needed = ("episode_index", "length", "dataset_from_index", "dataset_to_index")
     missing = [k for k in needed if k not in eps]
     if missing:
         report.add("episodes", "meta/episodes", f"columns {missing} are missing")
+        ds.bounds = _bounds_from_data(ds)
         return
     index, length = eps["episode_index"].astype(np.int64), eps["length"].astype(np.int64)
     start, stop = eps["dataset_from_index"].astype(np.int64), eps["dataset_to_index"].astype(np.int64)
@@ -360,10 +379,15 @@ def check_episode_bounds(ds: _Dataset, report: ValidationReport) -> None:
             report.add("episode_index", ds.where(row), f"row {row} has episode_index {data_ep[row]}, "
                                                        f"meta/episodes puts it in episode {expected[row]}")
     else:  # fall back on the data's own grouping so the per-episode checks still run
-        data_ep = ds.columns["episode_index"]
-        cuts = np.flatnonzero(np.diff(data_ep)) + 1
-        edges = [0, *cuts.tolist(), n]
-        ds.bounds = list(zip(edges[:-1], edges[1:], strict=True))
+        ds.bounds = _bounds_from_data(ds)
+
+
+def _bounds_from_data(ds: _Dataset) -> list[tuple[int, int]]:
+    """Episodes as the runs of equal episode_index in the data, when meta/episodes cannot say."""
+    data_ep = ds.columns["episode_index"]
+    cuts = np.flatnonzero(np.diff(data_ep)) + 1
+    edges = [0, *cuts.tolist(), len(data_ep)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
 
 
 def _frames(count: int) -> str:
@@ -587,9 +611,14 @@ def check_videos(ds: _Dataset, report: ValidationReport, *, decode: bool = True)
     chunk, file, t_from, t_to = (eps[c] for c in cols)
     lengths = eps["length"].astype(np.int64) if "length" in eps else None
     by_file: dict[str, list[int]] = {}
-    for ep in range(len(chunk)):
-        rel = ds.info["video_path"].format(video_key=key, chunk_index=int(chunk[ep]), file_index=int(file[ep]))
-        by_file.setdefault(rel, []).append(ep)
+    try:
+        for ep in range(len(chunk)):
+            rel = ds.info["video_path"].format(video_key=key, chunk_index=int(chunk[ep]), file_index=int(file[ep]))
+            by_file.setdefault(rel, []).append(ep)
+    except (KeyError, IndexError, ValueError, AttributeError) as err:
+        report.add("totals", f"{INFO_FILE}: video_path", f"{ds.info['video_path']!r} is not a lerobot path "
+                                                         f"template ({err})")
+        return
     shape = ds.image_shape()
     for rel, episodes in by_file.items():
         path = ds.root / rel
