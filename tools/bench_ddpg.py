@@ -1,0 +1,157 @@
+"""Benchmark: DDPG gradient updates per second, flightrl's `DDPGAgent` vs a CleanRL-style update.
+
+Both run the same algorithm on the same batches (obs 11, action 2 as in the gimbal env,
+256×256 networks, batch 256, one critic, actor every 2nd update as CleanRL's
+``policy_frequency=2``). The reference is CleanRL's ``ddpg_continuous_action.py`` update written
+out here: separate actor/critic modules, plain ``torch.optim.Adam`` (for-loop kernels on CPU),
+a Python loop for the soft target update and ``.item()`` on the losses every update.
+
+flightrl's agent differs only in mechanics: fused Adam, one ``torch._foreach_lerp_`` for the
+targets, the actor's backward pass skipping the critic's weight gradients, no ``.item()``.
+
+    .venv/bin/python tools/bench_ddpg.py [--updates 300] [--repeats 3] [--threads N]
+
+Timings alternate between the two (reference, flightrl, reference, ...) so that load from other
+processes hits both alike; the best of the repeats is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from flightrl.agents.buffers import Batch
+from flightrl.agents.ddpg import DDPGAgent, DDPGConfig
+
+OBS_DIM, ACT_DIM, HIDDEN, BATCH = 11, 2, 256, 256
+
+
+# ---- the CleanRL-style reference ----------------------------------------------------------
+
+
+class QNetwork(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.fc1 = nn.Linear(OBS_DIM + ACT_DIM, HIDDEN)
+        self.fc2 = nn.Linear(HIDDEN, HIDDEN)
+        self.fc3 = nn.Linear(HIDDEN, 1)
+
+    def forward(self, x, a):
+        x = torch.cat([x, a], 1)
+        x = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(x))
+        return self.fc3(x)
+
+
+class ReferenceActor(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.fc1 = nn.Linear(OBS_DIM, HIDDEN)
+        self.fc2 = nn.Linear(HIDDEN, HIDDEN)
+        self.fc_mu = nn.Linear(HIDDEN, ACT_DIM)
+        self.register_buffer("action_scale", torch.ones(ACT_DIM))
+        self.register_buffer("action_bias", torch.zeros(ACT_DIM))
+
+    def forward(self, x):
+        x = F.relu(self.fc1(x))
+        x = F.relu(self.fc2(x))
+        return torch.tanh(self.fc_mu(x)) * self.action_scale + self.action_bias
+
+
+class CleanRLStyleDDPG:
+    def __init__(self, lr=3e-4, gamma=0.99, tau=0.005, policy_frequency=2):
+        self.actor, self.qf1 = ReferenceActor(), QNetwork()
+        self.target_actor, self.qf1_target = ReferenceActor(), QNetwork()
+        self.target_actor.load_state_dict(self.actor.state_dict())
+        self.qf1_target.load_state_dict(self.qf1.state_dict())
+        self.q_optimizer = torch.optim.Adam(list(self.qf1.parameters()), lr=lr)
+        self.actor_optimizer = torch.optim.Adam(list(self.actor.parameters()), lr=lr)
+        self.gamma, self.tau, self.policy_frequency = gamma, tau, policy_frequency
+        self.global_step = 0
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        obs, actions = torch.tensor(batch.obs), torch.tensor(batch.action)
+        next_obs, rewards = torch.tensor(batch.next_obs), torch.tensor(batch.reward)
+        dones = (torch.tensor(batch.discount) == 0).float()
+        with torch.no_grad():
+            next_state_actions = self.target_actor(next_obs)
+            qf1_next_target = self.qf1_target(next_obs, next_state_actions)
+            next_q_value = rewards.flatten() + (1 - dones.flatten()) * self.gamma * qf1_next_target.view(-1)
+        qf1_a_values = self.qf1(obs, actions).view(-1)
+        qf1_loss = F.mse_loss(qf1_a_values, next_q_value)
+        self.q_optimizer.zero_grad()
+        qf1_loss.backward()
+        self.q_optimizer.step()
+        metrics = {"qf1_loss": qf1_loss.item(), "qf1_values": qf1_a_values.mean().item()}
+        if self.global_step % self.policy_frequency == 0:
+            actor_loss = -self.qf1(obs, self.actor(obs)).mean()
+            self.actor_optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor_optimizer.step()
+            for param, target_param in zip(self.actor.parameters(), self.target_actor.parameters(), strict=True):
+                target_param.data.copy_(self.tau * param.data + (1 - self.tau) * target_param.data)
+            for param, target_param in zip(self.qf1.parameters(), self.qf1_target.parameters(), strict=True):
+                target_param.data.copy_(self.tau * param.data + (1 - self.tau) * target_param.data)
+            metrics["actor_loss"] = actor_loss.item()
+        self.global_step += 1
+        return metrics
+
+
+# ---- timing ---------------------------------------------------------------------------------
+
+
+def random_batches(count: int, seed: int = 0) -> list[Batch]:
+    rng = np.random.default_rng(seed)
+    return [Batch(obs=rng.normal(size=(BATCH, OBS_DIM)).astype(np.float32),
+                  action=rng.uniform(-1, 1, (BATCH, ACT_DIM)).astype(np.float32),
+                  reward=rng.normal(size=BATCH).astype(np.float32),
+                  next_obs=rng.normal(size=(BATCH, OBS_DIM)).astype(np.float32),
+                  discount=np.where(rng.random(BATCH) < 0.02, 0.0, 0.99).astype(np.float32))
+            for _ in range(count)]
+
+
+def updates_per_second(update, batches: list[Batch], updates: int) -> float:
+    start = time.perf_counter()
+    for i in range(updates):
+        update(batches[i % len(batches)])
+    return updates / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--updates", type=int, default=300, help="updates per timing")
+    parser.add_argument("--repeats", type=int, default=3, help="alternating timings of each")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    batches = random_batches(32)
+    reference = CleanRLStyleDDPG()
+    ours = DDPGAgent(OBS_DIM, ACT_DIM, DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2))
+    contenders = {"cleanrl-style": reference.update, "flightrl": ours.update}
+    for update in contenders.values():  # warm up allocator and kernels
+        updates_per_second(update, batches, 20)
+    rates: dict[str, list[float]] = {name: [] for name in contenders}
+    for _ in range(args.repeats):
+        for name, update in contenders.items():
+            rates[name].append(updates_per_second(update, batches, args.updates))
+
+    print(f"DDPG updates/s: obs {OBS_DIM}, action {ACT_DIM}, hidden {HIDDEN}x{HIDDEN}, batch {BATCH}, "
+          f"actor every 2nd update; torch {torch.__version__}, torch.get_num_threads() = {torch.get_num_threads()}")
+    for name, values in rates.items():
+        print(f"  {name:14s} best {max(values):7.1f}  median {statistics.median(values):7.1f}  "
+              f"({', '.join(f'{v:.1f}' for v in values)})")
+    ratio_best = max(rates["flightrl"]) / max(rates["cleanrl-style"])
+    ratio_median = statistics.median(rates["flightrl"]) / statistics.median(rates["cleanrl-style"])
+    print(f"  speed-up flightrl / cleanrl-style: best {ratio_best:.2f}x, median {ratio_median:.2f}x (target >= 1.3x)")
+
+
+if __name__ == "__main__":
+    main()
