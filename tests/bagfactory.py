@@ -12,8 +12,8 @@ Conventions the writers encode (the readers must undo them):
 - Vector3Stamped holds (roll, pitch, yaw) as x, y, z, gimbal sign, in rad or deg.
 - QuaternionStamped is a ROS orientation (REP-103: yaw positive left, pitch positive down),
   intrinsic Z-Y-X (yaw, pitch, roll).
-- Commands: Vector3Stamped (roll, pitch, yaw) rates in deg/s, gimbal sign; or TwistStamped
-  ``angular`` in rad/s, REP-103 sign.
+- Commands: Vector3Stamped (roll, pitch, yaw) rates, gimbal sign, in rad/s (deg/s with
+  ``angle_units="deg"``, like the angles); or TwistStamped ``angular`` in rad/s, REP-103 sign.
 """
 
 from __future__ import annotations
@@ -201,12 +201,13 @@ def _gimbal_msg(store, t: float, angles_deg: tuple[float, float, float], kind: s
     raise ValueError(f"unknown angle message {kind!r}; choose one of {ANGLE_MSGS}")
 
 
-def _command_msg(store, t: float, rates_dps: tuple[float, float], kind: str):
+def _command_msg(store, t: float, rates_dps: tuple[float, float], kind: str, units: str = "rad"):
     yaw_rate, pitch_rate = rates_dps
     vec3 = store.types["geometry_msgs/msg/Vector3"]
     if kind == "vector3":
+        scale = 1.0 if units == "deg" else math.pi / 180.0
         return store.types["geometry_msgs/msg/Vector3Stamped"](
-            header=_header(store, t, "gimbal"), vector=vec3(x=0.0, y=pitch_rate, z=yaw_rate))
+            header=_header(store, t, "gimbal"), vector=vec3(x=0.0, y=pitch_rate * scale, z=yaw_rate * scale))
     if kind == "twist":
         twist = store.types["geometry_msgs/msg/Twist"](
             linear=vec3(x=0.0, y=0.0, z=0.0),
@@ -289,7 +290,7 @@ def _messages(
                     _detections_msg(store, stamp(t), boxes, legacy_vision)))
     command_types = {"vector3": "geometry_msgs/msg/Vector3Stamped", "twist": "geometry_msgs/msg/TwistStamped"}
     for t, rates in zip(flight.command_times, flight.rates_dps, strict=True):
-        out.append((topics["command"], command_types[command_msg], t, _command_msg(store, stamp(t), rates, command_msg)))
+        out.append((topics["command"], command_types[command_msg], t, _command_msg(store, stamp(t), rates, command_msg, angle_units)))
     out.sort(key=lambda m: m[2])
     return out, expected
 

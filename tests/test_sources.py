@@ -90,9 +90,9 @@ def test_detections_boxes_exact(tmp_path, fmt, legacy_vision):
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
-@pytest.mark.parametrize("command_msg", ["vector3", "twist"])
-def test_rate_commands_read_back(tmp_path, fmt, command_msg):
-    written = write(tmp_path, fmt, command_msg=command_msg)
+@pytest.mark.parametrize("command_msg,units", [("vector3", "rad"), ("vector3", "deg"), ("twist", "rad")])
+def test_rate_commands_read_back(tmp_path, fmt, command_msg, units):
+    written = write(tmp_path, fmt, command_msg=command_msg, angle_units=units)
     with open_source(written.path) as src:
         commands = src.commands()
     flight = written.flight
