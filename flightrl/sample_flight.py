@@ -127,7 +127,9 @@ class SampleFlightConfig:
     center_bias_px: float = 0.8
     size_noise: float = 0.03
     """Relative std of the reported box width and height."""
-    detector_latency_s: float = 0.045
+    detector_latency_frames: float = 0.3
+    """Detection (and the command that follows it) arrives this share of a frame period after the image:
+    under half a period, so a nearest-time sync pairs each command with the frame it answers."""
     image_latency_s: float = 0.02
 
     texture_m_per_px: float = 0.04
@@ -507,7 +509,7 @@ def simulate_flight(cfg: SampleFlightConfig) -> SimulatedFlight:
                 err_pitch = math.degrees(math.atan((best[1] - cfg.height / 2) / f))
                 # DESIGN.md: right of centre → increase yaw; below centre → decrease pitch.
                 cmd = np.clip(cfg.tracker_gain * np.array([err_yaw, -err_pitch]), -cfg.max_rate_dps, cfg.max_rate_dps)
-            command_t[k], command[k] = tick_t[tick] + cfg.detector_latency_s, cmd
+            command_t[k], command[k] = tick_t[tick] + cfg.detector_latency_frames / cfg.fps, cmd
             pending.append((command_t[k], cmd))
         # Gimbal dynamics up to the next tick: the latest command whose latency has passed drives the rate.
         while pending and pending[0][0] <= tick_t[tick] + 1e-9:
@@ -635,7 +637,7 @@ def _write_bag(path: Path, cfg: SampleFlightConfig, sim: SimulatedFlight, render
                                math.radians(sim.tick_yaw_deg[k]))
         queue.append((ns(t) + 2_000_000, 1, GIMBAL_TOPIC, msg))
     for k, t in enumerate(sim.frame_t):
-        queue.append((ns(t + cfg.detector_latency_s), 2, DETECTIONS_TOPIC,
+        queue.append((ns(t + cfg.detector_latency_frames / cfg.fps), 2, DETECTIONS_TOPIC,
                       _detection_array(typestore, ns(t), sim.detections[k])))
         yaw_rate, pitch_rate = np.radians(sim.command_dps[k])  # (roll, pitch, yaw) rates, rad/s, as the angles
         queue.append((ns(sim.command_t[k]), 3, COMMAND_TOPIC,
