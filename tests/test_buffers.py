@@ -141,3 +141,16 @@ def test_save_and_load_continue_sampling_identically(tmp_path):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     with pytest.raises(CheckpointError):
         ReplayBuffer.load(tmp_path / "missing.npz")
+
+
+def test_autoreset_slots_marked_invalid_are_never_sampled():
+    envs = 2
+    buf = ReplayBuffer(40, 1, 1, num_envs=envs, n_step=3, gamma=GAMMA, seed=0)
+    for t in range(10):
+        # Env 0 ends its episode at t=4; gymnasium spends its t=5 step on the reset (reward -100 here).
+        reset_step = np.array([t == 5, False])
+        buf.add_batch(np.full((envs, 1), t), np.zeros((envs, 1)), np.where(reset_step, -100.0, 1.0),
+                      np.full((envs, 1), t + 1), np.array([t == 4, False]), np.zeros(envs, bool), valid=~reset_step)
+    batch = buf.sample(2000)
+    assert batch.reward.min() > 0  # neither sampled nor summed into an n-step return
+    assert len(buf) == 20 and not buf.valid[5, 0]

@@ -3,7 +3,9 @@
 Layout. A buffer holds ``num_envs`` parallel streams of transitions, stored time-major:
 ``obs[row, env]``. One step of a vector env (``add_batch``) writes one row, so the transition
 that follows ``(row, env)`` in time is ``(row + 1, env)``: that is what makes n-step returns work
-with vector envs. A single stream (``num_envs=1``) also takes one transition (``add``) or a whole
+with vector envs. Gymnasium's default autoreset ("next step") spends the step after an episode
+end on the reset, which is no transition: pass ``valid=False`` for those envs and that slot is
+never sampled. A single stream (``num_envs=1``) also takes one transition (``add``) or a whole
 recorded flight at once (``extend``).
 
 Terminated and truncated are stored separately because they mean different things for the
@@ -67,6 +69,7 @@ class ReplayBuffer:
         self.next_obs = np.zeros((*shape, obs_dim), np.float32)
         self.terminated = np.zeros(shape, bool)
         self.truncated = np.zeros(shape, bool)
+        self.valid = np.ones(shape, bool)  # False: an autoreset step, kept for the layout, never sampled
         self.pos = 0  # the row written next
         self.full = False
         self.rng = np.random.default_rng(seed)
@@ -81,9 +84,17 @@ class ReplayBuffer:
 
     # ---- writing -------------------------------------------------------------------------
 
-    def add_batch(self, obs, action, reward, next_obs, terminated, truncated) -> None:
-        """One step of a vector env: every argument has a leading dimension ``num_envs``."""
-        self._write(np.array([self.pos]), obs, action, reward, next_obs, terminated, truncated)
+    def add_batch(self, obs, action, reward, next_obs, terminated, truncated, valid=None) -> None:
+        """One step of a vector env: every argument has a leading dimension ``num_envs``.
+
+        ``valid`` (num_envs,) marks the envs whose step is a real transition; False for an
+        autoreset step (the step after terminated/truncated in gymnasium's "next step" mode).
+        """
+        row = np.array([self.pos])
+        valid = np.ones(self.num_envs, bool) if valid is None else np.asarray(valid, bool).reshape(self.num_envs)
+        self.valid[row] = valid
+        # An invalid slot also ends n-step chains, whatever the env reported for it.
+        self._write(row, obs, action, reward, next_obs, terminated, np.asarray(truncated, bool) | ~valid)
 
     def add(self, obs, action, reward, next_obs, terminated, truncated) -> None:
         """One transition of a single env (a buffer with ``num_envs=1``)."""
@@ -104,6 +115,7 @@ class ReplayBuffer:
                 np.asarray(a)[-self.rows:] for a in (obs, action, reward, next_obs, terminated, truncated))
             k = self.rows
         rows = (self.pos + np.arange(k)) % self.rows
+        self.valid[rows] = True
         add_env_axis = lambda a: np.asarray(a)[:, None]  # noqa: E731 - (K, ...) → (K, 1, ...)
         self._write(rows, *(add_env_axis(a) for a in (obs, action, reward, next_obs, terminated, truncated)))
 
@@ -131,6 +143,14 @@ class ReplayBuffer:
             raise ConfigError("cannot sample from an empty replay buffer", where="ReplayBuffer.sample",
                               fix="add transitions first (or wait for learning_starts)")
         flat = self.rng.integers(0, len(self), size=batch_size)
+        for _ in range(100):  # redraw autoreset slots (rare: at most one per episode)
+            bad = ~self.valid.reshape(-1)[flat]
+            if not bad.any():
+                break
+            flat[bad] = self.rng.integers(0, len(self), size=int(bad.sum()))
+        else:
+            raise ConfigError("the replay buffer holds (almost) no valid transitions", where="ReplayBuffer.sample",
+                              fix="pass valid=False only for autoreset steps")
         return self.gather(flat // self.num_envs, flat % self.num_envs)
 
     def gather(self, rows: np.ndarray, envs: np.ndarray) -> Batch:
@@ -188,7 +208,7 @@ class ReplayBuffer:
         return buf
 
 
-_ARRAYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
+_ARRAYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "valid")
 
 
 class MixedSampler:

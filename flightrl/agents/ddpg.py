@@ -13,12 +13,16 @@ How a training loop uses it (``flightrl/train/train.py``)::
     sampler = MixedSampler(offline, online, config.offline_ratio, config.offline_ratio_decay_steps)
     for _ in range(config.bc_warmstart_steps):                  # optional: learn the pilot first
         agent.update(offline.sample(config.batch_size))         # agent.in_warmstart is True here
-    for step in range(total_steps):
-        action = agent.random_action(N) if step < config.learning_starts else agent.act(obs, explore=True)
+    for step in range(total_steps):                             # vector steps: N env steps each
+        action = agent.random_action(N) if step * N < config.learning_starts else agent.act(obs, explore=True)
         next_obs, reward, terminated, truncated, info = envs.step(action)
-        online.add_batch(obs, action, reward, real_next_obs, terminated, truncated)
-        agent.reset_noise(terminated | truncated)               # OU noise restarts with the episode
-        if step >= config.learning_starts:
+        # next_obs must be the episode's real last observation where truncated (not a reset one);
+        # with gymnasium's "next step" autoreset, pass valid=False for the reset step of an env.
+        online.add_batch(obs, action, reward, next_obs, terminated, truncated, valid=~autoreset)
+        autoreset = terminated | truncated
+        agent.reset_noise(autoreset)                            # OU noise restarts with the episode
+        obs = next_obs
+        if step * N >= config.learning_starts:
             for _ in range(config.utd_ratio):
                 metrics = agent.update(sampler.sample(config.batch_size, step))
 
