@@ -107,6 +107,15 @@ def in_row_order(records: Iterator[ImageRecord], frame_index: np.ndarray) -> Ite
                           fix="the recording changed while it was read; copy it and ingest the copy")
 
 
+def read_images_again(source_path: Path, overrides) -> Iterator[ImageRecord]:
+    """The image stream of a fresh opening of the recording, for pass 2: no reader has to
+    support being read twice, and pass 1's reader holds nothing of the pixels."""
+    from flightrl.ingest.sources import open_source
+
+    with open_source(source_path, overrides) as src:
+        yield from src.images()
+
+
 def normalised_target(box: Box | None, image_size: tuple[int, int]) -> np.ndarray:
     """One ``observation.target`` row: the box normalised by the image size, confidence, visible."""
     row = np.zeros(len(schema.TARGET_NAMES), np.float32)  # unseen: all zeros (DESIGN.md)
@@ -275,20 +284,24 @@ def ingest(
                 pending.clear()
 
             batch = DETECT_BATCH if run_detector is not None else 1
-            for row, record in in_row_order(src.images(), sync.frame_index):
-                if row > 0 and sync.episode[row] != sync.episode[row - 1]:
-                    flush()
-                    writer.end_episode()
-                    targets.new_episode()
-                image = decode_frame(record, where)
-                if image.shape != (height, width, 3):
-                    raise SourceError(f"frame {int(sync.frame_index[row])} is {image.shape[1]}×{image.shape[0]}, "
-                                      f"the first was {width}×{height}", where=where,
-                                      fix="a dataset needs one camera size; split the recording")
-                pending.append((row, image))
-                if len(pending) >= batch:
-                    flush()
-            flush()
+            frames = read_images_again(source_path, overrides)
+            try:
+                for row, record in in_row_order(frames, sync.frame_index):
+                    if row > 0 and sync.episode[row] != sync.episode[row - 1]:
+                        flush()
+                        writer.end_episode()
+                        targets.new_episode()
+                    image = decode_frame(record, where)
+                    if image.shape != (height, width, 3):
+                        raise SourceError(f"frame {int(sync.frame_index[row])} is {image.shape[1]}×"
+                                          f"{image.shape[0]}, the first was {width}×{height}", where=where,
+                                          fix="a dataset needs one camera size; split the recording")
+                    pending.append((row, image))
+                    if len(pending) >= batch:
+                        flush()
+                flush()
+            finally:
+                frames.close()  # closes pass 2's reader even when it was not read to the end
             bar.close()
 
             metadata = FlightMetadata(
@@ -320,7 +333,8 @@ def _progress_bar(total: int, enabled: bool):
 
 
 def _source_info(path: Path, src, overrides) -> SourceInfo:
-    telemetry = getattr(overrides, "telemetry", None)
+    # A video source may find its telemetry beside the video without a flag.
+    telemetry = getattr(src, "telemetry", None) or getattr(overrides, "telemetry", None)
     return SourceInfo(path=str(path), sha256=sha256_of(path), format=getattr(src, "format", "?"),
                       telemetry=str(telemetry) if telemetry else None,
                       telemetry_sha256=sha256_of(telemetry) if telemetry and Path(telemetry).is_file() else None)
