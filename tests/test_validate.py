@@ -199,6 +199,13 @@ def test_video_shorter_than_its_episode(dataset, decode):
     assert f"first missing: frame {EPISODES[1] - 8}" in hits[0]["message"]
 
 
+def test_truncated_video(dataset):
+    video = dataset / VIDEO
+    video.write_bytes(video.read_bytes()[: video.stat().st_size // 2])
+    hits = [p for p in problems(dataset, load_with_lerobot=False) if p["check"] in ("video_decode", "video_short")]
+    assert hits and all(p["where"].startswith(VIDEO) for p in hits)
+
+
 def test_video_of_another_size(dataset):
     reencode_video(dataset / VIDEO, size=(64, 48))
     found = problems(dataset, load_with_lerobot=False)

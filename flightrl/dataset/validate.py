@@ -674,11 +674,12 @@ def _frame_times(path: Path, rel: str, report: ValidationReport, shape: tuple[in
                                           f"the feature says {shape[1]}×{shape[0]}")
         stream.thread_type = "AUTO"
         pts: list[int] = []
+        # Decoding proves the frames are readable; an empty packet only flushes the decoder.
+        items = container.decode(stream) if decode else (p for p in container.demux(stream) if p.size)
         try:
-            if decode:
-                pts = [frame.pts for frame in container.decode(stream) if frame.pts is not None]
-            else:
-                pts = [packet.pts for packet in container.demux(stream) if packet.pts is not None and packet.size]
+            for item in items:
+                if item.pts is not None:
+                    pts.append(item.pts)
         except av.error.FFmpegError as err:
             at = f" after {len(pts)} frames" if pts else ""
             report.add("video_decode", rel, f"does not decode{at}: {err}")
