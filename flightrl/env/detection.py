@@ -1,0 +1,71 @@
+"""The simulated detector: the target's true box by projection, then the dataset's own noise.
+
+The true box: the target's square footprint (``pad_size_m``) on the ground, its four corners
+projected through the pinhole camera; the box centre is the projection of the target's centre
+(so a gimbal aimed at the target sees it exactly at the image centre) and its size the corners'
+extent. The target is *in frame* when its centre projects inside the image, in front of the
+camera.
+
+The noise, from ``FlightData.metadata.detector.stats`` (SPEC §7):
+
+- misses come in runs: a two-state chain that loses a seen target with probability
+  ``p_lose`` and finds a lost one with ``p_recover = 1 / mean_miss_run``;
+  ``p_lose = miss_rate / (1 − miss_rate) · p_recover`` makes the long-run miss share equal the
+  dataset's ``miss_rate``;
+- the centre jitters frame to frame: ``center_jitter`` is the std of the frame-to-frame change,
+  so each frame's own error has std ``center_jitter / √2``; we draw it uniform (same std) so the
+  single and vector envs draw identical numbers with plain arithmetic (see ``noise``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightrl.env.geometry import Axes, ground_to_pixel
+
+
+@dataclass(frozen=True)
+class DetectorNoise:
+    p_lose: float = 0.0
+    p_recover: float = 1.0
+    jitter_halfwidth: float = 0.0
+    """Half-width of the uniform centre error, normalised image units."""
+
+    @classmethod
+    def from_stats(cls, stats, enabled: bool = True) -> DetectorNoise:
+        if not enabled:
+            return cls()
+        miss = min(max(float(stats.miss_rate), 0.0), 0.99)
+        run = max(float(stats.mean_miss_run), 1.0)
+        p_recover = 1.0 / run
+        p_lose = min(miss / (1.0 - miss) * p_recover, 1.0)
+        jitter_std = float(stats.center_jitter) / math.sqrt(2.0)
+        return cls(p_lose=p_lose, p_recover=p_recover, jitter_halfwidth=math.sqrt(3.0) * jitter_std)
+
+
+def target_in_image(tx, ty, cam_x, cam_y, cam_z, axes: Axes, half_size: float, f_px: float, width: int,
+                    height: int, xp=np):
+    """Projected target: centre (u, v) px, box (w, h) px, centre in front of the camera, centre inside the image."""
+    u, v, depth = ground_to_pixel(tx, ty, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
+    u0, v0, _ = ground_to_pixel(tx - half_size, ty - half_size, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
+    u1, v1, _ = ground_to_pixel(tx + half_size, ty - half_size, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
+    u2, v2, _ = ground_to_pixel(tx + half_size, ty + half_size, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
+    u3, v3, _ = ground_to_pixel(tx - half_size, ty + half_size, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
+    box_w = xp.maximum(xp.maximum(u0, u1), xp.maximum(u2, u3)) - xp.minimum(xp.minimum(u0, u1), xp.minimum(u2, u3))
+    box_h = xp.maximum(xp.maximum(v0, v1), xp.maximum(v2, v3)) - xp.minimum(xp.minimum(v0, v1), xp.minimum(v2, v3))
+    front = depth > 1e-6
+    in_frame = front & (u >= 0.0) & (u < width) & (v >= 0.0) & (v < height)
+    return u, v, box_w, box_h, front, in_frame
+
+
+def detector_missing(was_missing, u_draw, noise: DetectorNoise, xp=np):
+    """The miss chain's next state from one uniform draw."""
+    return xp.where(was_missing, u_draw >= noise.p_recover, u_draw < noise.p_lose)
+
+
+def jitter(u_draw, noise: DetectorNoise):
+    """Centre error (normalised units) from a uniform draw in [0, 1)."""
+    return (2.0 * u_draw - 1.0) * noise.jitter_halfwidth

@@ -1,0 +1,145 @@
+"""GimbalTrackEnv: one replay environment, a thin gymnasium shell around ``sim``.
+
+The dynamics live in ``sim`` (and the pure modules it calls); this class holds one episode's
+state as Python floats and runs those equations with ``xp=SCALAR``. At reset it draws the whole
+episode's world inputs (target path, wind, detector draws) in one numpy call from the episode
+key, so a step costs no numpy call but building the observation.
+
+    env = gymnasium.make("flightrl/GimbalTrack-v0", dataset=DIR, reward_mode="4", wind="continuous",
+                         path="square")
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from flightrl.env import noise
+from flightrl.env.config import EnvConfig, make_config
+from flightrl.env.mathops import SCALAR
+from flightrl.env.metrics import pixel_error
+from flightrl.env.observation import OBS_HIGH, OBS_LOW
+from flightrl.env.sim import World, advance, initial_state, observe, sense
+
+
+def open_flight(dataset):
+    """A FlightData from a dataset folder (or a FlightData passed through)."""
+    if isinstance(dataset, (str, Path)):
+        from flightrl.dataset.load import load_flight
+
+        return load_flight(dataset)
+    return dataset
+
+
+def resolve_config(flight, config: EnvConfig | None, reward_mode, wind, path, overrides: dict) -> EnvConfig:
+    """The env's config: ``config`` (or defaults), then the named arguments and overrides, then the dataset."""
+    named = {k: v for k, v in (("reward_mode", reward_mode), ("wind", wind), ("path", path)) if v is not None}
+    return make_config(flight, config, **named, **overrides)
+
+
+class GimbalTrackEnv(gymnasium.Env):
+    """Keep a drone gimbal camera's target at the image centre, in wind, on a replayed flight.
+
+    ``dataset``: a flightrl dataset folder or a FlightData. ``reward_mode``, ``wind``, ``path``
+    and any EnvConfig field as keyword override the ``config`` (None: EnvConfig's defaults:
+    mode "4", continuous wind, square path). Observation: 11 float32 (``observation.OBS_NAMES``);
+    action: yaw and pitch rate in [−1, 1] × ``max_rate_dps``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, dataset, reward_mode: str | None = None, wind: str | None = None, path: str | None = None,
+                 render_mode: str | None = None, config: EnvConfig | None = None, **overrides):
+        self.flight = open_flight(dataset)
+        self.config = resolve_config(self.flight, config, reward_mode, wind, path, overrides)
+        self.world = World(self.config, self.flight, where=str(getattr(self.flight, "root", "dataset")))
+        self.params = self.world.params
+        self.metadata = {**self.metadata, "render_fps": self.config.fps}
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            from flightrl.errors import choice_error
+
+            raise choice_error("render mode", render_mode, self.metadata["render_modes"])
+        self.render_mode = render_mode
+        self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self._key = None
+        self._plan = None
+        self._inputs: list[tuple] = []
+        self._state = None
+        self._renderer = None
+
+    # -- gymnasium API ---------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        # The first episode's key comes from np_random; each next one follows from the last (noise.py).
+        self._key = noise.key_from_rng(self.np_random) if seed is not None or self._key is None \
+            else noise.next_key(self._key)
+        self._plan = plan = self.world.plan(self._key)
+        horizon = int(plan.horizon)
+        inputs = self.world.step_inputs(self._key, plan, np.arange(horizon + 1))
+        self._inputs = list(zip(*(np.asarray(a).tolist() for a in inputs), strict=True))
+        s = initial_state(float(plan.yaw0), float(plan.pitch0), horizon, SCALAR)
+        tx, ty, _, _, _, miss, ju, jv = self._inputs[0]
+        sense(s, tx, ty, miss, ju, jv, self.params, SCALAR)
+        self._state = s
+        return observe(s, self.params), self._info()
+
+    def step(self, action):
+        s = self._state
+        inputs = self._inputs[min(s.t + 1, len(self._inputs) - 1)]
+        r, terminated, truncated = advance(s, float(action[0]), float(action[1]), inputs, self.params, SCALAR)
+        return observe(s, self.params), float(r), bool(terminated), bool(truncated), self._info()
+
+    def _info(self) -> dict:
+        s, p = self._state, self.params
+        return {
+            "aim_error_m": np.array((s.aim_x - s.target_x, s.aim_y - s.target_y)),
+            "dist_m": s.dist,
+            "pixel_error": pixel_error(s.u, s.v, s.front, p.width, p.height, SCALAR),
+            "engaged": s.engaged,
+            "out_of_frame": s.left_frame,
+            "in_frame": s.in_frame,
+            "visible": s.visible,
+            "target_xy": np.array((s.target_x, s.target_y)),
+            "aim_xy": np.array((s.aim_x, s.aim_y)),
+            "wind_force": np.array((s.fx, s.fy, s.fz)),
+            "command_dps": np.array((s.cmd_yaw_dps, s.cmd_pitch_dps)),
+            "yaw_deg": s.yaw,
+            "pitch_deg": s.pitch,
+            "drone_pos": np.array((s.dx, s.dy, p.altitude + s.dz)),
+            "hold_count": s.hold_count,
+            "step": s.t,
+        }
+
+    # -- rendering -------------------------------------------------------------------------------------
+
+    def render_state(self):
+        """The camera pose and target for ``flightrl.env.render`` (wind drift and shake are in the pose)."""
+        from flightrl.env.render import RenderState
+
+        s, p = self._state, self.params
+        return RenderState(cam_pos=np.array((s.dx, s.dy, p.altitude + s.dz)), yaw_deg=float(s.yaw),
+                           pitch_deg=float(s.pitch), target_xy=np.array((s.target_x, s.target_y)),
+                           target_size_m=self.config.pad_size_m, visible=True)
+
+    @property
+    def recorded_episode(self) -> int | None:
+        """The dataset episode this episode replays (path ``recorded``), else None."""
+        if self.config.path != "recorded" or self._plan is None:
+            return None
+        return self.world.tracks[int(self._plan.episode)].episode
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            from flightrl.env.render import SceneRenderer
+
+            c = self.config
+            self._renderer = SceneRenderer(self.flight, c.width, c.height, c.hfov_deg, altitude_m=c.altitude_m,
+                                           episode=self.recorded_episode or 0)
+        return self._renderer.render(self.render_state())

@@ -1,0 +1,304 @@
+"""One step of the replay world, shared line for line by the single env and the vector env.
+
+The world is: a drone hovering at (0, 0, altitude) and drifting in the wind (``wind``), its gimbal
+(``gimbal``), a target moving on the ground (``target``), a detector boxing it (``detection``),
+and the reward (``rewards``). ``SimState`` holds the state as floats (single env, ``xp=SCALAR``)
+or as arrays of N envs (vector env, ``xp=numpy``); ``advance`` and ``sense`` update it in place.
+
+Everything random in an episode is a function of its key (``noise``): ``World.plan`` turns keys
+into per-episode choices (random start, gust directions, recorded episode) and
+``World.step_inputs`` into per-step ones (target position, wind force, detector draws), as
+arrays over steps (single env, at reset) or over envs (vector env, every step).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from flightrl.env import camera, noise, rewards, target, wind
+from flightrl.env.config import EnvConfig
+from flightrl.env.detection import DetectorNoise, detector_missing, jitter, target_in_image
+from flightrl.env.geometry import aim_point, camera_axes
+from flightrl.env.gimbal import gimbal_step, response_alpha
+from flightrl.env.observation import observation
+from flightrl.errors import DatasetError
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """The numbers ``advance`` and ``sense`` need, resolved once from an EnvConfig."""
+
+    dt: float
+    alpha: float
+    max_rate_change: float
+    max_rate: float
+    pitch_min: float
+    pitch_max: float
+    altitude: float
+    mass: float
+    stiffness: float
+    damping: float
+    jitter_gain: float
+    f_px: float
+    width: int
+    height: int
+    half_pad: float
+    engage_radius: float
+    hold_radius: float
+    hold_steps: int
+    noise: DetectorNoise
+    mode: str
+    weights: rewards.RewardWeights
+    terminate_on_engage: bool
+    terminate_on_out_of_frame: bool
+
+    @classmethod
+    def from_config(cfg: type, config: EnvConfig, detector_noise: DetectorNoise) -> SimParams:
+        c = config
+        return cfg(dt=c.dt, alpha=response_alpha(c.dt, c.response_tau_s), max_rate_change=c.max_accel_dps2 * c.dt,
+                   max_rate=c.max_rate_dps, pitch_min=c.pitch_limits_deg[0], pitch_max=c.pitch_limits_deg[1],
+                   altitude=c.altitude_m, mass=c.drone_mass_kg, stiffness=c.hold_stiffness_n_per_m,
+                   damping=c.hold_damping_n_s_per_m, jitter_gain=c.gimbal_jitter_dps_per_n,
+                   f_px=float(camera.focal_px(c.width, c.hfov_deg)), width=c.width, height=c.height,
+                   half_pad=c.pad_size_m / 2.0, engage_radius=c.engage_radius_m, hold_radius=c.hold_radius_m,
+                   hold_steps=c.hold_steps, noise=detector_noise, mode=c.reward_mode,
+                   weights=rewards.REWARD_TABLE[c.reward_mode], terminate_on_engage=bool(c.terminate_on_engage),
+                   terminate_on_out_of_frame=bool(c.terminate_on_out_of_frame))
+
+
+class SimState:
+    """The world's state (floats, or arrays of N envs) and the outputs of the last step."""
+
+    __slots__ = (
+        "t", "horizon",
+        # gimbal: angles (deg), servo rates and measured rates (deg/s)
+        "yaw", "pitch", "yaw_rate", "pitch_rate", "meas_yaw_rate", "meas_pitch_rate",
+        # hover drift from (0, 0, altitude) (m) and its rate (m/s)
+        "dx", "dy", "dz", "vx", "vy", "vz",
+        # detector: miss chain, target in the image, the observation's held box features
+        "missing", "in_frame", "visible", "err_x", "err_y", "box_w", "box_h",
+        # the previous action, the aim error, the hold counter
+        "prev_yaw_cmd", "prev_pitch_cmd", "dist", "hold_count",
+        # outputs of the last step, for info and render_state
+        "target_x", "target_y", "aim_x", "aim_y", "u", "v", "front", "engaged", "left_frame",
+        "fx", "fy", "fz", "cmd_yaw_dps", "cmd_pitch_dps", "jitter_yaw_dps", "jitter_pitch_dps",
+    )
+
+    def copy_rows_from(self, other: SimState, rows: np.ndarray) -> None:
+        """Vector env: write ``other`` (the state of a few envs) into rows ``rows`` of this one."""
+        for name in self.__slots__:
+            getattr(self, name)[rows] = getattr(other, name)
+
+
+class Plan(NamedTuple):
+    """Per-episode choices, drawn from the episode key (fields are (...) or (..., k) arrays)."""
+
+    horizon: np.ndarray
+    start_xy: np.ndarray
+    velocity_xy: np.ndarray
+    episode: np.ndarray
+    """Index into World.tracks (path ``recorded``)."""
+    yaw0: np.ndarray
+    pitch0: np.ndarray
+    gust_starts: np.ndarray
+    gust_cos: np.ndarray
+    gust_sin: np.ndarray
+
+
+class StepInputs(NamedTuple):
+    """What the world brings at a step, independent of the policy."""
+
+    target_x: np.ndarray
+    target_y: np.ndarray
+    fx: np.ndarray
+    fy: np.ndarray
+    fz: np.ndarray
+    miss_draw: np.ndarray
+    jitter_u: np.ndarray
+    jitter_v: np.ndarray
+
+
+class World:
+    """The static part of the world (config, dataset tracks) and the key → inputs maps."""
+
+    def __init__(self, config: EnvConfig, flight=None, where: str = "dataset"):
+        self.config = c = config
+        self.noise = DetectorNoise.from_stats(flight.metadata.detector.stats, c.detection_noise) if flight is not None \
+            else DetectorNoise()
+        self.params = SimParams.from_config(c, self.noise)
+        self.side_m = c.square_side_m
+        hover = np.array([0.0, 0.0, c.altitude_m])
+        nominal_aim, _ = camera.aim_point(hover, c.nominal_yaw_deg, c.nominal_pitch_deg)
+        self.center = (float(nominal_aim[0]), float(nominal_aim[1]))
+        self.gust_steps = max(1, round(c.gust_duration_s * c.fps))
+        self.tracks: list[target.RecordedTrack] = []
+        if c.path == "recorded":
+            if flight is None:
+                raise DatasetError("path 'recorded' needs a dataset", where=where, fix="pass dataset=DIR")
+            meta = flight.metadata
+            self.tracks = target.recorded_tracks(flight, altitude_m=meta.altitude_m, hfov_deg=meta.camera.hfov_deg)
+            if not self.tracks:
+                raise DatasetError("path 'recorded' needs an episode with at least 2 frames where the target is boxed; "
+                                   "this dataset has none", where=where,
+                                   fix="ingest with a detector (--detector log|pad|yolo), or choose another path")
+            if c.recorded_episode is not None and c.recorded_episode not in [t.episode for t in self.tracks]:
+                raise DatasetError(f"episode {c.recorded_episode} has no usable target boxes",
+                                   where="recorded_episode",
+                                   fix=f"choose one of: {', '.join(str(t.episode) for t in self.tracks)}")
+            longest = max(len(t.xy) for t in self.tracks)
+            self.track_xy = np.stack([np.pad(t.xy, ((0, longest - len(t.xy)), (0, 0)), mode="edge")
+                                      for t in self.tracks])
+            self.track_len = np.array([len(t.xy) for t in self.tracks])
+        # Gust moments are fixed by the path; only their directions are drawn.
+        self.gusts = wind.has_gusts(c.wind)
+        self.continuous = wind.has_continuous(c.wind)
+
+    def _gust_schedule(self, horizon: int) -> np.ndarray:
+        c = self.config
+        return wind.gust_starts(c.path, int(horizon), c.fps, self.gust_steps, side_m=self.side_m,
+                                speed_mps=c.target_speed_mps)
+
+    def plan(self, key) -> Plan:
+        """Per-episode choices for episode key(s) ``key`` (shape (...))."""
+        c = self.config
+        key = np.asarray(key, dtype=np.uint64)
+        u = noise.reset_uniforms(key)
+        start, velocity = target.random_start(u[..., noise.START_X], u[..., noise.START_Y], u[..., noise.HEADING],
+                                              u[..., noise.SPEED], center=self.center, side_m=self.side_m,
+                                              max_speed_mps=c.random_speed_max_mps)
+        shape = key.shape
+        if c.path == "recorded":
+            if c.recorded_episode is not None:
+                episode = np.full(shape, [t.episode for t in self.tracks].index(c.recorded_episode))
+            else:
+                episode = np.minimum((u[..., noise.EPISODE_PICK] * len(self.tracks)).astype(np.int64),
+                                     len(self.tracks) - 1)
+            horizon = np.minimum(self.track_len[episode] - 1, c.episode_steps)
+            yaw0 = np.array([t.start_yaw_deg for t in self.tracks])[episode]
+            pitch0 = np.clip(np.array([t.start_pitch_deg for t in self.tracks])[episode], *c.pitch_limits_deg)
+            starts = np.stack([self._gust_schedule(h) for h in np.atleast_1d(horizon)]).reshape(*shape, -1)
+        else:
+            episode = np.zeros(shape, dtype=np.int64)
+            horizon = np.full(shape, c.episode_steps)
+            yaw0, pitch0 = np.full(shape, c.nominal_yaw_deg), np.full(shape, c.nominal_pitch_deg)
+            schedule = self._gust_schedule(c.episode_steps)
+            starts = np.broadcast_to(schedule, shape + schedule.shape)
+        heading = 2.0 * np.pi * noise.gust_uniforms(key, starts.shape[-1])
+        return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, np.cos(heading), np.sin(heading))
+
+    def step_inputs(self, key, plan: Plan, t) -> StepInputs:
+        """The world's inputs at step(s) t: key/plan of one env with t (T,), or of N envs with t (N,)."""
+        c = self.config
+        t = np.asarray(t)
+        t_s = t * c.dt
+        if c.path == "square":
+            tx, ty = target.square_path(t_s, center=self.center, side_m=self.side_m, speed_mps=c.target_speed_mps)
+        elif c.path == "random":
+            tx, ty = target.random_path(t_s, center=self.center, side_m=self.side_m, start_xy=plan.start_xy,
+                                        velocity_xy=plan.velocity_xy)
+        elif c.path == "circle":
+            tx, ty = target.circle_path(t_s, center=self.center, radius_m=math.sqrt(c.square_area_m2 / math.pi),
+                                        speed_mps=c.target_speed_mps)
+        elif c.path == "figure8":
+            tx, ty = target.figure8_path(t_s, center=self.center, side_m=self.side_m, speed_mps=c.target_speed_mps)
+        else:  # recorded
+            frame = np.minimum(t, self.track_len[plan.episode] - 1)
+            xy = self.track_xy[plan.episode, frame]
+            tx, ty = xy[..., 0], xy[..., 1]
+        u = noise.step_uniforms(key, t)
+        zeros = np.zeros(np.shape(t_s))
+        if self.continuous:
+            fx = wind.continuous_force(u[..., noise.WIND_X], c.wind_force_n)
+            fy = wind.continuous_force(u[..., noise.WIND_Y], c.wind_force_n)
+            fz = wind.continuous_force(u[..., noise.WIND_Z], c.wind_force_n)
+        else:
+            fx, fy, fz = zeros, zeros, zeros
+        if self.gusts:
+            gx, gy = wind.gust_force(t, plan.gust_starts, self.gust_steps, plan.gust_cos, plan.gust_sin,
+                                     c.gust_force_n)
+            fx, fy = fx + gx, fy + gy
+        return StepInputs(tx + zeros, ty + zeros, fx, fy, fz, u[..., noise.MISS], u[..., noise.JITTER_U],
+                          u[..., noise.JITTER_V])
+
+
+def initial_state(yaw0, pitch0, horizon, xp=np) -> SimState:
+    """The state at the start of an episode (before ``sense``): gimbal at rest, no drift, target not yet seen."""
+    s = SimState()
+    zero = yaw0 * 0.0
+    s.t = np.zeros(np.shape(yaw0), dtype=np.int64) if xp is np else 0
+    s.horizon = horizon
+    s.yaw, s.pitch = yaw0 + zero, pitch0 + zero
+    for name in ("yaw_rate", "pitch_rate", "meas_yaw_rate", "meas_pitch_rate", "dx", "dy", "dz", "vx", "vy", "vz",
+                 "err_x", "err_y", "box_w", "box_h", "prev_yaw_cmd", "prev_pitch_cmd", "dist", "target_x",
+                 "target_y", "aim_x", "aim_y", "u", "v", "fx", "fy", "fz", "cmd_yaw_dps", "cmd_pitch_dps",
+                 "jitter_yaw_dps", "jitter_pitch_dps"):
+        setattr(s, name, zero)
+    false = zero > 0.0
+    s.missing = s.visible = s.front = s.engaged = s.left_frame = false
+    s.in_frame = xp.logical_not(false)  # so that a target starting outside the image is no "leaving" event
+    s.hold_count = np.zeros(np.shape(yaw0), dtype=np.int64) if xp is np else 0
+    return s
+
+
+def sense(s: SimState, tx, ty, miss_draw, jitter_u, jitter_v, p: SimParams, xp=np) -> None:
+    """Camera, aim point and detector at the current pose; sets the observation's box features and the error."""
+    cam_z = p.altitude + s.dz
+    axes = camera_axes(s.yaw, s.pitch, xp)
+    s.aim_x, s.aim_y = aim_point(s.dx, s.dy, cam_z, axes, xp)
+    u, v, box_w, box_h, front, in_frame = target_in_image(tx, ty, s.dx, s.dy, cam_z, axes, p.half_pad, p.f_px,
+                                                          p.width, p.height, xp)
+    s.missing = detector_missing(s.missing, miss_draw, p.noise, xp)
+    visible = in_frame & xp.logical_not(s.missing)
+    # The observation holds the last detection while the target is lost (DESIGN.md).
+    s.err_x = xp.where(visible, 2.0 * (u / p.width + jitter(jitter_u, p.noise)) - 1.0, s.err_x)
+    s.err_y = xp.where(visible, 2.0 * (v / p.height + jitter(jitter_v, p.noise)) - 1.0, s.err_y)
+    s.box_w = xp.where(visible, box_w / p.width, s.box_w)
+    s.box_h = xp.where(visible, box_h / p.height, s.box_h)
+    s.left_frame = s.in_frame & xp.logical_not(in_frame)
+    s.in_frame, s.visible, s.front = in_frame, visible, front
+    s.target_x, s.target_y, s.u, s.v = tx, ty, u, v
+    s.dist = xp.hypot(s.aim_x - tx, s.aim_y - ty)
+    s.engaged = s.dist < p.engage_radius
+
+
+def advance(s: SimState, action_yaw, action_pitch, inputs, p: SimParams, xp=np):
+    """Apply one action (in [−1, 1]) for one control period; returns (reward, terminated, truncated)."""
+    tx, ty, fx, fy, fz, miss_draw, jitter_u, jitter_v = inputs
+    action_yaw, action_pitch = xp.clip(action_yaw, -1.0, 1.0), xp.clip(action_pitch, -1.0, 1.0)
+    prev_dist = s.dist
+    # The airframe drifts in the wind around its hover point; the same wind shakes the gimbal.
+    s.dx, s.vx = wind.hover_step(s.dx, s.vx, fx, dt=p.dt, mass=p.mass, stiffness=p.stiffness, damping=p.damping)
+    s.dy, s.vy = wind.hover_step(s.dy, s.vy, fy, dt=p.dt, mass=p.mass, stiffness=p.stiffness, damping=p.damping)
+    s.dz, s.vz = wind.hover_step(s.dz, s.vz, fz, dt=p.dt, mass=p.mass, stiffness=p.stiffness, damping=p.damping)
+    s.jitter_yaw_dps, s.jitter_pitch_dps = wind.jitter_rates(fx, fy, p.jitter_gain)
+    s.cmd_yaw_dps, s.cmd_pitch_dps = action_yaw * p.max_rate, action_pitch * p.max_rate
+    yaw0, pitch0 = s.yaw, s.pitch
+    s.yaw, s.pitch, s.yaw_rate, s.pitch_rate = gimbal_step(
+        s.yaw, s.pitch, s.yaw_rate, s.pitch_rate, s.cmd_yaw_dps, s.cmd_pitch_dps, s.jitter_yaw_dps,
+        s.jitter_pitch_dps, dt=p.dt, alpha=p.alpha, max_rate_change=p.max_rate_change, pitch_min=p.pitch_min,
+        pitch_max=p.pitch_max, xp=xp)
+    # What an IMU on the camera would measure: the angle change over the period.
+    s.meas_yaw_rate, s.meas_pitch_rate = (s.yaw - yaw0) / p.dt, (s.pitch - pitch0) / p.dt
+    s.prev_yaw_cmd, s.prev_pitch_cmd = action_yaw, action_pitch
+    s.fx, s.fy, s.fz = fx, fy, fz
+    s.t = s.t + 1
+    sense(s, tx, ty, miss_draw, jitter_u, jitter_v, p, xp)
+
+    s.hold_count = rewards.count_hold(s.hold_count, s.engaged & (s.dist < p.hold_radius), xp)
+    r = rewards.reward(p.mode, engaged=s.engaged, out_of_frame=s.left_frame, dist=s.dist, prev_dist=prev_dist,
+                       hold_count=s.hold_count, hold_steps=p.hold_steps, weights=p.weights)
+    s.hold_count = rewards.restart_hold(s.hold_count, p.hold_steps, xp)
+    terminated = (s.engaged & p.terminate_on_engage) | (s.left_frame & p.terminate_on_out_of_frame)
+    truncated = s.t >= s.horizon
+    return r, terminated, truncated
+
+
+def observe(s: SimState, p: SimParams) -> np.ndarray:
+    """The observation vector of the current state (DESIGN.md)."""
+    return observation(s.err_x, s.err_y, s.box_w, s.box_h, s.visible, s.yaw, s.pitch, s.meas_yaw_rate,
+                       s.meas_pitch_rate, s.prev_yaw_cmd, s.prev_pitch_cmd,
+                       pitch_limits_deg=(p.pitch_min, p.pitch_max), max_rate_dps=p.max_rate)

@@ -1,0 +1,130 @@
+"""Where the target is on the ground, step by step (pure, batched over time and over envs).
+
+Every path is centred on the nominal aim point (DESIGN.md) and sized by the training region
+(``square_area_m2``, paper: 30 m²):
+
+- ``square``: the paper's test path. Side √area, constant speed, starting at the south-west corner
+  and running counter-clockwise (east first).
+- ``random``: the paper's training start (§4.5.1), a uniform random point of the region; the
+  target then drifts at a constant random velocity (speed uniform in [0, random_speed_max_mps],
+  0 = static), reflecting off the region's edges, so a policy also learns to follow slow motion.
+- ``circle``: radius √(area/π) (the same area), constant speed, counter-clockwise from east.
+- ``figure8``: a lemniscate of Gerono spanning the square's width, at the given mean speed.
+- ``recorded``: the real flight's target, reconstructed on the ground from its boxes, gimbal angles
+  and altitude (``recorded_tracks``); frames where the detector lost it are interpolated.
+
+Circle and figure-eight are never trained on: they test generalisation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightrl.dataset import schema
+from flightrl.env import camera
+
+PATHS = ("square", "random", "recorded", "circle", "figure8")
+
+# Square corners from the south-west, counter-clockwise, and the direction of travel along each side.
+_CORNERS = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+_HEADINGS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+
+
+def square_path(t_s, *, center, side_m: float, speed_mps: float):
+    """(x, y) on the square's perimeter after t_s seconds."""
+    s = np.mod(np.asarray(t_s, dtype=np.float64) * speed_mps, 4.0 * side_m)
+    side = np.minimum((s // side_m).astype(np.int64), 3)
+    along = s - side * side_m
+    x = center[0] + _CORNERS[side, 0] * side_m + _HEADINGS[side, 0] * along
+    y = center[1] + _CORNERS[side, 1] * side_m + _HEADINGS[side, 1] * along
+    return x, y
+
+
+def _reflect(x, lo: float, hi: float):
+    """Fold an unbounded coordinate into [lo, hi] as a ball bouncing between two walls."""
+    span = hi - lo
+    m = np.mod(x - lo, 2.0 * span)
+    return lo + np.where(m > span, 2.0 * span - m, m)
+
+
+def random_path(t_s, *, center, side_m: float, start_xy, velocity_xy):
+    """(x, y) of a target starting at start_xy (…, 2), moving at velocity_xy (…, 2), reflected in the region."""
+    t_s = np.asarray(t_s, dtype=np.float64)
+    half = side_m / 2.0
+    x = _reflect(start_xy[..., 0] + velocity_xy[..., 0] * t_s, center[0] - half, center[0] + half)
+    y = _reflect(start_xy[..., 1] + velocity_xy[..., 1] * t_s, center[1] - half, center[1] + half)
+    return x, y
+
+
+def random_start(u_x, u_y, u_heading, u_speed, *, center, side_m: float, max_speed_mps: float):
+    """Start point and velocity of the ``random`` path from four uniforms in [0, 1)."""
+    start = np.stack([center[0] + (u_x - 0.5) * side_m, center[1] + (u_y - 0.5) * side_m], -1)
+    heading, speed = 2.0 * np.pi * u_heading, u_speed * max_speed_mps
+    return start, np.stack([speed * np.cos(heading), speed * np.sin(heading)], -1)
+
+
+def circle_path(t_s, *, center, radius_m: float, speed_mps: float):
+    angle = np.asarray(t_s, dtype=np.float64) * (speed_mps / radius_m)
+    return center[0] + radius_m * np.cos(angle), center[1] + radius_m * np.sin(angle)
+
+
+def _figure8_length(half_width: float) -> float:
+    phi = np.linspace(0.0, 2.0 * np.pi, 2001)
+    x, y = half_width * np.sin(phi), half_width * np.sin(phi) * np.cos(phi)
+    return float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+
+
+def figure8_path(t_s, *, center, side_m: float, speed_mps: float):
+    """Lemniscate of Gerono, x = a sin φ, y = a sin φ cos φ, a = side/2, φ advancing at the mean speed."""
+    a = side_m / 2.0
+    phi = np.asarray(t_s, dtype=np.float64) * (2.0 * np.pi * speed_mps / _figure8_length(a))
+    return center[0] + a * np.sin(phi), center[1] + a * np.sin(phi) * np.cos(phi)
+
+
+def square_side(area_m2: float) -> float:
+    return math.sqrt(area_m2)
+
+
+@dataclass
+class RecordedTrack:
+    """One dataset episode's target on the ground, with the pose the gimbal started in."""
+
+    episode: int
+    xy: np.ndarray
+    """(frames, 2) ground position, metres (drone at the origin, hovering at the altitude)."""
+    start_yaw_deg: float
+    start_pitch_deg: float
+
+
+def reconstruct_ground_track(target: np.ndarray, state: np.ndarray, *, altitude_m: float, hfov_deg: float,
+                             width: int, height: int) -> np.ndarray | None:
+    """(frames, 2) ground positions of the boxed target through camera.pixel_ray_to_ground, or None.
+
+    Frames without a box, or whose ray misses the ground, are interpolated linearly between the
+    nearest good frames (held at the ends). None when fewer than 2 frames are usable.
+    """
+    f_px = camera.focal_px(width, hfov_deg)
+    u, v = target[:, schema.TX] * width, target[:, schema.TY] * height
+    cam = np.broadcast_to(np.array([0.0, 0.0, altitude_m]), (len(target), 3))
+    xy, hits = camera.pixel_ray_to_ground(u, v, cam, state[:, 0], state[:, 1], f_px, width, height)
+    good = np.flatnonzero((target[:, schema.TVIS] > 0) & hits)
+    if len(good) < 2:
+        return None
+    frames = np.arange(len(target))
+    return np.stack([np.interp(frames, good, xy[good, 0]), np.interp(frames, good, xy[good, 1])], -1)
+
+
+def recorded_tracks(flight, *, altitude_m: float, hfov_deg: float) -> list[RecordedTrack]:
+    """The ground tracks of every dataset episode with at least two usable boxes."""
+    tracks = []
+    for ep in range(flight.num_episodes):
+        rows = flight.episode(ep)
+        xy = reconstruct_ground_track(flight.target[rows], flight.state[rows], altitude_m=altitude_m,
+                                      hfov_deg=hfov_deg, width=flight.width, height=flight.height)
+        if xy is not None:
+            yaw, pitch = (float(a) for a in flight.state[rows][0])
+            tracks.append(RecordedTrack(ep, xy, yaw, pitch))
+    return tracks

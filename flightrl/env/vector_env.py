@@ -1,0 +1,123 @@
+"""GimbalTrackVectorEnv: N replay environments stepped together, one numpy call per equation.
+
+The same ``sim`` functions as the single env, with ``xp=numpy`` over arrays of N envs: env i of
+a vector env reset with seed s follows exactly the episode a GimbalTrackEnv reset with seed
+s + i would (gymnasium's convention for vector seeds), step for step.
+
+Autoreset: **same step** (``AutoresetMode.SAME_STEP``). When an env's episode ends, ``step``
+returns that step's reward, terminated/truncated and info, but the *new* episode's first
+observation; the observation the episode ended on is in ``info["final_obs"]`` (N, 11), which
+equals the returned observation for envs that did not end, so ``info["final_obs"]`` is always
+the true next observation for a replay buffer. ``info["_final_obs"]`` marks the envs that ended.
+Every step is a real transition (none is spent on resetting).
+
+    envs = gymnasium.make_vec("flightrl/GimbalTrack-v0", num_envs=4096,
+                              vectorization_mode="vector_entry_point", dataset=DIR)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from flightrl.env import noise
+from flightrl.env.config import EnvConfig
+from flightrl.env.gimbal_env import open_flight, resolve_config
+from flightrl.env.metrics import pixel_error
+from flightrl.env.observation import OBS_HIGH, OBS_LOW
+from flightrl.env.sim import Plan, World, advance, initial_state, observe, sense
+
+
+class GimbalTrackVectorEnv(VectorEnv):
+    """``num_envs`` GimbalTrackEnv in one: same arguments, batched observations, rewards and infos."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int, dataset, reward_mode: str | None = None, wind: str | None = None,
+                 path: str | None = None, config: EnvConfig | None = None, **overrides):
+        self.flight = open_flight(dataset)
+        self.config = resolve_config(self.flight, config, reward_mode, wind, path, overrides)
+        self.world = World(self.config, self.flight, where=str(getattr(self.flight, "root", "dataset")))
+        self.params = self.world.params
+        self.num_envs = int(num_envs)
+        self.metadata = {**self.metadata, "render_fps": self.config.fps}
+        self.single_observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._keys: np.ndarray | None = None
+        self._plan: Plan | None = None
+        self._state = None
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        super().reset(seed=seed if isinstance(seed, int) else None)
+        n = self.num_envs
+        if seed is not None:
+            seeds = [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
+            if len(seeds) != n:
+                from flightrl.errors import ConfigError
+
+                raise ConfigError(f"{len(seeds)} seeds for {n} envs", where="seed", fix="give one seed per env")
+            # Env i's first key as a GimbalTrackEnv reset with seed s + i draws it.
+            self._keys = np.array([noise.key_from_rng(seeding.np_random(int(s))[0]) for s in seeds], dtype=np.uint64)
+        elif self._keys is None:
+            self._keys = noise.key_from_rng(self.np_random, n)
+        else:
+            self._keys = noise.next_key(self._keys)
+        self._plan = Plan(*(np.array(f) for f in self.world.plan(self._keys)))
+        self._state, obs = self._start(self._keys, self._plan)
+        return obs, self._info()
+
+    def _start(self, keys: np.ndarray, plan: Plan):
+        """A fresh state for envs with these keys and plans, sensed at step 0, and its observation."""
+        s = initial_state(plan.yaw0.astype(np.float64), plan.pitch0.astype(np.float64), plan.horizon, np)
+        tx, ty, _, _, _, miss, ju, jv = self.world.step_inputs(keys, plan, np.zeros(len(keys), dtype=np.int64))
+        sense(s, tx, ty, miss, ju, jv, self.params, np)
+        return s, observe(s, self.params)
+
+    def step(self, actions):
+        s = self._state
+        actions = np.asarray(actions, dtype=np.float64)
+        inputs = self.world.step_inputs(self._keys, self._plan, s.t + 1)
+        reward, terminated, truncated = advance(s, actions[:, 0], actions[:, 1], inputs, self.params, np)
+        obs = observe(s, self.params)
+        info = self._info()
+        done = terminated | truncated
+        info["_final_obs"] = done
+        if done.any():
+            info["final_obs"] = obs.copy()
+            rows = np.flatnonzero(done)
+            self._keys[rows] = noise.next_key(self._keys[rows])
+            plan = self.world.plan(self._keys[rows])
+            for field, new in zip(self._plan, plan, strict=True):
+                field[rows] = new
+            fresh, obs[rows] = self._start(self._keys[rows], Plan(*(f[rows] for f in self._plan)))
+            s.copy_rows_from(fresh, rows)
+        else:
+            info["final_obs"] = obs
+        return obs, reward.astype(np.float64), terminated, truncated, info
+
+    def _info(self) -> dict:
+        s, p = self._state, self.params
+        n = self.num_envs
+        return {
+            "aim_error_m": np.stack([s.aim_x - s.target_x, s.aim_y - s.target_y], -1),
+            "dist_m": s.dist,
+            "pixel_error": pixel_error(s.u, s.v, s.front, p.width, p.height, np),
+            "engaged": s.engaged,
+            "out_of_frame": s.left_frame,
+            "in_frame": s.in_frame,
+            "visible": s.visible,
+            "target_xy": np.stack([s.target_x, s.target_y], -1),
+            "aim_xy": np.stack([s.aim_x, s.aim_y], -1),
+            "wind_force": np.stack(np.broadcast_arrays(s.fx, s.fy, s.fz), -1).reshape(n, 3),
+            "command_dps": np.stack(np.broadcast_arrays(s.cmd_yaw_dps, s.cmd_pitch_dps), -1).reshape(n, 2),
+            "yaw_deg": s.yaw,
+            "pitch_deg": s.pitch,
+            "drone_pos": np.stack([s.dx, s.dy, p.altitude + s.dz], -1),
+            "hold_count": s.hold_count,
+            "step": s.t,
+        }
