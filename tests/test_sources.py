@@ -357,3 +357,9 @@ def test_folder_that_is_not_a_bag(tmp_path):
     (tmp_path / "x.mcap").write_bytes(b"")
     err = _assert_source_error(tmp_path)
     assert "x.mcap" in err.fix
+
+
+def test_ros1_bag_with_another_suffix_is_told_to_rename(tmp_path):
+    written = write(tmp_path, "ros1")
+    renamed = written.path.rename(tmp_path / "flight.bag.orig")
+    assert _assert_source_error(renamed).fix == "rename it to flight.bag"

@@ -149,11 +149,12 @@ def open_source(path: str | Path, overrides: TopicOverrides | None = None):
     magic = _magic(path)
     suffix = path.suffix.lower()
     if magic.startswith(ROS1_MAGIC):
+        if suffix != ".bag":  # rosbags tells ROS1 from ROS2 by the suffix
+            raise SourceError("a ROS1 bag must be named *.bag", where=path,
+                              fix=f"rename it to {path.name.split('.')[0]}.bag")
         from flightrl.ingest.sources.rosbag import RosbagSource
 
-        source = RosbagSource(path, overrides)
-        source.ros1, source.format = True, "rosbag1"
-        return source
+        return RosbagSource(path, overrides)
     if magic.startswith(MCAP_MAGIC):
         from flightrl.ingest.sources.mcap_file import McapSource
 

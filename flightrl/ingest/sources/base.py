@@ -8,6 +8,7 @@ RGB frames) happens here, once, through ``select`` and ``flightrl.ingest.message
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import closing
 from pathlib import Path
 
 from flightrl.errors import SourceError
@@ -81,9 +82,10 @@ class MessageSource:
         """Frames one at a time: raw images decoded to RGB arrays, compressed ones as their bytes."""
         topic = self._require_open().selection["image"]
         where = self._where(topic)
+        compressed = self._msgtype(topic).endswith("/CompressedImage")
         for ns, msg in self._read(topic):
             t = messages.stamp_seconds(msg, ns)
-            if hasattr(msg, "format") and not hasattr(msg, "encoding"):  # CompressedImage
+            if compressed:  # decoded by whoever needs pixels (messages.decode_compressed)
                 yield ImageRecord(t=t, data=bytes(msg.data), encoding=messages.compressed_format(msg))
             else:
                 yield ImageRecord(t=t, data=messages.image_to_rgb(msg, where=where), encoding="rgb8")
@@ -91,7 +93,8 @@ class MessageSource:
     def image_size(self) -> tuple[int, int]:
         """(width, height) of the camera frames, from the first one."""
         if self._image_size is None:
-            first = next(iter(self.images()), None)
+            with closing(self.images()) as frames:
+                first = next(frames, None)
             if first is None:
                 raise SourceError("the image topic holds no messages", where=self.path,
                                   fix="pick another topic with --image-topic")
