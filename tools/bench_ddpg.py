@@ -10,6 +10,7 @@ flightrl's agent differs only in mechanics: fused Adam, one ``torch._foreach_ler
 targets, the actor's backward pass skipping the critic's weight gradients, no ``.item()``.
 
     .venv/bin/python tools/bench_ddpg.py [--updates 300] [--repeats 3] [--threads N]
+    .venv/bin/python tools/bench_ddpg.py --pendulum 10000     # sanity: DDPG learns Pendulum-v1
 
 Timings alternate between the two (reference, flightrl, reference, ...) so that load from other
 processes hits both alike; the best of the repeats is reported.
@@ -123,14 +124,53 @@ def updates_per_second(update, batches: list[Batch], updates: int) -> float:
     return updates / (time.perf_counter() - start)
 
 
+def pendulum_sanity(steps: int, seed: int = 0) -> None:
+    """Train on gymnasium's Pendulum-v1 with the loop of `flightrl.agents.ddpg`'s docstring and
+    print the greedy return (random ≈ −1200, solved ≈ −150 to −200)."""
+    import gymnasium as gym
+
+    from flightrl.agents.buffers import ReplayBuffer
+
+    env = gym.make("Pendulum-v1")
+    config = DDPGConfig(learning_starts=1000, seed=seed)
+    agent = DDPGAgent(3, 1, config, action_low=-2.0, action_high=2.0)
+    buffer = ReplayBuffer(steps, 3, 1, gamma=config.gamma, seed=seed)
+    obs, _ = env.reset(seed=seed)
+    start = time.perf_counter()
+    for step in range(steps):
+        action = agent.random_action(1)[0] if step < config.learning_starts else agent.act(obs, explore=True)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        buffer.add(obs, action, reward, next_obs, terminated, truncated)
+        obs = next_obs
+        if terminated or truncated:
+            obs, _ = env.reset()
+        if step >= config.learning_starts:
+            agent.update(buffer.sample(config.batch_size))
+    returns = []
+    for episode in range(5):
+        obs, _ = env.reset(seed=1000 + episode)
+        done, total = False, 0.0
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(agent.act(obs))
+            total, done = total + reward, terminated or truncated
+        returns.append(total)
+    print(f"Pendulum-v1: {steps} steps in {time.perf_counter() - start:.0f} s; greedy return over 5 episodes "
+          f"{np.mean(returns):.0f} ± {np.std(returns):.0f} (random ≈ -1200)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--updates", type=int, default=300, help="updates per timing")
     parser.add_argument("--repeats", type=int, default=3, help="alternating timings of each")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--pendulum", type=int, default=0, metavar="STEPS",
+                        help="instead: train STEPS env steps on Pendulum-v1 and print the return")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.pendulum:
+        pendulum_sanity(args.pendulum)
+        return
     torch.manual_seed(0)
     batches = random_batches(32)
     reference = CleanRLStyleDDPG()

@@ -16,15 +16,15 @@ How a training loop uses it (``flightrl/train/train.py``)::
     for step in range(total_steps):                             # vector steps: N env steps each
         action = agent.random_action(N) if step * N < config.learning_starts else agent.act(obs, explore=True)
         next_obs, reward, terminated, truncated, info = envs.step(action)
-        # next_obs must be the episode's real last observation where truncated (not a reset one);
-        # with gymnasium's "next step" autoreset, pass valid=False for the reset step of an env.
-        online.add_batch(obs, action, reward, next_obs, terminated, truncated, valid=~autoreset)
-        autoreset = terminated | truncated
-        agent.reset_noise(autoreset)                            # OU noise restarts with the episode
+        # The buffer needs the real last observation of an ended episode, not the reset one:
+        # GimbalTrackVectorEnv autoresets in the same step and gives it as info["final_obs"].
+        # (An env in gymnasium's "next step" mode: pass valid=False for each env's reset step.)
+        online.add_batch(obs, action, reward, info["final_obs"], terminated, truncated)
+        agent.reset_noise(terminated | truncated)               # OU noise restarts with the episode
         obs = next_obs
         if step * N >= config.learning_starts:
             for _ in range(config.utd_ratio):
-                metrics = agent.update(sampler.sample(config.batch_size, step))
+                metrics = agent.update(sampler.sample(config.batch_size, step * N))
 
 ``update`` returns its metrics as 0-d tensors so that nothing waits on a ``.item()`` per
 update; call ``float()`` on them when you log.
