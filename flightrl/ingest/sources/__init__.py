@@ -108,14 +108,14 @@ class TopicOverrides:
 
 def add_override_arguments(parser: argparse.ArgumentParser) -> None:
     """The topic/telemetry/profile flags shared by ``flightrl inspect`` and ``flightrl ingest``."""
-    parser.add_argument("--image-topic", metavar="T", help="camera topic (default: detected by type)")
+    parser.add_argument("--image-topic", metavar="T", help="camera topic; unset: detected by type")
     parser.add_argument("--gimbal-topic", metavar="T", help="gimbal angle topic (JointState, Vector3Stamped, "
                                                            "QuaternionStamped)")
     parser.add_argument("--detections-topic", metavar="T", help="vision_msgs/Detection2DArray topic")
     parser.add_argument("--command-topic", metavar="T", help="gimbal rate command topic")
     parser.add_argument("--telemetry", metavar="FILE", help="telemetry CSV or DJI .SRT for a video source")
-    parser.add_argument("--angle-units", choices=ANGLE_UNITS, help="units of Vector3Stamped angles "
-                                                                    "(default: degrees if any |value| > 2π)")
+    parser.add_argument("--angle-units", choices=ANGLE_UNITS, help="units of Vector3Stamped angles and "
+                        "rate commands; unset: degrees if any |value| > 2π, else radians")
     parser.add_argument("--profile", metavar="FILE.yaml", help="YAML with the same keys (image, gimbal, "
                                                                 "detections, command, angle_units, telemetry)")
 
