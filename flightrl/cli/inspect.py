@@ -9,8 +9,8 @@ from flightrl.ingest.sources import TopicOverrides, add_override_arguments
 HELP = "list a recording's topics, types, counts and rates, and what ingest would use"
 DESCRIPTION = (
     "List every topic of a recording (ROS1 .bag, ROS2 bag folder, .mcap, or a video with telemetry) "
-    "with its message type, count and mean rate (messages over the recording's span), and the stream role ingest would give it "
-    "(image, gimbal, detections, command) with the reason. The override flags are the ones "
+    "with its message type, count and mean rate (messages over the recording's span), and the "
+    "stream role ingest would give it (image, gimbal, detections, command) with the reason. The override flags are the ones "
     "`flightrl ingest` takes, so you can try them here first."
 )
 
@@ -48,7 +48,8 @@ def format_report(report: dict) -> str:
     for role, topic in report["selection"].items():
         lines.append(f"{role:>10}: {topic or '(none)'}")
     if report["selection"].get("gimbal") is None:
-        lines.append("no gimbal angles: ingest records fixed angles (set them with `flightrl ingest --fixed-angles YAW PITCH`)")
+        lines.append("no gimbal angles: ingest records fixed angles "
+                     "(set them with `flightrl ingest --fixed-angles YAW PITCH`)")
     return "\n".join(lines)
 
 
