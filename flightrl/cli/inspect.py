@@ -10,8 +10,8 @@ HELP = "list a recording's topics, types, counts and rates, and what ingest woul
 DESCRIPTION = (
     "List every topic of a recording (ROS1 .bag, ROS2 bag folder, .mcap, or a video with telemetry) "
     "with its message type, count and mean rate (messages over the recording's span), and the "
-    "stream role ingest would give it (image, gimbal, detections, command) with the reason. The override flags are the ones "
-    "`flightrl ingest` takes, so you can try them here first."
+    "stream role ingest would give it (image, gimbal, detections, command) with the reason. The "
+    "override flags are the ones `flightrl ingest` takes, so you can try them here first."
 )
 
 
