@@ -1,13 +1,211 @@
-"""`flightrl demo`: the main job, end to end, on the embedded sample flight."""
+"""`flightrl demo`: the main job, end to end, on the embedded sample flight.
 
-from flightrl.cli import not_built
+    sample flight (ROS2 MCAP bag) → ingest → validate → train DDPG, tune PID → eval both on the same
+    seeds → export the actor to ONNX → rerun recordings
+
+The sample flight (``flightrl.sample_flight``) is rendered once into the cache and reused. The core
+(sample, ingest, validate) must work; every later step runs through its own ``flightrl`` sub-command,
+exactly as a user would type it, and is skipped, with the reason printed, while that sub-command is
+not built yet. Everything lands under ``--out``; ``demo_summary.json`` there lists what was written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from flightrl.errors import ConfigError
 
 HELP = "run the whole pipeline on the embedded sample flight (ingest, validate, train, eval, view)"
+DESCRIPTION = __doc__
+
+MARKER = ".flightrl_demo"
+"""A file that marks a folder as the demo's own, so a rerun may replace what it wrote there."""
+SUMMARY = "demo_summary.json"
 
 
-def add_arguments(p):
-    p.add_argument("--out", default="demo_out", help="folder for the demo's dataset, runs, plots and recording")
+@dataclass(frozen=True)
+class DemoBudget:
+    """How big each step is: the full demo, or --quick for tests and a first look."""
+
+    seconds: float = 20.0
+    """Length of the sample flight."""
+    train_steps: int = 20_000
+    eval_episodes: int = 3
+    eval_wind: str = "continuous"
+    eval_path: str = "square"
+
+
+QUICK = DemoBudget(seconds=4.0, train_steps=300, eval_episodes=1)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="demo_out", help="folder for the demo's dataset, runs, plots and recordings")
+    p.add_argument("--quick", action="store_true", help=f"a {QUICK.seconds:g} s flight and tiny budgets (tests)")
+    p.add_argument("--seconds", type=float, default=None, help="length of the sample flight (default 20; 4 with --quick)")
+    p.add_argument("--steps", type=int, default=None, help="DDPG training steps (default 20000; 300 with --quick)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sample flight, training and evaluation")
+    p.add_argument("--cache", default=None, help="where the sample flight is rendered and kept "
+                                                 "(default ~/.cache/flightrl/sample_flight_v1)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+@dataclass
+class StepResult:
+    name: str
+    status: str
+    """done | skipped | failed."""
+    detail: str = ""
+    outputs: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def budget_from(args) -> DemoBudget:
+    base = QUICK if args.quick else DemoBudget()
+    seconds = base.seconds if args.seconds is None else args.seconds
+    steps = base.train_steps if args.steps is None else args.steps
+    if seconds <= 0 or steps <= 0:
+        raise ConfigError(f"--seconds {seconds} and --steps {steps} must be positive", where="--seconds/--steps",
+                          fix="pass e.g. --seconds 20 --steps 20000, or --quick")
+    return DemoBudget(seconds=seconds, train_steps=steps, eval_episodes=base.eval_episodes,
+                      eval_wind=base.eval_wind, eval_path=base.eval_path)
+
+
+def claim_out_folder(out: Path) -> None:
+    """Use ``out`` only if it is new, empty or an earlier demo's folder: never clobber a user's files."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError("is a file, not a folder", where=out, fix="choose another --out folder")
+    if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
+        raise ConfigError("folder holds files the demo did not write", where=out,
+                          fix="choose a new or empty --out folder (the demo replaces what it wrote there)")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("written by `flightrl demo`; a rerun replaces this folder's contents\n")
+
+
+def not_built_reason(command: str) -> str | None:
+    """Why ``flightrl COMMAND`` cannot run yet (its module still calls ``not_built``), or None."""
+    try:
+        module = importlib.import_module(f"flightrl.cli.{command}")
+    except ImportError as err:
+        return f"flightrl.cli.{command} does not import ({err})"
+    if "not_built" in module.run.__code__.co_names:
+        return f"`flightrl {command}` is not built yet"
+    return None
+
+
+def run_command(name: str, argv: list[str], outputs: list[Path], *, debug: bool) -> StepResult:
+    """One later step: ``flightrl ARGV`` in this process, or skipped while that sub-command is not built."""
+    from flightrl.cli import main
+
+    reason = not_built_reason(argv[0])
+    if reason:
+        return StepResult(name, "skipped", reason)
+    for path in outputs:  # the demo's own earlier results: commands refuse to overwrite them
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+    print(f"\n$ flightrl {' '.join(argv)}", flush=True)
+    started = time.perf_counter()
+    try:
+        rc = main(argv)
+    except Exception as err:  # a bug in a later step must not hide what the earlier ones made
+        if debug:
+            raise
+        return StepResult(name, "failed", f"{type(err).__name__}: {err}", seconds=time.perf_counter() - started)
+    seconds = time.perf_counter() - started
+    made = [str(p) for p in outputs if p.exists()]
+    if rc != 0:
+        return StepResult(name, "failed", f"exit status {rc}", made, seconds)
+    return StepResult(name, "done", f"flightrl {argv[0]}", made, seconds)
 
 
 def run(args) -> int:
-    return not_built("demo", "being built")
+    from flightrl.dataset.validate import validate_dataset
+    from flightrl.ingest.pipeline import ingest
+    from flightrl.sample_flight import SampleTruth, sample_flight_path
+
+    budget = budget_from(args)
+    out = Path(args.out)
+    claim_out_folder(out)
+    debug = getattr(args, "debug", False)
+    steps: list[StepResult] = []
+
+    # --- the core: sample flight → dataset → checked -------------------------------------------
+    started = time.perf_counter()
+    bag = sample_flight_path(args.cache, seconds=budget.seconds, seed=args.seed)
+    truth = SampleTruth.load(bag)
+    steps.append(StepResult("sample flight", "done", f"{len(truth.stamp_ns)} frames, ROS2 bag (MCAP)",
+                            [str(bag)], time.perf_counter() - started))
+    print(f"sample flight: {bag}", flush=True)
+
+    dataset = out / "dataset"
+    result = ingest(bag, dataset, detector="log", overwrite=True, repo_id="local/flightrl_demo",
+                    progress=not args.no_progress)
+    stats = result.metadata.detector.stats
+    steps.append(StepResult("ingest", "done", f"{result.frames} frames, {result.episodes} episode(s), target "
+                            f"visible in {stats.visible_frames}/{stats.frames}", [str(dataset)], result.seconds))
+    print(f"dataset: {dataset} ({steps[-1].detail})", flush=True)
+
+    started = time.perf_counter()
+    report = validate_dataset(dataset)
+    steps.append(StepResult("validate", "done" if report.ok else "failed", report.summary(), [],
+                            time.perf_counter() - started))
+    if not report.ok:
+        print(report.to_text(), file=sys.stderr)
+        return finish(out, steps)
+
+    # --- later steps, each through its own sub-command -----------------------------------------
+    ds, runs = str(dataset), out / "runs"
+    ddpg, pid = runs / "ddpg", runs / "pid"
+    seed = str(args.seed)
+    steps.append(run_command("train DDPG", ["train", "--dataset", ds, "--out", str(ddpg), "--controller", "ddpg",
+                                            "--steps", str(budget.train_steps), "--seed", seed], [ddpg], debug=debug))
+    steps.append(run_command("tune PID", ["train", "--dataset", ds, "--out", str(pid), "--controller", "pid",
+                                          "--seed", seed], [pid], debug=debug))
+    evaluation = ["--dataset", ds, "--wind", budget.eval_wind, "--path", budget.eval_path,
+                  "--episodes", str(budget.eval_episodes), "--seed", seed]
+    for label, run_dir in (("DDPG", ddpg), ("PID", pid)):
+        report_file = out / f"eval_{label.lower()}.json"
+        if run_dir.exists():
+            policy = ["--policy", str(run_dir)]
+        elif label == "PID":
+            policy = ["--controller", "pid"]  # untuned gains: still a baseline to compare with
+        else:
+            steps.append(StepResult(f"eval {label}", "skipped", "no trained DDPG run"))
+            continue
+        steps.append(run_command(f"eval {label}", ["eval", *policy, *evaluation, "--json", str(report_file)],
+                                 [report_file], debug=debug))
+    if ddpg.exists():
+        onnx = out / "policy.onnx"
+        steps.append(run_command("export ONNX", ["export", str(ddpg), "--onnx", str(onnx)], [onnx], debug=debug))
+    else:
+        steps.append(StepResult("export ONNX", "skipped", "no trained DDPG run"))
+    recording = out / "dataset.rrd"
+    steps.append(run_command("view dataset", ["view", ds, "--out", str(recording)], [recording], debug=debug))
+    if ddpg.exists():
+        recording = out / "ddpg_eval.rrd"
+        steps.append(run_command("view DDPG run", ["view", str(ddpg), "--out", str(recording)], [recording],
+                                 debug=debug))
+    return finish(out, steps)
+
+
+def finish(out: Path, steps: list[StepResult]) -> int:
+    """Print what was done and written where, save it as demo_summary.json; 1 if any step failed."""
+    summary = out / SUMMARY
+    summary.write_text(json.dumps({"steps": [asdict(s) for s in steps]}, indent=2) + "\n")
+    print(f"\nflightrl demo: {out}")
+    for s in steps:
+        where = ", ".join(s.outputs)
+        print(f"  {s.status:<8} {s.name:<14} {s.detail}{f' → {where}' if where else ''}")
+    print(f"  summary: {summary}")
+    failed = [s.name for s in steps if s.status == "failed"]
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
