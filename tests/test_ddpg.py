@@ -207,3 +207,17 @@ def test_state_dict_restores_and_refuses_another_architecture():
     other = DDPGAgent(4, 2, DDPGConfig(hidden=(32, 16)))
     with pytest.raises(CheckpointError, match=r"obs_dim 3 saved, 4 here.*hidden \[16, 16\] saved, \[32, 16\] here"):
         other.load_state_dict(agent.state_dict())
+
+
+def test_init_from_copies_networks_but_starts_learning_afresh():
+    rng = np.random.default_rng(0)
+    trained = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), policy_delay=1))
+    for _ in range(3):
+        trained.update(small_batch(rng))
+    fresh = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), policy_delay=1, seed=1, actor_lr=1e-4))
+    fresh.init_from(trained)
+    for a, b in zip(parameters(trained), parameters(fresh), strict=True):
+        assert torch.equal(a, b)
+    assert fresh.counters.updates == 0 and not fresh.critic_optimizer.state
+    with pytest.raises(CheckpointError, match="hidden"):
+        DDPGAgent(3, 2, DDPGConfig(hidden=(8, 8))).init_from(trained)

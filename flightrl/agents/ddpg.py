@@ -357,6 +357,16 @@ class DDPGAgent:
         self.torch_rng.set_state(state["torch_rng"])
         self.counters = _Counters(**state["counters"])
 
+    def init_from(self, other: DDPGAgent) -> None:
+        """Transfer learning (``flightrl train --init RUN_DIR``): start from ``other``'s networks and
+        targets, keeping this agent's fresh optimizers, noise, RNGs and counters."""
+        problems = describe_mismatch(self.state_dict(), other.state_dict())
+        if problems:
+            raise CheckpointError(f"the initial policy does not fit this agent: {'; '.join(problems)}",
+                                  where="--init", fix="start from a run with the same observation and network sizes")
+        for name in ("actor", "critic", "actor_target", "critic_target"):
+            getattr(self, name).load_state_dict(getattr(other, name).state_dict())
+
     @classmethod
     def from_state_dict(cls, state: dict[str, Any]) -> DDPGAgent:
         """A new agent built from the saved dims and config, then restored."""
