@@ -720,11 +720,20 @@ def sample_flight_path(cache_dir: str | Path | None = None, *, seconds: float = 
     """
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     bag = cache / f"sample_{width}x{height}_{fps}fps_{seconds:g}s_seed{seed}"
-    if (bag / TRUTH_FILE).is_file() and (bag / "metadata.yaml").is_file():
+
+    def complete() -> bool:
+        return (bag / TRUTH_FILE).is_file() and (bag / "metadata.yaml").is_file()
+
+    if complete():
         return bag
-    if bag.exists():  # an incomplete folder from an older flightrl: render it afresh
+    if bag.exists():  # an incomplete folder (renders move complete folders into place): render it afresh
         shutil.rmtree(bag)
-    render_sample_flight(bag, seconds=seconds, fps=fps, width=width, height=height, seed=seed)
+    try:
+        render_sample_flight(bag, seconds=seconds, fps=fps, width=width, height=height, seed=seed)
+    except (ConfigError, OSError):
+        if not complete():
+            raise
+        # another process rendered the same flight meanwhile: the bags are identical, use theirs
     return bag
 
 
