@@ -128,8 +128,8 @@ class SampleFlightConfig:
     size_noise: float = 0.03
     """Relative std of the reported box width and height."""
     detector_latency_frames: float = 0.3
-    """Detection (and the command that follows it) arrives this share of a frame period after the image:
-    under half a period, so a nearest-time sync pairs each command with the frame it answers."""
+    """Detection (and the rate command that answers it) follows its image by this share of a frame
+    period: a fast onboard detector, done well before the next frame."""
     image_latency_s: float = 0.02
 
     texture_m_per_px: float = 0.04
