@@ -37,7 +37,6 @@ def everything(agent: DDPGAgent) -> list[torch.Tensor]:
 
 
 def test_killed_and_resumed_run_ends_with_the_same_weights(tmp_path):
-    torch.set_num_threads(1)
     agent, env, buffer = fresh_run()
     train_steps(agent, env, buffer, 0, 2 * HALF)
 

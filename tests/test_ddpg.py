@@ -73,8 +73,16 @@ def mean_offset(agent: DDPGAgent, steps: int = 5) -> float:
     return total / steps
 
 
-def test_ddpg_learns_the_pointing_task_to_near_optimal():
+@pytest.fixture
+def one_thread():
+    """Small networks run fastest on one thread (and the test machine is shared)."""
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_ddpg_learns_the_pointing_task_to_near_optimal(one_thread):
     agent = DDPGAgent(1, 1, POINTING_CONFIG)
     env = PointingTask(8, seed=0)
     buffer = ReplayBuffer(20_000, 1, 1, num_envs=8, gamma=POINTING_CONFIG.gamma)
