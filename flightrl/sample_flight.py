@@ -5,7 +5,7 @@ renders one. The scene follows docs/DESIGN.md exactly, so every value in the bag
 
 - the ground (z = 0) is a procedural texture: grass, dirt patches, an asphalt road with lane lines,
   a gravel path and a few bushes, so that the perspective warp of a moving camera is visible;
-- an **H landing pad** (a dark disc with a white ring and a big white H, 1.5 m across; the
+- an **H landing pad** (a dark disc with a wide white rim and a big white H, 1.5 m across; the
   paper's target, §3.2, is 1.1 m) wanders slowly over the ground;
 - the drone hovers at ~10 m; wind makes its position drift (an Ornstein-Uhlenbeck process) and the
   stabiliser leaves a small high-frequency shake on the camera angles;
@@ -294,7 +294,7 @@ def ground_texture(cfg: SampleFlightConfig, rng: np.random.Generator) -> tuple[n
 
 
 def pad_texture(pixels: int = 256) -> np.ndarray:
-    """RGBA image of the landing pad: a dark disc, a white ring and a big white H (alpha = the disc)."""
+    """RGBA image of the landing pad: a dark disc with a wide white rim and a big white H (alpha = the disc)."""
     img = np.zeros((pixels, pixels, 4), np.uint8)
     c, r = pixels / 2, pixels / 2
     shift = 4  # cv2 sub-pixel drawing: coordinates in 1/16 pixel
@@ -303,10 +303,9 @@ def pad_texture(pixels: int = 256) -> np.ndarray:
     def circle(radius, colour):
         cv2.circle(img, (int((c - 0.5) * s), int((c - 0.5) * s)), int(radius * s), colour, -1, cv2.LINE_AA, shift)
 
+    # Bold shapes only: thin lines would not survive 40-odd pixels of image and JPEG.
     circle(r, (235, 235, 235, 255))      # white rim
-    circle(r * 0.90, (40, 42, 48, 255))  # dark pad
-    circle(r * 0.80, (235, 235, 235, 255))  # white ring
-    circle(r * 0.72, (40, 42, 48, 255))
+    circle(r * 0.84, (40, 42, 48, 255))  # dark pad
     bar, height, gap = 0.11 * pixels, 0.46 * pixels, 0.30 * pixels  # the H: two posts and a bar
     for x0 in (c - gap / 2 - bar, c + gap / 2):
         cv2.rectangle(img, (int(x0), int(c - height / 2)), (int(x0 + bar), int(c + height / 2)),

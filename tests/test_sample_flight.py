@@ -147,6 +147,13 @@ def test_the_pad_is_where_the_truth_says_in_the_pixels(small_bag):
         assert white.mean() < 0.05  # the rest of the scene is not white
         ys, xs = np.nonzero(inside)
         assert abs(xs.mean() + x0 + 0.5 - cx) < w / 6 and abs(ys.mean() + y0 + 0.5 - cy) < h / 6
+        # The pad's white rim is one unbroken blob spanning the true box: plainly there for a detector.
+        _, labels, blobs, _ = cv2.connectedComponentsWithStats((frame.min(axis=2) > 160).astype(np.uint8))
+        in_box = np.unique(labels[y0:y1, x0:x1])
+        in_box = in_box[in_box > 0]
+        rim = in_box[np.argmax(blobs[in_box, cv2.CC_STAT_WIDTH])]  # the widest white blob in the box
+        _, _, rim_w, rim_h, _ = blobs[rim]
+        assert abs(rim_w - w) <= 3 and abs(rim_h - h) <= 3, f"frame {k}: rim {rim_w}×{rim_h}, box {w:.1f}×{h:.1f}"
 
 
 def test_detections_in_the_bag_are_the_jittered_truth(small_bag):
