@@ -1,0 +1,246 @@
+"""The landing-pad detector on drawn pads, on the embedded sample flight, and on a real flight
+without any pad (false detections counted)."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from flightrl.ingest.detect import make_detector
+from flightrl.ingest.detect.pad import PAD_CLASS, PadDetector, h_score, h_template
+from tests.conftest import shared_file
+
+PAD_STYLES = ("ringed_disc", "plain_disc", "square")
+
+
+def pad_texture(style: str, rng: np.random.Generator, pixels: int = 200) -> np.ndarray:
+    """RGBA pad, alpha = its outline: a white H on a dark or coloured disc or square."""
+    img = np.zeros((pixels, pixels, 4), np.uint8)
+    c = pixels / 2
+    base = tuple(int(v) for v in rng.choice([(40, 42, 48), (160, 30, 30), (30, 60, 150), (20, 110, 40)]))
+    white = (240, 240, 240)
+    if style == "square":
+        img[:] = (*white, 255)
+        img[8:-8, 8:-8, :3] = base
+    else:
+        cv2.circle(
+            img, (int(c), int(c)), int(c), (*white, 255) if style == "ringed_disc" else (*base, 255), -1
+        )
+        cv2.circle(img, (int(c), int(c)), int(c * 0.9), (*base, 255), -1)
+        if style == "ringed_disc":
+            cv2.circle(img, (int(c), int(c)), int(c * 0.78), (*white, 255), max(2, pixels // 50))
+    # The H: posts 0.22 and bar 0.24 of its size, about half the pad.
+    hw, hh = 0.5 * pixels * rng.uniform(0.9, 1.1), 0.46 * pixels
+    post, bar = 0.22 * hw, 0.24 * hh
+    x0, y0 = c - hw / 2, c - hh / 2
+    for rect in (
+        (x0, y0, x0 + post, y0 + hh),
+        (x0 + hw - post, y0, x0 + hw, y0 + hh),
+        (x0, c - bar / 2, x0 + hw, c + bar / 2),
+    ):
+        cv2.rectangle(
+            img, (round(rect[0]), round(rect[1])), (round(rect[2]), round(rect[3])), (*white, 255), -1
+        )
+    return img
+
+
+def background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+    """Grass/dirt-like texture with a few bright clutter shapes (stripes, blobs, a letter T)."""
+    noise = cv2.resize(rng.random((height // 8, width // 8)).astype(np.float32), (width, height))
+    fine = rng.normal(0, 1, (height, width)).astype(np.float32)
+    tone = np.array(rng.choice([(70, 110, 50), (120, 100, 70), (90, 90, 95)]), np.float32)
+    img = tone * (0.7 + 0.6 * noise[..., None]) + 8 * fine[..., None]
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    for _ in range(3):  # bright clutter that must not be taken for a pad
+        x, y = int(rng.uniform(0, width)), int(rng.uniform(0, height))
+        cv2.line(
+            img, (x, y), (x + int(rng.uniform(-200, 200)), y + int(rng.uniform(-60, 60))), (230, 230, 225), 4
+        )
+        cv2.circle(
+            img,
+            (int(rng.uniform(0, width)), int(rng.uniform(0, height))),
+            int(rng.uniform(5, 20)),
+            (220, 220, 210),
+            -1,
+        )
+    x, y = int(rng.uniform(0, width - 40)), int(rng.uniform(0, height - 40))
+    cv2.rectangle(img, (x, y), (x + 30, y + 6), (235, 235, 235), -1)  # a "T"
+    cv2.rectangle(img, (x + 12, y), (x + 18, y + 30), (235, 235, 235), -1)
+    return img
+
+
+def draw_pad_scene(rng: np.random.Generator, width: int = 960, height: int = 480, style: str | None = None):
+    """(RGB frame, true pad box cx, cy, w, h) with a pad of random style, size, rotation and tilt."""
+    style = style or str(rng.choice(PAD_STYLES))
+    pad = pad_texture(style, rng)
+    n = pad.shape[0]
+    diameter = rng.uniform(50, 150)  # pixels across, in a 960-wide frame
+    angle = math.radians(rng.uniform(0, 360))
+    tilt = rng.uniform(0.7, 1.0)  # perspective foreshortening of the vertical axis
+    cx, cy = rng.uniform(diameter, width - diameter), rng.uniform(diameter, height - diameter)
+    c, s = math.cos(angle), math.sin(angle)
+    to_centre = np.array([[1.0, 0, -n / 2], [0, 1, -n / 2], [0, 0, 1]])
+    rotate_scale = (
+        np.diag([1.0, tilt, 1.0])
+        @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        * [[diameter / n], [diameter / n], [1]]
+    )
+    # A keystone (the farther side smaller, up to ±15 %), as an oblique camera sees the ground.
+    keystone = np.array([[1.0, 0, 0], [0, 1, 0], [0, rng.uniform(-0.3, 0.3) / diameter, 1]])
+    to_place = np.array([[1.0, 0, cx], [0, 1, cy], [0, 0, 1]])
+    homography = to_place @ keystone @ rotate_scale @ to_centre
+    warped = cv2.warpPerspective(pad, homography, (width, height), flags=cv2.INTER_AREA)
+    alpha = warped[..., 3:4].astype(np.float32) / 255
+    frame = background(rng, width, height).astype(np.float32)
+    frame = frame * (1 - alpha) + warped[..., :3].astype(np.float32) * alpha
+    frame = np.clip(frame + rng.normal(0, 2.5, frame.shape), 0, 255).astype(np.uint8)
+    ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 85])  # as a camera stream would
+    frame = cv2.imdecode(jpeg, cv2.IMREAD_UNCHANGED)
+    ys, xs = np.nonzero(alpha[..., 0] > 0.5)
+    box = np.array(
+        [(xs.min() + xs.max() + 1) / 2, (ys.min() + ys.max() + 1) / 2, np.ptp(xs) + 1, np.ptp(ys) + 1], float
+    )
+    return frame, box
+
+
+def iou(box, truth) -> float:
+    ax0, ay0, ax1, ay1 = box.cx - box.w / 2, box.cy - box.h / 2, box.cx + box.w / 2, box.cy + box.h / 2
+    bx0, by0, bx1, by1 = (
+        truth[0] - truth[2] / 2,
+        truth[1] - truth[3] / 2,
+        truth[0] + truth[2] / 2,
+        truth[1] + truth[3] / 2,
+    )
+    inter = max(0.0, min(ax1, bx1) - max(ax0, bx0)) * max(0.0, min(ay1, by1) - max(ay0, by0))
+    return inter / (box.w * box.h + truth[2] * truth[3] - inter)
+
+
+def hit_rate(detections, truths) -> float:
+    hits = [
+        max((iou(b, t) for b in boxes), default=0.0) >= 0.5
+        for boxes, t in zip(detections, truths, strict=True)
+    ]
+    return float(np.mean(hits))
+
+
+# --- the H test itself ----------------------------------------------------------------------------
+
+
+def outline(points) -> np.ndarray:
+    mask = np.zeros((120, 120), np.uint8)
+    cv2.fillPoly(mask, [np.asarray(points, np.int32) + 10], 1)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return contours[0]
+
+
+def test_h_score_accepts_an_h_at_any_angle_and_rejects_other_shapes():
+    h = h_template(80).reshape(-1, 2)
+    for degrees in (0, 30, 90, 135):
+        rotation = cv2.getRotationMatrix2D((40, 40), degrees, 1.0)
+        rotated = h @ rotation[:, :2].T + rotation[:, 2] + 10
+        assert h_score(outline(rotated)) > 0.75, degrees
+    square = [(0, 0), (80, 0), (80, 80), (0, 80)]
+    u_shape = [(0, 0), (20, 0), (20, 50), (60, 50), (60, 0), (80, 0), (80, 80), (0, 80)]
+    bow_tie = [(0, 0), (80, 0), (45, 40), (80, 80), (0, 80), (35, 40)]
+    t_shape = [(0, 0), (80, 0), (80, 20), (50, 20), (50, 80), (30, 80), (30, 20), (0, 20)]
+    plus = [
+        (30, 0),
+        (50, 0),
+        (50, 30),
+        (80, 30),
+        (80, 50),
+        (50, 50),
+        (50, 80),
+        (30, 80),
+        (30, 50),
+        (0, 50),
+        (0, 30),
+        (30, 30),
+    ]
+    for shape in (square, u_shape, bow_tie, t_shape, plus):
+        assert h_score(outline(shape)) < 0.25, shape
+
+
+# --- drawn pads ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("style", PAD_STYLES)
+def test_finds_drawn_pads_of_every_style(style):
+    rng = np.random.default_rng(sum(map(ord, style)))
+    scenes = [draw_pad_scene(rng, style=style) for _ in range(40)]
+    detections = make_detector("pad").detect([frame for frame, _ in scenes])
+    rate = hit_rate(detections, [box for _, box in scenes])
+    print(f"pad style {style}: found with IoU >= 0.5 in {rate:.1%} of 40 frames")
+    assert rate >= 0.95
+    assert all(b.class_id == PAD_CLASS and 0 < b.confidence <= 1 for boxes in detections for b in boxes)
+
+
+def test_no_pad_no_box():
+    rng = np.random.default_rng(7)
+    frames = [background(rng, 960, 480) for _ in range(20)]
+    assert sum(len(b) for b in PadDetector().detect(frames)) == 0
+
+
+def test_settings_are_recorded():
+    detector = make_detector("pad", conf=0.4)
+    assert detector.name == "pad" and detector.settings["conf"] == 0.4
+    assert detector.settings["work_width"] == 480
+
+
+# --- the embedded sample flight ----------------------------------------------------------------------
+
+
+def sample_frames(folder, topic):
+    from rosbags.highlevel import AnyReader
+
+    from flightrl.sample_flight import vision_msgs_typestore
+
+    frames = []
+    with AnyReader([folder], default_typestore=vision_msgs_typestore()) as reader:
+        connections = [c for c in reader.connections if c.topic == topic]
+        for connection, _, raw in reader.messages(connections=connections):
+            jpeg = np.asarray(reader.deserialize(raw, connection.msgtype).data, np.uint8)
+            frames.append(cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
+    return frames
+
+
+@pytest.mark.parametrize(("width", "height"), [(640, 320), (960, 480)])
+def test_finds_the_pad_of_the_sample_flight(tmp_path, width, height):
+    sample_flight = pytest.importorskip("flightrl.sample_flight")
+    truth = sample_flight.render_sample_flight(
+        tmp_path / "bag", seconds=4.0, fps=10, width=width, height=height, seed=3
+    )
+    frames = sample_frames(tmp_path / "bag", sample_flight.IMAGE_TOPIC)
+    assert len(frames) == len(truth.pad_box_px)
+    visible = np.flatnonzero(truth.visible)
+    assert len(visible) > 0.8 * len(frames)
+    detections = PadDetector().detect([frames[i] for i in visible])
+    rate = hit_rate(detections, truth.pad_box_px[visible])
+    print(
+        f"sample flight {width}x{height}: pad found with IoU >= 0.5 in {rate:.1%} of {len(visible)} visible frames"
+    )
+    assert rate >= 0.95
+
+
+# --- a real flight without a pad -----------------------------------------------------------------------
+
+
+@pytest.mark.shared_data
+def test_few_false_pads_on_a_real_coastline_flight():
+    import av
+
+    path = shared_file("real/gopro_karma/karma.mp4")
+    detector = PadDetector()
+    frames = false_frames = 0
+    with av.open(str(path)) as container:
+        for frame in container.decode(video=0):
+            frames += 1
+            false_frames += bool(detector.detect_one(frame.to_ndarray(format="rgb24")))
+    print(
+        f"karma.mp4 (no pad): false pad detections in {false_frames} of {frames} frames ({false_frames / frames:.1%})"
+    )
+    assert frames == 362
+    assert false_frames <= 0.02 * frames  # measured: 0 of 362 (0.0 %) at the default settings
