@@ -8,10 +8,13 @@ written the flight metadata, so a failure (an exception, Ctrl-C) never leaves a 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import queue as queue_module
 import shutil
-import time
+import tempfile
+import threading
 import uuid
 from pathlib import Path
 
@@ -70,6 +73,110 @@ def encoder_config(vcodec: str = "h264", preset: str | None = "ultrafast", crf: 
     return RGBEncoderConfig(vcodec=vcodec, preset=preset, crf=crf, g=gop)
 
 
+STATS_EVERY = 5
+"""The video's pixel statistics use every 5th frame (lerobot's own non-streaming path samples too)."""
+
+
+def recording_encoder(fps: int, rgb_encoder, encoder_threads: int | None, queue_maxsize: int = 30):
+    """A lerobot ``StreamingVideoEncoder`` for recordings rather than live cameras.
+
+    Same files, same per-episode statistics format, three differences that matter at ingest:
+
+    - ``feed_frame`` *waits* for room in the queue; lerobot's drops the frame when the encoder
+      falls behind (right for a live robot, wrong for a recording: the video would come out
+      shorter than the table);
+    - frames go to PyAV with ``VideoFrame.from_ndarray`` (lerobot goes through a PIL image);
+    - pixel statistics are updated on every ``STATS_EVERY``-th frame, not every frame.
+
+    Together they roughly halve the encoder thread's time per frame.
+    """
+    import av
+    from lerobot.datasets import video_utils
+    from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
+
+    class RecordingEncoderThread(video_utils._CameraEncoderThread):
+        def run(self) -> None:
+            from fractions import Fraction
+
+            container = stream = None
+            stats = RunningQuantileStats()
+            count = 0
+            try:
+                while True:
+                    try:
+                        frame = self.frame_queue.get(timeout=1)
+                    except queue_module.Empty:
+                        if self.stop_event.is_set():
+                            break
+                        continue
+                    if frame is None:  # sentinel: the episode is complete
+                        break
+                    if container is None:
+                        height, width = frame.shape[:2]
+                        Path(self.video_path).parent.mkdir(parents=True, exist_ok=True)
+                        container = av.open(str(self.video_path), "w")
+                        options = self.video_encoder.get_codec_options(self.encoder_threads, as_strings=True)
+                        stream = container.add_stream(self.video_encoder.vcodec, self.fps, options=options)
+                        stream.pix_fmt, stream.width, stream.height = self.video_encoder.pix_fmt, width, height
+                        stream.time_base = Fraction(1, self.fps)
+                    video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
+                    video_frame.pts, video_frame.time_base = count, Fraction(1, self.fps)
+                    container.mux(stream.encode(video_frame))
+                    if count % STATS_EVERY == 0:
+                        small = auto_downsample_height_width(frame.transpose(2, 0, 1))
+                        stats.update(small.transpose(1, 2, 0).reshape(-1, small.shape[0]))
+                    count += 1
+                if stream is not None:
+                    container.mux(stream.encode())
+                if container is not None:
+                    container.close()
+                samples = (count + STATS_EVERY - 1) // STATS_EVERY
+                self.result_queue.put(("ok", stats.get_statistics() if samples >= 2 and count >= 2 else None))
+            except Exception as err:  # noqa: BLE001 - reported through the result queue, as lerobot does
+                if container is not None:
+                    with contextlib.suppress(Exception):
+                        container.close()
+                self.result_queue.put(("error", str(err)))
+
+    class RecordingEncoder(video_utils.StreamingVideoEncoder):
+        def start_episode(self, video_keys, temp_dir, depth_video_keys=None) -> None:
+            if depth_video_keys:
+                raise ValueError("flightrl datasets have no depth cameras")
+            if self._episode_active:
+                self.cancel_episode()
+            self._dropped_frames.clear()
+            for key in video_keys:
+                path = Path(tempfile.mkdtemp(dir=temp_dir)) / f"{key.replace('/', '_')}_streaming.mp4"
+                frames, result, stop = queue_module.Queue(maxsize=self.queue_maxsize), queue_module.Queue(1), \
+                    threading.Event()
+                thread = RecordingEncoderThread(video_path=path, fps=self.fps, video_encoder=self._rgb_encoder,
+                                                frame_queue=frames, result_queue=result, stop_event=stop,
+                                                encoder_threads=self._encoder_threads)
+                thread.start()
+                self._frame_queues[key], self._result_queues[key] = frames, result
+                self._threads[key], self._stop_events[key], self._video_paths[key] = thread, stop, path
+            self._episode_active = True
+
+        def feed_frame(self, video_key: str, image: np.ndarray) -> None:
+            thread = self._threads[video_key]
+            frame = np.ascontiguousarray(image, dtype=np.uint8).copy()  # the caller may reuse its buffer
+            while True:
+                if not thread.is_alive():
+                    try:
+                        _, message = self._result_queues[video_key].get_nowait()
+                    except queue_module.Empty:
+                        message = "no reason given"
+                    raise RuntimeError(f"video encoder for {video_key} stopped: {message}")
+                try:
+                    self._frame_queues[video_key].put(frame, timeout=0.5)
+                    return
+                except queue_module.Full:
+                    continue  # a recording waits for the encoder instead of dropping the frame
+
+    return RecordingEncoder(fps=fps, rgb_encoder=rgb_encoder, queue_maxsize=queue_maxsize,
+                            encoder_threads=encoder_threads)
+
+
 class DatasetWriter:
     """Write frames and episodes of one flight into ``out`` atomically.
 
@@ -115,11 +222,13 @@ class DatasetWriter:
             rgb_encoder=self.encoder if self.encoder is not None else encoder_config(),
             streaming_encoding=self.streaming, encoder_threads=self.encoder_threads,
         )
+        if self.streaming:  # lerobot 0.6.1 keeps its streaming encoder on the writer
+            writer = self.dataset.writer
+            writer._streaming_encoder = recording_encoder(fps, writer._rgb_encoder, self.encoder_threads)
         return self
 
     def add_frame(self, image: np.ndarray, state, target, action) -> None:
         """One dataset frame: an H×W×3 uint8 RGB image and the three numeric features."""
-        self._wait_for_encoder()
         self.dataset.add_frame({
             schema.IMAGE: image,
             schema.STATE: np.asarray(state, dtype=np.float32),
@@ -128,19 +237,6 @@ class DatasetWriter:
             "task": self.task,
         })
         self.frames_in_episode += 1
-
-    def _wait_for_encoder(self) -> None:
-        """Block while the streaming encoder's queue is full.
-
-        lerobot's streaming encoder is made for live cameras: when its queue is full it *drops*
-        the frame (with a warning) rather than slow the robot down. A recording can wait, and
-        a dropped frame would leave the video shorter than the table, so wait for room instead.
-        """
-        encoder = getattr(self.dataset.writer, "_streaming_encoder", None)  # lerobot 0.6.1 internals
-        queue = getattr(encoder, "_frame_queues", {}).get(schema.IMAGE) if encoder is not None else None
-        thread = encoder._threads.get(schema.IMAGE) if queue is not None else None
-        while queue is not None and queue.full() and thread.is_alive():
-            time.sleep(0.0005)
 
     def end_episode(self) -> None:
         if self.frames_in_episode == 0:

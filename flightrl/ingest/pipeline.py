@@ -73,9 +73,19 @@ def sha256_of(path: str | Path) -> str:
 
 
 def decode_frame(record: ImageRecord, where: str) -> np.ndarray:
-    """An image record's pixels as H×W×3 uint8 RGB (compressed bytes decoded here, lazily)."""
+    """An image record's pixels as H×W×3 uint8 RGB (compressed bytes decoded here, lazily).
+
+    JPEG/PNG decode straight to RGB (``IMREAD_COLOR_RGB``): decoding to BGR and flipping the
+    channels costs more than the decode itself at 960×480. What OpenCV cannot decode goes to
+    ``messages.decode_compressed`` for its error message.
+    """
     if isinstance(record.data, np.ndarray) and record.encoding == "rgb8":
         return record.data
+    import cv2
+
+    rgb = cv2.imdecode(np.frombuffer(record.data, np.uint8), cv2.IMREAD_COLOR_RGB)
+    if rgb is not None:
+        return rgb
     from flightrl.ingest.messages import decode_compressed
 
     return decode_compressed(record.data, where=where)
