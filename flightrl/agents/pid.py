@@ -35,15 +35,28 @@ class PIDGains:
     """Commands are clipped to ±output_limit (the action space is [−1, 1])."""
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, data: dict) -> PIDGains:
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        return cls(**{k: tuple(float(x) for x in v) if isinstance(v, list) else v for k, v in data.items()})
+
+    @classmethod
+    def from_vector(cls, x, **fixed) -> PIDGains:
+        """Gains from the 6-vector (kp_yaw, kp_pitch, ki_yaw, ki_pitch, kd_yaw, kd_pitch) a search moves."""
+        x = [float(v) for v in x]
+        return cls(kp=(x[0], x[1]), ki=(x[2], x[3]), kd=(x[4], x[5]), **fixed)
+
+    def to_vector(self) -> np.ndarray:
+        return np.array([*self.kp, *self.ki, *self.kd], dtype=np.float64)
 
 
 class PIDController:
-    """Per-axis PID with a filtered derivative (on the error) and conditional-integration anti-windup."""
+    """Per-axis PID with a filtered derivative (on the error) and conditional-integration anti-windup.
+
+    Every controller in flightrl (PID, IBVS, a trained policy: ``flightrl.train.evaluate``) has
+    the same two methods: ``act(obs (N, 11)) -> actions (N, 2)`` and ``reset(mask)``.
+    """
 
     def __init__(self, gains: PIDGains, dt: float, num_envs: int = 1):
         self.gains, self.dt, self.num_envs = gains, float(dt), num_envs
@@ -88,11 +101,17 @@ class PIDController:
 @dataclass
 class IBVSGains:
     gain: float = 2.0
-    """λ of the image-based visual-servoing law: angular rate = λ · angular image error."""
+    """λ of the image-based visual-servoing law (1/s): angular rate = λ · angular image error."""
     hfov_deg: float = 80.0
     aspect: float = 2.0
     """Image width / height, to turn err_y into an angle."""
     max_rate_dps: float = 120.0
+
+    @classmethod
+    def for_env(cls, env_config, gain: float = 2.0) -> IBVSGains:
+        """The law for a resolved EnvConfig's camera and gimbal (field of view, image shape, max rate)."""
+        return cls(gain=gain, hfov_deg=env_config.hfov_deg, aspect=env_config.width / env_config.height,
+                   max_rate_dps=env_config.max_rate_dps)
 
 
 class IBVSController:

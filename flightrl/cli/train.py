@@ -1,14 +1,91 @@
 """`flightrl train`: train a DDPG policy (or tune a PID) in the replay environment."""
 
-from flightrl.cli import not_built
-
 HELP = "train DDPG (or tune PID gains) in the replay environment built from a dataset"
+DESCRIPTION = (
+    "Train a DDPG policy in the replay environment built from DATASET_DIR, its replay buffer seeded "
+    "with the recorded flight, or (--controller pid) search PID gains on the same conditions. Writes "
+    "RUN_DIR/config.json, metrics.csv and checkpoints/ (pid.json for PID); `flightrl eval --policy "
+    "RUN_DIR` evaluates either. Defaults are the README's core result: reward mode 4, continuous wind, "
+    "random target motion."
+)
 
 
 def add_arguments(p):
-    p.add_argument("--dataset", required=True)
-    p.add_argument("--out", required=True)
+    from flightrl.train.train import TrainConfig, default_ddpg, default_env
+
+    t, e, d = TrainConfig(), default_env(), default_ddpg()
+    p.add_argument("--dataset", required=True, metavar="DATASET_DIR", help="a flightrl dataset (`flightrl ingest`)")
+    p.add_argument("--out", required=True, metavar="RUN_DIR", help="the run folder (must not exist unless --resume)")
+    p.add_argument("--controller", choices=("ddpg", "pid"), default=t.controller,
+                   help="train a DDPG policy, or search PID gains")
+    p.add_argument("--reward-mode", default=e.reward_mode, help="table2 | 1 … 7 (SPEC §3)")
+    p.add_argument("--wind", default=e.wind, help="none | single | continuous | mixed")
+    p.add_argument("--path", default=e.path,
+                   help="training target motion: random (paper: random start) | square | circle | figure8 | recorded")
+    p.add_argument("--steps", type=int, default=t.steps, help="env steps in all (all envs together)")
+    p.add_argument("--seed", type=int, default=t.seed)
+    p.add_argument("--offline-ratio", type=float, default=d.offline_ratio,
+                   help="share of each minibatch drawn from the recorded flight (0 = online only)")
+    p.add_argument("--offline-ratio-decay", type=int, default=d.offline_ratio_decay_steps, metavar="STEPS",
+                   help="env steps over which the offline ratio decays to 0 (0 = never)")
+    p.add_argument("--bc-warmstart", type=int, default=d.bc_warmstart_steps, metavar="UPDATES",
+                   help="behaviour-cloning updates on the recorded flight before RL")
+    p.add_argument("--num-envs", type=int, default=t.num_envs, help="envs stepped together")
+    p.add_argument("--utd-ratio", type=int, default=d.utd_ratio, help="gradient updates per vector step")
+    p.add_argument("--eval-every", type=int, default=t.eval_every, metavar="STEPS",
+                   help="env steps between evaluations on validation seeds (0 = at the end only)")
+    p.add_argument("--eval-episodes", type=int, default=t.eval_episodes)
+    p.add_argument("--checkpoint-every", type=int, default=t.checkpoint_every, metavar="STEPS")
+    p.add_argument("--init", metavar="RUN_DIR", default=None,
+                   help="start from this run's actor and critic (transfer learning, paper §4.6)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    p.add_argument("--no-obs-delta", action="store_true",
+                   help="give the policy the 11 observations only, not their change since the last step")
+    p.add_argument("--rerun", metavar="FILE.rrd", default=None,
+                   help="log an evaluation episode of the trained policy to this rerun file (needs flightrl.viz)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def config_from_args(args):
+    import dataclasses
+
+    from flightrl.train.train import TrainConfig, default_ddpg, default_env
+
+    env = dataclasses.replace(default_env(), reward_mode=str(args.reward_mode), wind=args.wind, path=args.path)
+    ddpg = dataclasses.replace(default_ddpg(), offline_ratio=args.offline_ratio,
+                               offline_ratio_decay_steps=args.offline_ratio_decay,
+                               bc_warmstart_steps=args.bc_warmstart, utd_ratio=args.utd_ratio, seed=args.seed)
+    return TrainConfig(dataset=str(args.dataset), out=str(args.out), controller=args.controller, steps=args.steps,
+                       seed=args.seed, num_envs=args.num_envs, obs_delta=not args.no_obs_delta,
+                       eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                       checkpoint_every=args.checkpoint_every, init=args.init, env=env, ddpg=ddpg)
 
 
 def run(args) -> int:
-    return not_built("train", "issue 5")
+    from flightrl.train.train import train
+
+    cfg = config_from_args(args)
+    result = train(cfg, resume=args.resume, progress=not args.no_progress)
+    if cfg.controller == "pid":
+        r = result.last_eval
+        print(f"tuned PID gains {r['gains']}: total error {r['total_error_m']:.1f} m per scoring episode "
+              f"(untuned {r['untuned_error_m']:.1f} m, {result.updates} candidates, {result.wall_s:.0f} s); "
+              f"wrote {result.run_dir}")
+        return 0
+    line = f"trained {result.env_steps} env steps, {result.updates} updates in {result.wall_s:.0f} s; wrote {result.run_dir}"
+    if result.last_eval:
+        line += f" (validation total error {result.last_eval['total_error_m']:.1f} m per episode)"
+    print(line)
+    if args.rerun:
+        _log_rerun(result.run_dir, cfg, args.rerun)
+    return 0
+
+
+def _log_rerun(run_dir, cfg, path) -> None:
+    """One square-path episode of the trained policy to a rerun file, when flightrl.viz offers it."""
+    try:
+        from flightrl.viz import log_policy_episode  # provided by the viz engineer
+    except ImportError:
+        print(f"note: --rerun {path} skipped: flightrl.viz has no log_policy_episode yet")
+        return
+    log_policy_episode(run_dir, cfg.dataset, path)
