@@ -228,3 +228,30 @@ def test_out_inside_the_recording_is_refused(tmp_path, flight, capsys):
     rc = ingest_cli(written.path, "--out", written.path, "--overwrite")
     assert rc == 2 and "recording" in capsys.readouterr().err
     assert (written.path / "metadata.yaml").exists()
+
+
+def test_pad_detector_runs_on_the_written_frames(tmp_path):
+    from tests.test_detect_pad import draw_pad_scene
+
+    frame, truth = draw_pad_scene(np.random.default_rng(3), width=480, height=320)
+    flight = bagfactory.make_flight(6, width=480, height=320, detections=False, commands=False)
+    flight.frames = [frame] * 6  # a pad held still under a hovering camera
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight, image_encoding="jpeg")
+    out = tmp_path / "ds"
+    assert ingest_cli(written.path, "--out", out, "--detector", "pad") == 0
+    _, cols = load(out)
+    target = cols[schema.TARGET]
+    assert target[:, schema.TVIS].tolist() == [1.0] * 6
+    box = target[0, :4] * [480, 320, 480, 320]
+    x0, y0 = np.maximum(box[:2] - box[2:] / 2, truth[:2] - truth[2:] / 2)
+    x1, y1 = np.minimum(box[:2] + box[2:] / 2, truth[:2] + truth[2:] / 2)
+    inter = max(x1 - x0, 0) * max(y1 - y0, 0)
+    assert inter / (box[2] * box[3] + truth[2] * truth[3] - inter) > 0.5
+    meta = FlightMetadata.load(out)
+    assert meta.detector.name == "pad" and meta.detector.stats.visible_frames == 6
+
+
+def test_yolo_without_weights_is_a_usage_error(tmp_path, flight, capsys):
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
+    out = tmp_path / "ds"
+    assert_failed_cleanly(ingest_cli(written.path, "--out", out, "--detector", "yolo"), capsys, out, "--weights")
