@@ -1,14 +1,111 @@
 """`flightrl eval`: compare controllers on identical seeds, paths and disturbances."""
 
-from flightrl.cli import not_built
-
 HELP = "evaluate a trained policy or the tuned PID on identical seeds (SPEC §10 metrics)"
+DESCRIPTION = (
+    "Run each controller (every --policy RUN_DIR, every --controller baseline) on the same seeds, "
+    "target path and wind sequence, one whole path per episode (nothing ends an episode early), and "
+    "print X, Y and total error (m, the paper's Tables 6-8) with mean pixel error, engaged fraction, "
+    "out-of-frame events and control effort, each as mean ± 95% CI over episodes. `--controller pid` "
+    "without a run folder tunes PID gains on the training conditions (cached in ~/.cache/flightrl/pid)."
+)
 
 
 def add_arguments(p):
-    p.add_argument("--policy")
-    p.add_argument("--dataset", required=True)
+    p.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
+                   help="a `flightrl train` run folder (DDPG or tuned PID); repeat to compare")
+    p.add_argument("--controller", action="append", default=[], choices=("pid", "ibvs"),
+                   help="a baseline without a run folder; repeat for both")
+    p.add_argument("--dataset", required=True, metavar="DATASET_DIR")
+    p.add_argument("--wind", action="append", default=None,
+                   help="none | single | continuous | mixed (default continuous); repeat for several")
+    p.add_argument("--path", action="append", default=None,
+                   help="square | circle | figure8 | random | recorded (default square); repeat for several")
+    p.add_argument("--episodes", type=int, default=5, help="episodes per controller (env i gets seed + i)")
+    p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument("--episode-steps", type=int, default=None, help="steps per episode (default: one lap of the path)")
+    p.add_argument("--json", metavar="FILE", default=None, help="write the results as a JSON list of objects")
+    p.add_argument("--plots", metavar="DIR", default=None, help="write response and error-distribution PNGs here")
 
 
 def run(args) -> int:
-    return not_built("eval", "issue 6")
+    import json
+    from pathlib import Path
+
+    from flightrl.env.gimbal_env import open_flight
+    from flightrl.errors import ConfigError
+    from flightrl.train import evaluate as ev
+
+    if not args.policy and not args.controller:
+        raise ConfigError("nothing to evaluate", where="flightrl eval", fix="pass --policy RUN_DIR and/or --controller pid|ibvs")
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be at least 1, got {args.episodes}", where="--episodes", fix="give a positive number")
+    flight = open_flight(args.dataset)
+    winds, paths = args.wind or ["continuous"], args.path or ["square"]
+    base = _training_conditions(args, flight, winds[0])
+    results = []
+    for wind in winds:
+        for path in paths:
+            overrides = {"wind": wind, "path": path}
+            if args.episode_steps:
+                overrides["episode_steps"] = args.episode_steps
+            env_config = ev.eval_env_config(flight, base, **overrides)
+            controllers = _controllers(args, flight, base, env_config)
+            rows, rollouts = ev.evaluate(flight, env_config, controllers, episodes=args.episodes, seed=args.seed)
+            print(ev.format_table(rows))
+            print()
+            results += rows
+            if args.plots:
+                from flightrl.train.plots import plot_error_distribution, plot_response
+
+                out = Path(args.plots)
+                label = f"wind {wind}, path {path}, seed {args.seed}"
+                plot_response(rollouts, out / f"response_{wind}_{path}.png", title=f"X and Y response ({label})")
+                plot_error_distribution(rollouts, out / f"errors_{wind}_{path}.png", title=f"aim error ({label})")
+    if args.plots:
+        print(f"wrote plots to {args.plots}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(results, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _training_conditions(args, flight, wind):
+    """The env config the controllers were trained (or are tuned) in: the first run's, else train's defaults."""
+    import dataclasses
+
+    from flightrl.env.config import make_config
+    from flightrl.train import evaluate as ev
+    from flightrl.train.train import default_env
+
+    if args.policy:
+        return ev.run_env_config(ev.read_run_config(args.policy[0]))
+    return make_config(flight, dataclasses.replace(default_env(), wind=wind))
+
+
+def _controllers(args, flight, base, env_config) -> dict:
+    from pathlib import Path
+
+    from flightrl.agents.tuning import tuned_gains
+    from flightrl.train import evaluate as ev
+
+    controllers = {}
+    for run_dir in args.policy:
+        kind = ev.read_run_config(run_dir).get("controller", "?")
+        name = f"{kind}:{Path(run_dir).name}"
+        while name in controllers:
+            name += "'"
+        controllers[name] = ev.load_run_controller(run_dir, args.episodes, env_config)
+    for kind in dict.fromkeys(args.controller):
+        gains = None
+        if kind == "pid":
+            result, cache, cached = tuned_gains(flight, base)
+            print(f"PID gains {'from the cache' if cached else 'tuned'} ({cache}): kp {_fmt(result.gains.kp)} "
+                  f"ki {_fmt(result.gains.ki)} kd {_fmt(result.gains.kd)}")
+            gains = result.gains
+        controllers[kind] = ev.make_controller(kind, env_config, args.episodes, pid_gains=gains)
+    return controllers
+
+
+def _fmt(pair) -> str:
+    return "(" + ", ".join(f"{v:.3g}" for v in pair) + ")"

@@ -350,7 +350,13 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     from flightrl.env.observation import OBS_NAMES
     from flightrl.env.vector_env import GimbalTrackVectorEnv
     from flightrl.train.checkpoint import load_checkpoint, save_checkpoint
-    from flightrl.train.evaluate import ObservationHistory, PolicyController, eval_env_config, evaluate, policy_input_dim
+    from flightrl.train.evaluate import (
+        ObservationHistory,
+        PolicyController,
+        eval_env_config,
+        evaluate,
+        policy_input_dim,
+    )
 
     torch.set_num_threads(cfg.torch_threads)
     run_dir, d, n = Path(cfg.out), cfg.ddpg, cfg.num_envs
@@ -411,10 +417,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     for vstep in range(start_vstep, total_vsteps):
         env_step = vstep * n
         # --- act and store (algorithm logic) ---
-        if env_step < d.learning_starts:
-            action = agent.random_action(n)
-        else:
-            action = agent.act(x, explore=True)
+        action = agent.random_action(n) if env_step < d.learning_starts else agent.act(x, explore=True)
         obs, reward, terminated, truncated, info = envs.step(action)
         done = terminated | truncated
         online.add_batch(x, action, reward, history.peek(info["final_obs"]), terminated, truncated)
