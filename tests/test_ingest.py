@@ -113,6 +113,19 @@ def test_fps_flag_resamples_and_overrides_pick_topics(tmp_path, flight):
     assert meta.topics["gimbal"] == attitude and meta.detector.name == "none"
 
 
+def test_profile_names_topics_and_flags_beat_it(tmp_path, flight):
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight, attitude_distractor=True)
+    attitude = bagfactory.DEFAULT_TOPICS["attitude"]
+    profile = tmp_path / "drone.yaml"
+    profile.write_text(f"gimbal_topic: {attitude}\ncommand: /nope\n")
+    out = tmp_path / "ds"
+    # The flag replaces the profile's (wrong) command topic; the profile's gimbal topic stands.
+    assert ingest_cli(written.path, "--out", out, "--profile", profile,
+                      "--command-topic", written.topics["command"]) == 0
+    meta = FlightMetadata.load(out)
+    assert meta.topics["gimbal"] == attitude and meta.topics["command"] == written.topics["command"]
+
+
 def test_no_gimbal_stream_records_fixed_angles(tmp_path):
     flight = bagfactory.make_flight(8, width=32, height=24, gimbal=False, commands=False, detections=False)
     written = bagfactory.write_ros2_bag(tmp_path / "f", flight, storage="sqlite3")
