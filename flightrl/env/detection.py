@@ -22,9 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from flightrl.env.geometry import Axes, ground_to_pixel
+from flightrl.env.geometry import Axes, camera_frame, to_pixel
+from flightrl.env.mathops import ARRAY
 
 
 @dataclass(frozen=True)
@@ -47,21 +46,27 @@ class DetectorNoise:
 
 
 def target_in_image(tx, ty, cam_x, cam_y, cam_z, axes: Axes, half_size: float, f_px: float, width: int,
-                    height: int, xp=np):
+                    height: int, xp=ARRAY):
     """Projected target: centre (u, v) px, box (w, h) px, centre in front of the camera, centre inside the image."""
-    u, v, depth = ground_to_pixel(tx, ty, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
-    u0, v0, _ = ground_to_pixel(tx - half_size, ty - half_size, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
-    u1, v1, _ = ground_to_pixel(tx + half_size, ty - half_size, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
-    u2, v2, _ = ground_to_pixel(tx + half_size, ty + half_size, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
-    u3, v3, _ = ground_to_pixel(tx - half_size, ty + half_size, cam_x, cam_y, cam_z, axes, f_px, width, height, xp)
-    box_w = xp.maximum(xp.maximum(u0, u1), xp.maximum(u2, u3)) - xp.minimum(xp.minimum(u0, u1), xp.minimum(u2, u3))
-    box_h = xp.maximum(xp.maximum(v0, v1), xp.maximum(v2, v3)) - xp.minimum(xp.minimum(v0, v1), xp.minimum(v2, v3))
+    right, down, depth = camera_frame(tx, ty, cam_x, cam_y, cam_z, axes)
+    u, v = to_pixel(right, down, depth, f_px, width, height, xp)
+    # Camera coordinates are linear in the ground point: a corner at (±s, ±s) from the centre
+    # shifts them by ±s·(east part) ± s·(north part) of each camera axis.
+    r_sum, r_diff = half_size * (axes.rx + axes.ry), half_size * (axes.rx - axes.ry)
+    d_sum, d_diff = half_size * (axes.bx + axes.by), half_size * (axes.bx - axes.by)
+    z_sum, z_diff = half_size * (axes.dx + axes.dy), half_size * (axes.dx - axes.dy)
+    u0, v0 = to_pixel(right - r_sum, down - d_sum, depth - z_sum, f_px, width, height, xp)  # south-west
+    u1, v1 = to_pixel(right + r_diff, down + d_diff, depth + z_diff, f_px, width, height, xp)  # south-east
+    u2, v2 = to_pixel(right + r_sum, down + d_sum, depth + z_sum, f_px, width, height, xp)  # north-east
+    u3, v3 = to_pixel(right - r_diff, down - d_diff, depth - z_diff, f_px, width, height, xp)  # north-west
+    box_w = xp.max4(u0, u1, u2, u3) - xp.min4(u0, u1, u2, u3)
+    box_h = xp.max4(v0, v1, v2, v3) - xp.min4(v0, v1, v2, v3)
     front = depth > 1e-6
     in_frame = front & (u >= 0.0) & (u < width) & (v >= 0.0) & (v < height)
     return u, v, box_w, box_h, front, in_frame
 
 
-def detector_missing(was_missing, u_draw, noise: DetectorNoise, xp=np):
+def detector_missing(was_missing, u_draw, noise: DetectorNoise, xp=ARRAY):
     """The miss chain's next state from one uniform draw."""
     return xp.where(was_missing, u_draw >= noise.p_recover, u_draw < noise.p_lose)
 

@@ -11,6 +11,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from flightrl.env.mathops import ARRAY
+
 MAX_AIM_RANGE_M = 1000.0
 """An axis at or above the horizon never meets the ground: its aim point is taken this far out."""
 
@@ -28,27 +30,40 @@ class Axes(NamedTuple):
     bz: object
 
 
-def camera_axes(yaw_deg, pitch_deg, xp=np) -> Axes:
-    psi, theta = xp.radians(yaw_deg), xp.radians(pitch_deg)
+DEG = np.pi / 180.0
+
+
+def camera_axes(yaw_deg, pitch_deg, xp=ARRAY) -> Axes:
+    psi, theta = yaw_deg * DEG, pitch_deg * DEG
     sp, cp, st, ct = xp.sin(psi), xp.cos(psi), xp.sin(theta), xp.cos(theta)
     return Axes(ct * sp, ct * cp, st, cp, -sp, st * sp, st * cp, -ct)
 
 
-def aim_point(cam_x, cam_y, cam_z, axes: Axes, xp=np):
+def aim_point(cam_x, cam_y, cam_z, axes: Axes, xp=ARRAY):
     """Where the optical axis meets the ground z = 0 (capped at MAX_AIM_RANGE_M for a raised axis)."""
     # Distance along the axis to the ground; an axis pointing up would give a negative one.
     along = cam_z / xp.maximum(-axes.dz, cam_z / MAX_AIM_RANGE_M)
     return cam_x + axes.dx * along, cam_y + axes.dy * along
 
 
-def ground_to_pixel(px, py, cam_x, cam_y, cam_z, axes: Axes, f_px, width, height, xp=np):
-    """Pixel (u right, v down) of the ground point (px, py, 0), and its depth along the axis (> 0: in front)."""
+def camera_frame(px, py, cam_x, cam_y, cam_z, axes: Axes):
+    """The ground point (px, py, 0) in camera coordinates: (right, down, depth along the axis), metres."""
     rx, ry, rz = px - cam_x, py - cam_y, -cam_z
-    depth = rx * axes.dx + ry * axes.dy + rz * axes.dz
+    return (rx * axes.rx + ry * axes.ry, rx * axes.bx + ry * axes.by + rz * axes.bz,
+            rx * axes.dx + ry * axes.dy + rz * axes.dz)
+
+
+def to_pixel(right, down, depth, f_px, width, height, xp=ARRAY):
+    """Pinhole projection of camera coordinates to pixels (u right, v down)."""
     # Points behind the camera are divided by a tiny positive depth; callers mask them with depth > 0.
     inv = f_px / xp.maximum(depth, 1e-6)
-    u = width * 0.5 + (rx * axes.rx + ry * axes.ry) * inv
-    v = height * 0.5 + (rx * axes.bx + ry * axes.by + rz * axes.bz) * inv
+    return width * 0.5 + right * inv, height * 0.5 + down * inv
+
+
+def ground_to_pixel(px, py, cam_x, cam_y, cam_z, axes: Axes, f_px, width, height, xp=ARRAY):
+    """Pixel (u right, v down) of the ground point (px, py, 0), and its depth along the axis (> 0: in front)."""
+    right, down, depth = camera_frame(px, py, cam_x, cam_y, cam_z, axes)
+    u, v = to_pixel(right, down, depth, f_px, width, height, xp)
     return u, v, depth
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
+from flightrl.env.mathops import ARRAY
 
 
 def response_alpha(dt: float, tau: float) -> float:
@@ -20,7 +20,7 @@ def response_alpha(dt: float, tau: float) -> float:
 
 
 def gimbal_step(yaw, pitch, yaw_rate, pitch_rate, cmd_yaw_dps, cmd_pitch_dps, jitter_yaw_dps, jitter_pitch_dps,
-                *, dt: float, alpha: float, max_rate_change: float, pitch_min: float, pitch_max: float, xp=np):
+                *, dt: float, alpha: float, max_rate_change: float, pitch_min: float, pitch_max: float, xp=ARRAY):
     """One control period. Angles in degrees, rates in deg/s; returns (yaw, pitch, yaw_rate, pitch_rate).
 
     ``max_rate_change`` = max acceleration × dt. Rates returned are the servo's own (without jitter).

@@ -24,6 +24,9 @@ from flightrl.env.metrics import pixel_error
 from flightrl.env.observation import OBS_HIGH, OBS_LOW
 from flightrl.env.sim import World, advance, initial_state, observe, sense
 
+_INPUT_CHUNK = 64
+"""Steps of world inputs drawn at a time by the single env."""
+
 
 def open_flight(dataset):
     """A FlightData from a dataset folder (or a FlightData passed through)."""
@@ -79,38 +82,50 @@ class GimbalTrackEnv(gymnasium.Env):
         self._key = noise.key_from_rng(self.np_random) if seed is not None or self._key is None \
             else noise.next_key(self._key)
         self._plan = plan = self.world.plan(self._key)
-        horizon = int(plan.horizon)
-        inputs = self.world.step_inputs(self._key, plan, np.arange(horizon + 1))
-        self._inputs = list(zip(*(np.asarray(a).tolist() for a in inputs), strict=True))
-        s = initial_state(float(plan.yaw0), float(plan.pitch0), horizon, SCALAR)
+        self._inputs = []
+        self._draw_inputs(0)
+        s = initial_state(float(plan.yaw0), float(plan.pitch0), int(plan.horizon), SCALAR)
         tx, ty, _, _, _, miss, ju, jv = self._inputs[0]
         sense(s, tx, ty, miss, ju, jv, self.params, SCALAR)
         self._state = s
         return observe(s, self.params), self._info()
 
+    def _draw_inputs(self, upto: int) -> None:
+        """Extend the episode's world inputs (as Python floats) to cover step ``upto``, a chunk at a time:
+        most training episodes end long before the horizon, so drawing all of it at reset is waste."""
+        start = len(self._inputs)
+        steps = np.arange(start, max(upto + 1, start + _INPUT_CHUNK))
+        inputs = self.world.step_inputs(self._key, self._plan, steps)
+        self._inputs.extend(np.stack(inputs, -1).tolist())
+
     def step(self, action):
         s = self._state
-        inputs = self._inputs[min(s.t + 1, len(self._inputs) - 1)]
-        r, terminated, truncated = advance(s, float(action[0]), float(action[1]), inputs, self.params, SCALAR)
+        if s.t + 1 >= len(self._inputs):
+            self._draw_inputs(s.t + 1)
+        r, terminated, truncated = advance(s, float(action[0]), float(action[1]), self._inputs[s.t + 1], self.params,
+                                           SCALAR)
         return observe(s, self.params), float(r), bool(terminated), bool(truncated), self._info()
 
     def _info(self) -> dict:
         s, p = self._state, self.params
+        # One array for all vector-valued entries (then views of it): numpy calls dominate a step's cost.
+        v = np.array((s.aim_x - s.target_x, s.aim_y - s.target_y, s.target_x, s.target_y, s.aim_x, s.aim_y, s.fx,
+                      s.fy, s.fz, s.cmd_yaw_dps, s.cmd_pitch_dps, s.dx, s.dy, p.altitude + s.dz))
         return {
-            "aim_error_m": np.array((s.aim_x - s.target_x, s.aim_y - s.target_y)),
+            "aim_error_m": v[0:2],
             "dist_m": s.dist,
             "pixel_error": pixel_error(s.u, s.v, s.front, p.width, p.height, SCALAR),
             "engaged": s.engaged,
             "out_of_frame": s.left_frame,
             "in_frame": s.in_frame,
             "visible": s.visible,
-            "target_xy": np.array((s.target_x, s.target_y)),
-            "aim_xy": np.array((s.aim_x, s.aim_y)),
-            "wind_force": np.array((s.fx, s.fy, s.fz)),
-            "command_dps": np.array((s.cmd_yaw_dps, s.cmd_pitch_dps)),
+            "target_xy": v[2:4],
+            "aim_xy": v[4:6],
+            "wind_force": v[6:9],
+            "command_dps": v[9:11],
             "yaw_deg": s.yaw,
             "pitch_deg": s.pitch,
-            "drone_pos": np.array((s.dx, s.dy, p.altitude + s.dz)),
+            "drone_pos": v[11:14],
             "hold_count": s.hold_count,
             "step": s.t,
         }

@@ -11,11 +11,14 @@ import math
 
 import numpy as np
 
+from flightrl.env.mathops import ARRAY
 
-def pixel_error(u, v, front, width: int, height: int, xp=np):
+
+def pixel_error(u, v, front, width: int, height: int, xp=ARRAY):
     """Distance of the target's projected centre from the image centre (px); a target behind the camera
     counts as the image diagonal."""
-    return xp.where(front, xp.hypot(u - width / 2.0, v - height / 2.0), math.hypot(width, height))
+    du, dv = u - width / 2.0, v - height / 2.0
+    return xp.where(front, xp.sqrt(du * du + dv * dv), math.hypot(width, height))
 
 
 def total_error_m(aim_error_xy: np.ndarray) -> dict[str, float]:

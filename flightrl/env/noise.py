@@ -7,8 +7,9 @@ all N envs' numbers in one numpy expression, and the single env draws a whole ep
 
 Each episode has a 64-bit key. The first comes from the env's ``np_random`` (so
 ``reset(seed=s)`` fixes everything after it); each later episode's key is ``next_key`` of the
-previous one. The mixing function is SplitMix64's finaliser (Steele, Lea & Flood 2014), applied
-twice, which passes BigCrush on sequential inputs.
+previous one. Number (key, step, channel) is SplitMix64's finaliser (Steele, Lea & Flood 2014)
+of ``key + step·γ + channel·δ``: SplitMix64 itself is that finaliser over ``key + i·γ`` and
+passes BigCrush; keys are random 63-bit numbers, so two envs' streams never meet in practice.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ _TO_UNIT = 2.0**-53
 WIND_X, WIND_Y, WIND_Z, MISS, JITTER_U, JITTER_V = range(6)
 STEP_CHANNELS = 6
 
-# Reset draws use counters no step reaches.
+# Reset draws use a counter no step reaches: the random start, the recorded episode, then one
+# channel per single-wind gust (its direction).
 RESET_COUNTER = 2**62
-GUST_COUNTER = 2**62 + 1
 START_X, START_Y, HEADING, SPEED, EPISODE_PICK = range(5)
 RESET_CHANNELS = 5
 
@@ -44,7 +45,7 @@ def uniform(key, counter, channel) -> np.ndarray:
         key = np.asarray(key, dtype=np.uint64)
         counter = np.asarray(counter, dtype=np.uint64)
         channel = np.asarray(channel, dtype=np.uint64)
-        z = _mix(key + _mix(counter * _GOLDEN + channel * _CHANNEL_STRIDE + _GOLDEN))
+        z = _mix(key + counter * _GOLDEN + channel * _CHANNEL_STRIDE)
         return (z >> np.uint64(11)).astype(np.float64) * _TO_UNIT
 
 
@@ -55,16 +56,10 @@ def step_uniforms(key, steps) -> np.ndarray:
     return uniform(key, steps, np.arange(STEP_CHANNELS, dtype=np.uint64))
 
 
-def reset_uniforms(key) -> np.ndarray:
-    """(..., RESET_CHANNELS) uniforms drawn once per episode (start, heading, speed, episode pick)."""
+def reset_uniforms(key, gusts: int = 0) -> np.ndarray:
+    """(..., RESET_CHANNELS + gusts) uniforms drawn once per episode (start, heading, speed, episode, gusts)."""
     key = np.asarray(key, dtype=np.uint64)[..., None]
-    return uniform(key, RESET_COUNTER, np.arange(RESET_CHANNELS, dtype=np.uint64))
-
-
-def gust_uniforms(key, gusts: int) -> np.ndarray:
-    """(..., gusts) uniforms: one direction per single-wind gust of the episode."""
-    key = np.asarray(key, dtype=np.uint64)[..., None]
-    return uniform(key, GUST_COUNTER, np.arange(gusts, dtype=np.uint64))
+    return uniform(key, RESET_COUNTER, np.arange(RESET_CHANNELS + gusts, dtype=np.uint64))
 
 
 def next_key(key) -> np.ndarray:

@@ -8,6 +8,8 @@ dataset's columns (``hold_last_seen`` gives both the same "held while lost" rule
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 OBS_NAMES = ("err_x", "err_y", "box_w", "box_h", "visible", "yaw", "pitch", "yaw_rate", "pitch_rate",
@@ -21,7 +23,7 @@ def observation(err_x, err_y, box_w, box_h, visible, yaw_deg, pitch_deg, yaw_rat
     """(..., 11) float32. err_x/err_y = 2·(c − 0.5) of the box centre, held while the target is lost."""
     lo, hi = pitch_limits_deg
     mid, half = (lo + hi) / 2.0, (hi - lo) / 2.0
-    values = (err_x, err_y, box_w, box_h, visible * 1.0, ((yaw_deg + 180.0) % 360.0 - 180.0) / 180.0,
+    values = (err_x, err_y, box_w, box_h, visible * 1.0, wrap_180(yaw_deg) / 180.0,
               (pitch_deg - mid) / half, yaw_rate / max_rate_dps, pitch_rate / max_rate_dps, prev_yaw_cmd,
               prev_pitch_cmd)
     if isinstance(err_x, float):  # one env: a list of floats is ~10× cheaper than stacking 0-d arrays
@@ -29,6 +31,12 @@ def observation(err_x, err_y, box_w, box_h, visible, yaw_deg, pitch_deg, yaw_rat
     else:
         obs = np.stack(np.broadcast_arrays(*values), -1).astype(np.float32)
     return np.minimum(np.maximum(obs, OBS_LOW, out=obs), OBS_HIGH, out=obs)
+
+
+def wrap_180(angle_deg):
+    """Angle(s) wrapped to [−180, 180) degrees."""
+    floor = math.floor if isinstance(angle_deg, float) else np.floor  # float % is slow in numpy
+    return angle_deg - 360.0 * floor((angle_deg + 180.0) / 360.0)
 
 
 def hold_last_seen(values: np.ndarray, visible: np.ndarray, initial: float = 0.0) -> np.ndarray:

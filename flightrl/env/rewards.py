@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
+from flightrl.env.mathops import ARRAY
 
 REWARD_MODES = ("table2", "1", "2", "3", "4", "5", "6", "7")
 HOLD_MODES = ("5", "6", "7")
@@ -59,12 +59,12 @@ def ends_on_engage(mode: str) -> bool:
     return mode not in HOLD_MODES
 
 
-def count_hold(hold_count, held, xp=np):
+def count_hold(hold_count, held, xp=ARRAY):
     """Consecutive held steps including this one (0 when this step is not held)."""
     return xp.where(held, hold_count + 1, 0)
 
 
-def restart_hold(hold_count, hold_steps: int, xp=np):
+def restart_hold(hold_count, hold_steps: int, xp=ARRAY):
     """The counter after a completed hold has been paid: it starts again from 0."""
     return xp.where(hold_count >= hold_steps, 0, hold_count)
 

@@ -24,6 +24,7 @@ from flightrl.env.config import EnvConfig
 from flightrl.env.detection import DetectorNoise, detector_missing, jitter, target_in_image
 from flightrl.env.geometry import aim_point, camera_axes
 from flightrl.env.gimbal import gimbal_step, response_alpha
+from flightrl.env.mathops import ARRAY
 from flightrl.env.observation import observation
 from flightrl.errors import DatasetError
 
@@ -153,9 +154,15 @@ class World:
             self.track_xy = np.stack([np.pad(t.xy, ((0, longest - len(t.xy)), (0, 0)), mode="edge")
                                       for t in self.tracks])
             self.track_len = np.array([len(t.xy) for t in self.tracks])
-        # Gust moments are fixed by the path; only their directions are drawn.
+            self.track_horizon = np.minimum(self.track_len - 1, c.episode_steps)
+            self.track_yaw0 = np.array([t.start_yaw_deg for t in self.tracks])
+            self.track_pitch0 = np.clip([t.start_pitch_deg for t in self.tracks], *c.pitch_limits_deg)
         self.gusts = wind.has_gusts(c.wind)
         self.continuous = wind.has_continuous(c.wind)
+        # Gust moments are fixed by the path and horizon; only their directions are drawn.
+        self.gust_schedule = self._gust_schedule(c.episode_steps)
+        if self.tracks:
+            self.track_gusts = np.stack([self._gust_schedule(h) for h in self.track_horizon])
 
     def _gust_schedule(self, horizon: int) -> np.ndarray:
         c = self.config
@@ -163,32 +170,38 @@ class World:
                                 speed_mps=c.target_speed_mps)
 
     def plan(self, key) -> Plan:
-        """Per-episode choices for episode key(s) ``key`` (shape (...))."""
+        """Per-episode choices for episode key(s) ``key`` (shape (...)); fields the path or wind do not use are 0."""
         c = self.config
         key = np.asarray(key, dtype=np.uint64)
-        u = noise.reset_uniforms(key)
-        start, velocity = target.random_start(u[..., noise.START_X], u[..., noise.START_Y], u[..., noise.HEADING],
-                                              u[..., noise.SPEED], center=self.center, side_m=self.side_m,
-                                              max_speed_mps=c.random_speed_max_mps)
         shape = key.shape
+        gusts = self.gust_schedule.shape[-1] if self.gusts else 0
+        needs_draws = gusts or c.path in ("random", "recorded")
+        u = noise.reset_uniforms(key, gusts) if needs_draws else None
+        if c.path == "random":
+            start, velocity = target.random_start(u[..., noise.START_X], u[..., noise.START_Y],
+                                                  u[..., noise.HEADING], u[..., noise.SPEED], center=self.center,
+                                                  side_m=self.side_m, max_speed_mps=c.random_speed_max_mps)
+        else:
+            start = velocity = np.zeros(shape + (2,))
         if c.path == "recorded":
             if c.recorded_episode is not None:
                 episode = np.full(shape, [t.episode for t in self.tracks].index(c.recorded_episode))
             else:
                 episode = np.minimum((u[..., noise.EPISODE_PICK] * len(self.tracks)).astype(np.int64),
                                      len(self.tracks) - 1)
-            horizon = np.minimum(self.track_len[episode] - 1, c.episode_steps)
-            yaw0 = np.array([t.start_yaw_deg for t in self.tracks])[episode]
-            pitch0 = np.clip(np.array([t.start_pitch_deg for t in self.tracks])[episode], *c.pitch_limits_deg)
-            starts = np.stack([self._gust_schedule(h) for h in np.atleast_1d(horizon)]).reshape(*shape, -1)
+            horizon, yaw0, pitch0 = self.track_horizon[episode], self.track_yaw0[episode], self.track_pitch0[episode]
+            starts = self.track_gusts[episode]
         else:
             episode = np.zeros(shape, dtype=np.int64)
             horizon = np.full(shape, c.episode_steps)
             yaw0, pitch0 = np.full(shape, c.nominal_yaw_deg), np.full(shape, c.nominal_pitch_deg)
-            schedule = self._gust_schedule(c.episode_steps)
-            starts = np.broadcast_to(schedule, shape + schedule.shape)
-        heading = 2.0 * np.pi * noise.gust_uniforms(key, starts.shape[-1])
-        return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, np.cos(heading), np.sin(heading))
+            starts = np.broadcast_to(self.gust_schedule, shape + self.gust_schedule.shape)
+        if gusts:
+            heading = 2.0 * np.pi * u[..., noise.RESET_CHANNELS:]
+            gust_cos, gust_sin = np.cos(heading), np.sin(heading)
+        else:
+            gust_cos = gust_sin = np.zeros(starts.shape)
+        return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, gust_cos, gust_sin)
 
     def step_inputs(self, key, plan: Plan, t) -> StepInputs:
         """The world's inputs at step(s) t: key/plan of one env with t (T,), or of N envs with t (N,)."""
@@ -212,9 +225,8 @@ class World:
         u = noise.step_uniforms(key, t)
         zeros = np.zeros(np.shape(t_s))
         if self.continuous:
-            fx = wind.continuous_force(u[..., noise.WIND_X], c.wind_force_n)
-            fy = wind.continuous_force(u[..., noise.WIND_Y], c.wind_force_n)
-            fz = wind.continuous_force(u[..., noise.WIND_Z], c.wind_force_n)
+            force = wind.continuous_force(u[..., noise.WIND_X:noise.WIND_Z + 1], c.wind_force_n)
+            fx, fy, fz = force[..., 0], force[..., 1], force[..., 2]
         else:
             fx, fy, fz = zeros, zeros, zeros
         if self.gusts:
@@ -225,11 +237,11 @@ class World:
                           u[..., noise.JITTER_V])
 
 
-def initial_state(yaw0, pitch0, horizon, xp=np) -> SimState:
+def initial_state(yaw0, pitch0, horizon, xp=ARRAY) -> SimState:
     """The state at the start of an episode (before ``sense``): gimbal at rest, no drift, target not yet seen."""
     s = SimState()
     zero = yaw0 * 0.0
-    s.t = np.zeros(np.shape(yaw0), dtype=np.int64) if xp is np else 0
+    s.t = np.zeros(np.shape(yaw0), dtype=np.int64) if xp is ARRAY else 0
     s.horizon = horizon
     s.yaw, s.pitch = yaw0 + zero, pitch0 + zero
     for name in ("yaw_rate", "pitch_rate", "meas_yaw_rate", "meas_pitch_rate", "dx", "dy", "dz", "vx", "vy", "vz",
@@ -240,11 +252,11 @@ def initial_state(yaw0, pitch0, horizon, xp=np) -> SimState:
     false = zero > 0.0
     s.missing = s.visible = s.front = s.engaged = s.left_frame = false
     s.in_frame = xp.logical_not(false)  # so that a target starting outside the image is no "leaving" event
-    s.hold_count = np.zeros(np.shape(yaw0), dtype=np.int64) if xp is np else 0
+    s.hold_count = np.zeros(np.shape(yaw0), dtype=np.int64) if xp is ARRAY else 0
     return s
 
 
-def sense(s: SimState, tx, ty, miss_draw, jitter_u, jitter_v, p: SimParams, xp=np) -> None:
+def sense(s: SimState, tx, ty, miss_draw, jitter_u, jitter_v, p: SimParams, xp=ARRAY) -> None:
     """Camera, aim point and detector at the current pose; sets the observation's box features and the error."""
     cam_z = p.altitude + s.dz
     axes = camera_axes(s.yaw, s.pitch, xp)
@@ -261,11 +273,12 @@ def sense(s: SimState, tx, ty, miss_draw, jitter_u, jitter_v, p: SimParams, xp=n
     s.left_frame = s.in_frame & xp.logical_not(in_frame)
     s.in_frame, s.visible, s.front = in_frame, visible, front
     s.target_x, s.target_y, s.u, s.v = tx, ty, u, v
-    s.dist = xp.hypot(s.aim_x - tx, s.aim_y - ty)
+    ex, ey = s.aim_x - tx, s.aim_y - ty
+    s.dist = xp.sqrt(ex * ex + ey * ey)
     s.engaged = s.dist < p.engage_radius
 
 
-def advance(s: SimState, action_yaw, action_pitch, inputs, p: SimParams, xp=np):
+def advance(s: SimState, action_yaw, action_pitch, inputs, p: SimParams, xp=ARRAY):
     """Apply one action (in [−1, 1]) for one control period; returns (reward, terminated, truncated)."""
     tx, ty, fx, fy, fz, miss_draw, jitter_u, jitter_v = inputs
     action_yaw, action_pitch = xp.clip(action_yaw, -1.0, 1.0), xp.clip(action_pitch, -1.0, 1.0)

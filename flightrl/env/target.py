@@ -35,8 +35,10 @@ _HEADINGS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 
 def square_path(t_s, *, center, side_m: float, speed_mps: float):
     """(x, y) on the square's perimeter after t_s seconds."""
-    s = np.mod(np.asarray(t_s, dtype=np.float64) * speed_mps, 4.0 * side_m)
-    side = np.minimum((s // side_m).astype(np.int64), 3)
+    lap = 4.0 * side_m
+    s = np.asarray(t_s, dtype=np.float64) * speed_mps
+    s = s - lap * np.floor(s / lap)  # np.mod on floats is ~30x slower than floor
+    side = np.minimum(np.floor(s / side_m), 3.0).astype(np.int64)
     along = s - side * side_m
     x = center[0] + _CORNERS[side, 0] * side_m + _HEADINGS[side, 0] * along
     y = center[1] + _CORNERS[side, 1] * side_m + _HEADINGS[side, 1] * along
@@ -46,7 +48,7 @@ def square_path(t_s, *, center, side_m: float, speed_mps: float):
 def _reflect(x, lo: float, hi: float):
     """Fold an unbounded coordinate into [lo, hi] as a ball bouncing between two walls."""
     span = hi - lo
-    m = np.mod(x - lo, 2.0 * span)
+    m = (x - lo) - 2.0 * span * np.floor((x - lo) / (2.0 * span))
     return lo + np.where(m > span, 2.0 * span - m, m)
 
 

@@ -26,6 +26,7 @@ from gymnasium.vector.utils import batch_space
 from flightrl.env import noise
 from flightrl.env.config import EnvConfig
 from flightrl.env.gimbal_env import open_flight, resolve_config
+from flightrl.env.mathops import ARRAY
 from flightrl.env.metrics import pixel_error
 from flightrl.env.observation import OBS_HIGH, OBS_LOW
 from flightrl.env.sim import Plan, World, advance, initial_state, observe, sense
@@ -73,16 +74,16 @@ class GimbalTrackVectorEnv(VectorEnv):
 
     def _start(self, keys: np.ndarray, plan: Plan):
         """A fresh state for envs with these keys and plans, sensed at step 0, and its observation."""
-        s = initial_state(plan.yaw0.astype(np.float64), plan.pitch0.astype(np.float64), plan.horizon, np)
+        s = initial_state(plan.yaw0.astype(np.float64), plan.pitch0.astype(np.float64), plan.horizon, ARRAY)
         tx, ty, _, _, _, miss, ju, jv = self.world.step_inputs(keys, plan, np.zeros(len(keys), dtype=np.int64))
-        sense(s, tx, ty, miss, ju, jv, self.params, np)
+        sense(s, tx, ty, miss, ju, jv, self.params, ARRAY)
         return s, observe(s, self.params)
 
     def step(self, actions):
         s = self._state
         actions = np.asarray(actions, dtype=np.float64)
         inputs = self.world.step_inputs(self._keys, self._plan, s.t + 1)
-        reward, terminated, truncated = advance(s, actions[:, 0], actions[:, 1], inputs, self.params, np)
+        reward, terminated, truncated = advance(s, actions[:, 0], actions[:, 1], inputs, self.params, ARRAY)
         obs = observe(s, self.params)
         info = self._info()
         done = terminated | truncated
@@ -106,7 +107,7 @@ class GimbalTrackVectorEnv(VectorEnv):
         return {
             "aim_error_m": np.stack([s.aim_x - s.target_x, s.aim_y - s.target_y], -1),
             "dist_m": s.dist,
-            "pixel_error": pixel_error(s.u, s.v, s.front, p.width, p.height, np),
+            "pixel_error": pixel_error(s.u, s.v, s.front, p.width, p.height, ARRAY),
             "engaged": s.engaged,
             "out_of_frame": s.left_frame,
             "in_frame": s.in_frame,
