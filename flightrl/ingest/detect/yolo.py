@@ -27,6 +27,10 @@ The attribute axis is the shorter of the last two. When the model names its clas
 ``[B, N, 4 + nc]`` output (a transposed YOLOv8 export) is recognised too; without names an
 attribute-last output is read as YOLOv5. Exports with NMS built in (``nms=True``, end-to-end
 heads such as YOLOv10 ``[B, 300, 6]``) are not supported: export without NMS.
+
+Speed: a yolov8n-sized model (8.7 GFLOPs) runs at roughly 10–20 frames/s on 2 CPU cores in
+float32. ``quantize_int8`` writes a static INT8 copy of a model, calibrated on frames of the
+flight itself, which runs about 1.5–2× faster; ``YoloDetector`` loads it like any other.
 """
 
 from __future__ import annotations
@@ -136,16 +140,17 @@ def detect_layout(shape: tuple[int, ...], num_names: int | None = None) -> str:
     return "yolov5"
 
 
-def decode(raw: np.ndarray, layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One frame's raw output → (xyxy (N, 4), confidence (N,), class id (N,)), input pixels."""
-    pred = raw.T if layout == "yolov8" else raw  # → (N, attributes)
-    xywh = pred[:, :4].astype(np.float64)
-    scores = pred[:, 5:] * pred[:, 4:5] if layout == "yolov5" else pred[:, 4:]  # yolov5: × objectness
-    class_id = scores.argmax(1)
-    confidence = scores[np.arange(len(scores)), class_id].astype(np.float64)
-    half = xywh[:, 2:4] / 2
-    xyxy = np.concatenate([xywh[:, :2] - half, xywh[:, :2] + half], 1)
-    return xyxy, confidence, class_id
+def decode(raw: np.ndarray, layout: str, conf: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One frame's raw output → (xyxy (K, 4), confidence (K,), class id (K,)) in input pixels,
+    for the K anchors whose best class scores at least ``conf``."""
+    attrs = raw if layout == "yolov8" else raw.T  # → (attributes, N): each attribute one row
+    scores = attrs[5:] * attrs[4:5] if layout == "yolov5" else attrs[4:]  # yolov5: × objectness
+    class_id = scores.argmax(0)
+    confidence = np.take_along_axis(scores, class_id[None], 0)[0]
+    keep = np.flatnonzero(confidence >= conf)  # threshold first: the rest touches few anchors
+    cx, cy, w, h = attrs[:4, keep].astype(np.float64)
+    xyxy = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1)
+    return xyxy, confidence[keep].astype(np.float64), class_id[keep]
 
 
 def iou_one_to_many(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -351,11 +356,10 @@ class YoloDetector:
         return raw.astype(np.float32, copy=False)
 
     def _boxes(self, raw: np.ndarray, geometry: Letterbox, image_size: tuple[int, int]) -> list[Box]:
-        xyxy, confidence, class_id = decode(raw, self.layout)
-        keep = confidence >= self.conf
-        if self.class_filter is not None:
-            keep &= np.isin(class_id, self.class_filter)
-        xyxy, confidence, class_id = xyxy[keep], confidence[keep], class_id[keep]
+        xyxy, confidence, class_id = decode(raw, self.layout, self.conf)
+        if self.class_filter is not None:  # after picking each anchor's best class, as ultralytics
+            keep = np.isin(class_id, self.class_filter)
+            xyxy, confidence, class_id = xyxy[keep], confidence[keep], class_id[keep]
         if len(confidence) > MAX_CANDIDATES:
             top = np.argsort(-confidence)[:MAX_CANDIDATES]
             xyxy, confidence, class_id = xyxy[top], confidence[top], class_id[top]
@@ -372,3 +376,82 @@ class YoloDetector:
             )
             for (x0, y0, x1, y1), c, k in zip(corners, confidence[kept], class_id[kept], strict=True)
         ]
+
+
+# --- optional INT8 quantisation ---------------------------------------------------------------------
+
+
+def _decoding_tail(model) -> list[str]:
+    """Nodes after the last convolution (box decoding, score sigmoid, concat): kept in float.
+
+    The output concatenates box pixels (0…640) with scores (0…1); one 8-bit scale for both
+    would flatten every score to zero.
+    """
+    nodes = list(model.graph.node)
+    consumers: dict[str, list[int]] = {}
+    for i, node in enumerate(nodes):
+        for name in node.input:
+            consumers.setdefault(name, []).append(i)
+    # ONNX stores nodes in topological order, so walking it backwards sees consumers first.
+    reaches_conv = [False] * len(nodes)
+    for i in reversed(range(len(nodes))):
+        reaches_conv[i] = any(
+            nodes[j].op_type == "Conv" or reaches_conv[j]
+            for out in nodes[i].output
+            for j in consumers.get(out, [])
+        )
+    return [
+        n.name for n, reaches in zip(nodes, reaches_conv, strict=True) if n.op_type != "Conv" and not reaches
+    ]
+
+
+def quantize_int8(
+    weights: str | Path, out: str | Path, frames: list[np.ndarray], *, imgsz: int = 640
+) -> Path:
+    """A static INT8 (QDQ, per-channel) copy of a YOLO ONNX model at ``out``, calibrated on
+    ``frames`` (a few RGB frames of the flight: 8–16 are enough). Takes tens of seconds."""
+    import tempfile
+
+    import onnx
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    detector = YoloDetector(weights, imgsz=imgsz, batch=1)
+
+    class Frames(CalibrationDataReader):
+        def __init__(self):
+            self._frames = iter(frames)
+
+        def get_next(self):
+            frame = next(self._frames, None)
+            if frame is None:
+                return None
+            size = (frame.shape[1], frame.shape[0])
+            geometry = letterbox_geometry(size, detector.input_size, imgsz=imgsz, stride=detector.stride)
+            tensor = letterbox_image(frame, geometry)[None].transpose(0, 3, 1, 2).astype(np.float32) / 255
+            return {detector.input_name: tensor}
+
+    out = Path(out)
+    with tempfile.TemporaryDirectory() as tmp:
+        prepared = Path(tmp) / "prepared.onnx"
+        quant_pre_process(str(weights), str(prepared), skip_symbolic_shape=True)
+        quantize_static(
+            str(prepared),
+            str(out),
+            Frames(),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            nodes_to_exclude=_decoding_tail(onnx.load(str(prepared))),
+        )
+    # Keep the class names and stride the exporter wrote.
+    model = onnx.load(str(out))
+    original = {p.key: p.value for p in onnx.load(str(weights), load_external_data=False).metadata_props}
+    present = {p.key for p in model.metadata_props}
+    for key, value in original.items():
+        if key not in present:
+            entry = model.metadata_props.add()
+            entry.key, entry.value = key, value
+    onnx.save(model, str(out))
+    return out
