@@ -172,6 +172,26 @@ def test_existing_dataset_is_kept_without_overwrite_and_replaced_with_it(tmp_pat
     assert ds.fps == 5 and ds.num_frames == 6
     assert leftovers(tmp_path, "ds") == []
 
+    # --overwrite replaces datasets only, never a folder of other files.
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "keep.txt").write_text("mine")
+    assert ingest_cli(written.path, "--out", other, "--overwrite") == 2
+    assert "not a dataset" in capsys.readouterr().err
+    assert [p.name for p in other.iterdir()] == ["keep.txt"]
+
+
+def test_classes_filter_logged_boxes(tmp_path, flight):
+    # Frames 1, 4, 7, 10 carry a second box of class "2"; keeping only "2" tracks that one.
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
+    out = tmp_path / "ds"
+    assert ingest_cli(written.path, "--out", out, "--classes", "2") == 0
+    _, cols = load(out)
+    visible = cols[schema.TARGET][:, schema.TVIS] > 0
+    has_class_2 = [any(b.class_id == "2" for b in boxes) for boxes in flight.boxes]
+    assert visible.tolist() == has_class_2
+    np.testing.assert_allclose(cols[schema.TARGET][visible, schema.TX], 20.0 / 48)
+
 
 def rewrite_ros1(src: Path, dst: Path, change) -> None:
     """Copy a ROS1 bag, passing each message through ``change(topic, i, msg) -> msg | None``."""

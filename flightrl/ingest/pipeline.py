@@ -167,10 +167,12 @@ class TargetSource:
     """One target box per dataset row, from logged detections or a detector run on the frames."""
 
     def __init__(self, detector, logged: Sequence[DetectionRecord], detection_index: np.ndarray | None,
-                 target_class: str | None, image_size: tuple[int, int]):
+                 target_class: str | None, image_size: tuple[int, int], classes: Sequence[str] | None = None):
         from flightrl.ingest.detect import TargetTracker
 
         self.detector = detector
+        self.classes = {str(c) for c in classes} if classes else None
+        """Logged boxes of other classes are dropped (a detector applies ``classes`` itself)."""
         self.logged = logged
         self.detection_index = detection_index
         self.image_size = image_size
@@ -188,7 +190,10 @@ class TargetSource:
             index = -1 if self.detection_index is None else int(self.detection_index[row])
             record = self.logged[index] if index >= 0 else None
             size = record.image_size if record is not None and record.image_size else self.image_size
-            out.append((list(record.boxes) if record is not None else [], size))
+            boxes = list(record.boxes) if record is not None else []
+            if self.classes is not None:
+                boxes = [b for b in boxes if b.class_id in self.classes]
+            out.append((boxes, size))
         return out
 
     def targets(self, rows: list[int], images: list[np.ndarray]) -> list[np.ndarray]:
@@ -274,7 +279,7 @@ def ingest(
         state = sync.angles if sync.angles is not None else np.tile(np.asarray(fixed_angles, float),
                                                                     (sync.num_frames, 1))
         action, action_source = actions_for(sync)
-        targets = TargetSource(run_detector, logged, sync.detection_index, target_class, (width, height))
+        targets = TargetSource(run_detector, logged, sync.detection_index, target_class, (width, height), classes)
         task = f"track the {target_class}" if target_class else "track the target"
 
         # Pass 2: decode, detect, write, frame by frame.
