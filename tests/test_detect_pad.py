@@ -9,8 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from flightrl.ingest.detect import make_detector
+from flightrl.ingest.detect import TargetTracker, detection_stats, make_detector
 from flightrl.ingest.detect.pad import PAD_CLASS, PadDetector, h_score, h_template
+from flightrl.ingest.detect.tracker import target_rows, track_boxes
 from tests.conftest import shared_file
 
 PAD_STYLES = ("ringed_disc", "plain_disc", "square")
@@ -217,12 +218,21 @@ def test_finds_the_pad_of_the_sample_flight(tmp_path, width, height):
     assert len(frames) == len(truth.pad_box_px)
     visible = np.flatnonzero(truth.visible)
     assert len(visible) > 0.8 * len(frames)
-    detections = PadDetector().detect([frames[i] for i in visible])
-    rate = hit_rate(detections, truth.pad_box_px[visible])
+    detections = PadDetector().detect(frames)
+    rate = hit_rate([detections[i] for i in visible], truth.pad_box_px[visible])
     print(
         f"sample flight {width}x{height}: pad found with IoU >= 0.5 in {rate:.1%} of {len(visible)} visible frames"
     )
     assert rate >= 0.95
+
+    # Through the tracker into observation.target rows, as ingest does: one target, few misses.
+    tracked = track_boxes(detections, (width, height), TargetTracker(target_class=PAD_CLASS))
+    on_target = [t is not None and iou(t, truth.pad_box_px[i]) >= 0.5 for i, t in enumerate(tracked)]
+    assert np.mean([on_target[i] for i in visible]) >= 0.95
+    stats = detection_stats(target_rows(tracked, (width, height)))
+    assert stats.miss_rate <= 0.05
+    true_width = truth.pad_box_px[visible, 2] / width
+    assert stats.box_width_mean == pytest.approx(true_width.mean(), rel=0.1)
 
 
 # --- a real flight without a pad -----------------------------------------------------------------------

@@ -244,3 +244,60 @@ def test_nms_keeps_best_per_cluster_and_class():
     cls = np.array([0, 0, 0, 1])
     assert nms(xyxy, conf, cls, 0.5).tolist() == [1, 2, 3]
     assert nms(xyxy, conf, cls, 0.7).tolist() == [1, 0, 2, 3]  # IoU(0, 1) = 81/119 ≈ 0.68
+
+
+class TinyConvYolo(torch.nn.Module):
+    """Real convolutions and a YOLOv8-style head: [1, 4 + nc, anchors] of pixels and scores."""
+
+    def __init__(self, nc: int = 3):
+        super().__init__()
+        torch.manual_seed(0)
+        self.body = torch.nn.Sequential(
+            torch.nn.Conv2d(3, 16, 3, 2, 1),
+            torch.nn.ReLU(),
+            torch.nn.Conv2d(16, 16, 3, 2, 1),
+            torch.nn.ReLU(),
+        )
+        self.head = torch.nn.Conv2d(16, 4 + nc, 1)
+
+    def forward(self, images):
+        out = self.head(self.body(images)).flatten(2)
+        return torch.cat([out[:, :4].sigmoid() * 128, out[:, 4:].sigmoid()], 1)
+
+
+def test_int8_copy_keeps_layout_names_and_outputs(tmp_path):
+    import onnxruntime as ort
+
+    from flightrl.ingest.detect.yolo import quantize_int8
+
+    weights = tmp_path / "tiny.onnx"
+    torch.onnx.export(TinyConvYolo(), (torch.zeros(1, 3, 128, 128),), str(weights), input_names=["images"],
+                      opset_version=17, dynamo=False)  # fmt: skip
+    proto = onnx.load(str(weights))
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = "names", repr(dict(enumerate(NAMES)))
+    onnx.save(proto, str(weights))
+
+    rng = np.random.default_rng(0)
+    frames = [cv2_smooth_frame(rng) for _ in range(6)]
+    int8 = quantize_int8(weights, tmp_path / "tiny_int8.onnx", frames[:4], imgsz=128)
+    ops = {node.op_type for node in onnx.load(str(int8)).graph.node}
+    assert "QuantizeLinear" in ops and "DequantizeLinear" in ops
+    detector = YoloDetector(int8, imgsz=128)
+    assert detector.layout == "yolov8" and detector.class_names == NAMES
+
+    tensor = np.random.default_rng(1).random((1, 3, 128, 128), dtype=np.float32)
+    fp32_out = ort.InferenceSession(str(weights), providers=["CPUExecutionProvider"]).run(
+        None, {"images": tensor}
+    )[0]
+    int8_out = detector.session.run(None, {"images": tensor})[0]
+    # The decoding tail stays float: scores keep their resolution (not 8-bit steps of 0…128).
+    assert np.abs(int8_out[0, :4] - fp32_out[0, :4]).mean() < 2.0  # pixels
+    assert np.abs(int8_out[0, 4:] - fp32_out[0, 4:]).mean() < 0.03
+    assert len(np.unique(int8_out[0, 4:])) > 100
+
+
+def cv2_smooth_frame(rng) -> np.ndarray:
+    import cv2
+
+    return cv2.resize(rng.integers(0, 255, (12, 24, 3), np.uint8), (240, 120))
