@@ -155,6 +155,18 @@ def test_camera_gap_splits_episodes_and_derived_actions(tmp_path):
     assert FlightMetadata.load(out).gimbal.action_source == "derived"
 
 
+def test_a_lone_frame_after_a_gap_is_an_episode_of_one(tmp_path):
+    flight = bagfactory.make_flight(6, width=32, height=24, commands=False, detections=False)
+    flight.image_times[-1] += 5.0
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
+    out = tmp_path / "ds"
+    assert ingest_cli(written.path, "--out", out) == 0
+    ds, cols = load(out)
+    assert cols["episode_index"].tolist() == [0] * 5 + [1]
+    assert tuple(ds[5][schema.IMAGE].shape) == (3, 24, 32)
+    np.testing.assert_allclose(cols[schema.ACTION][5], 0.0)  # no neighbours to differentiate with
+
+
 def test_existing_dataset_is_kept_without_overwrite_and_replaced_with_it(tmp_path, flight, capsys):
     written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
     out = tmp_path / "ds"

@@ -130,8 +130,10 @@ def recording_encoder(fps: int, rgb_encoder, encoder_threads: int | None, queue_
                     container.mux(stream.encode())
                 if container is not None:
                     container.close()
-                samples = (count + STATS_EVERY - 1) // STATS_EVERY
-                self.result_queue.put(("ok", stats.get_statistics() if samples >= 2 and count >= 2 else None))
+                # Stats even for a one-frame episode (its pixels are many samples): lerobot's
+                # encoder gives none there, and then cannot write the episodes table, whose
+                # stats columns must be filled for every episode.
+                self.result_queue.put(("ok", stats.get_statistics() if count >= 1 else None))
             except Exception as err:  # noqa: BLE001 - reported through the result queue, as lerobot does
                 if container is not None:
                     with contextlib.suppress(Exception):
