@@ -301,3 +301,11 @@ def cv2_smooth_frame(rng) -> np.ndarray:
     import cv2
 
     return cv2.resize(rng.integers(0, 255, (12, 24, 3), np.uint8), (240, 120))
+
+
+def test_a_model_that_takes_no_images_is_refused(tmp_path):
+    weights = tmp_path / "mlp.onnx"
+    torch.onnx.export(torch.nn.Linear(10, 84), (torch.zeros(1, 10),), str(weights), dynamo=False)
+    with pytest.raises(SourceError, match="image batch") as info:
+        YoloDetector(weights)
+    assert info.value.where == str(weights)

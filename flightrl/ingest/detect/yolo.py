@@ -257,6 +257,12 @@ class YoloDetector:
         model_input = self.session.get_inputs()[0]
         self.input_name = model_input.name
         self.input_dtype = np.float16 if "float16" in model_input.type else np.float32
+        if len(model_input.shape) != 4:
+            raise SourceError(
+                f"the model's input is {model_input.shape}, not an image batch [batch, 3, height, width]",
+                where=self.weights,
+                fix="export a YOLO detection model: `yolo export model=yolov8n.pt format=onnx`",
+            )
         _, _, in_h, in_w = model_input.shape
         self.input_size = (in_w, in_h) if isinstance(in_w, int) and isinstance(in_h, int) else None
         self.fixed_batch = model_input.shape[0] if isinstance(model_input.shape[0], int) else None
@@ -265,13 +271,15 @@ class YoloDetector:
         self.class_names = _class_names(meta)
         self.stride = int(meta.get("stride", 32)) if str(meta.get("stride", "32")).isdigit() else 32
 
-        output_shape = tuple(self.session.get_outputs()[0].shape)
-        self.layout: str | None = None
-        if all(isinstance(d, int) for d in output_shape):  # else: decided on the first output
-            self.layout = self._layout(output_shape)
-
         self.class_filter = self._class_filter(classes)
         self.conf, self.iou, self.imgsz = float(conf), float(iou), int(imgsz)
+        output_shape = tuple(self.session.get_outputs()[0].shape)
+        if not all(isinstance(d, int) for d in output_shape):
+            # Symbolic axes: run once on a blank frame, so a bad model fails now, not mid-ingest.
+            in_w, in_h = self.input_size or (self.imgsz, self.imgsz)
+            blank = np.full((self.fixed_batch or 1, 3, in_h, in_w), PAD_VALUE / 255, self.input_dtype)
+            output_shape = self.session.run(None, {self.input_name: blank})[0].shape
+        self.layout = self._layout(output_shape)
         self.batch = max(1, int(batch)) if self.fixed_batch is None else self.fixed_batch
         self.settings = {
             "weights": self.weights.name,
@@ -350,9 +358,6 @@ class YoloDetector:
         tensor = np.ascontiguousarray(batch_hwc.transpose(0, 3, 1, 2), dtype=self.input_dtype)
         tensor /= self.input_dtype(255.0)
         raw = self.session.run(None, {self.input_name: tensor})[0]
-        if self.layout is None:
-            self.layout = self._layout(raw.shape)
-            self.settings["layout"] = self.layout
         return raw.astype(np.float32, copy=False)
 
     def _boxes(self, raw: np.ndarray, geometry: Letterbox, image_size: tuple[int, int]) -> list[Box]:
