@@ -168,8 +168,10 @@ def run_lerobot_defaults(bag: Path, out: Path, frames: int) -> tuple[int, float]
 
     shutil.rmtree(out, ignore_errors=True)
     start = time.perf_counter()
+    # Writer settings all lerobot's defaults; video_backend (decoding only) set so that lerobot does
+    # not print torchcodec's FFmpeg probing tracebacks.
     ds = LeRobotDataset.create(repo_id="local/bench_lerobot", fps=FPS, features=schema.features(HEIGHT, WIDTH),
-                               root=out, use_videos=True)
+                               root=out, use_videos=True, video_backend="pyav")
     zeros2, target = np.zeros(2, np.float32), np.zeros(6, np.float32)
     n = 0
     for _, image in decoded_frames(bag, limit=frames):
