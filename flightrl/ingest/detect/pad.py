@@ -49,7 +49,8 @@ PAD_CLASS = "landing_pad"
 
 
 def h_template(size: int = 64) -> np.ndarray:
-    """Outline of a block H (12 vertices): posts 0.22 of its width, bar 0.24 of its height."""
+    """Outline of the ideal block H (12 vertices): posts 0.22 of its width, bar 0.24 of its
+    height. The reference the constants below and the tests are measured on."""
     w = h = size
     post, bar = 0.22 * w, 0.24 * h
     top, bottom = (h - bar) / 2, (h + bar) / 2
@@ -60,7 +61,6 @@ def h_template(size: int = 64) -> np.ndarray:
     return np.array(points, np.float32).reshape(-1, 1, 2)
 
 
-H_TEMPLATE = h_template()
 H_NOTCH_DEPTH = 0.38  # (1 − bar) / 2: how far each notch reaches across the H
 H_SOLIDITY = 0.58  # area / convex hull area of the template
 _KERNEL_3X3 = np.ones((3, 3), np.uint8)
