@@ -46,13 +46,25 @@ class Controller(Protocol):
 # ---- observation history: what the policy sees ------------------------------------------------------
 
 
-def with_delta(obs: np.ndarray, prev_obs: np.ndarray) -> np.ndarray:
-    """The policy input with history: the observation and its change since the last step (N, 22).
+# The policy's extra inputs magnify what a tracking controller needs most and the 11 observations show
+# least: the image error near the centre (0.1 m on the ground is ~0.01 of the half-image) and its change
+# per step (the target's image velocity, ~0.005 per step at 0.5 m/s). Clipped to ±1 like the rest.
+FINE_ERROR_GAIN = 10.0
+ERROR_RATE_GAIN = 25.0
+EXTRA_INPUTS = 4
 
-    The change of err_x/err_y is the target's image velocity, which a PID gets from its
-    derivative term; giving it to the actor lets it lead a moving target instead of lagging.
+
+def with_delta(obs: np.ndarray, prev_obs: np.ndarray) -> np.ndarray:
+    """The policy input with history (N, 15): the 11 observations, then the image error magnified
+    (``FINE_ERROR_GAIN``) and its change since the previous step (``ERROR_RATE_GAIN``).
+
+    The error's change is the target's image velocity, which a PID gets from its derivative term;
+    with it the actor can lead a moving target instead of lagging behind it.
     """
-    return np.concatenate([obs, obs - prev_obs], axis=-1).astype(np.float32)
+    err, prev_err = obs[..., :2], prev_obs[..., :2]
+    fine = np.clip(FINE_ERROR_GAIN * err, -1.0, 1.0)
+    rate = np.clip(ERROR_RATE_GAIN * (err - prev_err), -1.0, 1.0)
+    return np.concatenate([obs, fine, rate], axis=-1).astype(np.float32)
 
 
 class ObservationHistory:
@@ -80,7 +92,7 @@ class ObservationHistory:
 
 
 def policy_input_dim(obs_dim: int, obs_delta: bool) -> int:
-    return 2 * obs_dim if obs_delta else obs_dim
+    return obs_dim + EXTRA_INPUTS if obs_delta else obs_dim
 
 
 class PolicyController:

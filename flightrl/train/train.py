@@ -12,8 +12,9 @@ then `train`, the loop, top to bottom:
 4. every ``eval_every`` env steps: the deterministic policy on fixed validation seeds of the
    training conditions; every ``checkpoint_every``: a checkpoint `--resume` continues exactly from.
 
-The policy sees the observation and its change since the last step (``obs_delta``; 22 inputs),
-so it can sense the target's image velocity as a PID's derivative does.
+The policy sees the observation plus the image error magnified and its change since the last step
+(``obs_delta``; 15 inputs, `flightrl.train.evaluate.with_delta`), so it can sense the target's image
+velocity as a PID's derivative does.
 
 ``--controller pid`` runs the gain search of ``flightrl.agents.tuning`` on the same training
 conditions instead and writes ``RUN_DIR/pid.json``; ``flightrl eval --policy RUN_DIR`` takes both.
@@ -48,7 +49,7 @@ CONTROLLERS = ("ddpg", "pid")
 def default_ddpg() -> DDPGConfig:
     """DDPG settings for this task on a laptop CPU (the 15-minute budget of the README's core result)."""
     return DDPGConfig(hidden=(128, 128), learning_starts=2_000, batch_size=256, n_step=3, utd_ratio=2,
-                      noise="gaussian", noise_sigma=0.1, twin_critics=True, policy_noise=0.1,
+                      noise="gaussian", noise_sigma=0.05, twin_critics=True, policy_noise=0.1,
                       critic_layernorm=True, actor_lr=3e-4, critic_lr=3e-4, policy_delay=2)
 
 
@@ -74,7 +75,7 @@ class TrainConfig:
     num_envs: int = 4
     """envs stepped together; each vector step makes ``ddpg.utd_ratio`` updates"""
     obs_delta: bool = True
-    """give the policy the change of the observation since the last step (22 inputs instead of 11)"""
+    """give the policy the magnified image error and its change per step too (15 inputs instead of 11)"""
     eval_every: int = 20_000
     """env steps between evaluations of the deterministic policy (0 = only at the end)"""
     eval_episodes: int = 8
@@ -179,7 +180,7 @@ class MetricsLog:
 
     COLUMNS = ("env_step", "updates", "episodes", "return_mean", "episode_length", "tracking_error_m",
                "critic_loss", "actor_loss", "q_mean", "updates_per_s", "env_steps_per_s", "eval_total_error_m",
-               "eval_mean_pixel_error", "eval_engaged_fraction", "wall_s")
+               "eval_mean_pixel_error", "eval_engaged_fraction", "wall_s", "cpu_s")
 
     def __init__(self, run_dir: Path, resume_step: int | None):
         self.path = run_dir / METRICS_FILE
@@ -412,7 +413,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
         return results[0]
 
     bar = _progress_bar(progress, total_vsteps * n, "train DDPG", initial=start_vstep * n)
-    t0, last_eval, loss = time.perf_counter(), None, {}
+    t0, cpu0, last_eval, loss = time.perf_counter(), time.process_time(), None, {}
     window_t, window_updates, window_steps, error_sum, error_count = t0, 0, 0, 0.0, 0
     for vstep in range(start_vstep, total_vsteps):
         env_step = vstep * n
@@ -453,7 +454,8 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
                    "tracking_error_m": error_sum / max(error_count, 1),
                    **{k: float(v) for k, v in loss.items() if k in MetricsLog.COLUMNS},
                    "updates_per_s": window_updates / max(now - window_t, 1e-9),
-                   "env_steps_per_s": window_steps / max(now - window_t, 1e-9), "wall_s": now - t0}
+                   "env_steps_per_s": window_steps / max(now - window_t, 1e-9), "wall_s": now - t0,
+                   "cpu_s": time.process_time() - cpu0}
             if last_eval is not None and ((vstep + 1) % eval_vsteps == 0 or finished):
                 row |= {"eval_total_error_m": last_eval["total_error_m"],
                         "eval_mean_pixel_error": last_eval["mean_pixel_error"],
