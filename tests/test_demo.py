@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -42,12 +43,22 @@ def test_quick_demo_runs_end_to_end_and_reruns_in_place(tmp_path, capsys):
     np.testing.assert_allclose(flight.state[:, 1], truth.gimbal_pitch_deg, atol=1e-3)
     assert flight.metadata.gimbal.action_source == "commanded"
 
-    # A second run replaces its own results in the same folder (the bag comes from the cache).
-    bag_mtime = (cache / next(p.name for p in cache.iterdir() if not p.name.startswith("."))).stat().st_mtime_ns
-    assert main(argv) == 0
+    for s in steps:  # what a step says it wrote is there
+        assert all(Path(path).exists() for path in s["outputs"]), s
+    if by_name.get("eval", {}).get("status") == "done":  # both controllers on the same seeds, SPEC §9 keys
+        rows = json.loads((out / "eval.json").read_text())
+        assert len(rows) >= 2 and len({(r["wind"], r["path"], r["seed"], r["steps"]) for r in rows}) == 1
+        assert all(r["total_error_m"] >= 0 for r in rows)
+        assert any(r["controller"].startswith("ddpg") for r in rows) and any("pid" in r["controller"] for r in rows)
+
+    # A second run replaces its own results in the same folder; the bag comes from the cache.
+    bag = Path(by_name["sample flight"]["outputs"][0])
+    bag_mtime = (bag / "metadata.yaml").stat().st_mtime_ns
+    assert main([*argv, "--data-only"]) == 0
     assert validate_dataset(dataset).ok
-    assert (cache / next(p.name for p in cache.iterdir() if not p.name.startswith("."))).stat().st_mtime_ns \
-        == bag_mtime
+    assert (bag / "metadata.yaml").stat().st_mtime_ns == bag_mtime
+    names = [s["name"] for s in json.loads((out / SUMMARY).read_text())["steps"]]
+    assert names[:3] == ["sample flight", "ingest", "validate"] and "train DDPG" not in names
 
 
 def test_demo_refuses_a_folder_it_did_not_write(tmp_path, capsys):

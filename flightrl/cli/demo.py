@@ -17,7 +17,7 @@ import json
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from flightrl.errors import ConfigError
@@ -37,12 +37,17 @@ class DemoBudget:
     seconds: float = 20.0
     """Length of the sample flight."""
     train_steps: int = 20_000
+    eval_every: int = 0
+    """Env steps between evaluations during training (0 = at the end only)."""
+    train_eval_episodes: int = 3
     eval_episodes: int = 3
+    eval_episode_steps: int | None = None
+    """Steps per evaluation episode (None = one lap of the path)."""
     eval_wind: str = "continuous"
     eval_path: str = "square"
 
 
-QUICK = DemoBudget(seconds=4.0, train_steps=300, eval_episodes=1)
+QUICK = DemoBudget(seconds=4.0, train_steps=300, train_eval_episodes=1, eval_episodes=1, eval_episode_steps=150)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,6 +58,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the sample flight, training and evaluation")
     p.add_argument("--cache", default=None, help="where the sample flight is rendered and kept "
                                                  "(default ~/.cache/flightrl/sample_flight_v1)")
+    p.add_argument("--data-only", action="store_true",
+                   help="only the sample flight, dataset and its rerun recording: no training, evaluation or export")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -73,8 +80,7 @@ def budget_from(args) -> DemoBudget:
     if seconds <= 0 or steps <= 0:
         raise ConfigError(f"--seconds {seconds} and --steps {steps} must be positive", where="--seconds/--steps",
                           fix="pass e.g. --seconds 20 --steps 20000, or --quick")
-    return DemoBudget(seconds=seconds, train_steps=steps, eval_episodes=base.eval_episodes,
-                      eval_wind=base.eval_wind, eval_path=base.eval_path)
+    return replace(base, seconds=seconds, train_steps=steps)
 
 
 def claim_out_folder(out: Path) -> None:
@@ -97,6 +103,15 @@ def not_built_reason(command: str) -> str | None:
     if "not_built" in module.run.__code__.co_names:
         return f"`flightrl {command}` is not built yet"
     return None
+
+
+def has_saved_episodes(run_dir: Path) -> bool:
+    """Whether ``flightrl view RUN_DIR`` has evaluation episodes to show (flightrl.viz's folder layout)."""
+    try:
+        from flightrl.viz.record import EPISODES_DIR
+    except ImportError:
+        return False
+    return (run_dir / EPISODES_DIR).is_dir()
 
 
 def run_command(name: str, argv: list[str], outputs: list[Path], *, debug: bool) -> StepResult:
@@ -163,36 +178,41 @@ def run(args) -> int:
 
     # --- later steps, each through its own sub-command -----------------------------------------
     ds, runs = str(dataset), out / "runs"
+    recording = out / "dataset.rrd"
+    steps.append(run_command("view dataset", ["view", ds, "--out", str(recording)], [recording], debug=debug))
+    if args.data_only:
+        return finish(out, steps)
     ddpg, pid = runs / "ddpg", runs / "pid"
     seed = str(args.seed)
-    steps.append(run_command("train DDPG", ["train", "--dataset", ds, "--out", str(ddpg), "--controller", "ddpg",
-                                            "--steps", str(budget.train_steps), "--seed", seed], [ddpg], debug=debug))
-    steps.append(run_command("tune PID", ["train", "--dataset", ds, "--out", str(pid), "--controller", "pid",
-                                          "--seed", seed], [pid], debug=debug))
-    evaluation = ["--dataset", ds, "--wind", budget.eval_wind, "--path", budget.eval_path,
-                  "--episodes", str(budget.eval_episodes), "--seed", seed]
-    for label, run_dir in (("DDPG", ddpg), ("PID", pid)):
-        report_file = out / f"eval_{label.lower()}.json"
-        if run_dir.exists():
-            policy = ["--policy", str(run_dir)]
-        elif label == "PID":
-            policy = ["--controller", "pid"]  # untuned gains: still a baseline to compare with
-        else:
-            steps.append(StepResult(f"eval {label}", "skipped", "no trained DDPG run"))
-            continue
-        steps.append(run_command(f"eval {label}", ["eval", *policy, *evaluation, "--json", str(report_file)],
-                                 [report_file], debug=debug))
+    train = ["--dataset", ds, "--seed", seed, "--eval-every", str(budget.eval_every),
+             "--eval-episodes", str(budget.train_eval_episodes), "--no-progress"]
+    steps.append(run_command("train DDPG", ["train", "--out", str(ddpg), "--controller", "ddpg",
+                                            "--steps", str(budget.train_steps), *train], [ddpg], debug=debug))
+    steps.append(run_command("tune PID", ["train", "--out", str(pid), "--controller", "pid", *train], [pid],
+                             debug=debug))
+
+    # Both controllers in one evaluation: identical seeds, path and wind sequence (SPEC §10).
+    controllers = [arg for run_dir in (ddpg, pid) if run_dir.exists() for arg in ("--policy", str(run_dir))]
+    if not pid.exists():
+        controllers += ["--controller", "pid"]  # eval tunes its own PID baseline
+    eval_json, plots = out / "eval.json", out / "plots"
+    evaluation = ["eval", *controllers, "--dataset", ds, "--wind", budget.eval_wind, "--path", budget.eval_path,
+                  "--episodes", str(budget.eval_episodes), "--seed", seed, "--json", str(eval_json), "--plots", str(plots)]
+    if budget.eval_episode_steps:
+        evaluation += ["--episode-steps", str(budget.eval_episode_steps)]
+    steps.append(run_command("eval", evaluation, [eval_json, plots], debug=debug))
+
     if ddpg.exists():
         onnx = out / "policy.onnx"
         steps.append(run_command("export ONNX", ["export", str(ddpg), "--onnx", str(onnx)], [onnx], debug=debug))
     else:
         steps.append(StepResult("export ONNX", "skipped", "no trained DDPG run"))
-    recording = out / "dataset.rrd"
-    steps.append(run_command("view dataset", ["view", ds, "--out", str(recording)], [recording], debug=debug))
-    if ddpg.exists():
+    if has_saved_episodes(ddpg):
         recording = out / "ddpg_eval.rrd"
         steps.append(run_command("view DDPG run", ["view", str(ddpg), "--out", str(recording)], [recording],
                                  debug=debug))
+    else:
+        steps.append(StepResult("view DDPG run", "skipped", f"no evaluation episodes saved in {ddpg} to show"))
     return finish(out, steps)
 
 
@@ -205,6 +225,12 @@ def finish(out: Path, steps: list[StepResult]) -> int:
         where = ", ".join(s.outputs)
         print(f"  {s.status:<8} {s.name:<14} {s.detail}{f' → {where}' if where else ''}")
     print(f"  summary: {summary}")
+    results = out / "eval.json"
+    if results.is_file():  # the headline: the paper's total tracking error, per controller
+        for row in json.loads(results.read_text()):
+            print(f"  {row['controller']:<14} total error {row['total_error_m']:.1f} m, mean pixel error "
+                  f"{row['mean_pixel_error']:.1f} px, control effort {row['control_effort']:.0f}° "
+                  f"({row['wind']} wind, {row['path']} path, {row['episodes']} episode(s))")
     failed = [s.name for s in steps if s.status == "failed"]
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
