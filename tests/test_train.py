@@ -1,0 +1,147 @@
+"""flightrl train: run folder contents, exact resume of a killed run, --init, PID runs and bad input."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from flightrl.cli import main
+from flightrl.env.config import EnvConfig
+from flightrl.errors import CheckpointError, DatasetError
+from flightrl.train.train import TrainConfig, default_ddpg, train
+from tests.factory import make_dataset
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("train") / "ds")
+
+
+def small_config(dataset, out, **changes) -> TrainConfig:
+    """A run of a few hundred env steps with tiny networks: seconds, but every part of the loop runs."""
+    ddpg = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=60)
+    env = EnvConfig(reward_mode="4", wind="continuous", path="random", episode_steps=40)
+    base = TrainConfig(dataset=str(dataset), out=str(out), steps=240, num_envs=2, eval_every=120, eval_episodes=2,
+                       checkpoint_every=80, env=env, ddpg=ddpg)
+    return dataclasses.replace(base, **changes)
+
+
+def read_metrics(run_dir) -> list[dict]:
+    with open(run_dir / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def actor_weights(run_dir):
+    from flightrl.train.checkpoint import load_checkpoint
+
+    return load_checkpoint(run_dir, restore_torch_rng=False).agent.actor.state_dict()
+
+
+def same_weights(a, b) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture(scope="module")
+def finished_run(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    result = train(small_config(dataset, out), progress=False)
+    return out, result
+
+
+def test_a_short_run_writes_config_metrics_and_a_checkpoint(finished_run):
+    out, result = finished_run
+    config = json.loads((out / "config.json").read_text())
+    assert config["controller"] == "ddpg" and config["env"]["wind"] == "continuous"
+    assert config["env"]["fps"] == 10.0  # resolved against the dataset
+    assert TrainConfig.from_dict(config).ddpg.hidden == (16, 16)
+    rows = read_metrics(out)
+    assert [int(r["env_step"]) for r in rows] == sorted(int(r["env_step"]) for r in rows)
+    assert int(rows[-1]["env_step"]) == 240 and int(rows[-1]["updates"]) == result.updates > 0
+    assert rows[-1]["eval_total_error_m"] != ""
+    assert (out / "checkpoints" / "latest").read_text().strip() == "step-240"
+
+
+def test_resume_of_a_killed_run_ends_with_the_same_weights(dataset, finished_run, tmp_path):
+    full_dir, _ = finished_run
+    out = tmp_path / "killed"
+
+    class Killed(Exception):
+        pass
+
+    def kill_after_200(state):  # between the checkpoints at 160 and 240 env steps
+        if state["env_step"] >= 200:
+            raise Killed
+
+    with pytest.raises(Killed):
+        train(small_config(dataset, out), progress=False, callback=kill_after_200)
+    assert (out / "checkpoints" / "latest").read_text().strip() == "step-160"
+    assert not same_weights(actor_weights(out), actor_weights(full_dir))
+    train(small_config(dataset, out), resume=True, progress=False)
+    assert same_weights(actor_weights(out), actor_weights(full_dir))
+    # The metrics of the steps run twice appear once.
+    steps = [int(r["env_step"]) for r in read_metrics(out)]
+    assert len(steps) == len(set(steps))
+
+
+def test_resume_with_another_config_says_what_differs(dataset, finished_run):
+    out, _ = finished_run
+    other = small_config(dataset, out, num_envs=3)
+    with pytest.raises(CheckpointError, match="num_envs"):
+        train(other, resume=True, progress=False)
+
+
+def test_init_starts_from_another_runs_weights(dataset, finished_run, tmp_path):
+    source, _ = finished_run
+    no_learning = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=10_000)
+    transferred = tmp_path / "init"
+    train(small_config(dataset, transferred, steps=20, ddpg=no_learning, init=str(source)), progress=False)
+    assert same_weights(actor_weights(transferred), actor_weights(source))
+    fresh = tmp_path / "fresh"
+    train(small_config(dataset, fresh, steps=20, ddpg=no_learning), progress=False)
+    assert not same_weights(actor_weights(fresh), actor_weights(source))
+
+
+def test_init_from_a_run_with_other_network_sizes_is_refused(dataset, finished_run, tmp_path):
+    source, _ = finished_run
+    bigger = dataclasses.replace(default_ddpg(), hidden=(24, 24), learning_starts=10_000)
+    with pytest.raises(CheckpointError, match="hidden"):
+        train(small_config(dataset, tmp_path / "x", steps=20, ddpg=bigger, init=str(source)), progress=False)
+
+
+def test_cli_refuses_an_existing_run_folder_without_resume(dataset, finished_run, capsys):
+    out, _ = finished_run
+    code = main(["train", "--dataset", str(dataset), "--out", str(out), "--steps", "10", "--no-progress"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "exists already" in err and "--resume" in err
+
+
+def test_cli_resume_of_a_missing_run_folder_is_exit_2(dataset, tmp_path, capsys):
+    code = main(["train", "--dataset", str(dataset), "--out", str(tmp_path / "nope"), "--resume", "--no-progress"])
+    assert code == 2
+    assert "nothing to resume" in capsys.readouterr().err
+
+
+def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
+    (tmp_path / "not_a_dataset").mkdir()
+    with pytest.raises(DatasetError, match="not a LeRobot dataset"):
+        train(TrainConfig(dataset=str(tmp_path / "not_a_dataset"), out=str(tmp_path / "run")), progress=False)
+
+
+def test_cli_pid_run_writes_gains_that_eval_accepts(dataset, tmp_path, capsys):
+    from flightrl.agents.tuning import TuningConfig
+
+    out = tmp_path / "pid"
+    cfg = small_config(dataset, out, controller="pid",
+                       tuning=TuningConfig(episodes=2, episode_steps=30, random_samples=3, refine_rounds=1))
+    train(cfg, progress=False)
+    saved = json.loads((out / "pid.json").read_text())
+    assert set(saved["gains"]) >= {"kp", "ki", "kd"} and saved["total_error_m"] <= saved["untuned_error_m"]
+    assert json.loads((out / "config.json").read_text())["controller"] == "pid"
+    code = main(["eval", "--policy", str(out), "--dataset", str(dataset), "--episodes", "2", "--episode-steps", "20"])
+    assert code == 0
+    assert "pid:pid" in capsys.readouterr().out
