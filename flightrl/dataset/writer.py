@@ -85,7 +85,8 @@ def recording_encoder(fps: int, rgb_encoder, encoder_threads: int | None, queue_
     - ``feed_frame`` *waits* for room in the queue; lerobot's drops the frame when the encoder
       falls behind (right for a live robot, wrong for a recording: the video would come out
       shorter than the table);
-    - frames go to PyAV with ``VideoFrame.from_ndarray`` (lerobot goes through a PIL image);
+    - frames go to PyAV already in YUV 4:2:0, converted by OpenCV (lerobot goes through a PIL
+      image and swscale);
     - pixel statistics are updated on every ``STATS_EVERY``-th frame, not every frame.
 
     Together they roughly halve the encoder thread's time per frame.
@@ -93,6 +94,14 @@ def recording_encoder(fps: int, rgb_encoder, encoder_threads: int | None, queue_
     import av
     from lerobot.datasets import video_utils
     from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
+
+    def to_video_frame(rgb: np.ndarray, pix_fmt: str):
+        """OpenCV's RGB→I420 is BT.601 limited range like swscale's default, at about half the cost."""
+        if pix_fmt == "yuv420p" and rgb.shape[0] % 2 == 0 and rgb.shape[1] % 2 == 0:
+            import cv2
+
+            return av.VideoFrame.from_ndarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420), format="yuv420p")
+        return av.VideoFrame.from_ndarray(rgb, format="rgb24")
 
     class RecordingEncoderThread(video_utils._CameraEncoderThread):
         def run(self) -> None:
@@ -119,7 +128,7 @@ def recording_encoder(fps: int, rgb_encoder, encoder_threads: int | None, queue_
                         stream = container.add_stream(self.video_encoder.vcodec, self.fps, options=options)
                         stream.pix_fmt, stream.width, stream.height = self.video_encoder.pix_fmt, width, height
                         stream.time_base = Fraction(1, self.fps)
-                    video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
+                    video_frame = to_video_frame(frame, stream.pix_fmt)
                     video_frame.pts, video_frame.time_base = count, Fraction(1, self.fps)
                     container.mux(stream.encode(video_frame))
                     if count % STATS_EVERY == 0:
