@@ -1,13 +1,60 @@
 """`flightrl view`: a rerun recording of a dataset episode or a run's evaluation episodes."""
 
-from flightrl.cli import not_built
+from __future__ import annotations
+
+from pathlib import Path
 
 HELP = "show a dataset or a run's evaluation episodes in rerun"
+DESCRIPTION = """\
+Write a rerun recording (.rrd) with a ready-made layout: the camera image with the target box,
+centre crosshair and aim error; gimbal angles and commanded rates; error and reward plots; a
+top-down ground view with the target's and the aim point's paths and the wind.
+
+  flightrl view DATASET_DIR [--episode N] [--out FILE.rrd] [--spawn]
+  flightrl view RUN_DIR [--dataset DATASET_DIR] [--out FILE.rrd] [--spawn]
+
+A run folder shows the evaluation episodes saved in RUN_DIR/eval/episodes/, one column per
+controller. Open a recording later with `rerun FILE.rrd` (the viewer ships with rerun-sdk)."""
 
 
 def add_arguments(p):
-    p.add_argument("path", help="a dataset folder or a run folder")
+    p.add_argument("path", help="a dataset folder (flightrl ingest) or a run folder (flightrl train)")
+    p.add_argument("--episode", type=int, default=0, help="dataset episode to show")
+    p.add_argument("--out", type=Path, default=None,
+                   help="the .rrd file to write (default: <folder name>[-episode-N].rrd in the current folder)")
+    p.add_argument("--spawn", action="store_true", help="open the rerun viewer on the recording once written")
+    p.add_argument("--dataset", type=Path, default=None,
+                   help="with a run folder: re-render the camera view from this dataset (default: the one saved "
+                        "with the episodes)")
+    p.add_argument("--jpeg-quality", type=int, default=75, help="JPEG quality of the logged camera frames (1-100)")
+    p.add_argument("--image-stride", type=int, default=1, help="log every N-th camera frame (long flights)")
 
 
 def run(args) -> int:
-    return not_built("view", "issue 7")
+    import subprocess
+    import sys
+
+    from flightrl.errors import ConfigError
+    from flightrl.viz.record import check_viewable, record_dataset_episode, record_run
+
+    if not 1 <= args.jpeg_quality <= 100:
+        raise ConfigError(f"JPEG quality {args.jpeg_quality} out of range", where="--jpeg-quality",
+                          fix="choose 1 … 100 (75 is a good default)")
+    if args.image_stride < 1:
+        raise ConfigError(f"image stride {args.image_stride} must be at least 1", where="--image-stride",
+                          fix="use 1 to log every frame")
+    folder = Path(args.path)
+    kind = check_viewable(folder)
+    if kind == "dataset":
+        out = args.out or Path(f"{folder.resolve().name}-episode-{args.episode}.rrd")
+        record_dataset_episode(folder, out, args.episode, jpeg_quality=args.jpeg_quality,
+                               image_stride=args.image_stride)
+    else:
+        out = args.out or Path(f"{folder.resolve().name}.rrd")
+        record_run(folder, out, dataset=args.dataset, jpeg_quality=args.jpeg_quality, image_stride=args.image_stride)
+    size_mb = out.stat().st_size / 1e6
+    print(f"wrote {out} ({size_mb:.1f} MB); open it with: rerun {out}")
+    if args.spawn:
+        # The viewer binary ships inside rerun-sdk; `python -m rerun` finds it in this environment.
+        subprocess.Popen([sys.executable, "-m", "rerun", str(out)])
+    return 0

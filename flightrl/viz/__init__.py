@@ -1,1 +1,24 @@
-"""flightrl.viz"""
+"""flightrl.viz: rerun recordings of dataset episodes and of evaluation episodes.
+
+``trace``: EpisodeTrace, one episode as plain arrays (from a dataset or from env infos);
+``log``: one small logging function per kind of thing (image, box, gimbal, errors, ground);
+``blueprint``: the default layout; ``record``: whole ``.rrd`` files and the functions the
+training and evaluation code call (``log_episode``, ``record_eval_episodes``,
+``save_eval_episodes``, ``rollout``).
+"""
+
+from flightrl.viz.record import (
+    EvalEpisode,
+    log_episode,
+    new_recording,
+    record_dataset_episode,
+    record_eval_episodes,
+    record_run,
+    rollout,
+    save_eval_episodes,
+)
+from flightrl.viz.trace import EpisodeTrace, trace_from_flight, trace_from_infos
+
+__all__ = ["EpisodeTrace", "EvalEpisode", "log_episode", "new_recording", "record_dataset_episode",
+           "record_eval_episodes", "record_run", "rollout", "save_eval_episodes", "trace_from_flight",
+           "trace_from_infos"]

@@ -1,0 +1,212 @@
+"""Small rerun logging functions, one per kind of thing the viewer shows.
+
+Every function takes the recording stream and the entity prefix of one episode (``""`` for a
+dataset episode, ``"eval/pid"``, ``"eval/ddpg"`` ... for evaluation episodes), so the entity
+tree of an episode reads::
+
+    <prefix>/camera/image                JPEG frames
+    <prefix>/camera/image/target         the target's box
+    <prefix>/camera/image/centre         the image-centre crosshair (static)
+    <prefix>/camera/image/aim_error      arrow from the centre to the target: the pixel error
+    <prefix>/gimbal/yaw, gimbal/pitch    angles (deg)
+    <prefix>/gimbal/command/yaw_rate, …/pitch_rate   commanded rates (deg/s)
+    <prefix>/error/pixel, error/aim_x, error/aim_y   errors (px, m)
+    <prefix>/reward                      reward per step (env episodes)
+    <prefix>/ground/target_path, ground/aim_path     whole-episode paths (static)
+    <prefix>/ground/target, ground/aim, ground/drone current positions
+    <prefix>/ground/wind                 wind force arrow at the drone
+    <prefix>/events                      engage / out-of-frame as text
+
+Two timelines: ``frame`` (sequence: the frame index) and ``time`` (duration: seconds).
+Series go in with ``send_columns`` (one call per series); images and overlays per frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import rerun as rr
+
+from flightrl.viz.trace import EpisodeTrace
+
+FRAME_TIMELINE = "frame"
+TIME_TIMELINE = "time"
+
+TARGET_COLOR = (255, 80, 40)
+AIM_COLOR = (40, 200, 255)
+DRONE_COLOR = (240, 240, 240)
+WIND_COLOR = (120, 255, 120)
+YAW_COLOR = (230, 160, 30)
+PITCH_COLOR = (80, 150, 255)
+
+WIND_ARROW_M_PER_N = 0.2
+"""Length of the wind arrow on the ground view per newton of force (m/N): 5 N draws 1 m."""
+
+
+def entity(prefix: str, path: str) -> str:
+    return f"{prefix}/{path}" if prefix else path
+
+
+def ground_view(xy: np.ndarray) -> np.ndarray:
+    """World ground (x east, y north) to rerun 2-D coordinates (y down): north is drawn up."""
+    xy = np.asarray(xy, dtype=np.float64)
+    return np.stack([xy[..., 0], -xy[..., 1]], -1)
+
+
+def set_step_time(rec: rr.RecordingStream, trace: EpisodeTrace, step: int) -> None:
+    rec.set_time(FRAME_TIMELINE, sequence=int(trace.frame_index[step]))
+    rec.set_time(TIME_TIMELINE, duration=float(trace.time_s[step]))
+
+
+def time_columns(trace: EpisodeTrace, steps: np.ndarray | None = None) -> list[rr.TimeColumn]:
+    steps = np.arange(trace.num_steps) if steps is None else steps
+    return [rr.TimeColumn(FRAME_TIMELINE, sequence=trace.frame_index[steps]),
+            rr.TimeColumn(TIME_TIMELINE, duration=trace.time_s[steps])]
+
+
+def log_series(rec: rr.RecordingStream, path: str, trace: EpisodeTrace, values: np.ndarray, *, name: str,
+               color: tuple[int, int, int] | None = None) -> None:
+    """One scalar time series over the whole episode, named and coloured (one send_columns call)."""
+    values = np.asarray(values, dtype=np.float64)
+    rec.log(path, rr.SeriesLines(names=name, colors=color), static=True)
+    rec.send_columns(path, indexes=time_columns(trace), columns=rr.Scalars.columns(scalars=values))
+
+
+# -- the camera image and what is drawn on it ----------------------------------------------------------
+
+
+def log_image_frame(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace) -> None:
+    """The image's outline and centre crosshair (static), so the view has the image's extent without frames."""
+    w, h = trace.width, trace.height
+    rec.log(entity(prefix, "camera/image/frame"),
+            rr.LineStrips2D([[(0, 0), (w, 0), (w, h), (0, h), (0, 0)]], colors=(90, 90, 90)), static=True)
+    arm = max(0.05 * min(w, h), 4.0)
+    cx, cy = w / 2, h / 2
+    rec.log(entity(prefix, "camera/image/centre"),
+            rr.LineStrips2D([[(cx - arm, cy), (cx + arm, cy)], [(cx, cy - arm), (cx, cy + arm)]],
+                            colors=(255, 255, 255), radii=rr.Radius.ui_points(1.5)), static=True)
+
+
+def log_camera_images(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace,
+                      frames: Iterable, *, jpeg_quality: int = 75, stride: int = 1) -> int:
+    """JPEG-compressed camera frames; ``frames``: H×W×3 uint8 RGB arrays in step order, or (step, rgb) pairs.
+
+    Every ``stride``-th frame is logged (the viewer holds the last one in between). Returns the
+    number of images logged.
+    """
+    logged = 0
+    for position, item in enumerate(frames):
+        step, rgb = item if isinstance(item, tuple) else (position, item)
+        if step % stride or step >= trace.num_steps:
+            continue
+        set_step_time(rec, trace, step)
+        rec.log(entity(prefix, "camera/image"), rr.Image(np.ascontiguousarray(rgb)).compress(jpeg_quality=jpeg_quality))
+        logged += 1
+    return logged
+
+
+def log_target_boxes(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, label: str = "target") -> None:
+    """The target's box and the aim-error arrow (centre → target) per frame; cleared while the target is unseen."""
+    box_path, arrow_path = entity(prefix, "camera/image/target"), entity(prefix, "camera/image/aim_error")
+    centre = np.array([trace.width / 2, trace.height / 2])
+    for step in range(trace.num_steps):
+        set_step_time(rec, trace, step)
+        if not trace.visible[step]:
+            rec.log(box_path, rr.Clear(recursive=False))
+            rec.log(arrow_path, rr.Clear(recursive=False))
+            continue
+        cx, cy, bw, bh = trace.box_px[step]
+        text = label if trace.confidence is None else f"{label} {trace.confidence[step]:.2f}"
+        rec.log(box_path, rr.Boxes2D(centers=[(cx, cy)], sizes=[(bw, bh)], labels=[text], colors=TARGET_COLOR))
+        rec.log(arrow_path, rr.Arrows2D(origins=[centre], vectors=[(cx - centre[0], cy - centre[1])],
+                                        colors=AIM_COLOR, labels=[f"{trace.pixel_error[step]:.0f} px"]))
+
+
+# -- time series ---------------------------------------------------------------------------------------
+
+
+def axis_colors(color: tuple[int, int, int] | None) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+    """Colours of the yaw (x) and pitch (y) series: fixed ones, or shades of one controller's colour."""
+    if color is None:
+        return YAW_COLOR, PITCH_COLOR
+    return tuple(color), tuple(int(c * 0.55) for c in color)
+
+
+def log_gimbal(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, name: str = "",
+               color: tuple[int, int, int] | None = None) -> None:
+    """Gimbal yaw and pitch (deg) and the commanded rates (deg/s)."""
+    tag = f"{name} " if name else ""
+    yaw_c, pitch_c = axis_colors(color)
+    log_series(rec, entity(prefix, "gimbal/yaw"), trace, trace.yaw_deg, name=f"{tag}yaw (deg)", color=yaw_c)
+    log_series(rec, entity(prefix, "gimbal/pitch"), trace, trace.pitch_deg, name=f"{tag}pitch (deg)", color=pitch_c)
+    log_series(rec, entity(prefix, "gimbal/command/yaw_rate"), trace, trace.command_dps[:, 0],
+               name=f"{tag}yaw rate cmd (deg/s)", color=yaw_c)
+    log_series(rec, entity(prefix, "gimbal/command/pitch_rate"), trace, trace.command_dps[:, 1],
+               name=f"{tag}pitch rate cmd (deg/s)", color=pitch_c)
+
+
+def log_errors(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, name: str = "",
+               color: tuple[int, int, int] | None = None) -> None:
+    """Pixel error (px), aim error along X and Y (m) and, for env episodes, the reward."""
+    tag = f"{name} " if name else ""
+    x_c, y_c = axis_colors(color)
+    log_series(rec, entity(prefix, "error/pixel"), trace, trace.pixel_error, name=f"{tag}pixel error (px)", color=x_c)
+    error = trace.aim_error_m
+    log_series(rec, entity(prefix, "error/aim_x"), trace, error[:, 0], name=f"{tag}aim error x (m)", color=x_c)
+    log_series(rec, entity(prefix, "error/aim_y"), trace, error[:, 1], name=f"{tag}aim error y (m)", color=y_c)
+    if trace.reward is not None:
+        log_series(rec, entity(prefix, "reward"), trace, trace.reward, name=f"{tag}reward", color=x_c)
+
+
+def log_events(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace) -> None:
+    """Text events: the target leaving the image, engaging (first step of each engaged run)."""
+    path = entity(prefix, "events")
+    for flags, text, level in ((trace.out_of_frame, "target left the image", rr.TextLogLevel.WARN),
+                               (trace.engaged, "engaged", rr.TextLogLevel.INFO)):
+        if flags is None:
+            continue
+        starts = np.flatnonzero(flags & ~np.concatenate([[False], flags[:-1]]))
+        for step in starts:
+            set_step_time(rec, trace, int(step))
+            rec.log(path, rr.TextLog(text, level=level))
+
+
+# -- the top-down ground view --------------------------------------------------------------------------
+
+
+def _strips(xy: np.ndarray) -> list[np.ndarray]:
+    """A path as line strips, broken where it is unknown (NaN)."""
+    ok = np.isfinite(xy).all(-1)
+    runs, current = [], []
+    for point, good in zip(ground_view(xy), ok, strict=True):
+        if good:
+            current.append(point)
+        elif current:
+            runs.append(np.array(current))
+            current = []
+    if current:
+        runs.append(np.array(current))
+    return [r for r in runs if len(r) > 1]
+
+
+def log_ground(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace) -> None:
+    """Whole-episode target and aim paths (static), and per frame the target, aim point, drone and wind."""
+    rec.log(entity(prefix, "ground/target_path"), rr.LineStrips2D(_strips(trace.target_xy), colors=TARGET_COLOR,
+                                                                  labels="target path"), static=True)
+    rec.log(entity(prefix, "ground/aim_path"), rr.LineStrips2D(_strips(trace.aim_xy), colors=AIM_COLOR,
+                                                               labels="aim path"), static=True)
+    target, aim = ground_view(trace.target_xy), ground_view(trace.aim_xy)
+    drone = None if trace.drone_pos is None else ground_view(trace.drone_pos[:, :2])
+    wind = None if trace.wind_force is None else ground_view(trace.wind_force[:, :2]) * WIND_ARROW_M_PER_N
+    for step in range(trace.num_steps):
+        set_step_time(rec, trace, step)
+        if np.isfinite(target[step]).all():
+            rec.log(entity(prefix, "ground/target"), rr.Points2D([target[step]], colors=TARGET_COLOR, radii=0.15))
+        if np.isfinite(aim[step]).all():
+            rec.log(entity(prefix, "ground/aim"), rr.Points2D([aim[step]], colors=AIM_COLOR, radii=0.1))
+        if drone is not None:
+            rec.log(entity(prefix, "ground/drone"), rr.Points2D([drone[step]], colors=DRONE_COLOR, radii=0.2))
+            if wind is not None:
+                rec.log(entity(prefix, "ground/wind"), rr.Arrows2D(origins=[drone[step]], vectors=[wind[step]],
+                                                                   colors=WIND_COLOR))
