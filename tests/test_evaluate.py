@@ -1,0 +1,124 @@
+"""flightrl eval: identical worlds for every controller, the SPEC §9 JSON, reproducibility, plots."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from flightrl.agents.pid import PIDGains
+from flightrl.cli import main
+from flightrl.env.config import EnvConfig
+from flightrl.train import evaluate as ev
+from flightrl.train.train import TrainConfig, default_ddpg, train
+from tests.factory import make_dataset
+
+SPEC_KEYS = {"controller", "wind", "path", "episodes", "steps", "x_total_error_m", "y_total_error_m",
+             "total_error_m", "mean_pixel_error", "engaged_fraction", "out_of_frame_events", "control_effort"}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("eval") / "ds")
+
+
+@pytest.fixture(scope="module")
+def flight(dataset):
+    from flightrl.dataset.load import load_flight
+
+    return load_flight(dataset)
+
+
+@pytest.fixture(scope="module")
+def ddpg_run(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("evalruns") / "policy"
+    ddpg = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=40)
+    env = EnvConfig(path="random", episode_steps=40)
+    train(TrainConfig(dataset=str(dataset), out=str(out), steps=120, num_envs=2, eval_every=0, eval_episodes=1,
+                      checkpoint_every=120, env=env, ddpg=ddpg), progress=False)
+    return out
+
+
+def square_config(flight, **overrides):
+    return ev.eval_env_config(flight, EnvConfig(), wind="mixed", path="square", episode_steps=60, **overrides)
+
+
+def test_identical_seeds_give_every_controller_the_same_disturbances(flight):
+    cfg = square_config(flight)
+    pid = ev.rollout(flight, cfg, ev.make_controller("pid", cfg, 3, pid_gains=PIDGains()), episodes=3, seed=5)
+    ibvs = ev.rollout(flight, cfg, ev.make_controller("ibvs", cfg, 3), episodes=3, seed=5)
+    assert np.array_equal(pid.wind_force, ibvs.wind_force)
+    assert np.array_equal(pid.target_xy, ibvs.target_xy)
+    assert not np.array_equal(pid.aim_xy, ibvs.aim_xy)  # the controllers did differ
+    other = ev.rollout(flight, cfg, ev.make_controller("ibvs", cfg, 3), episodes=3, seed=6)
+    assert not np.array_equal(other.wind_force, ibvs.wind_force)
+    # The whole path is one episode: nothing ended it early.
+    assert pid.steps == 60 and not np.isnan(pid.pixel_error).any()
+
+
+def test_summary_is_the_mean_of_episodes_with_a_t_interval(flight):
+    cfg = square_config(flight)
+    r = ev.rollout(flight, cfg, ev.make_controller("ibvs", cfg, 4), episodes=4, seed=0)
+    out = ev.summarize(r, controller="ibvs", wind=cfg.wind, path=cfg.path)
+    per = np.array(out["per_episode"]["total_error_m"])
+    assert out["total_error_m"] == pytest.approx(per.mean())
+    assert out["total_error_m"] == pytest.approx(out["x_total_error_m"] + out["y_total_error_m"])
+    assert per.sum() == pytest.approx(np.abs(r.aim_error_m).sum())
+    assert out["total_error_m_ci95"] == pytest.approx(3.182 * per.std(ddof=1) / 2.0)  # t(0.975, 3)
+    assert ev.ci95_half_width(np.array([1.0])) == 0.0
+
+
+def test_policy_history_restarts_with_each_episode(ddpg_run, flight):
+    cfg = square_config(flight)
+    ctrl = ev.load_run_controller(ddpg_run, 2, cfg)
+    obs = np.zeros((2, 11), np.float32)
+    obs[:, 0] = 0.02
+    ctrl.act(obs)
+    assert np.allclose(ctrl.history.peek(obs)[:, -2:], 0.0)  # no change yet
+    moved = obs.copy()
+    moved[:, 0] = 0.03
+    ctrl.reset(np.array([True, False]))
+    ctrl.act(moved)
+    x = ev.with_delta(moved, np.where([[True], [False]], moved, obs))
+    assert x[0, -2] == 0.0 and x[1, -2] == pytest.approx(ev.ERROR_RATE_GAIN * 0.01)
+
+
+def test_cli_json_has_the_spec_keys_and_reproduces_exactly(dataset, ddpg_run, tmp_path, capsys):
+    args = ["eval", "--policy", str(ddpg_run), "--controller", "ibvs", "--dataset", str(dataset), "--episodes", "2",
+            "--episode-steps", "30", "--wind", "continuous", "--path", "square", "--path", "circle", "--seed", "3"]
+    assert main([*args, "--json", str(tmp_path / "a.json"), "--plots", str(tmp_path / "plots")]) == 0
+    table = capsys.readouterr().out
+    assert "ddpg:policy" in table and "ibvs" in table and "total (m)" in table
+    first = json.loads((tmp_path / "a.json").read_text())
+    assert len(first) == 4  # 2 controllers × 2 paths
+    for obj in first:
+        assert set(obj) >= SPEC_KEYS
+        assert obj["episodes"] == 2 and obj["steps"] == 30
+        assert all(f"{k}_ci95" in obj for k in ev.METRIC_KEYS)
+    assert {(o["controller"], o["path"]) for o in first} == {
+        ("ddpg:policy", "square"), ("ddpg:policy", "circle"), ("ibvs", "square"), ("ibvs", "circle")}
+    # Re-evaluating the saved policy gives the same numbers, bit for bit.
+    assert main([*args, "--json", str(tmp_path / "b.json")]) == 0
+    assert json.loads((tmp_path / "b.json").read_text()) == first
+
+
+def test_cli_plots_are_png_files(tmp_path, dataset, ddpg_run):
+    assert main(["eval", "--policy", str(ddpg_run), "--controller", "ibvs", "--dataset", str(dataset),
+                 "--episodes", "1", "--episode-steps", "20", "--plots", str(tmp_path)]) == 0
+    for name in ("response_continuous_square.png", "errors_continuous_square.png"):
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+
+
+def test_cli_bad_input_is_exit_2(dataset, tmp_path, capsys):
+    assert main(["eval", "--dataset", str(dataset)]) == 2
+    assert "nothing to evaluate" in capsys.readouterr().err
+    assert main(["eval", "--policy", str(tmp_path / "missing"), "--dataset", str(dataset)]) == 2
+    assert "run folder not found" in capsys.readouterr().err
+    (tmp_path / "not_a_run").mkdir()
+    assert main(["eval", "--policy", str(tmp_path / "not_a_run"), "--dataset", str(dataset)]) == 2
+    assert "config.json" in capsys.readouterr().err
+    assert main(["eval", "--controller", "ibvs", "--dataset", str(dataset), "--path", "spiral"]) == 2
+    assert "unknown path" in capsys.readouterr().err
