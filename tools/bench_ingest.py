@@ -133,13 +133,18 @@ def warm_imports() -> None:
     quiet_lerobot()
 
 
-def run_flightrl(bag: Path, out: Path) -> tuple[int, float]:
+def timed(run):
+    """(frames, wall s, CPU s of this process, all threads) of ``run() -> frames``."""
+    cpu, start = time.process_time(), time.perf_counter()
+    frames = run()
+    return frames, time.perf_counter() - start, time.process_time() - cpu
+
+
+def run_flightrl(bag: Path, out: Path) -> int:
     from flightrl.ingest.pipeline import ingest
 
     shutil.rmtree(out, ignore_errors=True)
-    start = time.perf_counter()
-    result = ingest(bag, out, progress=False)
-    return result.frames, time.perf_counter() - start
+    return ingest(bag, out, progress=False).frames
 
 
 def decoded_frames(bag: Path, limit: int | None = None):
@@ -154,20 +159,17 @@ def decoded_frames(bag: Path, limit: int | None = None):
             yield record.t, decode_frame(record, "bench")
 
 
-def run_decode_only(bag: Path) -> tuple[int, float]:
-    start = time.perf_counter()
-    n = sum(1 for _ in decoded_frames(bag))
-    return n, time.perf_counter() - start
+def run_decode_only(bag: Path) -> int:
+    return sum(1 for _ in decoded_frames(bag))
 
 
-def run_lerobot_defaults(bag: Path, out: Path, frames: int) -> tuple[int, float]:
+def run_lerobot_defaults(bag: Path, out: Path, frames: int) -> int:
     """lerobot's writer as its docs show it: create (defaults), add_frame per frame, save_episode, finalize."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from flightrl.dataset import schema
 
     shutil.rmtree(out, ignore_errors=True)
-    start = time.perf_counter()
     # Writer settings all lerobot's defaults; video_backend (decoding only) set so that lerobot does
     # not print torchcodec's FFmpeg probing tracebacks.
     ds = LeRobotDataset.create(repo_id="local/bench_lerobot", fps=FPS, features=schema.features(HEIGHT, WIDTH),
@@ -180,7 +182,7 @@ def run_lerobot_defaults(bag: Path, out: Path, frames: int) -> tuple[int, float]
         n += 1
     ds.save_episode()
     ds.finalize()
-    return n, time.perf_counter() - start
+    return n
 
 
 # --- memory: a short and a long flight, each ingested in a fresh process --------------------------
@@ -232,14 +234,17 @@ def main() -> None:
 
         warm_imports()
         # Best of a few runs: on a shared machine the slowest run measures the neighbours.
-        frames_a, secs_a = min((run_flightrl(bag, work / "ds_flightrl") for _ in range(args.repeat)),
-                               key=lambda r: r[1])
-        frames_c, secs_c = min((run_decode_only(bag) for _ in range(args.repeat)), key=lambda r: r[1])
-        frames_b, secs_b = run_lerobot_defaults(bag, work / "ds_lerobot", lerobot_frames)
-        fps_a, fps_b, fps_c = frames_a / secs_a, frames_b / secs_b, frames_c / secs_c
-        print(f"(a) flightrl ingest      {frames_a:6d} frames {secs_a:7.2f} s {fps_a:7.1f} frames/s")
-        print(f"(b) lerobot defaults     {frames_b:6d} frames {secs_b:7.2f} s {fps_b:7.1f} frames/s")
-        print(f"(c) read + JPEG decode   {frames_c:6d} frames {secs_c:7.2f} s {fps_c:7.1f} frames/s")
+        a = min((timed(lambda: run_flightrl(bag, work / "ds_flightrl")) for _ in range(args.repeat)),
+                key=lambda r: r[1])
+        c = min((timed(lambda: run_decode_only(bag)) for _ in range(args.repeat)), key=lambda r: r[1])
+        b = timed(lambda: run_lerobot_defaults(bag, work / "ds_lerobot", lerobot_frames))
+        fps_a, fps_b, fps_c = (r[0] / r[1] for r in (a, b, c))
+        # CPU per frame says more than wall time on a shared machine: 2 cores / CPU per frame
+        # bounds what 2 idle cores could do.
+        for label, (frames, wall, cpu) in (("(a) flightrl ingest   ", a), ("(b) lerobot defaults  ", b),
+                                           ("(c) read + JPEG decode", c)):
+            print(f"{label} {frames:6d} frames {wall:7.2f} s {frames / wall:7.1f} frames/s   "
+                  f"CPU {cpu / frames * 1e3:6.2f} ms/frame (2-core bound {2 * frames / cpu:6.0f} frames/s)")
         print(f"flightrl / lerobot defaults = {fps_a / fps_b:.1f}×   flightrl / decode limit = {fps_a / fps_c:.2f}   "
               f"target ≥ 90 frames/s: {'met' if fps_a >= 90 else 'NOT met'}")
 
