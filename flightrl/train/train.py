@@ -468,7 +468,8 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
         if (vstep + 1) % ckpt_vsteps == 0 or finished:
             save(vstep + 1)
         if callback is not None:
-            callback({"vstep": vstep + 1, "env_step": (vstep + 1) * n, "agent": agent})
+            callback({"vstep": vstep + 1, "env_step": (vstep + 1) * n, "agent": agent, "last_eval": last_eval,
+                      "evaluated": (vstep + 1) % eval_vsteps == 0 or finished})
     bar.close()
     log.close()
     return TrainResult(run_dir, total_vsteps * n, agent.counters.updates, time.perf_counter() - t0, last_eval)
