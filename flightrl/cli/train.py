@@ -82,10 +82,10 @@ def run(args) -> int:
 
 
 def _log_rerun(run_dir, cfg, path) -> None:
-    """One square-path episode of the trained policy to a rerun file, when flightrl.viz offers it."""
+    """One square-path episode of the trained policy beside IBVS, to a rerun file (flightrl.viz)."""
     try:
-        from flightrl.viz import log_policy_episode  # provided by the viz engineer
-    except ImportError:
-        print(f"note: --rerun {path} skipped: flightrl.viz has no log_policy_episode yet")
+        from flightrl.viz.record import log_policy_episode
+    except ImportError as err:  # rerun or the viz module missing: training itself is done
+        print(f"note: --rerun {path} skipped ({err})")
         return
-    log_policy_episode(run_dir, cfg.dataset, path)
+    print(f"wrote {log_policy_episode(run_dir, cfg.dataset, path)}")
