@@ -223,7 +223,8 @@ def finish(out: Path, steps: list[StepResult]) -> int:
     print(f"\nflightrl demo: {out}")
     for s in steps:
         where = ", ".join(s.outputs)
-        print(f"  {s.status:<8} {s.name:<14} {s.detail}{f' → {where}' if where else ''}")
+        took = f"{s.seconds:6.1f} s" if s.status != "skipped" else " " * 8
+        print(f"  {s.status:<8} {s.name:<14} {took}  {s.detail}{f' → {where}' if where else ''}")
     print(f"  summary: {summary}")
     results = out / "eval.json"
     if results.is_file():  # the headline: the paper's total tracking error, per controller
