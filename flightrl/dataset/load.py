@@ -68,7 +68,8 @@ class FlightData:
         wanted = None if indices is None else set(int(i) for i in indices)
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
+            # SLICE, not AUTO: frame threading deadlocks on close when we stop decoding early (PyAV).
+            stream.thread_type = "SLICE"
             container.seek(int(t0 / stream.time_base), stream=stream, backward=True, any_frame=False)
             for frame in container.decode(stream):
                 idx = int(round((float(frame.pts * stream.time_base) - t0) * self.fps))
