@@ -12,6 +12,7 @@ so a failure anywhere leaves ``out`` as it was.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import sys
 import time
@@ -254,9 +255,7 @@ def ingest(
     source_path, out = Path(source_path), Path(out).resolve()
     overrides = overrides or TopicOverrides()
     check_paths(source_path.resolve(), out, overwrite)
-    sync_config = sync_config or SyncConfig()
-    if fps is not None:
-        sync_config.fps = fps
+    sync_config = dataclasses.replace(sync_config or SyncConfig(), **({"fps": fps} if fps is not None else {}))
 
     with open_source(source_path, overrides) as src:
         selection = src.selection()
@@ -282,43 +281,11 @@ def ingest(
         targets = TargetSource(run_detector, logged, sync.detection_index, target_class, (width, height), classes)
         task = f"track the {target_class}" if target_class else "track the target"
 
-        # Pass 2: decode, detect, write, frame by frame.
-        target_rows = np.zeros((sync.num_frames, len(schema.TARGET_NAMES)), np.float32)
+        # Pass 2: decode, detect, write, frame by frame; commit moves the dataset into place.
         with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=repo_id, task=task,
-                           overwrite=overwrite) as writer:
-            bar = _progress_bar(sync.num_frames, progress)
-            pending: list[tuple[int, np.ndarray]] = []
-
-            def flush() -> None:
-                rows = [r for r, _ in pending]
-                for (row, image), target in zip(pending, targets.targets(rows, [im for _, im in pending]),
-                                                strict=True):
-                    target_rows[row] = target
-                    writer.add_frame(image, state[row], target, action[row])
-                bar.update(len(pending))
-                pending.clear()
-
-            batch = DETECT_BATCH if run_detector is not None else 1
-            frames = read_images_again(source_path, overrides)
-            try:
-                for row, record in in_row_order(frames, sync.frame_index):
-                    if row > 0 and sync.episode[row] != sync.episode[row - 1]:
-                        flush()
-                        writer.end_episode()
-                        targets.new_episode()
-                    image = decode_frame(record, where)
-                    if image.shape != (height, width, 3):
-                        raise SourceError(f"frame {int(sync.frame_index[row])} is {image.shape[1]}×"
-                                          f"{image.shape[0]}, the first was {width}×{height}", where=where,
-                                          fix="a dataset needs one camera size; split the recording")
-                    pending.append((row, image))
-                    if len(pending) >= batch:
-                        flush()
-                flush()
-            finally:
-                frames.close()  # closes pass 2's reader even when it was not read to the end
-            bar.close()
-
+                           overwrite=overwrite) as writer, _progress_bar(sync.num_frames, progress) as bar:
+            target_rows = write_frames(writer, read_images_again(source_path, overrides), sync, state, action,
+                                       targets, (width, height), where, bar)
             metadata = FlightMetadata(
                 source=_source_info(source_path, src, overrides),
                 topics={role: selection.get(role) for role in ("image", "gimbal", "detections", "command")},
@@ -329,8 +296,8 @@ def ingest(
                 gimbal=_gimbal_info(gimbal, src, selection, overrides, sync, fixed_angles, action_source),
                 detector=_detector_info(detector_name, run_detector, weights, classes, target_class,
                                         targets.tracker, target_rows, sync),
-                episodes=[EpisodeInfo(index=i, frames=s.stop - s.start, start_time_s=float(sync.tick_time[s.start]
-                                                                                            - sync.tick_time[0]))
+                episodes=[EpisodeInfo(index=i, frames=s.stop - s.start,
+                                      start_time_s=float(sync.tick_time[s.start] - sync.tick_time[0]))
                           for i, s in enumerate(sync.episode_slices())],
                 altitude_m=float(altitude_m) if altitude_m is not None else DEFAULT_ALTITUDE_M,
             )
@@ -338,6 +305,46 @@ def ingest(
 
     return IngestResult(out=out, metadata=metadata, frames=sync.num_frames, episodes=sync.num_episodes,
                         seconds=time.perf_counter() - started, sync=sync)
+
+
+def write_frames(writer, records: Iterator[ImageRecord], sync: SyncResult, state: np.ndarray, action: np.ndarray,
+                 targets: TargetSource, size: tuple[int, int], where: str, bar) -> np.ndarray:
+    """Pass 2: decode each dataset row's frame, find its target, hand it to the writer.
+
+    Frames wait in small batches only when a detector runs (it is faster on a few at once).
+    Returns the (N, 6) ``observation.target`` rows written, for the detection statistics.
+    """
+    width, height = size
+    target_rows = np.zeros((sync.num_frames, len(schema.TARGET_NAMES)), np.float32)
+    batch = DETECT_BATCH if targets.detector is not None else 1
+    pending: list[tuple[int, np.ndarray]] = []
+
+    def flush() -> None:
+        rows = [row for row, _ in pending]
+        for (row, image), target in zip(pending, targets.targets(rows, [im for _, im in pending]), strict=True):
+            target_rows[row] = target
+            writer.add_frame(image, state[row], target, action[row])
+        bar.update(len(pending))
+        pending.clear()
+
+    try:
+        for row, record in in_row_order(records, sync.frame_index):
+            if row > 0 and sync.episode[row] != sync.episode[row - 1]:
+                flush()
+                writer.end_episode()
+                targets.new_episode()
+            image = decode_frame(record, where)
+            if image.shape != (height, width, 3):
+                raise SourceError(f"frame {int(sync.frame_index[row])} is {image.shape[1]}×{image.shape[0]}, "
+                                  f"the first was {width}×{height}", where=where,
+                                  fix="a dataset needs one camera size; split the recording")
+            pending.append((row, image))
+            if len(pending) >= batch:
+                flush()
+        flush()
+    finally:
+        records.close()  # closes pass 2's reader even when it was not read to the end
+    return target_rows
 
 
 def _progress_bar(total: int, enabled: bool):
