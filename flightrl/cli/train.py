@@ -22,6 +22,9 @@ def add_arguments(p):
     p.add_argument("--wind", default=e.wind, help="none | single | continuous | mixed")
     p.add_argument("--path", default=e.path,
                    help="training target motion: random (paper: random start) | square | circle | figure8 | recorded")
+    p.add_argument("--paper-episodes", action="store_true",
+                   help="end training episodes at the first engage in modes table2/1-4 (paper §4.5.1); "
+                        "default: only when the target leaves the frame or at the time limit")
     p.add_argument("--steps", type=int, default=t.steps, help="env steps in all (all envs together)")
     p.add_argument("--seed", type=int, default=t.seed)
     p.add_argument("--offline-ratio", type=float, default=d.offline_ratio,
@@ -52,6 +55,8 @@ def config_from_args(args):
     from flightrl.train.train import TrainConfig, default_ddpg, default_env
 
     env = dataclasses.replace(default_env(), reward_mode=str(args.reward_mode), wind=args.wind, path=args.path)
+    if args.paper_episodes:
+        env = dataclasses.replace(env, terminate_on_engage=None)  # None: by reward mode (SPEC §3)
     ddpg = dataclasses.replace(default_ddpg(), offline_ratio=args.offline_ratio,
                                offline_ratio_decay_steps=args.offline_ratio_decay,
                                bc_warmstart_steps=args.bc_warmstart, utd_ratio=args.utd_ratio, seed=args.seed)

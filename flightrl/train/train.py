@@ -54,8 +54,15 @@ def default_ddpg() -> DDPGConfig:
 
 
 def default_env() -> EnvConfig:
-    """The training conditions: the paper's §4.5.1 random start, with drift speeds that cover the test paths'."""
-    return EnvConfig(reward_mode="4", wind="continuous", path="random", random_speed_max_mps=0.6)
+    """The training conditions: the paper's §4.5.1 random start, with drift speeds that cover the test paths'.
+
+    Episodes end when the target leaves the frame or at the time limit, not at the first engage
+    (the paper's rule for modes 1-4, ``--paper-episodes``): the test is holding a moving target
+    for a whole path, and an episode that stops at the first engage never practises that. On the
+    sample flight the paper's rule left the training error per step 3× higher at 15k env steps.
+    """
+    return EnvConfig(reward_mode="4", wind="continuous", path="random", random_speed_max_mps=0.6,
+                     terminate_on_engage=False)
 
 
 @dataclass
