@@ -116,6 +116,7 @@ def test_karma_video_with_telemetry_csv(tmp_path):
 
     meta = FlightMetadata.load(out)
     assert meta.source.format == "video" and meta.source.telemetry == str(csv)
+    assert meta.gimbal.angles_source == "recorded" and meta.gimbal.angle_units == "deg"
     assert meta.source.telemetry_sha256 and len(meta.source.telemetry_sha256) == 64
     assert meta.camera.hfov_deg == 118 and meta.camera.hfov_source == "flag" and meta.altitude_m == 25
     assert (meta.camera.width, meta.camera.height) == (854, 480)

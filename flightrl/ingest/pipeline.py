@@ -375,8 +375,10 @@ def _gimbal_info(base: GimbalInfo | None, src, selection, overrides, sync: SyncR
     msgtype = next((t.msgtype for t in src.topics() if t.name == topic), None) if topic else None
     info.angle_message = msgtype.rsplit("/", 1)[-1] if msgtype else getattr(src, "angle_message", None)
     # Units found in the source: the reader's finding where it reports one, else the override,
-    # else what the message type fixes (JointState and quaternions are radians by definition).
-    info.angle_units = getattr(src, "angle_units", None) or getattr(overrides, "angle_units", None) or "rad"
+    # else what the message type fixes (telemetry files hold degrees; JointState and quaternions
+    # radians by definition; Vector3Stamped radians unless told, SPEC §8).
+    fixed_by_type = "deg" if msgtype and msgtype.startswith("telemetry/") else "rad"
+    info.angle_units = getattr(src, "angle_units", None) or getattr(overrides, "angle_units", None) or fixed_by_type
     return info
 
 
