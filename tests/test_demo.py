@@ -59,6 +59,7 @@ def test_quick_demo_runs_end_to_end_and_reruns_in_place(tmp_path, capsys):
     assert (bag / "metadata.yaml").stat().st_mtime_ns == bag_mtime
     names = [s["name"] for s in json.loads((out / SUMMARY).read_text())["steps"]]
     assert names[:3] == ["sample flight", "ingest", "validate"] and "train DDPG" not in names
+    assert not (out / "runs").exists() and not (out / "eval.json").exists()  # nothing stale from the first run
 
 
 def test_demo_refuses_a_folder_it_did_not_write(tmp_path, capsys):

@@ -84,12 +84,18 @@ def budget_from(args) -> DemoBudget:
 
 
 def claim_out_folder(out: Path) -> None:
-    """Use ``out`` only if it is new, empty or an earlier demo's folder: never clobber a user's files."""
+    """Use ``out`` only if it is new, empty or an earlier demo's folder (emptied): never clobber a user's files."""
     if out.exists() and not out.is_dir():
         raise ConfigError("is a file, not a folder", where=out, fix="choose another --out folder")
     if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
         raise ConfigError("folder holds files the demo did not write", where=out,
                           fix="choose a new or empty --out folder (the demo replaces what it wrote there)")
+    if (out / MARKER).exists():  # an earlier demo's results: start clean, so nothing stale is reported
+        for child in out.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child)
+            else:
+                child.unlink()
     out.mkdir(parents=True, exist_ok=True)
     (out / MARKER).write_text("written by `flightrl demo`; a rerun replaces this folder's contents\n")
 
@@ -121,11 +127,6 @@ def run_command(name: str, argv: list[str], outputs: list[Path], *, debug: bool)
     reason = not_built_reason(argv[0])
     if reason:
         return StepResult(name, "skipped", reason)
-    for path in outputs:  # the demo's own earlier results: commands refuse to overwrite them
-        if path.is_dir():
-            shutil.rmtree(path)
-        elif path.exists():
-            path.unlink()
     print(f"\n$ flightrl {' '.join(argv)}", flush=True)
     started = time.perf_counter()
     try:
