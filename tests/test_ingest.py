@@ -300,3 +300,22 @@ def test_yolo_without_weights_is_a_usage_error(tmp_path, flight, capsys):
     written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
     out = tmp_path / "ds"
     assert_failed_cleanly(ingest_cli(written.path, "--out", out, "--detector", "yolo"), capsys, out, "--weights")
+
+
+def test_rows_come_in_order_from_one_read_of_a_jittered_stream():
+    from flightrl.ingest.pipeline import in_row_order
+    from flightrl.ingest.records import ImageRecord
+
+    records = [ImageRecord(t=float(i), data=b"", encoding="jpeg") for i in range(5)]
+    read = []
+
+    def stream():
+        for r in records:
+            read.append(r.t)
+            yield r
+
+    # Row 1 needs the 3rd record, row 2 the 2nd (stamps out of log order); row 4 repeats record 3.
+    rows = list(in_row_order(stream(), np.array([0, 2, 1, 3, 3])))
+    assert [row for row, _ in rows] == [0, 1, 2, 3, 4]
+    assert [rec.t for _, rec in rows] == [0.0, 2.0, 1.0, 3.0, 3.0]
+    assert read == [0.0, 1.0, 2.0, 3.0]  # stops once every row is served: record 4 is never read
