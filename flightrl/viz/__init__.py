@@ -4,12 +4,14 @@
 ``log``: one small logging function per kind of thing (image, box, gimbal, errors, ground);
 ``blueprint``: the default layout; ``record``: whole ``.rrd`` files and the functions the
 training and evaluation code call (``log_episode``, ``record_eval_episodes``,
-``save_eval_episodes``, ``rollout``).
+``save_eval_episodes``, ``rollout``, and ``log_policy_episode`` behind
+``flightrl train --rerun FILE.rrd``).
 """
 
 from flightrl.viz.record import (
     EvalEpisode,
     log_episode,
+    log_policy_episode,
     new_recording,
     record_dataset_episode,
     record_eval_episodes,
@@ -19,6 +21,6 @@ from flightrl.viz.record import (
 )
 from flightrl.viz.trace import EpisodeTrace, trace_from_flight, trace_from_infos
 
-__all__ = ["EpisodeTrace", "EvalEpisode", "log_episode", "new_recording", "record_dataset_episode",
+__all__ = ["EpisodeTrace", "EvalEpisode", "log_episode", "log_policy_episode", "new_recording", "record_dataset_episode",
            "record_eval_episodes", "record_run", "rollout", "save_eval_episodes", "trace_from_flight",
            "trace_from_infos"]

@@ -228,3 +228,41 @@ def check_viewable(path: str | Path) -> str:
         return "run"
     raise DatasetError("neither a dataset (meta/info.json) nor a run folder (checkpoints/, eval/episodes/)",
                        where=path, fix="pass a folder written by `flightrl ingest` or `flightrl train`")
+
+
+# -- what `flightrl train --rerun FILE.rrd` calls ------------------------------------------------------
+
+
+def log_policy_episode(run_dir: str | Path, dataset: str | Path, path_rrd: str | Path, *, seed: int = 0,
+                       path: str = "square", wind: str | None = None, baselines: tuple[str, ...] = ("ibvs",),
+                       max_steps: int | None = None) -> Path:
+    """One evaluation episode of a trained run beside baseline controllers, as a ``.rrd``, and kept in the run.
+
+    The run's controller (``RUN_DIR/config.json``: DDPG actor or tuned PID) and each baseline
+    (``flightrl.train.evaluate.make_controller`` names; ``ibvs`` needs no tuning) fly the same
+    seed, path and wind with the camera rendered. The episodes go to ``path_rrd`` and to
+    ``RUN_DIR/eval/episodes/`` (so ``flightrl view RUN_DIR`` shows them again).
+    """
+    import gymnasium
+
+    from flightrl import ENV_ID
+    from flightrl.dataset.load import load_flight
+    from flightrl.train import evaluate
+
+    flight = load_flight(dataset)
+    run_config = evaluate.read_run_config(run_dir)
+    overrides = {"path": path} if wind is None else {"path": path, "wind": wind}
+    env_config = evaluate.eval_env_config(flight, evaluate.run_env_config(run_config), **overrides)
+    controllers = {run_config.get("controller", "policy"): evaluate.load_run_controller(run_dir, 1, env_config)}
+    for name in baselines:
+        if name not in controllers:
+            controllers[name] = evaluate.make_controller(name, env_config, 1)
+    env = gymnasium.make(ENV_ID, dataset=flight, config=env_config, render_mode="rgb_array")
+    episodes = {}
+    for name, controller in controllers.items():
+        controller.reset()
+        episodes[name] = rollout(env, lambda obs, c=controller: c.act(obs[None])[0], seed=seed, render=True,
+                                 max_steps=max_steps)
+    env.close()
+    save_eval_episodes(run_dir, episodes, dataset=dataset, env_config=env.unwrapped.config)
+    return record_eval_episodes(path_rrd, episodes, name=Path(run_dir).name)
