@@ -9,11 +9,12 @@ a Python loop for the soft target update and ``.item()`` on the losses every upd
 flightrl's agent differs only in mechanics: fused Adam, one ``torch._foreach_lerp_`` for the
 targets, the actor's backward pass skipping the critic's weight gradients, no ``.item()``.
 
-    .venv/bin/python tools/bench_ddpg.py [--updates 300] [--repeats 3] [--threads N]
+    .venv/bin/python tools/bench_ddpg.py [--chunk 20] [--rounds 30] [--threads N]
     .venv/bin/python tools/bench_ddpg.py --pendulum 10000     # sanity: DDPG learns Pendulum-v1
 
-Timings alternate between the two (reference, flightrl, reference, ...) so that load from other
-processes hits both alike; the best of the repeats is reported.
+Timings alternate between the two in short chunks (reference, flightrl, reference, ...) so that
+load from other processes hits both alike; best and median over the chunks are reported, and
+updates per CPU-second of this process (less sensitive to a shared machine).
 """
 
 from __future__ import annotations
@@ -117,11 +118,12 @@ def random_batches(count: int, seed: int = 0) -> list[Batch]:
             for _ in range(count)]
 
 
-def updates_per_second(update, batches: list[Batch], updates: int) -> float:
-    start = time.perf_counter()
+def time_chunk(update, batches: list[Batch], updates: int, offset: int) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds) for ``updates`` updates."""
+    wall, cpu = time.perf_counter(), time.process_time()
     for i in range(updates):
-        update(batches[i % len(batches)])
-    return updates / (time.perf_counter() - start)
+        update(batches[(offset + i) % len(batches)])
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 def pendulum_sanity(steps: int, seed: int = 0) -> None:
@@ -160,8 +162,8 @@ def pendulum_sanity(steps: int, seed: int = 0) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--updates", type=int, default=300, help="updates per timing")
-    parser.add_argument("--repeats", type=int, default=3, help="alternating timings of each")
+    parser.add_argument("--chunk", type=int, default=20, help="updates per timed chunk")
+    parser.add_argument("--rounds", type=int, default=30, help="alternating chunks of each contender")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--pendulum", type=int, default=0, metavar="STEPS",
                         help="instead: train STEPS env steps on Pendulum-v1 and print the return")
@@ -177,21 +179,28 @@ def main() -> None:
     ours = DDPGAgent(OBS_DIM, ACT_DIM, DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2))
     contenders = {"cleanrl-style": reference.update, "flightrl": ours.update}
     for update in contenders.values():  # warm up allocator and kernels
-        updates_per_second(update, batches, 20)
-    rates: dict[str, list[float]] = {name: [] for name in contenders}
-    for _ in range(args.repeats):
+        time_chunk(update, batches, 20, 0)
+    # Short chunks, alternating, many rounds: a load spike from other processes hits a few chunks
+    # of both contenders, and the per-chunk best and median stay meaningful.
+    wall: dict[str, list[float]] = {name: [] for name in contenders}
+    cpu: dict[str, list[float]] = {name: [] for name in contenders}
+    for r in range(args.rounds):
         for name, update in contenders.items():
-            rates[name].append(updates_per_second(update, batches, args.updates))
+            w, c = time_chunk(update, batches, args.chunk, r * args.chunk)
+            wall[name].append(args.chunk / w)
+            cpu[name].append(args.chunk / max(c, 1e-9))
 
     print(f"DDPG updates/s: obs {OBS_DIM}, action {ACT_DIM}, hidden {HIDDEN}x{HIDDEN}, batch {BATCH}, "
-          f"actor every 2nd update; torch {torch.__version__}, torch.get_num_threads() = {torch.get_num_threads()}")
-    for name, values in rates.items():
-        print(f"  {name:14s} best {max(values):7.1f}  median {statistics.median(values):7.1f}  "
-              f"({', '.join(f'{v:.1f}' for v in values)})")
-    ratio_best = max(rates["flightrl"]) / max(rates["cleanrl-style"])
-    ratio_median = statistics.median(rates["flightrl"]) / statistics.median(rates["cleanrl-style"])
-    print(f"  speed-up flightrl / cleanrl-style: best {ratio_best:.2f}x, median {ratio_median:.2f}x (target >= 1.3x)")
-
+          f"actor every 2nd update; {args.rounds} rounds x {args.chunk} updates each; torch {torch.__version__}, "
+          f"torch.get_num_threads() = {torch.get_num_threads()}")
+    for name in contenders:
+        print(f"  {name:14s} wall: best {max(wall[name]):7.1f}  median {statistics.median(wall[name]):7.1f}   "
+              f"per CPU-second: median {statistics.median(cpu[name]):7.1f}")
+    best = max(wall["flightrl"]) / max(wall["cleanrl-style"])
+    median = statistics.median(wall["flightrl"]) / statistics.median(wall["cleanrl-style"])
+    per_cpu = statistics.median(cpu["flightrl"]) / statistics.median(cpu["cleanrl-style"])
+    print(f"  speed-up flightrl / cleanrl-style: wall best {best:.2f}x, wall median {median:.2f}x, "
+          f"per CPU-second {per_cpu:.2f}x (target >= 1.3x)")
 
 if __name__ == "__main__":
     main()

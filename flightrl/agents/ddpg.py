@@ -394,13 +394,16 @@ def describe_mismatch(expected: dict[str, Any], saved: dict[str, Any]) -> list[s
 
 def check_finite(batch: Batch) -> None:
     """Raise `NonFiniteBatchError` naming each field with NaN/Inf values and how many."""
+    fields_ = ("obs", "action", "reward", "next_obs", "discount")
+    # Fast path, every update: a NaN or Inf anywhere makes the sum non-finite (float64: no overflow).
+    if all(np.isfinite(np.sum(getattr(batch, name), dtype=np.float64)) for name in fields_):
+        return
     bad = []
-    for name in ("obs", "action", "reward", "next_obs", "discount"):
-        values = getattr(batch, name)
-        if not np.isfinite(values).all():
-            finite = np.isfinite(values)
-            bad.append(f"{name}: {int(np.isnan(values).sum())} NaN, {int((~finite).sum() - np.isnan(values).sum())} Inf"
-                       f" of {values.size}")
+    for name in fields_:
+        values = np.asarray(getattr(batch, name))
+        nan, inf = int(np.isnan(values).sum()), int(np.isinf(values).sum())
+        if nan or inf:
+            bad.append(f"{name}: {nan} NaN, {inf} Inf of {values.size}")
     if bad:
         raise NonFiniteBatchError(f"non-finite values in the training batch ({'; '.join(bad)}); no update was made",
                                   where="replay batch",
