@@ -23,7 +23,13 @@ from pathlib import Path
 from flightrl.errors import ConfigError
 
 HELP = "run the whole pipeline on the embedded sample flight (ingest, validate, train, eval, view)"
-DESCRIPTION = __doc__
+DESCRIPTION = (
+    "The main job, end to end, on the embedded sample flight: render the sample flight (a ROS2 bag "
+    "with MCAP storage, kept in a cache), ingest it into a LeRobot dataset, validate it, record it for "
+    "rerun, train DDPG and tune a PID on it, evaluate both on the same seeds, and export the actor to "
+    "ONNX. Each later step runs its own `flightrl` sub-command and is skipped, with the reason, while "
+    "that sub-command is not built. Everything lands under --out; demo_summary.json lists it."
+)
 
 MARKER = ".flightrl_demo"
 """A file that marks a folder as the demo's own, so a rerun may replace what it wrote there."""
@@ -53,11 +59,14 @@ QUICK = DemoBudget(seconds=4.0, train_steps=300, train_eval_episodes=1, eval_epi
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="demo_out", help="folder for the demo's dataset, runs, plots and recordings")
     p.add_argument("--quick", action="store_true", help=f"a {QUICK.seconds:g} s flight and tiny budgets (tests)")
-    p.add_argument("--seconds", type=float, default=None, help="length of the sample flight (default 20; 4 with --quick)")
-    p.add_argument("--steps", type=int, default=None, help="DDPG training steps (default 20000; 300 with --quick)")
+    # SUPPRESS: these defaults depend on --quick, so argparse must not print "(default: None)".
+    p.add_argument("--seconds", type=float, default=argparse.SUPPRESS,
+                   help=f"length of the sample flight (default {DemoBudget.seconds:g}; {QUICK.seconds:g} with --quick)")
+    p.add_argument("--steps", type=int, default=argparse.SUPPRESS,
+                   help=f"DDPG training steps (default {DemoBudget.train_steps}; {QUICK.train_steps} with --quick)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sample flight, training and evaluation")
-    p.add_argument("--cache", default=None, help="where the sample flight is rendered and kept "
-                                                 "(default ~/.cache/flightrl/sample_flight_v1)")
+    p.add_argument("--cache", default=argparse.SUPPRESS, help="where the sample flight is rendered and kept "
+                                                             "(default ~/.cache/flightrl/sample_flight_v1)")
     p.add_argument("--data-only", action="store_true",
                    help="only the sample flight, dataset and its rerun recording: no training, evaluation or export")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -75,8 +84,8 @@ class StepResult:
 
 def budget_from(args) -> DemoBudget:
     base = QUICK if args.quick else DemoBudget()
-    seconds = base.seconds if args.seconds is None else args.seconds
-    steps = base.train_steps if args.steps is None else args.steps
+    seconds = getattr(args, "seconds", base.seconds)
+    steps = getattr(args, "steps", base.train_steps)
     if seconds <= 0 or steps <= 0:
         raise ConfigError(f"--seconds {seconds} and --steps {steps} must be positive", where="--seconds/--steps",
                           fix="pass e.g. --seconds 20 --steps 20000, or --quick")
@@ -155,7 +164,7 @@ def run(args) -> int:
 
     # --- the core: sample flight → dataset → checked -------------------------------------------
     started = time.perf_counter()
-    bag = sample_flight_path(args.cache, seconds=budget.seconds, seed=args.seed)
+    bag = sample_flight_path(getattr(args, "cache", None), seconds=budget.seconds, seed=args.seed)
     truth = SampleTruth.load(bag)
     steps.append(StepResult("sample flight", "done", f"{len(truth.stamp_ns)} frames, ROS2 bag (MCAP)",
                             [str(bag)], time.perf_counter() - started))
