@@ -223,3 +223,39 @@ def test_renderer_seed_and_episode_choices(factory_flight):
     assert np.array_equal(a.render(nominal_state()), b.render(nominal_state()))
     with pytest.raises(DatasetError, match="episode 5"):
         SceneRenderer(factory_flight, W, H, HFOV, altitude_m=ALT, episode=5)
+
+
+@pytest.fixture(scope="module")
+def sample_flight(tmp_path_factory):
+    """The embedded sample flight (a short one), ingested with its logged boxes: real pipeline, real files."""
+    from flightrl.ingest.pipeline import ingest
+    from flightrl.sample_flight import sample_flight_path
+
+    tmp = tmp_path_factory.mktemp("sample")
+    bag = sample_flight_path(tmp / "cache", seconds=4, fps=10)
+    ingest(bag, tmp / "dataset", detector="log", progress=False)
+    return load_flight(tmp / "dataset")
+
+
+def test_pad_detector_finds_the_rendered_pad_where_it_is_drawn(sample_flight):
+    from flightrl.ingest.detect import make_detector
+
+    width, height = 960, 480  # the paper's screen
+    renderer = SceneRenderer(sample_flight, width, height, sample_flight.metadata.camera.hfov_deg,
+                             altitude_m=sample_flight.metadata.altitude_m)
+    detector = make_detector("pad")
+    rng = np.random.default_rng(7)
+    in_view = found = 0
+    for _ in range(30):  # poses around the env's nominal one, with hover drift and an off-centre pad
+        yaw, pitch = rng.uniform(-40, 40), rng.uniform(-75, -55)
+        cam = np.array([*rng.normal(0.0, 0.3, 2), sample_flight.metadata.altitude_m + rng.normal(0.0, 0.2)])
+        aim, _ = camera.aim_point(cam, yaw, pitch)
+        state = RenderState(cam, yaw, pitch, aim + rng.uniform(-2.0, 2.0, 2), 1.1)
+        u, v, _ = camera.project(np.array([*state.target_xy, 0.0]), cam, yaw, pitch, renderer.f_px, width, height)
+        if not (60 < u < width - 60 and 60 < v < height - 60):
+            continue  # not wholly in view
+        in_view += 1
+        boxes = detector.detect([renderer.render(state)])[0]
+        found += any(abs(b.cx - u) < 6 and abs(b.cy - v) < 6 for b in boxes)
+    assert in_view >= 20
+    assert found >= 0.9 * in_view, f"pad found in {found} of {in_view} rendered frames"

@@ -21,7 +21,7 @@ environment passes in ``RenderState``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -66,13 +66,15 @@ class RenderConfig:
     """Rows whose ray dips less than this below the horizon are sky: the ground there is a few
     texels smeared over many pixels, and its texture coordinates would overflow cv2's range."""
     feather: float = 0.2
-    """Width of the target mask's soft edge, as a share of the patch's shorter side (0 = hard edge)."""
+    """Soft edge of a target given as an image (``from_images``), share of its shorter side (0 = hard)."""
     texture_max_side: int = 2048
     """Largest side of the ground texture, pixels (memory and cache footprint of the warp)."""
     texture_range: float = 4.0
     """The texture keeps recorded ground up to this many altitudes ahead of the recording camera."""
     source_min_depression_deg: float = 10.0
     """Recorded rows closer to the horizon than this are left out of the texture (too foreshortened)."""
+    patch_margin: float = 0.25
+    """Ground kept around a recorded target's box (share of its size per side), faded out by the mask."""
     erase_margin: float = 0.35
     """The target's box is grown by this share of its size before being inpainted out of the ground."""
 
@@ -91,10 +93,13 @@ class GroundTexture:
 
 @dataclass
 class TargetPatch:
-    """The target's top-down look: RGBA uint8, alpha the soft mask; ``size_m`` = (width, depth) in metres."""
+    """The target's top-down look: RGBA uint8, alpha the soft mask (image up = north when drawn)."""
 
     rgba: np.ndarray
-    size_m: tuple[float, float] = field(default=(1.0, 1.0))
+    size_m: tuple[float, float] = (1.0, 1.0)
+    """The target's own (width, depth); only their ratio matters, the state gives the size."""
+    margin: float = 0.0
+    """Surroundings on each side, as a share of the target's size: the patch spans (1 + 2·margin)×."""
 
 
 # --- pure helpers: geometry of the ground and of the horizon ---------------------------------------
@@ -215,36 +220,48 @@ def soft_mask(height: int, width: int, feather: float) -> np.ndarray:
     return (255.0 * smooth + 0.5).astype(np.uint8)
 
 
-def target_patch_from_image(rgb: np.ndarray, feather: float = 0.2, size_m: tuple[float, float] | None = None) -> TargetPatch:
-    """A target seen from straight above (image up = north); its aspect ratio is kept."""
+def target_patch_from_image(rgb: np.ndarray, feather: float = 0.2, size_m: tuple[float, float] | None = None,
+                            margin: float = 0.0) -> TargetPatch:
+    """A target seen from straight above (image up = north); its aspect ratio is kept.
+
+    ``margin``: the share of the target's size on each side that is surroundings, not target
+    (the patch spans (1 + 2·margin) × the target); the soft edge then fades out the surroundings.
+    """
     h, w = rgb.shape[:2]
     rgba = np.dstack([rgb[..., :3], soft_mask(h, w, feather)])
-    return TargetPatch(np.ascontiguousarray(rgba), size_m or (w / max(h, w), h / max(h, w)))
+    inner = (w / max(h, w), h / max(h, w))
+    return TargetPatch(np.ascontiguousarray(rgba), size_m or inner, margin)
 
 
 def target_patch_from_frame(frame: np.ndarray, box: np.ndarray, yaw_deg: float, pitch_deg: float,
-                            altitude_m: float, hfov_deg: float, feather: float = 0.2,
+                            altitude_m: float, hfov_deg: float, margin: float = 0.25,
                             max_side: int = 256) -> TargetPatch:
-    """Cut the target's box (cx, cy, w, h normalised) out of a recorded frame, rectified to top-down."""
+    """Cut the target's box (cx, cy, w, h normalised) out of a recorded frame, rectified to top-down.
+
+    The target's ground size is measured along the box's two centre lines (a box's corners lie
+    off the target and would overstate it); the patch keeps ``margin`` of ground around it, which
+    the soft mask fades out, so the target itself stays opaque.
+    """
     h, w = frame.shape[:2]
     cx, cy, bw, bh = np.asarray(box[:4], dtype=np.float64) * [w, h, w, h]
-    us = np.array([cx - bw / 2, cx + bw / 2, cx + bw / 2, cx - bw / 2])
-    vs = np.array([cy - bh / 2, cy - bh / 2, cy + bh / 2, cy + bh / 2])
+    us = np.array([cx - bw / 2, cx + bw / 2, cx, cx])
+    vs = np.array([cy, cy, cy - bh / 2, cy + bh / 2])
     f = camera.focal_px(w, hfov_deg)
     xy, valid = camera.pixel_ray_to_ground(us, vs, np.array([0.0, 0.0, altitude_m]), yaw_deg, pitch_deg, f, w, h)
+    feather = margin / (1.0 + 2.0 * margin)
     if not valid.all():  # the box reaches above the horizon: take the image box as it is
         x0, y0 = int(max(cx - bw / 2, 0)), int(max(cy - bh / 2, 0))
         return target_patch_from_image(frame[y0:int(cy + bh / 2) + 1, x0:int(cx + bw / 2) + 1], feather)
     forward, right = _heading_axes(yaw_deg)
-    fwd, lat = xy @ forward, xy @ right
-    depth_m, width_m = float(np.ptp(fwd)), float(np.ptp(lat))
-    px_per_m = max_side / max(depth_m, width_m)
-    # Centre the rectangle on the box's ground extent: origin at its middle, far edge at +depth/2.
-    centre = (fwd.min() + fwd.max()) / 2 * forward + (lat.min() + lat.max()) / 2 * right
-    affine = _rectangle_affine(yaw_deg, centre, depth_m / 2, width_m / 2, px_per_m)
-    size = (max(2, int(round(width_m * px_per_m))), max(2, int(round(depth_m * px_per_m))))
+    width_m = float(abs((xy[1] - xy[0]) @ right))
+    depth_m = float(abs((xy[3] - xy[2]) @ forward))
+    centre = (xy[0] + xy[1]) / 2 @ right * right + (xy[2] + xy[3]) / 2 @ forward * forward
+    grow = 1.0 + 2.0 * margin
+    px_per_m = max_side / (grow * max(depth_m, width_m))
+    affine = _rectangle_affine(yaw_deg, centre, grow * depth_m / 2, grow * width_m / 2, px_per_m)
+    size = (max(2, int(round(grow * width_m * px_per_m))), max(2, int(round(grow * depth_m * px_per_m))))
     rgb = rectify_to_ground(frame, yaw_deg, pitch_deg, altitude_m, hfov_deg, affine, size)
-    return target_patch_from_image(rgb, feather, size_m=(width_m, depth_m))
+    return target_patch_from_image(rgb, feather, size_m=(width_m, depth_m), margin=margin)
 
 
 def landing_pad_patch(size_px: int = 128, feather: float = 0.1) -> TargetPatch:
@@ -306,7 +323,7 @@ class SceneRenderer:
         else:
             yaw, pitch = (float(a) for a in state[patch_i])
             patch = target_patch_from_frame(frames[patch_i], target[patch_i], yaw, pitch, rec_alt, rec_hfov,
-                                            config.feather)
+                                            config.patch_margin)
         self.ground_frame, self.patch_frame = ground_i, patch_i
         self._setup(texture, patch, width, height, hfov_deg, altitude_m, config)
 
@@ -359,17 +376,19 @@ class SceneRenderer:
         self.config = config
         self.texture, self.patch = texture, patch
         self._tex_inverse = np.linalg.inv(texture.pixel_to_ground)
-        ph, pw = patch.rgba.shape[:2]
-        # Patch pixel edges (not centres) go to the footprint's corners: top-left, top-right, ...
-        self._patch_corners_px = np.float32([[-0.5, -0.5], [pw - 0.5, -0.5], [pw - 0.5, ph - 0.5], [-0.5, ph - 0.5]])
+        # A pyramid of the patch, halving down to a few pixels: a far target is warped from the level
+        # nearest its drawn size, so it is area-averaged rather than aliased by bilinear sampling.
+        self._patch_levels = [patch.rgba]
+        while min(self._patch_levels[-1].shape[:2]) >= 8:
+            self._patch_levels.append(cv2.pyrDown(self._patch_levels[-1]))
         self._sky = np.array(config.sky_rgb, np.uint8)
 
     # -- per frame ------------------------------------------------------------------------------------
 
     def target_corners(self, state: RenderState) -> np.ndarray:
-        """(4, 3) world corners of the target's footprint: north-west, north-east, south-east, south-west."""
+        """(4, 3) world corners of the drawn patch (the target's footprint, plus the patch's margin): NW, NE, SE, SW."""
         w_m, d_m = self.patch.size_m
-        scale = state.target_size_m / max(w_m, d_m)
+        scale = state.target_size_m / max(w_m, d_m) * (1.0 + 2.0 * self.patch.margin)  # margin included
         hx, hy = w_m * scale / 2.0, d_m * scale / 2.0
         x, y = (float(c) for c in state.target_xy[:2])
         return np.array([[x - hx, y + hy, 0.0], [x + hx, y + hy, 0.0], [x + hx, y - hy, 0.0], [x - hx, y - hy, 0.0]])
@@ -410,6 +429,13 @@ class SceneRenderer:
         c, r, _ = self._tex_inverse @ np.array([ground_xy[0], ground_xy[1], 1.0])
         return self.texture.pixel_to_ground @ _translation(2 * tw * np.round(c / (2 * tw)), 2 * th * np.round(r / (2 * th)))
 
+    def _patch_level(self, drawn_px: float) -> np.ndarray:
+        """The smallest pyramid level still at least as large as the target is drawn."""
+        for finer, coarser in zip(self._patch_levels, self._patch_levels[1:], strict=False):
+            if max(coarser.shape[:2]) < drawn_px:
+                return finer
+        return self._patch_levels[-1]
+
     def _draw_target(self, image: np.ndarray, state: RenderState) -> None:
         corners = self.target_corners(state)
         u, v, front = camera.project(corners, state.cam_pos, state.yaw_deg, state.pitch_deg, self.f_px,
@@ -420,9 +446,13 @@ class SceneRenderer:
         x1, y1 = min(int(np.ceil(u.max())), self.width), min(int(np.ceil(v.max())), self.height)
         if x1 <= x0 or y1 <= y0:
             return  # out of view
-        quad = np.float32(np.stack([u - 0.5 - x0, v - 0.5 - y0], 1))  # continuous → OpenCV pixel index
-        m = cv2.getPerspectiveTransform(self._patch_corners_px, quad)
-        warped = cv2.warpPerspective(self.patch.rgba, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
+        level = self._patch_level(max(u.max() - u.min(), v.max() - v.min()))
+        ph, pw = level.shape[:2]
+        # Patch edges (continuous 0…w, 0…h) go to the footprint's corners; OpenCV indexes pixel centres.
+        patch_corners = np.float32([[-0.5, -0.5], [pw - 0.5, -0.5], [pw - 0.5, ph - 0.5], [-0.5, ph - 0.5]])
+        quad = np.float32(np.stack([u - 0.5 - x0, v - 0.5 - y0], 1))
+        m = cv2.getPerspectiveTransform(patch_corners, quad)
+        warped = cv2.warpPerspective(level, m, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         alpha = warped[..., 3:4].astype(np.float32) * (1.0 / 255.0)
         roi = image[y0:y1, x0:x1]
