@@ -181,15 +181,21 @@ def pad_frames(n: int, width: int = 960, height: int = 480) -> list[np.ndarray]:
     return [draw_pad_scene(rng, width, height)[0] for _ in range(n)]
 
 
-def time_fps(fn, frames: list[np.ndarray], batch: int, repeats: int = 2) -> float:
+def time_fps(fn, frames: list[np.ndarray], batch: int, repeats: int = 2) -> tuple[float, float]:
+    """(frames per wall-clock second, frames per CPU-second of this process), best of repeats.
+
+    On a shared machine the wall figure drops with other people's load; the CPU figure (all
+    threads summed) barely moves, so it shows what the code itself costs.
+    """
     fn(frames[:batch])  # warm-up: allocations, ORT's first-run planning
-    best = float("inf")
+    best_wall = best_cpu = float("inf")
     for _ in range(repeats):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         for i in range(0, len(frames), batch):
             fn(frames[i : i + batch])
-        best = min(best, time.perf_counter() - start)
-    return len(frames) / best
+        best_wall = min(best_wall, time.perf_counter() - wall)
+        best_cpu = min(best_cpu, time.process_time() - cpu)
+    return len(frames) / best_wall, len(frames) / best_cpu
 
 
 def main() -> None:
@@ -222,15 +228,19 @@ def main() -> None:
             for label, model in (("fp32", weights), ("int8", int8)):
                 for batch in (1, 8):
                     detector = YoloDetector(model, batch=batch, conf=0.25, threads=args.threads)
-                    fps = time_fps(detector.detect, frames, batch)
+                    fps, cpu_fps = time_fps(detector.detect, frames, batch)
                     print(
-                        f"yolo {label} batch={batch}: {fps:6.1f} frames/s end to end (target 15, ratio {fps / 15:.2f})"
+                        f"yolo {label} batch={batch}: {fps:6.1f} frames/s end to end (target 15, ratio "
+                        f"{fps / 15:.2f}); {cpu_fps:5.1f} frames per CPU-second ({detector.settings['threads']} threads)"
                     )
 
     frames = pad_frames(max(args.frames, 200))
     detector = PadDetector()
-    fps = time_fps(detector.detect, frames, 8, repeats=3)
-    print(f"pad   960x480 : {fps:6.1f} frames/s (target 200, ratio {fps / 200:.2f})")
+    fps, cpu_fps = time_fps(detector.detect, frames, 8, repeats=3)
+    print(
+        f"pad 960x480: {fps:6.1f} frames/s (target 200, ratio {fps / 200:.2f}); {cpu_fps:5.1f} frames per CPU-second"
+        " (all threads summed)"
+    )
 
 
 if __name__ == "__main__":

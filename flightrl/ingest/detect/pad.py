@@ -38,11 +38,13 @@ Limits, as measured on flightrl's drawn pads (tests/test_detect_pad.py) and the 
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
 
+from flightrl.ingest.detect.yolo import cpu_threads
 from flightrl.ingest.records import Box
 
 PAD_CLASS = "landing_pad"
@@ -82,6 +84,8 @@ class PadDetectorConfig:
     """Largest pad outline / H size accepted as the pad around an H."""
     max_pads: int = 4
     """Most pads reported per frame (most confident first)."""
+    threads: int | None = None
+    """Frames detected in parallel by ``detect``; None = the cores this process may use."""
 
 
 class PadDetector:
@@ -92,9 +96,16 @@ class PadDetector:
     def __init__(self, conf: float = 0.25, **options):
         self.config = PadDetectorConfig(conf=conf, **options)
         self.settings = asdict(self.config)
+        self._pool: ThreadPoolExecutor | None = None
 
     def detect(self, images: list[np.ndarray]) -> list[list[Box]]:
-        return [self.detect_one(image) for image in images]
+        threads = self.config.threads or cpu_threads()
+        if threads == 1 or len(images) < 2:
+            return [self.detect_one(image) for image in images]
+        # Frames are independent and OpenCV releases the GIL: one frame per core at a time.
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(threads, thread_name_prefix="pad-detector")
+        return list(self._pool.map(self.detect_one, images))
 
     def detect_one(self, image: np.ndarray) -> list[Box]:
         cfg = self.config
@@ -138,7 +149,7 @@ class PadDetector:
                 candidates.append(_H.of(contour, score))
             elif min(w, h) >= 12:
                 candidates.extend(self._h_in_opened(bright, (x, y, w, h)))
-        return candidates
+        return _distinct(candidates)
 
     def _h_in_opened(self, bright: np.ndarray, rect: tuple[int, int, int, int]) -> list[_H]:
         """The H inside a blob that is not one itself (an empty list if none).
@@ -171,7 +182,7 @@ class PadDetector:
             cv2.ADAPTIVE_THRESH_MEAN_C,
             cv2.THRESH_BINARY,
             _odd(max(15, h.size)),
-            -cfg.contrast / 2,
+            -cfg.contrast,
         )
         # Every outline, inner ones (holes) included: a dark disc on a white surface shows up as
         # the hole of the surface, a white-rimmed pad as the rim's outer edge.
@@ -280,15 +291,24 @@ def h_score(contour: np.ndarray) -> float:
     centroid = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
     mouths = [(points[s] + points[e]) / 2 for s, e, _, _ in deep]  # middle of each hull edge
     to_a, to_b = mouths[0] - centroid, mouths[1] - centroid
-    cosine = float(np.dot(to_a, to_b) / max(np.linalg.norm(to_a) * np.linalg.norm(to_b), 1e-9))
+    cosine = float(np.dot(to_a, to_b)) / max(math.hypot(*to_a) * math.hypot(*to_b), 1e-9)
     if cosine > -0.8:  # the two notches must face away from each other
         return 0.0
-    height = float(np.linalg.norm(mouths[0] - mouths[1]))  # across the bar
+    height = math.hypot(*(mouths[0] - mouths[1]))  # across the bar
     d = deep[:, 3] / 256.0
     symmetry = float(d.min() / d.max())
     depth_term = max(0.0, 1.0 - abs(d.mean() / max(height, 1e-9) - H_NOTCH_DEPTH) / 0.2)
     solidity_term = max(0.0, 1.0 - abs(solidity - H_SOLIDITY) / 0.3)
     return symmetry * depth_term * solidity_term
+
+
+def _distinct(candidates: list[_H]) -> list[_H]:
+    """One candidate per H: the same H is often found both alone and inside its opened rim."""
+    kept: list[_H] = []
+    for h in sorted(candidates, key=lambda c: -c.score):
+        if all(math.hypot(h.cx - k.cx, h.cy - k.cy) > 0.3 * max(h.size, k.size) for k in kept):
+            kept.append(h)
+    return kept
 
 
 def _suppress_overlaps(boxes: list[Box], limit: int) -> list[Box]:

@@ -289,6 +289,7 @@ class YoloDetector:
             "iou": self.iou,
             "imgsz": list(self.input_size) if self.input_size else self.imgsz,
             "batch": self.batch,
+            "threads": options.intra_op_num_threads,
             "class_names": self.class_names,
         }
 
