@@ -154,6 +154,7 @@ def test_td3_twin_critics_layernorm_and_smoothing_update():
     rng = np.random.default_rng(1)
     q = agent.critic(torch.zeros(5, 3), torch.zeros(5, 2))
     assert q.shape == (2, 5) and not torch.equal(q[0], q[1])  # two independent heads
+    torch.testing.assert_close(agent.critic(torch.zeros(5, 3), torch.zeros(5, 2), heads=1), q[:1])
     actor_before = [p.detach().clone() for p in agent.actor.parameters()]
     first = agent.update(small_batch(rng))
     assert "actor_loss" not in first  # delayed: the actor waits for the second critic update

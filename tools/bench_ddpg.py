@@ -1,15 +1,19 @@
-"""Benchmark: DDPG gradient updates per second, flightrl's `DDPGAgent` vs a CleanRL-style update.
+"""Benchmark: DDPG and TD3 gradient updates per second, flightrl's `DDPGAgent` vs CleanRL-style updates.
 
-Both run the same algorithm on the same batches (obs 11, action 2 as in the gimbal env,
-256×256 networks, batch 256, one critic, actor every 2nd update as CleanRL's
-``policy_frequency=2``). The reference is CleanRL's ``ddpg_continuous_action.py`` update written
-out here: separate actor/critic modules, plain ``torch.optim.Adam`` (for-loop kernels on CPU),
-a Python loop for the soft target update and ``.item()`` on the losses every update.
+Each pair runs the same algorithm on the same batches (obs 11, action 2 as in the gimbal env,
+256×256 networks, batch 256, actor every 2nd update as CleanRL's ``policy_frequency=2``):
 
+- DDPG: one critic; the reference is CleanRL's ``ddpg_continuous_action.py`` update.
+- TD3: twin critics + target smoothing; the reference is CleanRL's ``td3_continuous_action.py``
+  update (two separate Q networks).
+
+The references are written out here: separate modules, plain ``torch.optim.Adam`` (for-loop
+kernels on CPU), a Python loop for the soft target update and ``.item()`` every update.
 flightrl's agent differs only in mechanics: fused Adam, one ``torch._foreach_lerp_`` for the
-targets, the actor's backward pass skipping the critic's weight gradients, no ``.item()``.
+targets, the twin critics as one batched (bmm) ensemble, the actor's backward pass skipping the
+critic's weight gradients, Q1 alone for the actor loss, no ``.item()``.
 
-    .venv/bin/python tools/bench_ddpg.py [--chunk 20] [--rounds 30] [--threads N]
+    .venv/bin/python tools/bench_ddpg.py [--algo ddpg|td3|both] [--chunk 20] [--rounds 30] [--threads N]
     .venv/bin/python tools/bench_ddpg.py --pendulum 10000     # sanity: DDPG learns Pendulum-v1
 
 Timings alternate between the two in short chunks (reference, flightrl, reference, ...) so that
@@ -105,6 +109,49 @@ class CleanRLStyleDDPG:
         return metrics
 
 
+class CleanRLStyleTD3(CleanRLStyleDDPG):
+    """CleanRL's ``td3_continuous_action.py`` update: two separate Q networks, target smoothing."""
+
+    def __init__(self, policy_noise=0.2, noise_clip=0.5, **kwargs):
+        super().__init__(**kwargs)
+        self.qf2, self.qf2_target = QNetwork(), QNetwork()
+        self.qf2_target.load_state_dict(self.qf2.state_dict())
+        self.q_optimizer = torch.optim.Adam(list(self.qf1.parameters()) + list(self.qf2.parameters()), lr=3e-4)
+        self.policy_noise, self.noise_clip = policy_noise, noise_clip
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        obs, actions = torch.tensor(batch.obs), torch.tensor(batch.action)
+        next_obs, rewards = torch.tensor(batch.next_obs), torch.tensor(batch.reward)
+        dones = (torch.tensor(batch.discount) == 0).float()
+        with torch.no_grad():
+            clipped_noise = (torch.randn_like(actions) * self.policy_noise).clamp(
+                -self.noise_clip, self.noise_clip) * self.target_actor.action_scale
+            next_state_actions = (self.target_actor(next_obs) + clipped_noise).clamp(-1.0, 1.0)
+            qf1_next_target = self.qf1_target(next_obs, next_state_actions)
+            qf2_next_target = self.qf2_target(next_obs, next_state_actions)
+            min_qf_next_target = torch.min(qf1_next_target, qf2_next_target)
+            next_q_value = rewards.flatten() + (1 - dones.flatten()) * self.gamma * min_qf_next_target.view(-1)
+        qf1_a_values = self.qf1(obs, actions).view(-1)
+        qf2_a_values = self.qf2(obs, actions).view(-1)
+        qf_loss = F.mse_loss(qf1_a_values, next_q_value) + F.mse_loss(qf2_a_values, next_q_value)
+        self.q_optimizer.zero_grad()
+        qf_loss.backward()
+        self.q_optimizer.step()
+        metrics = {"qf_loss": qf_loss.item(), "qf1_values": qf1_a_values.mean().item()}
+        if self.global_step % self.policy_frequency == 0:
+            actor_loss = -self.qf1(obs, self.actor(obs)).mean()
+            self.actor_optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor_optimizer.step()
+            for online, target in ((self.actor, self.target_actor), (self.qf1, self.qf1_target),
+                                   (self.qf2, self.qf2_target)):
+                for param, target_param in zip(online.parameters(), target.parameters(), strict=True):
+                    target_param.data.copy_(self.tau * param.data + (1 - self.tau) * target_param.data)
+            metrics["actor_loss"] = actor_loss.item()
+        self.global_step += 1
+        return metrics
+
+
 # ---- timing ---------------------------------------------------------------------------------
 
 
@@ -165,6 +212,7 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=20, help="updates per timed chunk")
     parser.add_argument("--rounds", type=int, default=30, help="alternating chunks of each contender")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--algo", choices=("ddpg", "td3", "both"), default="both", help="which update to time")
     parser.add_argument("--pendulum", type=int, default=0, metavar="STEPS",
                         help="instead: train STEPS env steps on Pendulum-v1 and print the return")
     args = parser.parse_args()
@@ -175,9 +223,19 @@ def main() -> None:
         return
     torch.manual_seed(0)
     batches = random_batches(32)
-    reference = CleanRLStyleDDPG()
-    ours = DDPGAgent(OBS_DIM, ACT_DIM, DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2))
-    contenders = {"cleanrl-style": reference.update, "flightrl": ours.update}
+    print(f"DDPG/TD3 updates/s: obs {OBS_DIM}, action {ACT_DIM}, hidden {HIDDEN}x{HIDDEN}, batch {BATCH}, "
+          f"actor every 2nd update; {args.rounds} rounds x {args.chunk} updates each; torch {torch.__version__}, "
+          f"torch.get_num_threads() = {torch.get_num_threads()}")
+    ddpg = DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2)
+    td3 = DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2, twin_critics=True, policy_noise=0.2)
+    if args.algo in ("ddpg", "both"):
+        compare("DDPG", CleanRLStyleDDPG().update, DDPGAgent(OBS_DIM, ACT_DIM, ddpg).update, batches, args)
+    if args.algo in ("td3", "both"):
+        compare("TD3 (twin critics)", CleanRLStyleTD3().update, DDPGAgent(OBS_DIM, ACT_DIM, td3).update, batches, args)
+
+
+def compare(title: str, reference, ours, batches: list[Batch], args) -> None:
+    contenders = {"cleanrl-style": reference, "flightrl": ours}
     for update in contenders.values():  # warm up allocator and kernels
         time_chunk(update, batches, 20, 0)
     # Short chunks, alternating, many rounds: a load spike from other processes hits a few chunks
@@ -189,10 +247,7 @@ def main() -> None:
             w, c = time_chunk(update, batches, args.chunk, r * args.chunk)
             wall[name].append(args.chunk / w)
             cpu[name].append(args.chunk / max(c, 1e-9))
-
-    print(f"DDPG updates/s: obs {OBS_DIM}, action {ACT_DIM}, hidden {HIDDEN}x{HIDDEN}, batch {BATCH}, "
-          f"actor every 2nd update; {args.rounds} rounds x {args.chunk} updates each; torch {torch.__version__}, "
-          f"torch.get_num_threads() = {torch.get_num_threads()}")
+    print(title)
     for name in contenders:
         print(f"  {name:14s} wall: best {max(wall[name]):7.1f}  median {statistics.median(wall[name]):7.1f}   "
               f"per CPU-second: median {statistics.median(cpu[name]):7.1f}")

@@ -303,7 +303,7 @@ class DDPGAgent:
                 actor_loss = F.mse_loss(pi, action)
                 metrics["bc_loss"] = actor_loss.detach()
             else:
-                actor_loss = -self.critic(obs, pi)[0].mean()
+                actor_loss = -self.critic(obs, pi, heads=1)[0].mean()  # Q1 only, as in TD3
                 metrics["actor_loss"] = actor_loss.detach()
             self.actor_optimizer.zero_grad(set_to_none=True)
             # Gradients for the actor only: the critic's weight gradients are never computed.

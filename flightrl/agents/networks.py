@@ -39,7 +39,9 @@ class Actor(nn.Module):
 
 
 class EnsembleLinear(nn.Module):
-    """``num`` independent linear layers applied at once: (num, B, in) → (num, B, out)."""
+    """``num`` independent linear layers applied at once: (num, B, in) → (num, B, out).
+
+    ``first`` runs only the first ``first`` members (the weights are sliced, a view)."""
 
     def __init__(self, num: int, in_features: int, out_features: int):
         super().__init__()
@@ -50,8 +52,8 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+    def forward(self, x: torch.Tensor, first: int | None = None) -> torch.Tensor:
+        return torch.baddbmm(self.bias[:first], x, self.weight[:first])
 
 
 class EnsembleLayerNorm(nn.Module):
@@ -62,8 +64,8 @@ class EnsembleLayerNorm(nn.Module):
         self.weight = nn.Parameter(torch.ones(num, 1, features))
         self.bias = nn.Parameter(torch.zeros(num, 1, features))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.addcmul(self.bias, F.layer_norm(x, x.shape[-1:]), self.weight)
+    def forward(self, x: torch.Tensor, first: int | None = None) -> torch.Tensor:
+        return torch.addcmul(self.bias[:first], F.layer_norm(x, x.shape[-1:]), self.weight[:first])
 
 
 class Critic(nn.Module):
@@ -82,12 +84,13 @@ class Critic(nn.Module):
         self.norms = nn.ModuleList(EnsembleLayerNorm(num_q, b) for b in hidden) if layernorm else None
         self.q = EnsembleLinear(num_q, sizes[-1], 1)
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, heads: int | None = None) -> torch.Tensor:
+        """Q values (heads, B) of the first ``heads`` heads (all by default; TD3's actor needs only Q1)."""
         # Every head sees the same input: expand is a view, no copy.
-        x = torch.cat([obs, action], dim=-1).expand(self.num_q, -1, -1)
+        x = torch.cat([obs, action], dim=-1).expand(heads or self.num_q, -1, -1)
         for i, layer in enumerate(self.hidden):
-            x = layer(x)
+            x = layer(x, heads)
             if self.norms is not None:
-                x = self.norms[i](x)
+                x = self.norms[i](x, heads)
             x = F.relu(x)
-        return self.q(x).squeeze(-1)
+        return self.q(x, heads).squeeze(-1)
