@@ -205,7 +205,7 @@ class TargetSource:
 
 
 def resolve_detector(name: str | None, has_logged: bool, *, weights, classes):
-    """(detector to run or None, name recorded); fails early, before any frame is read."""
+    """(detector to run or None, name recorded); fails before any frame is written."""
     if name is None:  # auto: the recording's own boxes when it has them
         name = "log" if has_logged else "none"
     if name == "log" and not has_logged:
