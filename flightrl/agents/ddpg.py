@@ -216,8 +216,8 @@ class DDPGAgent:
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_optimizer = _adam(self.actor.parameters(), config.actor_lr)
         self.critic_optimizer = _adam(self.critic.parameters(), config.critic_lr)
-        # Flat lists for the one-call soft updates (buffers too: the action scale never changes,
-        # but lerp keeps it equal anyway).
+        # Flat lists for the one-call soft update (parameters only: the actor's action-scale
+        # buffers never change, and deepcopy gave the targets the same ones).
         self._online_params = [*self.actor.parameters(), *self.critic.parameters()]
         self._target_params = [*self.actor_target.parameters(), *self.critic_target.parameters()]
         self._actor_params = list(self.actor.parameters())
