@@ -4,7 +4,7 @@ Every function takes the recording stream and the entity prefix of one episode (
 dataset episode, ``"eval/pid"``, ``"eval/ddpg"`` ... for evaluation episodes), so the entity
 tree of an episode reads::
 
-    <prefix>/camera/image                JPEG frames
+    <prefix>/camera/image                JPEG frames (EncodedImage)
     <prefix>/camera/image/target         the target's box
     <prefix>/camera/image/centre         the image-centre crosshair (static)
     <prefix>/camera/image/aim_error      arrow from the centre to the target: the pixel error
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+import cv2
 import numpy as np
 import rerun as rr
 
@@ -101,9 +102,18 @@ def log_camera_images(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace,
         if step % stride or step >= trace.num_steps:
             continue
         set_step_time(rec, trace, step)
-        rec.log(entity(prefix, "camera/image"), rr.Image(np.ascontiguousarray(rgb)).compress(jpeg_quality=jpeg_quality))
+        rec.log(entity(prefix, "camera/image"), jpeg_image(rgb, jpeg_quality))
         logged += 1
     return logged
+
+
+def jpeg_image(rgb: np.ndarray, quality: int = 75) -> rr.EncodedImage:
+    """An RGB frame as a JPEG-encoded rerun image (OpenCV's libjpeg-turbo: ~1.5x faster than Pillow's here)."""
+    ok, data = cv2.imencode(".jpg", cv2.cvtColor(np.asarray(rgb), cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:  # pragma: no cover - imencode fails only on empty or non-image arrays
+        raise ValueError(f"cannot JPEG-encode an array of shape {np.shape(rgb)}")
+    return rr.EncodedImage(contents=data.tobytes(), media_type="image/jpeg")
 
 
 def log_target_boxes(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, label: str = "target") -> None:
