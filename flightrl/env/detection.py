@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flightrl.env.geometry import Axes, camera_frame, to_pixel
+from flightrl.env.geometry import Axes
 from flightrl.env.mathops import ARRAY
 
 
@@ -47,18 +47,27 @@ class DetectorNoise:
 
 def target_in_image(tx, ty, cam_x, cam_y, cam_z, axes: Axes, half_size: float, f_px: float, width: int,
                     height: int, xp=ARRAY):
-    """Projected target: centre (u, v) px, box (w, h) px, centre in front of the camera, centre inside the image."""
-    right, down, depth = camera_frame(tx, ty, cam_x, cam_y, cam_z, axes)
-    u, v = to_pixel(right, down, depth, f_px, width, height, xp)
-    # Camera coordinates are linear in the ground point: a corner at (±s, ±s) from the centre
-    # shifts them by ±s·(east part) ± s·(north part) of each camera axis.
-    r_sum, r_diff = half_size * (axes.rx + axes.ry), half_size * (axes.rx - axes.ry)
-    d_sum, d_diff = half_size * (axes.bx + axes.by), half_size * (axes.bx - axes.by)
-    z_sum, z_diff = half_size * (axes.dx + axes.dy), half_size * (axes.dx - axes.dy)
-    u0, v0 = to_pixel(right - r_sum, down - d_sum, depth - z_sum, f_px, width, height, xp)  # south-west
-    u1, v1 = to_pixel(right + r_diff, down + d_diff, depth + z_diff, f_px, width, height, xp)  # south-east
-    u2, v2 = to_pixel(right + r_sum, down + d_sum, depth + z_sum, f_px, width, height, xp)  # north-east
-    u3, v3 = to_pixel(right - r_diff, down - d_diff, depth - z_diff, f_px, width, height, xp)  # north-west
+    """Projected target: centre (u, v) px, box (w, h) px, centre in front of the camera, centre inside the image.
+
+    geometry.camera_frame and to_pixel, written out inline: this runs every step of every env.
+    """
+    dx, dy, dz, rx, ry, bx, by, bz = axes
+    east, north, up = tx - cam_x, ty - cam_y, -cam_z
+    right, down, depth = east * rx + north * ry, east * bx + north * by + up * bz, east * dx + north * dy + up * dz
+    inv = f_px / xp.maximum(depth, 1e-6)
+    u, v = width * 0.5 + right * inv, height * 0.5 + down * inv
+    # Camera coordinates are linear in the ground point: a corner at (±s, ±s) from the centre shifts
+    # them by ±s·(east part) ± s·(north part) of each camera axis. The box is the corners' extent
+    # (the image-centre offset cancels in it).
+    r_sum, r_diff = half_size * (rx + ry), half_size * (rx - ry)
+    d_sum, d_diff = half_size * (bx + by), half_size * (bx - by)
+    z_sum, z_diff = half_size * (dx + dy), half_size * (dx - dy)
+    inv0 = f_px / xp.maximum(depth - z_sum, 1e-6)  # south-west
+    inv1 = f_px / xp.maximum(depth + z_diff, 1e-6)  # south-east
+    inv2 = f_px / xp.maximum(depth + z_sum, 1e-6)  # north-east
+    inv3 = f_px / xp.maximum(depth - z_diff, 1e-6)  # north-west
+    u0, u1, u2, u3 = (right - r_sum) * inv0, (right + r_diff) * inv1, (right + r_sum) * inv2, (right - r_diff) * inv3
+    v0, v1, v2, v3 = (down - d_sum) * inv0, (down + d_diff) * inv1, (down + d_sum) * inv2, (down - d_diff) * inv3
     box_w = xp.max4(u0, u1, u2, u3) - xp.min4(u0, u1, u2, u3)
     box_h = xp.max4(v0, v1, v2, v3) - xp.min4(v0, v1, v2, v3)
     front = depth > 1e-6

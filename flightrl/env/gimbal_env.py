@@ -96,7 +96,7 @@ class GimbalTrackEnv(gymnasium.Env):
         start = len(self._inputs)
         steps = np.arange(start, max(upto + 1, start + _INPUT_CHUNK))
         inputs = self.world.step_inputs(self._key, self._plan, steps)
-        self._inputs.extend(np.stack(inputs, -1).tolist())
+        self._inputs.extend(np.array(inputs).T.tolist())
 
     def step(self, action):
         s = self._state

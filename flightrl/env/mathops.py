@@ -33,7 +33,8 @@ SCALAR = SimpleNamespace(
 
 ARRAY = SimpleNamespace(
     sin=np.sin, cos=np.cos, tan=np.tan, sqrt=np.sqrt, exp=np.exp, hypot=np.hypot, radians=np.radians,
-    degrees=np.degrees, floor=np.floor, minimum=np.minimum, maximum=np.maximum, clip=np.clip, where=np.where,
+    degrees=np.degrees, floor=np.floor, minimum=np.minimum, maximum=np.maximum, where=np.where,
+    clip=lambda x, lo, hi: np.minimum(np.maximum(x, lo), hi),  # np.clip's wrapper costs more than the work
     logical_not=np.logical_not,
     max4=lambda a, b, c, d: np.maximum(np.maximum(a, b), np.maximum(c, d)),
     min4=lambda a, b, c, d: np.minimum(np.minimum(a, b), np.minimum(c, d)),

@@ -25,6 +25,7 @@ _TO_UNIT = 2.0**-53
 # Step channels: one uniform each per (episode, step).
 WIND_X, WIND_Y, WIND_Z, MISS, JITTER_U, JITTER_V = range(6)
 STEP_CHANNELS = 6
+_PAIR_CHANNELS = np.arange(STEP_CHANNELS // 2, dtype=np.uint64)
 
 # Reset draws use a counter no step reaches: the random start, the recorded episode, then one
 # channel per single-wind gust (its direction).
@@ -50,10 +51,20 @@ def uniform(key, counter, channel) -> np.ndarray:
 
 
 def step_uniforms(key, steps) -> np.ndarray:
-    """(..., STEP_CHANNELS) uniforms for the given steps: key (...) or scalar, steps broadcast with it."""
+    """(..., STEP_CHANNELS) uniforms for the given steps: key (...) or scalar, steps broadcast with it.
+
+    Every step draws STEP_CHANNELS numbers for every env, so each 64-bit hash gives two of them
+    (its high and low 32 bits): half the hashing, and 2^-32 resolution is plenty for noise.
+    """
     key = np.asarray(key, dtype=np.uint64)[..., None]
     steps = np.asarray(steps, dtype=np.uint64)[..., None]
-    return uniform(key, steps, np.arange(STEP_CHANNELS, dtype=np.uint64))
+    with np.errstate(over="ignore"):
+        z = _mix(key + steps * _GOLDEN + _PAIR_CHANNELS * _CHANNEL_STRIDE)
+    pairs = np.empty(z.shape + (2,))  # (..., STEP_CHANNELS // 2, 2): assignment converts to float64
+    pairs[..., 0] = z >> np.uint64(32)
+    pairs[..., 1] = z & np.uint64(0xFFFFFFFF)
+    pairs *= 2.0**-32
+    return pairs.reshape(*z.shape[:-1], STEP_CHANNELS)
 
 
 def reset_uniforms(key, gusts: int = 0) -> np.ndarray:

@@ -71,6 +71,9 @@ class SimParams:
                    terminate_on_out_of_frame=bool(c.terminate_on_out_of_frame))
 
 
+_NO_MOTION = np.zeros(2)
+
+
 class SimState:
     """The world's state (floats, or arrays of N envs) and the outputs of the last step."""
 
@@ -161,6 +164,10 @@ class World:
         self.continuous = wind.has_continuous(c.wind)
         # Gust moments are fixed by the path and horizon; only their directions are drawn.
         self.gust_schedule = self._gust_schedule(c.episode_steps)
+        # Square, circle and figure-eight are the same every episode: computed once, looked up per step.
+        self.fixed_path = None
+        if c.path in ("square", "circle", "figure8"):
+            self.fixed_path = self.target_xy(None, np.arange(c.episode_steps + 1))
         if self.tracks:
             self.track_gusts = np.stack([self._gust_schedule(h) for h in self.track_horizon])
 
@@ -182,7 +189,7 @@ class World:
                                                   u[..., noise.HEADING], u[..., noise.SPEED], center=self.center,
                                                   side_m=self.side_m, max_speed_mps=c.random_speed_max_mps)
         else:
-            start = velocity = np.zeros(shape + (2,))
+            start = velocity = np.zeros(shape + (2,)) if shape else _NO_MOTION
         if c.path == "recorded":
             if c.recorded_episode is not None:
                 episode = np.full(shape, [t.episode for t in self.tracks].index(c.recorded_episode))
@@ -191,23 +198,25 @@ class World:
                                      len(self.tracks) - 1)
             horizon, yaw0, pitch0 = self.track_horizon[episode], self.track_yaw0[episode], self.track_pitch0[episode]
             starts = self.track_gusts[episode]
-        else:
+        elif shape:
             episode = np.zeros(shape, dtype=np.int64)
             horizon = np.full(shape, c.episode_steps)
             yaw0, pitch0 = np.full(shape, c.nominal_yaw_deg), np.full(shape, c.nominal_pitch_deg)
             starts = np.broadcast_to(self.gust_schedule, shape + self.gust_schedule.shape)
+        else:  # one env (the single env's reset: cheap constants)
+            episode, horizon, yaw0, pitch0 = 0, c.episode_steps, c.nominal_yaw_deg, c.nominal_pitch_deg
+            starts = self.gust_schedule
         if gusts:
             heading = 2.0 * np.pi * u[..., noise.RESET_CHANNELS:]
             gust_cos, gust_sin = np.cos(heading), np.sin(heading)
         else:
-            gust_cos = gust_sin = np.zeros(starts.shape)
+            gust_cos = gust_sin = np.zeros(np.shape(starts))
         return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, gust_cos, gust_sin)
 
-    def step_inputs(self, key, plan: Plan, t) -> StepInputs:
-        """The world's inputs at step(s) t: key/plan of one env with t (T,), or of N envs with t (N,)."""
+    def target_xy(self, plan: Plan, t):
+        """The target's ground position at step(s) t, from the path's pure function."""
         c = self.config
-        t = np.asarray(t)
-        t_s = t * c.dt
+        t_s = np.asarray(t) * c.dt
         if c.path == "square":
             tx, ty = target.square_path(t_s, center=self.center, side_m=self.side_m, speed_mps=c.target_speed_mps)
         elif c.path == "random":
@@ -222,8 +231,18 @@ class World:
             frame = np.minimum(t, self.track_len[plan.episode] - 1)
             xy = self.track_xy[plan.episode, frame]
             tx, ty = xy[..., 0], xy[..., 1]
+        return tx, ty
+
+    def step_inputs(self, key, plan: Plan, t) -> StepInputs:
+        """The world's inputs at step(s) t: key/plan of one env with t (T,), or of N envs with t (N,)."""
+        c = self.config
+        t = np.asarray(t)
+        if self.fixed_path is not None and np.max(t) < len(self.fixed_path[0]):
+            tx, ty = self.fixed_path[0][t], self.fixed_path[1][t]
+        else:
+            tx, ty = self.target_xy(plan, t)
         u = noise.step_uniforms(key, t)
-        zeros = np.zeros(np.shape(t_s))
+        zeros = np.zeros(t.shape)
         if self.continuous:
             force = wind.continuous_force(u[..., noise.WIND_X:noise.WIND_Z + 1], c.wind_force_n)
             fx, fy, fz = force[..., 0], force[..., 1], force[..., 2]
@@ -233,7 +252,7 @@ class World:
             gx, gy = wind.gust_force(t, plan.gust_starts, self.gust_steps, plan.gust_cos, plan.gust_sin,
                                      c.gust_force_n)
             fx, fy = fx + gx, fy + gy
-        return StepInputs(tx + zeros, ty + zeros, fx, fy, fz, u[..., noise.MISS], u[..., noise.JITTER_U],
+        return StepInputs(tx, ty, fx, fy, fz, u[..., noise.MISS], u[..., noise.JITTER_U],
                           u[..., noise.JITTER_V])
 
 

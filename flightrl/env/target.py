@@ -28,21 +28,16 @@ from flightrl.env import camera
 
 PATHS = ("square", "random", "recorded", "circle", "figure8")
 
-# Square corners from the south-west, counter-clockwise, and the direction of travel along each side.
-_CORNERS = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
-_HEADINGS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
-
 
 def square_path(t_s, *, center, side_m: float, speed_mps: float):
     """(x, y) on the square's perimeter after t_s seconds."""
     lap = 4.0 * side_m
     s = np.asarray(t_s, dtype=np.float64) * speed_mps
-    s = s - lap * np.floor(s / lap)  # np.mod on floats is ~30x slower than floor
-    side = np.minimum(np.floor(s / side_m), 3.0).astype(np.int64)
-    along = s - side * side_m
-    x = center[0] + _CORNERS[side, 0] * side_m + _HEADINGS[side, 0] * along
-    y = center[1] + _CORNERS[side, 1] * side_m + _HEADINGS[side, 1] * along
-    return x, y
+    s = s - lap * np.floor(s / lap)  # distance along this lap (np.mod on floats is ~30x slower)
+    # Each side adds its own stretch of travel: east, north, west, south.
+    east = np.minimum(s, side_m) - np.minimum(np.maximum(s - 2.0 * side_m, 0.0), side_m)
+    north = np.minimum(np.maximum(s - side_m, 0.0), side_m) - np.maximum(s - 3.0 * side_m, 0.0)
+    return center[0] - side_m / 2.0 + east, center[1] - side_m / 2.0 + north
 
 
 def _reflect(x, lo: float, hi: float):

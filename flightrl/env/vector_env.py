@@ -95,7 +95,7 @@ class GimbalTrackVectorEnv(VectorEnv):
             plan = self.world.plan(self._keys[rows])
             for field, new in zip(self._plan, plan, strict=True):
                 field[rows] = new
-            fresh, obs[rows] = self._start(self._keys[rows], Plan(*(f[rows] for f in self._plan)))
+            fresh, obs[rows] = self._start(self._keys[rows], plan)
             s.copy_rows_from(fresh, rows)
         else:
             info["final_obs"] = obs
@@ -103,22 +103,28 @@ class GimbalTrackVectorEnv(VectorEnv):
 
     def _info(self) -> dict:
         s, p = self._state, self.params
-        n = self.num_envs
+        # The vector-valued entries share one (14, N) buffer, each a transposed (N, k) view of it:
+        # one allocation and 14 contiguous row writes instead of five stacks.
+        rows = (s.aim_x - s.target_x, s.aim_y - s.target_y, s.target_x, s.target_y, s.aim_x, s.aim_y, s.fx, s.fy,
+                s.fz, s.cmd_yaw_dps, s.cmd_pitch_dps, s.dx, s.dy, p.altitude + s.dz)
+        v = np.empty((len(rows), self.num_envs))
+        for i, row in enumerate(rows):
+            v[i] = row
         return {
-            "aim_error_m": np.stack([s.aim_x - s.target_x, s.aim_y - s.target_y], -1),
+            "aim_error_m": v[0:2].T,
             "dist_m": s.dist,
             "pixel_error": pixel_error(s.u, s.v, s.front, p.width, p.height, ARRAY),
             "engaged": s.engaged,
             "out_of_frame": s.left_frame,
             "in_frame": s.in_frame,
             "visible": s.visible,
-            "target_xy": np.stack([s.target_x, s.target_y], -1),
-            "aim_xy": np.stack([s.aim_x, s.aim_y], -1),
-            "wind_force": np.stack(np.broadcast_arrays(s.fx, s.fy, s.fz), -1).reshape(n, 3),
-            "command_dps": np.stack(np.broadcast_arrays(s.cmd_yaw_dps, s.cmd_pitch_dps), -1).reshape(n, 2),
+            "target_xy": v[2:4].T,
+            "aim_xy": v[4:6].T,
+            "wind_force": v[6:9].T,
+            "command_dps": v[9:11].T,
             "yaw_deg": s.yaw,
             "pitch_deg": s.pitch,
-            "drone_pos": np.stack([s.dx, s.dy, p.altitude + s.dz], -1),
+            "drone_pos": v[11:14].T,
             "hold_count": s.hold_count,
             "step": s.t,
         }
