@@ -48,10 +48,19 @@ def pad_texture(style: str, rng: np.random.Generator, pixels: int = 200) -> np.n
     return img
 
 
+_NOISE = np.random.default_rng(12345).standard_normal((560, 1100, 3), dtype=np.float32)  # fits 960x480
+
+
+def gaussian_noise(rng: np.random.Generator, height: int, width: int, channels: int = 3) -> np.ndarray:
+    """Unit Gaussian noise: a random crop of one fixed field (drawing it anew costs ~40 ms)."""
+    y, x = rng.integers(0, _NOISE.shape[0] - height), rng.integers(0, _NOISE.shape[1] - width)
+    return _NOISE[y : y + height, x : x + width, :channels]
+
+
 def background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
     """Grass/dirt-like texture with a few bright clutter shapes (stripes, blobs, a letter T)."""
     noise = cv2.resize(rng.random((height // 8, width // 8)).astype(np.float32), (width, height))
-    fine = rng.normal(0, 1, (height, width)).astype(np.float32)
+    fine = gaussian_noise(rng, height, width, 1)[..., 0]
     tone = np.array(rng.choice([(70, 110, 50), (120, 100, 70), (90, 90, 95)]), np.float32)
     img = tone * (0.7 + 0.6 * noise[..., None]) + 8 * fine[..., None]
     img = np.clip(img, 0, 255).astype(np.uint8)
@@ -93,14 +102,23 @@ def draw_pad_scene(rng: np.random.Generator, width: int = 960, height: int = 480
     keystone = np.array([[1.0, 0, 0], [0, 1, 0], [0, rng.uniform(-0.3, 0.3) / diameter, 1]])
     to_place = np.array([[1.0, 0, cx], [0, 1, cy], [0, 0, 1]])
     homography = to_place @ keystone @ rotate_scale @ to_centre
-    warped = cv2.warpPerspective(pad, homography, (width, height), flags=cv2.INTER_AREA)
+    # Warp and blend only inside the pad's bounding box (the rest of the frame is untouched).
+    corners = cv2.perspectiveTransform(np.array([[[0, 0], [n, 0], [n, n], [0, n]]], np.float64), homography)[
+        0
+    ]
+    x0, y0 = np.floor(corners.min(0)).astype(int) - 1
+    x1, y1 = np.ceil(corners.max(0)).astype(int) + 1
+    shift = np.array([[1.0, 0, -x0], [0, 1, -y0], [0, 0, 1]])
+    warped = cv2.warpPerspective(pad, shift @ homography, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
     alpha = warped[..., 3:4].astype(np.float32) / 255
-    frame = background(rng, width, height).astype(np.float32)
-    frame = frame * (1 - alpha) + warped[..., :3].astype(np.float32) * alpha
-    frame = np.clip(frame + rng.normal(0, 2.5, frame.shape), 0, 255).astype(np.uint8)
+    frame = background(rng, width, height)
+    roi = frame[y0:y1, x0:x1].astype(np.float32)
+    frame[y0:y1, x0:x1] = np.clip(roi * (1 - alpha) + warped[..., :3] * alpha, 0, 255).astype(np.uint8)
+    frame = np.clip(frame + 2.5 * gaussian_noise(rng, height, width), 0, 255).astype(np.uint8)
     ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 85])  # as a camera stream would
     frame = cv2.imdecode(jpeg, cv2.IMREAD_UNCHANGED)
     ys, xs = np.nonzero(alpha[..., 0] > 0.5)
+    xs, ys = xs + x0, ys + y0
     box = np.array(
         [(xs.min() + xs.max() + 1) / 2, (ys.min() + ys.max() + 1) / 2, np.ptp(xs) + 1, np.ptp(ys) + 1], float
     )
