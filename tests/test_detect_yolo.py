@@ -71,14 +71,19 @@ class ConstantHead(torch.nn.Module):
         return self.output.expand(images.shape[0], *self.output.shape[1:]) + zero
 
 
-def export(path, output: np.ndarray, *, names=None, dynamic_batch=False) -> str:
+def export(path, output: np.ndarray, *, names=None, dynamic_batch=False, dynamic_size=False) -> str:
+    axes = {}
+    if dynamic_batch or dynamic_size:
+        axes = {"images": {0: "batch"}, "output0": {0: "batch"}}
+        if dynamic_size:
+            axes["images"].update({2: "height", 3: "width"})
     torch.onnx.export(
         ConstantHead(output),
         (torch.zeros(1, 3, 640, 640),),
         str(path),
         input_names=["images"],
         output_names=["output0"],
-        dynamic_axes={"images": {0: "batch"}, "output0": {0: "batch"}} if dynamic_batch else None,
+        dynamic_axes=axes or None,
         opset_version=17,
         dynamo=False,
     )
@@ -101,6 +106,13 @@ def models(tmp_path_factory):
         "yolov5": export(folder / "v5.onnx", v5, names=NAMES),
         "yolov5_unnamed_dynamic": export(folder / "v5_dyn.onnx", v5, dynamic_batch=True),
         "flat": export(folder / "flat.onnx", np.zeros((1, 7), np.float32)),
+        # Dynamic height/width: a 960x480 frame goes in as 640x320 (stride-aligned, no padding).
+        "yolov8_rect": export(
+            folder / "v8_rect.onnx",
+            prediction_rows("yolov8", input_size=None).T[None],
+            names=NAMES,
+            dynamic_size=True,
+        ),
     }
 
 
@@ -132,6 +144,21 @@ def test_layout_decodes_to_the_original_frame(models, model):
     assert detector.settings["class_names"] == NAMES
     (boxes,) = detector.detect([frame()])
     assert_boxes(boxes, EXPECTED, NAMES)
+
+
+def test_dynamic_input_size_letterboxes_to_the_stride(models):
+    detector = YoloDetector(models["yolov8_rect"], imgsz=640)
+    assert detector.input_size is None and detector.settings["imgsz"] == 640
+    assert_boxes(detector.detect([frame()])[0], EXPECTED, NAMES)
+
+
+def test_detector_names():
+    assert make_detector("log") is None  # the pipeline uses the recording's own boxes
+    none = make_detector("none")
+    assert none.name == "none" and none.detect([frame(), frame()]) == [[], []]
+    with pytest.raises(ConfigError) as info:
+        make_detector("ssd")
+    assert "log, pad, yolo, none" in info.value.fix
 
 
 def test_without_names_class_ids_are_labels(models):
@@ -172,6 +199,18 @@ def test_dynamic_batch_and_fixed_batch_agree(models):
     for boxes_a, boxes_b in zip(a, b, strict=True):
         assert_boxes(boxes_a, EXPECTED, ["0", "1", "2"])
         assert [x[:4] for x in as_rows(boxes_a)] == [x[:4] for x in as_rows(boxes_b)]
+
+
+def test_a_fixed_batch_of_three_is_filled(tmp_path):
+    weights = tmp_path / "batch3.onnx"
+    output = np.repeat(prediction_rows("yolov8").T[None], 3, 0)
+    torch.onnx.export(ConstantHead(output), (torch.zeros(3, 3, 640, 640),), str(weights), dynamo=False)
+    detector = YoloDetector(weights, batch=8)
+    assert detector.batch == 3  # the model's own batch, whatever was asked
+    results = detector.detect([frame() for _ in range(4)])  # one full batch, one padded
+    assert len(results) == 4
+    for boxes in results:
+        assert_boxes(boxes, EXPECTED, ["0", "1", "2"])
 
 
 def test_not_an_onnx_file_names_the_file(tmp_path):
