@@ -267,3 +267,23 @@ def test_lerobot_dataset_viz_opens_flightrl_datasets(tmp_path, dataset):
     assert contents["observation.images.gimbal"]["rows"] == 30
     assert contents["action"]["rows"] == 30
     shutil.rmtree(out_dir)
+
+
+# -- what `flightrl train --rerun` calls ---------------------------------------------------------------
+
+
+def test_log_policy_episode_on_a_trained_run(tmp_path, dataset):
+    """A (tiny) DDPG run flies one episode beside the IBVS baseline; `flightrl view RUN_DIR` shows it again."""
+    from flightrl.viz import log_policy_episode
+
+    run = tmp_path / "run"
+    assert cli_main(["train", "--dataset", str(dataset), "--out", str(run), "--steps", "200", "--num-envs", "2",
+                     "--eval-every", "0", "--eval-episodes", "1", "--no-progress"]) == 0
+    out = log_policy_episode(run, dataset, tmp_path / "train.rrd", seed=3, max_steps=25)
+    contents = rrd_contents(out)
+    for key in ("ddpg", "ibvs"):
+        assert contents[f"eval/{key}/camera/image"]["rows"] == 26  # reset + 25 steps, rendered
+        assert contents[f"eval/{key}/reward"]["rows"] == 26
+    assert cli_main(["view", str(run), "--out", str(tmp_path / "again.rrd")]) == 0
+    again = rrd_contents(tmp_path / "again.rrd")
+    assert again["eval/ddpg/gimbal/yaw"]["rows"] == contents["eval/ddpg/gimbal/yaw"]["rows"]
