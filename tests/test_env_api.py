@@ -105,3 +105,17 @@ def test_vector_env_equals_n_single_envs_step_by_step(flight, path, wind):
                 obs, _ = env.reset()  # same-step autoreset: the vector env already returns the new episode
             np.testing.assert_array_equal(vobs[i], obs)
     assert episodes_ended > 0  # the comparison crossed autoresets
+
+
+def test_render_state_matches_the_step_and_renders_rgb_frames(dataset_dir):
+    env = gymnasium.make("flightrl/GimbalTrack-v0", dataset=str(dataset_dir), render_mode="rgb_array",
+                         path="recorded", wind="mixed")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.3, -0.2], np.float32))
+    state = env.unwrapped.render_state()
+    np.testing.assert_allclose(state.cam_pos, info["drone_pos"])
+    np.testing.assert_allclose(state.target_xy, info["target_xy"])
+    assert (state.yaw_deg, state.pitch_deg) == (info["yaw_deg"], info["pitch_deg"])
+    assert info["drone_pos"][2] != 10.0  # the wind moved the camera, and the renderer sees it
+    frame = env.render()
+    assert frame.shape == (64, 96, 3) and frame.dtype == np.uint8
