@@ -294,7 +294,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, call
     prepare_run_dir(cfg, resume)
     if cfg.controller == "pid":
         return _tune(cfg, flight, progress)
-    return _train_ddpg(cfg, flight, resume, progress, callback)
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.torch_threads)
+    try:
+        return _train_ddpg(cfg, flight, resume, progress, callback)
+    finally:
+        torch.set_num_threads(threads)  # the caller's setting (tests, notebooks) comes back
 
 
 def _tune(cfg: TrainConfig, flight, progress: bool) -> TrainResult:
@@ -351,7 +358,6 @@ def _progress_bar(enabled: bool, total: int, desc: str, initial: int = 0):
 
 
 def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback) -> TrainResult:
-    import torch
 
     from flightrl.agents.buffers import MixedSampler, ReplayBuffer
     from flightrl.agents.ddpg import DDPGAgent
@@ -366,7 +372,6 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
         policy_input_dim,
     )
 
-    torch.set_num_threads(cfg.torch_threads)
     run_dir, d, n = Path(cfg.out), cfg.ddpg, cfg.num_envs
     obs_dim = policy_input_dim(len(OBS_NAMES), cfg.obs_delta)
     agent = DDPGAgent(obs_dim, 2, d)
