@@ -46,7 +46,7 @@ def hover_step(pos, vel, force, *, dt: float, mass: float, stiffness: float, dam
 
 def continuous_force(u, force_n: float):
     """Uniform force in [−F, F] from uniforms u in [0, 1)."""
-    return (2.0 * u - 1.0) * force_n
+    return u * (2.0 * force_n) - force_n
 
 
 def gust_starts(path: str, horizon: int, fps: float, gust_steps: int, *, side_m: float, speed_mps: float) -> np.ndarray:
