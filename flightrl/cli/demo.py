@@ -120,15 +120,6 @@ def not_built_reason(command: str) -> str | None:
     return None
 
 
-def has_saved_episodes(run_dir: Path) -> bool:
-    """Whether ``flightrl view RUN_DIR`` has evaluation episodes to show (flightrl.viz's folder layout)."""
-    try:
-        from flightrl.viz.record import EPISODES_DIR
-    except ImportError:
-        return False
-    return (run_dir / EPISODES_DIR).is_dir()
-
-
 def run_command(name: str, argv: list[str], outputs: list[Path], *, debug: bool) -> StepResult:
     """One later step: ``flightrl ARGV`` in this process, or skipped while that sub-command is not built."""
     from flightrl.cli import main
@@ -196,8 +187,10 @@ def run(args) -> int:
     seed = str(args.seed)
     train = ["--dataset", ds, "--seed", seed, "--eval-every", str(budget.eval_every),
              "--eval-episodes", str(budget.train_eval_episodes), "--no-progress"]
+    episode_rrd = out / "ddpg_episode.rrd"  # one square-path episode of the policy beside a baseline
     steps.append(run_command("train DDPG", ["train", "--out", str(ddpg), "--controller", "ddpg",
-                                            "--steps", str(budget.train_steps), *train], [ddpg], debug=debug))
+                                            "--steps", str(budget.train_steps), "--rerun", str(episode_rrd),
+                                            *train], [ddpg, episode_rrd], debug=debug))
     steps.append(run_command("tune PID", ["train", "--out", str(pid), "--controller", "pid", *train], [pid],
                              debug=debug))
 
@@ -217,12 +210,6 @@ def run(args) -> int:
         steps.append(run_command("export ONNX", ["export", str(ddpg), "--onnx", str(onnx)], [onnx], debug=debug))
     else:
         steps.append(StepResult("export ONNX", "skipped", "no trained DDPG run"))
-    if has_saved_episodes(ddpg):
-        recording = out / "ddpg_eval.rrd"
-        steps.append(run_command("view DDPG run", ["view", str(ddpg), "--out", str(recording)], [recording],
-                                 debug=debug))
-    else:
-        steps.append(StepResult("view DDPG run", "skipped", f"no evaluation episodes saved in {ddpg} to show"))
     return finish(out, steps)
 
 
