@@ -273,12 +273,16 @@ def test_lerobot_dataset_viz_opens_flightrl_datasets(tmp_path, dataset):
 
 
 def test_log_policy_episode_on_a_trained_run(tmp_path, dataset):
-    """A (tiny) DDPG run flies one episode beside the IBVS baseline; `flightrl view RUN_DIR` shows it again."""
+    """A (tiny) DDPG run flies beside the IBVS baseline; `flightrl view RUN_DIR` shows what was saved."""
     from flightrl.viz import log_policy_episode
 
     run = tmp_path / "run"
     assert cli_main(["train", "--dataset", str(dataset), "--out", str(run), "--steps", "200", "--num-envs", "2",
                      "--eval-every", "0", "--eval-episodes", "1", "--no-progress"]) == 0
+    # Nothing saved yet: view flies one whole evaluation episode on the run's dataset.
+    assert cli_main(["view", str(run), "--out", str(tmp_path / "first.rrd")]) == 0
+    first = rrd_contents(tmp_path / "first.rrd")
+    assert first["eval/ddpg/gimbal/yaw"]["rows"] == first["eval/ibvs/gimbal/yaw"]["rows"] > 100
     out = log_policy_episode(run, dataset, tmp_path / "train.rrd", seed=3, max_steps=25)
     contents = rrd_contents(out)
     for key in ("ddpg", "ibvs"):
@@ -286,4 +290,5 @@ def test_log_policy_episode_on_a_trained_run(tmp_path, dataset):
         assert contents[f"eval/{key}/reward"]["rows"] == 26
     assert cli_main(["view", str(run), "--out", str(tmp_path / "again.rrd")]) == 0
     again = rrd_contents(tmp_path / "again.rrd")
-    assert again["eval/ddpg/gimbal/yaw"]["rows"] == contents["eval/ddpg/gimbal/yaw"]["rows"]
+    assert again["eval/ddpg/gimbal/yaw"]["rows"] == 26  # the episodes saved last, re-rendered
+    assert again["eval/ddpg/camera/image"]["rows"] == 26

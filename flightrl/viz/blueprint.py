@@ -8,20 +8,44 @@ plots that overlay the controllers, so they compare at a glance.
 
 from __future__ import annotations
 
+import numpy as np
 import rerun.blueprint as rrb
 
-from flightrl.viz.log import entity
+from flightrl.viz.log import entity, ground_view
+from flightrl.viz.trace import EpisodeTrace
 
 
 def _title(prefix: str) -> str:
     return prefix.rsplit("/", 1)[-1] if prefix else "camera"
 
 
-def episode_blueprint(prefixes: list[str]) -> rrb.Blueprint:
-    """Camera and ground views per prefix; gimbal, command, error and reward plots across them."""
+def ground_bounds(traces: list[EpisodeTrace], margin_m: float = 1.5) -> rrb.VisualBounds2D | None:
+    """A ground view framing the target's path and the drone, in the view's north-up coordinates.
+
+    The aim point is left out on purpose: a gimbal pitched near the horizon sends it hundreds of
+    metres away, and the view would lose the target.
+    """
+    points = [ground_view(t.target_xy) for t in traces]
+    points += [ground_view(t.drone_pos[:, :2]) for t in traces if t.drone_pos is not None]
+    points = np.concatenate(points) if points else np.empty((0, 2))
+    points = points[np.isfinite(points).all(-1)]
+    if not len(points):
+        return None
+    lo, hi = points.min(0), points.max(0)
+    margin = max(margin_m, 0.25 * float((hi - lo).max()))
+    return rrb.VisualBounds2D(x_range=(float(lo[0] - margin), float(hi[0] + margin)),
+                              y_range=(float(lo[1] - margin), float(hi[1] + margin)))
+
+
+def episode_blueprint(prefixes: list[str], traces: list[EpisodeTrace] | None = None) -> rrb.Blueprint:
+    """Camera and ground views per prefix; gimbal, command, error and reward plots across them.
+
+    ``traces`` (one per prefix, optional) frame the ground views on what the episodes visit.
+    """
     cameras = [rrb.Spatial2DView(origin=entity(p, "camera/image"), name=f"{_title(p)}: camera") for p in prefixes]
-    grounds = [rrb.Spatial2DView(origin=entity(p, "ground"), name=f"{_title(p)}: ground (north up, m)")
-               for p in prefixes]
+    bounds = ground_bounds(traces) if traces else None
+    grounds = [rrb.Spatial2DView(origin=entity(p, "ground"), name=f"{_title(p)}: ground (north up, m)",
+                                 visual_bounds=bounds) for p in prefixes]
 
     def plot(name: str, *paths: str) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(name=name, origin="/", contents=[entity(p, q) for p in prefixes for q in paths])

@@ -37,6 +37,7 @@ TIME_TIMELINE = "time"
 TARGET_COLOR = (255, 80, 40)
 AIM_COLOR = (40, 200, 255)
 DRONE_COLOR = (240, 240, 240)
+CROSSHAIR_COLOR = (255, 235, 0)
 WIND_COLOR = (120, 255, 120)
 YAW_COLOR = (230, 160, 30)
 PITCH_COLOR = (80, 150, 255)
@@ -82,11 +83,11 @@ def log_image_frame(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace) -
     w, h = trace.width, trace.height
     rec.log(entity(prefix, "camera/image/frame"),
             rr.LineStrips2D([[(0, 0), (w, 0), (w, h), (0, h), (0, 0)]], colors=(90, 90, 90)), static=True)
-    arm = max(0.05 * min(w, h), 4.0)
+    arm = max(0.08 * min(w, h), 4.0)
     cx, cy = w / 2, h / 2
     rec.log(entity(prefix, "camera/image/centre"),
             rr.LineStrips2D([[(cx - arm, cy), (cx + arm, cy)], [(cx, cy - arm), (cx, cy + arm)]],
-                            colors=(255, 255, 255), radii=rr.Radius.ui_points(1.5)), static=True)
+                            colors=CROSSHAIR_COLOR, radii=rr.Radius.ui_points(2.0)), static=True)
 
 
 def log_camera_images(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace,

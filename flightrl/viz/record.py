@@ -125,7 +125,7 @@ def record_eval_episodes(path_rrd: str | Path, episodes_by_controller: dict, *, 
     episodes = {key: _as_episode(value) for key, value in episodes_by_controller.items()}
     prefixes = [f"{EVAL_PREFIX}/{key}" for key in episodes]
     rec = new_recording(name)
-    rec.save(path_rrd, default_blueprint=episode_blueprint(prefixes))
+    rec.save(path_rrd, default_blueprint=episode_blueprint(prefixes, [e.trace for e in episodes.values()]))
     for i, (prefix, (key, episode)) in enumerate(zip(prefixes, episodes.items(), strict=True)):
         log_trace(rec, prefix, episode.trace, episode.frames, name=key,
                   color=CONTROLLER_COLORS[i % len(CONTROLLER_COLORS)], jpeg_quality=jpeg_quality,
@@ -143,7 +143,7 @@ def record_dataset_episode(dataset, path_rrd: str | Path, episode: int = 0, *, j
     flight = load_flight(dataset) if isinstance(dataset, (str, Path)) else dataset
     trace = trace_from_flight(flight, episode)
     rec = new_recording(f"{flight.root.name}/episode_{episode}")
-    rec.save(path_rrd, default_blueprint=episode_blueprint([""]))
+    rec.save(path_rrd, default_blueprint=episode_blueprint([""], [trace]))
     log_trace(rec, "", trace, flight.frames(episode), jpeg_quality=jpeg_quality, image_stride=image_stride)
     rec.flush()
     rec.disconnect()
@@ -209,10 +209,21 @@ def load_eval_episodes(run_dir: str | Path, *, render: bool = True, dataset: str
 
 def record_run(run_dir: str | Path, path_rrd: str | Path, *, dataset: str | Path | None = None,
                jpeg_quality: int = 75, image_stride: int = 1) -> Path:
-    """What ``flightrl view RUN_DIR`` writes: the run's evaluation episodes, controllers side by side."""
+    """What ``flightrl view RUN_DIR`` writes: the run's evaluation episodes, controllers side by side.
+
+    Episodes saved in ``RUN_DIR/eval/episodes/`` are shown as saved; a trained run without them
+    flies one now (``log_policy_episode``) on ``dataset`` or the dataset its config names.
+    """
+    run_dir = Path(run_dir)
+    if not (run_dir / EPISODES_DIR / EPISODES_INDEX).is_file() and (run_dir / "config.json").is_file():
+        dataset = dataset or json.loads((run_dir / "config.json").read_text()).get("dataset")
+        if dataset is None or not Path(dataset).is_dir():
+            raise DatasetError("the run's dataset is not there to fly an evaluation episode on", where=dataset,
+                               fix="pass --dataset DATASET_DIR")
+        return log_policy_episode(run_dir, dataset, path_rrd)
     episodes = load_eval_episodes(run_dir, dataset=dataset)
     return record_eval_episodes(path_rrd, episodes, jpeg_quality=jpeg_quality, image_stride=image_stride,
-                                name=Path(run_dir).name)
+                                name=run_dir.name)
 
 
 def is_dataset(path: str | Path) -> bool:

@@ -159,9 +159,11 @@ def trace_from_infos(infos: list[dict] | dict, *, width: int, height: int, fps: 
         raise ValueError("infos lack 'drone_pos' (GimbalTrackEnv reports it every step)")
     box, inside = target_box_px(target_xy, drone_pos, yaw, pitch, width=width, height=height, hfov_deg=hfov_deg,
                                 size_m=target_size_m)
+    # The env's pixel error is the target centre's; without it, the box centre's (its bounds' centre).
     pixel_error = _stack(infos, "pixel_error")
-    pixel_error = np.where(inside, pixel_error.astype(np.float64), np.nan) if pixel_error is not None else \
-        np.where(inside, np.hypot(box[:, 0] - width / 2, box[:, 1] - height / 2), np.nan)
+    if pixel_error is None:
+        pixel_error = np.hypot(box[:, 0] - width / 2, box[:, 1] - height / 2)
+    pixel_error = np.where(inside, pixel_error.astype(np.float64), np.nan)
     reward = None
     if rewards is not None:
         reward = np.asarray(rewards, dtype=np.float64)
