@@ -78,5 +78,12 @@ def reward(mode: str, *, engaged, out_of_frame, dist, prev_dist, hold_count=0, h
     ``hold_steps``. ``weights`` overrides the mode's row of ``REWARD_TABLE``.
     """
     w = weights or REWARD_TABLE[mode]
-    return (w.step + w.engage * engaged + w.out_of_frame * out_of_frame + w.closer * (dist < prev_dist)
-            + w.farther * (dist > prev_dist) + w.hold * (hold_count >= hold_steps))
+    r = w.step + w.engage * engaged + w.out_of_frame * out_of_frame
+    # Only the terms this mode pays: a zero weight would still cost a comparison per env.
+    if w.closer:
+        r = r + w.closer * (dist < prev_dist)
+    if w.farther:
+        r = r + w.farther * (dist > prev_dist)
+    if w.hold:
+        r = r + w.hold * (hold_count >= hold_steps)
+    return r
