@@ -78,6 +78,18 @@ def test_target_class_is_chosen_over_a_more_confident_other_class():
     assert track_boxes([[b] for b in person], SIZE, TargetTracker(target_class="pad")) == [None] * 10
 
 
+def test_a_one_frame_false_detection_at_the_start_is_replaced():
+    truth = moving_target(20)
+    ghost = Box(850.0, 60.0, 30.0, 30.0, confidence=0.3, class_id="pad")
+    frames = [[ghost]] + [[t] for t in truth[1:]]
+    out = track_boxes(frames, SIZE)
+    assert out[0] == ghost  # online, the first frame cannot know better
+    assert out[1:] == truth[1:]  # but the unconfirmed pick gives way at its first miss
+    # Once confirmed, the identity holds: the same far box later is not taken.
+    frames = [[t] for t in truth[:10]] + [[ghost]] * 5
+    assert track_boxes(frames, SIZE)[10:] == [None] * 5
+
+
 def test_reset_starts_a_new_episode():
     tracker = TargetTracker()
     first, second = moving_target(5), moving_target(5, start=(800.0, 100.0), size=(20.0, 20.0))

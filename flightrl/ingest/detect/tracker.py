@@ -4,7 +4,9 @@ A detector gives any number of boxes per frame; the dataset holds one target. Th
 
 1. **Acquires** the target on the first frame that has a candidate: the most confident box of
    ``target_class`` when given (other classes are never considered), else the most confident
-   box of any class. From then on only boxes of the acquired box's class can continue it.
+   box of any class. From then on only boxes of the acquired box's class can continue it. The
+   pick is tentative for ``confirm_frames`` sightings: missed before that (a one-frame false
+   detection), it is replaced by the frame's best candidate.
 2. **Predicts** where it should be now with a constant-velocity model of the centre (velocity
    smoothed over frames, so one noisy box does not throw it off), its size held.
 3. **Associates** the frame's boxes with the prediction: a box qualifies if it overlaps the
@@ -44,6 +46,8 @@ class _Track:
     vy: float = 0.0
     missed: int = 0
     """Frames since the target was last seen."""
+    hits: int = 1
+    """Frames the target has been seen in."""
 
 
 def box_iou(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:
@@ -65,12 +69,15 @@ class TargetTracker:
         iou_gate: float = 0.1,
         max_center_dist: float = 0.15,
         max_missed: int = 30,
+        confirm_frames: int = 3,
     ):
         self.target_class = target_class
         self.iou_gate = iou_gate
         self.max_center_dist = max_center_dist
         """Gate on the centre distance, as a fraction of the image diagonal (one frame's motion)."""
         self.max_missed = max_missed
+        self.confirm_frames = confirm_frames
+        """Sightings before the identity is fixed; until then a miss lets another box take over."""
         self._track: _Track | None = None
 
     def reset(self) -> None:
@@ -95,9 +102,11 @@ class TargetTracker:
 
         predicted = self._predicted(track)
         best = self._associate(track, predicted, boxes, image_size)
+        if best is None and track.hits < self.confirm_frames:
+            # Not confirmed yet: the first pick may have been a one-frame false detection.
+            return self._acquire(boxes) or self._miss(track)
         if best is None:
-            track.missed += 1
-            return None
+            return self._miss(track)
         self._correct(track, best)
         return best
 
@@ -141,6 +150,11 @@ class TargetTracker:
         return best
 
     @staticmethod
+    def _miss(track: _Track) -> None:
+        track.missed += 1
+        return None
+
+    @staticmethod
     def _correct(track: _Track, box: Box) -> None:
         steps = track.missed + 1
         vx, vy = (box.cx - track.cx) / steps, (box.cy - track.cy) / steps
@@ -148,6 +162,7 @@ class TargetTracker:
         track.vy += VELOCITY_SMOOTHING * (vy - track.vy)
         track.cx, track.cy, track.w, track.h = box.cx, box.cy, box.w, box.h
         track.missed = 0
+        track.hits += 1
 
 
 def track_boxes(
