@@ -119,3 +119,12 @@ def test_render_state_matches_the_step_and_renders_rgb_frames(dataset_dir):
     assert info["drone_pos"][2] != 10.0  # the wind moved the camera, and the renderer sees it
     frame = env.render()
     assert frame.shape == (64, 96, 3) and frame.dtype == np.uint8
+
+
+def test_vector_env_takes_numpy_seeds_and_one_seed_per_env(flight):
+    envs = GimbalTrackVectorEnv(3, flight)
+    a, _ = envs.reset(seed=np.int64(4))
+    b, _ = envs.reset(seed=[4, 5, 6])
+    np.testing.assert_array_equal(a, b)
+    c, _ = envs.reset(seed=[6, 5, 4])
+    np.testing.assert_array_equal(c, b[::-1])

@@ -70,7 +70,7 @@ class GimbalTrackEnv(gymnasium.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._key = None
         self._plan = None
-        self._inputs: list[tuple] = []
+        self._inputs: list[list[float]] = []  # per step: target x, y, wind fx, fy, fz, detector draws
         self._state = None
         self._renderer = None
 

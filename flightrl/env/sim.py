@@ -261,7 +261,7 @@ def initial_state(yaw0, pitch0, horizon, xp=ARRAY) -> SimState:
     s = SimState()
     zero = yaw0 * 0.0
     s.t = np.zeros(np.shape(yaw0), dtype=np.int64) if xp is ARRAY else 0
-    s.horizon = horizon
+    s.horizon = np.array(horizon) if xp is ARRAY else horizon  # own copy: rows are overwritten on autoreset
     s.yaw, s.pitch = yaw0 + zero, pitch0 + zero
     for name in ("yaw_rate", "pitch_rate", "meas_yaw_rate", "meas_pitch_rate", "dx", "dy", "dz", "vx", "vy", "vz",
                  "err_x", "err_y", "box_w", "box_h", "prev_yaw_cmd", "prev_pitch_cmd", "dist", "target_x",

@@ -54,10 +54,11 @@ class GimbalTrackVectorEnv(VectorEnv):
         self._state = None
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        super().reset(seed=seed if isinstance(seed, int) else None)
+        one_seed = isinstance(seed, (int, np.integer))
+        super().reset(seed=int(seed) if one_seed else None)
         n = self.num_envs
         if seed is not None:
-            seeds = [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
+            seeds = [int(seed) + i for i in range(n)] if one_seed else list(seed)
             if len(seeds) != n:
                 from flightrl.errors import ConfigError
 
