@@ -87,8 +87,8 @@ def test_bad_options_and_numbers_are_config_errors(flight):
         make_config(flight, max_rate_dps=0.0)
     with pytest.raises(ConfigError, match="nominal_pitch_deg"):
         make_config(flight, nominal_pitch_deg=10.0)
-    with pytest.raises(ConfigError, match="unstable"):
-        make_config(flight, fps=1.0)
+    with pytest.raises(ConfigError, match="too stiff"):
+        make_config(flight, hold_stiffness_n_per_m=5000.0)
 
 
 def test_a_dataset_without_boxes_says_what_is_missing(flight):

@@ -285,3 +285,15 @@ def test_detector_misses_and_jitter_follow_the_datasets_statistics(flight):
     frame_error = jitter(draws[:, noise.JITTER_U], dn)
     assert np.std(np.diff(frame_error)) == pytest.approx(0.01, rel=0.02)  # center_jitter: frame-to-frame std
     assert DetectorNoise.from_stats(stats, enabled=False).p_lose == 0.0
+
+
+def test_slow_control_rates_integrate_the_hover_in_substeps(flight):
+    from flightrl.env.gimbal_env import GimbalTrackEnv
+
+    assert [wind.hover_substeps(dt) for dt in (1 / 30, 0.1, 0.2, 0.5)] == [1, 1, 2, 5]
+    env = GimbalTrackEnv(flight, fps=2.0, wind="continuous", terminate_on_out_of_frame=False,
+                         terminate_on_engage=False)
+    env.reset(seed=0)
+    drift = [env.step(np.zeros(2, np.float32))[4]["drone_pos"] - [0, 0, env.config.altitude_m] for _ in range(200)]
+    drift = np.abs(np.array(drift))
+    assert 0.01 < drift.max() < 1.0  # stable: the 5 N gusts move it centimetres, never away

@@ -206,9 +206,10 @@ def _check_numbers(cfg: EnvConfig) -> None:
     if not lo < cfg.nominal_pitch_deg <= hi or cfg.nominal_pitch_deg >= 0:
         raise bad("nominal_pitch_deg", f"must look down (< 0) inside the pitch limits {lo} … {hi}",
                   "give a pitch such as -60")
-    # Semi-implicit Euler on the position hold is stable while c·dt/m and ω·dt stay below 2.
-    c_dt_m = cfg.hold_damping_n_s_per_m / cfg.drone_mass_kg / cfg.fps
-    w_dt = math.sqrt(cfg.hold_stiffness_n_per_m / cfg.drone_mass_kg) / cfg.fps
-    if c_dt_m >= 2.0 or w_dt >= 2.0:
-        raise ConfigError(f"the position hold is unstable at {cfg.fps} fps", where="fps",
-                          fix="raise fps or lower hold_stiffness_n_per_m / hold_damping_ratio")
+    # The position hold integrates in substeps of at most 0.1 s (wind.hover_substeps); semi-implicit
+    # Euler stays stable there while c·h/m and ω·h are below 2.
+    h = min(cfg.dt, 0.1)
+    if cfg.hold_damping_n_s_per_m / cfg.drone_mass_kg * h >= 2.0 or \
+            math.sqrt(cfg.hold_stiffness_n_per_m / cfg.drone_mass_kg) * h >= 2.0:
+        raise ConfigError("the position hold is too stiff to integrate in 0.1 s steps", where="hold_stiffness_n_per_m",
+                          fix="lower hold_stiffness_n_per_m or hold_damping_ratio, or raise drone_mass_kg")

@@ -40,6 +40,8 @@ class SimParams:
     pitch_min: float
     pitch_max: float
     altitude: float
+    hover_substeps: int
+    hover_dt: float
     mass: float
     stiffness: float
     damping: float
@@ -60,7 +62,8 @@ class SimParams:
     @classmethod
     def from_config(cfg: type, config: EnvConfig, detector_noise: DetectorNoise) -> SimParams:
         c = config
-        return cfg(dt=c.dt, alpha=response_alpha(c.dt, c.response_tau_s), max_rate_change=c.max_accel_dps2 * c.dt,
+        substeps = wind.hover_substeps(c.dt)
+        return cfg(dt=c.dt, hover_substeps=substeps, hover_dt=c.dt / substeps, alpha=response_alpha(c.dt, c.response_tau_s), max_rate_change=c.max_accel_dps2 * c.dt,
                    max_rate=c.max_rate_dps, pitch_min=c.pitch_limits_deg[0], pitch_max=c.pitch_limits_deg[1],
                    altitude=c.altitude_m, mass=c.drone_mass_kg, stiffness=c.hold_stiffness_n_per_m,
                    damping=c.hold_damping_n_s_per_m, jitter_gain=c.gimbal_jitter_dps_per_n,
@@ -303,9 +306,13 @@ def advance(s: SimState, action_yaw, action_pitch, inputs, p: SimParams, xp=ARRA
     action_yaw, action_pitch = xp.clip(action_yaw, -1.0, 1.0), xp.clip(action_pitch, -1.0, 1.0)
     prev_dist = s.dist
     # The airframe drifts in the wind around its hover point; the same wind shakes the gimbal.
-    s.dx, s.vx = wind.hover_step(s.dx, s.vx, fx, dt=p.dt, mass=p.mass, stiffness=p.stiffness, damping=p.damping)
-    s.dy, s.vy = wind.hover_step(s.dy, s.vy, fy, dt=p.dt, mass=p.mass, stiffness=p.stiffness, damping=p.damping)
-    s.dz, s.vz = wind.hover_step(s.dz, s.vz, fz, dt=p.dt, mass=p.mass, stiffness=p.stiffness, damping=p.damping)
+    for _ in range(p.hover_substeps):  # one substep at 10 fps and above
+        s.dx, s.vx = wind.hover_step(s.dx, s.vx, fx, dt=p.hover_dt, mass=p.mass, stiffness=p.stiffness,
+                                     damping=p.damping)
+        s.dy, s.vy = wind.hover_step(s.dy, s.vy, fy, dt=p.hover_dt, mass=p.mass, stiffness=p.stiffness,
+                                     damping=p.damping)
+        s.dz, s.vz = wind.hover_step(s.dz, s.vz, fz, dt=p.hover_dt, mass=p.mass, stiffness=p.stiffness,
+                                     damping=p.damping)
     s.jitter_yaw_dps, s.jitter_pitch_dps = wind.jitter_rates(fx, fy, p.jitter_gain)
     s.cmd_yaw_dps, s.cmd_pitch_dps = action_yaw * p.max_rate, action_pitch * p.max_rate
     yaw0, pitch0 = s.yaw, s.pitch

@@ -7,8 +7,8 @@ uniformly in [−F, F] N on X, Y and Z every step (paper: F = 5 N); ``mixed``, b
 The drone's position hold is a damped spring around the hover point:
 ``m ẍ = F_wind − k x − c ẋ``. With m = 1.5 kg and k = 15 N/m a steady 5 N gust drifts
 5/15 ≈ 0.33 m; critical damping (c = 2√(km) ≈ 9.5 N·s/m, ω = √(k/m) ≈ 3.2 rad/s) recovers
-without overshoot in about 1.5 s (to 5 %). Integrated with semi-implicit Euler, stable for
-c·dt/m < 2 (above ~3 fps with these values; make_config checks it).
+without overshoot in about 1.5 s (to 5 %). Integrated with semi-implicit Euler in substeps of at
+most 0.1 s (one per frame at 10 fps and above), well inside its stability limit c·h/m < 2.
 
 The same force tilts the airframe, which the gimbal's stabiliser only partly cancels: a jitter
 rate of ``jitter_gain`` deg/s per newton, yaw from the X (east) force, pitch from the Y (north).
@@ -36,6 +36,15 @@ def has_continuous(mode: str) -> bool:
 def hold_damping(mass_kg: float, stiffness: float, damping_ratio: float) -> float:
     """Damping c (N·s/m) of the position hold for a damping ratio (1 = critical)."""
     return 2.0 * damping_ratio * math.sqrt(stiffness * mass_kg)
+
+
+MAX_HOVER_DT_S = 0.1
+"""Longest integration step of the position hold; slower control rates take several substeps."""
+
+
+def hover_substeps(dt: float) -> int:
+    """Substeps per control period so that each is at most MAX_HOVER_DT_S (stable: c·h/m ≈ 0.6)."""
+    return max(1, math.ceil(dt / MAX_HOVER_DT_S - 1e-9))
 
 
 def hover_step(pos, vel, force, *, dt: float, mass: float, stiffness: float, damping: float):
