@@ -25,6 +25,8 @@ from flightrl.dataset.load import load_flight
 from flightrl.errors import DatasetError
 from flightrl.viz import (
     EpisodeTrace,
+    log_episode,
+    new_recording,
     record_dataset_episode,
     record_eval_episodes,
     rollout,
@@ -163,6 +165,33 @@ def test_rollout_trace_follows_the_env(episodes):
     vis = trace.visible
     np.testing.assert_allclose(np.hypot(trace.box_px[vis, 0] - trace.width / 2, trace.box_px[vis, 1] - trace.height / 2),
                                trace.pixel_error[vis], atol=2.0)
+
+
+def test_log_episode_takes_raw_env_infos(tmp_path, episodes):
+    """The brief's call: ``log_episode(rec, prefix, frames, infos, config=..., rewards=...)`` on a hand-run loop."""
+    _, env = episodes
+    obs, info = env.reset(seed=11)
+    infos, rewards, frames = [info], [], [env.render()]
+    for _ in range(12):
+        obs, reward, _, _, info = env.step(np.array([0.3, -0.2], np.float32))
+        infos.append(info)
+        rewards.append(reward)
+        frames.append(env.render())
+    as_columns = {k: np.stack([i[k] for i in infos]) for k in infos[0]}
+    rec = new_recording("manual")
+    rec.save(tmp_path / "manual.rrd")
+    a = log_episode(rec, "eval/list", frames, infos, config=env.unwrapped.config, rewards=rewards)
+    b = log_episode(rec, "eval/columns", None, as_columns, config=env.unwrapped.config, rewards=rewards)
+    rec.flush()
+    rec.disconnect()
+    np.testing.assert_allclose(a.box_px, b.box_px)
+    assert a.command_dps[1:, 0].min() > 0 and a.command_dps[1:, 1].max() < 0  # the commanded signs arrive
+    contents = rrd_contents(tmp_path / "manual.rrd")
+    assert contents["eval/list/camera/image"]["rows"] == 13
+    assert "eval/columns/camera/image" not in contents  # no frames given
+    assert contents["eval/columns/gimbal/pitch"]["rows"] == 13
+    with pytest.raises(ValueError, match="config"):
+        log_episode(rec, "eval/x", None, infos)
 
 
 def test_eval_recording_has_controllers_side_by_side(tmp_path, episodes):
