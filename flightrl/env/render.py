@@ -67,13 +67,17 @@ class RenderConfig:
     texels smeared over many pixels, and its texture coordinates would overflow cv2's range."""
     feather: float = 0.2
     """Soft edge of a target given as an image (``from_images``), share of its shorter side (0 = hard)."""
-    texture_max_side: int = 2048
+    texture_max_side: int = 1024
     """Largest side of the ground texture, pixels (memory and cache footprint of the warp)."""
+    tiled_cover: float = 8.0
+    """The mirrored texture is tiled in memory to span this many altitudes a side (views read inside it, fast) ..."""
+    tiled_max_mb: float = 32.0
+    """... within this much memory; beyond it the warp wraps around, correct but slower."""
     texture_range: float = 4.0
     """The texture keeps recorded ground up to this many altitudes ahead of the recording camera."""
     source_min_depression_deg: float = 10.0
     """Recorded rows closer to the horizon than this are left out of the texture (too foreshortened)."""
-    patch_margin: float = 0.25
+    patch_margin: float = 0.15
     """Ground kept around a recorded target's box (share of its size per side), faded out by the mask."""
     erase_margin: float = 0.35
     """The target's box is grown by this share of its size before being inpainted out of the ground."""
@@ -210,6 +214,23 @@ def ground_texture_from_image(image: np.ndarray, metres_per_pixel: float) -> Gro
     return GroundTexture(np.ascontiguousarray(image[..., :3]), affine)
 
 
+def tiled_mirror(texture: GroundTexture, cover_m: float, max_mb: float) -> np.ndarray:
+    """The texture mirrored at its edges and tiled to about ``cover_m`` a side, as one image.
+
+    Drawn with BORDER_WRAP this gives the same pixels as BORDER_REFLECT on the texture alone, but
+    a view recentred on it reads inside the image, cv2's fast path, instead of its per-pixel
+    border path (about twice as slow).
+    """
+    image = texture.image
+    period = np.block([[[image], [image[:, ::-1]]], [[image[::-1]], [image[::-1, ::-1]]]])
+    h, w = period.shape[:2]
+    metres = texture.metres_per_pixel
+    reps_y, reps_x = (max(1, int(np.ceil(cover_m / (n * metres)))) for n in (h, w))
+    while reps_y * reps_x * period.nbytes > max_mb * 2**20 and max(reps_y, reps_x) > 1:
+        reps_y, reps_x = max(1, reps_y - (reps_y >= reps_x)), max(1, reps_x - (reps_x > reps_y))
+    return np.ascontiguousarray(np.tile(period, (reps_y, reps_x, 1)))
+
+
 def soft_mask(height: int, width: int, feather: float) -> np.ndarray:
     """uint8 alpha: 255 inside, ramping smoothly to 0 over ``feather`` × the shorter side at the edges."""
     ramp = max(feather * min(height, width), 1e-6)
@@ -234,7 +255,7 @@ def target_patch_from_image(rgb: np.ndarray, feather: float = 0.2, size_m: tuple
 
 
 def target_patch_from_frame(frame: np.ndarray, box: np.ndarray, yaw_deg: float, pitch_deg: float,
-                            altitude_m: float, hfov_deg: float, margin: float = 0.25,
+                            altitude_m: float, hfov_deg: float, margin: float = 0.15,
                             max_side: int = 256) -> TargetPatch:
     """Cut the target's box (cx, cy, w, h normalised) out of a recorded frame, rectified to top-down.
 
@@ -376,6 +397,7 @@ class SceneRenderer:
         self.config = config
         self.texture, self.patch = texture, patch
         self._tex_inverse = np.linalg.inv(texture.pixel_to_ground)
+        self._tiled = tiled_mirror(texture, config.tiled_cover * self.altitude_m, config.tiled_max_mb)
         # A pyramid of the patch, halving down to a few pixels: a far target is warped from the level
         # nearest its drawn size, so it is area-averaged rather than aliased by bilinear sampling.
         self._patch_levels = [patch.rgba]
@@ -415,19 +437,27 @@ class SceneRenderer:
             return
         g2i = camera.ground_to_image_homography(cam, state.yaw_deg, state.pitch_deg, self.f_px, self.width,
                                                 self.height)
-        m = _translation(0.0, -v0) @ _CONTINUOUS_TO_INDEX @ g2i @ self._recentred_affine(cam[:2]) @ _INDEX_TO_CONTINUOUS
-        image[v0:v1] = cv2.warpPerspective(self.texture.image, m, (self.width, v1 - v0), flags=cv2.INTER_LINEAR,
-                                           borderMode=cv2.BORDER_REFLECT)
+        # The middle of the visible ground: the aim point, or a point ahead when the axis nears the horizon.
+        aim, valid = camera.aim_point(cam, state.yaw_deg, state.pitch_deg)
+        ahead = aim - cam[:2] if valid else _heading_axes(state.yaw_deg)[0] * height_above
+        distance = np.hypot(*ahead)
+        centre = cam[:2] + ahead * min(1.0, 2.0 * height_above / max(distance, 1e-9))
+        texture_to_image = _CONTINUOUS_TO_INDEX @ g2i @ self._recentred_affine(centre) @ _INDEX_TO_CONTINUOUS
+        image[v0:v1] = cv2.warpPerspective(self._tiled, _translation(0.0, -v0) @ texture_to_image,
+                                           (self.width, v1 - v0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
     def _recentred_affine(self, ground_xy: np.ndarray) -> np.ndarray:
-        """The texture affine shifted by whole mirror periods so ``ground_xy`` lies near texture pixel 0.
+        """The texture affine shifted by whole mirror periods so ``ground_xy`` lies mid-way in the tiled image.
 
         Mirroring repeats every two texture sizes, so the shift changes no pixel; it keeps the
-        coordinates the warp sees small wherever the drone flies.
+        coordinates the warp sees inside the tiled image (fast) and small wherever the drone flies.
         """
         th, tw = self.texture.image.shape[:2]
+        big_h, big_w = self._tiled.shape[:2]
         c, r, _ = self._tex_inverse @ np.array([ground_xy[0], ground_xy[1], 1.0])
-        return self.texture.pixel_to_ground @ _translation(2 * tw * np.round(c / (2 * tw)), 2 * th * np.round(r / (2 * th)))
+        shift_c = 2 * tw * np.round((c - big_w / 2) / (2 * tw))
+        shift_r = 2 * th * np.round((r - big_h / 2) / (2 * th))
+        return self.texture.pixel_to_ground @ _translation(shift_c, shift_r)
 
     def _patch_level(self, drawn_px: float) -> np.ndarray:
         """The smallest pyramid level still at least as large as the target is drawn."""
