@@ -22,7 +22,7 @@ import flightrl  # noqa: F401  (registers the env)
 from flightrl.agents.pid import PIDController, PIDGains
 from flightrl.cli import main as cli_main
 from flightrl.dataset.load import load_flight
-from flightrl.errors import DatasetError
+from flightrl.errors import DatasetError, FlightrlError
 from flightrl.viz import (
     EpisodeTrace,
     log_episode,
@@ -125,6 +125,27 @@ def test_images_are_jpeg_and_stride_thins_them(tmp_path, flight):
              for name, v in zip(chunk.to_record_batch().schema.names, chunk.to_record_batch().columns, strict=True)
              if name.endswith("media_type")}
     assert any("image/jpeg" in m for m in media)
+
+
+def test_video_mode_references_the_datasets_mp4(tmp_path, flight):
+    """``images="video"``: the MP4 once, then per step the frame of that episode (episode 1 starts at 3 s)."""
+    out = record_dataset_episode(flight, tmp_path / "video.rrd", episode=1, images="video")
+    rrd_verify(out)
+    refs, assets = [], 0
+    for chunk in RrdReader(out).stream():
+        if chunk.entity_path != "/camera/image":
+            continue
+        batch = chunk.to_record_batch()
+        if chunk.is_static:
+            assets += "AssetVideo:blob" in batch.schema.names
+        else:
+            refs += [v[0] for v in batch.column(batch.schema.names.index("VideoFrameReference:timestamp")).to_pylist()]
+    assert assets == 1
+    _, start_s = flight.video_path(1)
+    expected = np.round((start_s + np.arange(24) / flight.fps) * 1e9)
+    np.testing.assert_allclose(refs, expected, atol=0.5e9 / flight.fps)
+    with pytest.raises(FlightrlError, match="image mode"):
+        record_dataset_episode(flight, tmp_path / "x.rrd", images="png")
 
 
 def test_300_frame_episode_stays_small(tmp_path):

@@ -18,6 +18,8 @@ import base64
 import json
 import os
 import shutil
+import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -54,6 +56,26 @@ def record_episodes(dataset: Path, out: Path, steps: int, seed: int) -> Path:
         episodes[name] = rollout(env, lambda obs, c=controller: c.act(obs[None])[0], seed=seed, render=True,
                                  max_steps=steps)
     return record_eval_episodes(out, episodes)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def start(argv: list[str], **kwargs) -> subprocess.Popen:
+    """A child in its own process group: `rerun` and Chromium start helpers that must end with them."""
+    return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                            **kwargs)
+
+
+def stop(process: subprocess.Popen) -> None:
+    try:
+        os.killpg(process.pid, signal.SIGTERM)
+        process.wait(timeout=20)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        os.killpg(process.pid, signal.SIGKILL)
 
 
 def wait_for_http(url: str, timeout_s: float) -> str:
@@ -98,7 +120,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--size", default="1600x1000", help="browser window, WIDTHxHEIGHT")
     parser.add_argument("--save-width", type=int, default=1280, help="width of the saved PNG (keeps docs/ small)")
-    parser.add_argument("--wait", type=float, default=40.0, help="seconds to let the viewer load and draw")
+    parser.add_argument("--wait", type=float, default=120.0, help="seconds to let the viewer load and draw")
     args = parser.parse_args()
 
     chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
@@ -113,25 +135,22 @@ def main() -> None:
                 sys.exit("pass --rrd FILE or --dataset DIR")
             rrd = record_episodes(args.dataset, Path(tmp) / "eval.rrd", args.steps, args.seed)
             print(f"recorded {rrd} ({rrd.stat().st_size / 1e6:.1f} MB)")
-        web_port, grpc_port, devtools_port = 9390, 9391, 9392
+        web_port, grpc_port, devtools_port = free_port(), free_port(), free_port()
         env = {**os.environ, "RERUN_ANALYTICS": "0", "BROWSER": "true"}  # BROWSER: do not open a desktop browser
-        server = subprocess.Popen([str(rerun_cli), str(rrd), "--web-viewer", "--web-viewer-port", str(web_port),
-                                   "--port", str(grpc_port)], env=env, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL)
+        server = start([str(rerun_cli), str(rrd), "--web-viewer", "--web-viewer-port", str(web_port),
+                        "--port", str(grpc_port)], env=env)
         browser = None
         try:
             wait_for_http(f"http://127.0.0.1:{web_port}", 60)
             proxy = urllib.parse.quote(f"rerun+http://127.0.0.1:{grpc_port}/proxy", safe="")
             url = f"http://127.0.0.1:{web_port}/?url={proxy}&renderer=webgl"
-            browser = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--remote-debugging-port={devtools_port}",
-                                        f"--user-data-dir={tmp}/chromium", f"--window-size={width},{height}", url],
-                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            browser = start([chromium, *CHROMIUM_FLAGS, f"--remote-debugging-port={devtools_port}",
+                             f"--user-data-dir={tmp}/chromium", f"--window-size={width},{height}", url])
             png = asyncio.run(capture(devtools_port, args.wait, width, height))
         finally:
             for process in (browser, server):
                 if process is not None:
-                    process.terminate()
-                    process.wait(timeout=20)
+                    stop(process)
     import cv2
 
     image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)

@@ -28,6 +28,9 @@ def add_arguments(p):
                         "with the episodes)")
     p.add_argument("--jpeg-quality", type=int, default=75, help="JPEG quality of the logged camera frames (1-100)")
     p.add_argument("--image-stride", type=int, default=1, help="log every N-th camera frame (long flights)")
+    p.add_argument("--images", choices=("jpeg", "video"), default="jpeg",
+                   help="dataset frames as JPEGs (any viewer) or the dataset's own MP4 referenced as is (smallest; "
+                        "the native viewer needs FFmpeg on PATH to decode H.264)")
 
 
 def run(args) -> int:
@@ -48,7 +51,7 @@ def run(args) -> int:
     if kind == "dataset":
         out = args.out or Path(f"{folder.resolve().name}-episode-{args.episode}.rrd")
         record_dataset_episode(folder, out, args.episode, jpeg_quality=args.jpeg_quality,
-                               image_stride=args.image_stride)
+                               image_stride=args.image_stride, images=args.images)
     else:
         out = args.out or Path(f"{folder.resolve().name}.rrd")
         record_run(folder, out, dataset=args.dataset, jpeg_quality=args.jpeg_quality, image_stride=args.image_stride)

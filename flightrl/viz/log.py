@@ -108,6 +108,24 @@ def log_camera_images(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace,
     return logged
 
 
+def log_camera_video(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, video_path, start_s: float) -> int:
+    """The dataset's own MP4 as the camera image: the file once (static), then a frame reference per step.
+
+    Nothing is re-encoded, so the recording is as small as the video. The episode's step i shows
+    the video frame nearest ``start_s + time_s[i]`` (lerobot keeps several episodes in one file).
+    Decoding H.264 needs WebCodecs in the web viewer, FFmpeg on PATH for the native one.
+    """
+    path = entity(prefix, "camera/image")
+    asset = rr.AssetVideo(path=video_path)
+    rec.log(path, asset, static=True)
+    frame_ns = asset.read_frame_timestamps_nanos()
+    wanted_ns = np.round((start_s + trace.time_s) * 1e9).astype(np.int64)
+    nearest = np.clip(np.searchsorted(frame_ns, wanted_ns), 1, len(frame_ns) - 1)
+    nearest -= (wanted_ns - frame_ns[nearest - 1]) < (frame_ns[nearest] - wanted_ns)
+    rec.send_columns(path, indexes=time_columns(trace), columns=rr.VideoFrameReference.columns_nanos(frame_ns[nearest]))
+    return trace.num_steps
+
+
 def jpeg_image(rgb: np.ndarray, quality: int = 75) -> rr.EncodedImage:
     """An RGB frame as a JPEG-encoded rerun image (OpenCV's libjpeg-turbo: ~1.5x faster than Pillow's here)."""
     ok, data = cv2.imencode(".jpg", cv2.cvtColor(np.asarray(rgb), cv2.COLOR_RGB2BGR),

@@ -135,16 +135,30 @@ def record_eval_episodes(path_rrd: str | Path, episodes_by_controller: dict, *, 
     return Path(path_rrd)
 
 
-def record_dataset_episode(dataset, path_rrd: str | Path, episode: int = 0, *, jpeg_quality: int = 75,
-                           image_stride: int = 1) -> Path:
-    """Write a ``.rrd`` of one dataset episode: its real frames, boxes, gimbal, commands and derived ground paths."""
-    from flightrl.dataset.load import load_flight
+IMAGE_MODES = ("jpeg", "video")
 
+
+def record_dataset_episode(dataset, path_rrd: str | Path, episode: int = 0, *, jpeg_quality: int = 75,
+                           image_stride: int = 1, images: str = "jpeg") -> Path:
+    """Write a ``.rrd`` of one dataset episode: its real frames, boxes, gimbal, commands and derived ground paths.
+
+    ``images``: ``jpeg`` (decoded and re-encoded frame by frame: every viewer shows them) or
+    ``video`` (the dataset's MP4 referenced as is: smallest, needs an H.264 decoder in the viewer).
+    """
+    from flightrl.dataset.load import load_flight
+    from flightrl.errors import choice_error
+
+    if images not in IMAGE_MODES:
+        raise choice_error("image mode", images, IMAGE_MODES)
     flight = load_flight(dataset) if isinstance(dataset, (str, Path)) else dataset
     trace = trace_from_flight(flight, episode)
     rec = new_recording(f"{flight.root.name}/episode_{episode}")
     rec.save(path_rrd, default_blueprint=episode_blueprint([""], [trace]))
-    log_trace(rec, "", trace, flight.frames(episode), jpeg_quality=jpeg_quality, image_stride=image_stride)
+    frames = flight.frames(episode) if images == "jpeg" else None
+    log_trace(rec, "", trace, frames, jpeg_quality=jpeg_quality, image_stride=image_stride)
+    if images == "video":
+        video, start_s = flight.video_path(episode)
+        log.log_camera_video(rec, "", trace, video, start_s)
     rec.flush()
     rec.disconnect()
     return Path(path_rrd)
