@@ -33,7 +33,7 @@ def world(flight, **overrides) -> World:
 
 # --- camera geometry ---------------------------------------------------------------------------------
 
-def test_component_geometry_equals_camera_module_for_floats_and_arrays():
+def test_pose_geometry_equals_camera_module_for_floats_and_arrays():
     rng = np.random.default_rng(0)
     yaw, pitch = rng.uniform(-400, 400, 50), rng.uniform(-89, -5, 50)
     cam = np.stack([rng.uniform(-2, 2, 50), rng.uniform(-2, 2, 50), rng.uniform(3, 20, 50)], -1)
@@ -41,17 +41,17 @@ def test_component_geometry_equals_camera_module_for_floats_and_arrays():
     f = camera.focal_px(960, 80.0)
     want_aim, _ = camera.aim_point(cam, yaw, pitch)
     want_u, want_v, front = camera.project(points, cam, yaw, pitch, f, 960, 480)
-    axes = geometry.camera_axes(yaw, pitch, ARRAY)
-    np.testing.assert_allclose(np.stack(geometry.aim_point(cam[:, 0], cam[:, 1], cam[:, 2], axes, ARRAY), -1),
+    pose = geometry.gimbal_pose(yaw, pitch, ARRAY)
+    np.testing.assert_allclose(np.stack(geometry.aim_point(cam[:, 0], cam[:, 1], cam[:, 2], pose, ARRAY), -1),
                                want_aim, atol=1e-9)
-    u, v, depth = geometry.ground_to_pixel(points[:, 0], points[:, 1], cam[:, 0], cam[:, 1], cam[:, 2], axes, f,
+    u, v, depth = geometry.ground_to_pixel(points[:, 0], points[:, 1], cam[:, 0], cam[:, 1], cam[:, 2], pose, f,
                                            960, 480, ARRAY)
     np.testing.assert_array_equal(depth > 1e-6, front)
     assert front.sum() > 30  # most points are in front; pixels of the others are meaningless in both
     np.testing.assert_allclose(u[front], want_u[front], rtol=1e-12)
     np.testing.assert_allclose(v[front], want_v[front], rtol=1e-12)
     for i in np.flatnonzero(front)[:5]:  # the float path gives the same numbers
-        a = geometry.camera_axes(float(yaw[i]), float(pitch[i]), SCALAR)
+        a = geometry.gimbal_pose(float(yaw[i]), float(pitch[i]), SCALAR)
         ui, vi, _ = geometry.ground_to_pixel(float(points[i, 0]), float(points[i, 1]), *map(float, cam[i]), a, f, 960,
                                              480, SCALAR)
         assert ui == pytest.approx(want_u[i], rel=1e-12) and vi == pytest.approx(want_v[i], rel=1e-12)
@@ -63,8 +63,8 @@ def test_box_is_the_extent_of_the_projected_footprint():
     corners = np.array([[tx - half, ty - half, 0], [tx + half, ty - half, 0], [tx + half, ty + half, 0],
                         [tx - half, ty + half, 0]])
     cu, cv, _ = camera.project(corners, cam, yaw, pitch, f, 960, 480)
-    axes = geometry.camera_axes(yaw, pitch, SCALAR)
-    u, v, w, h, front, in_frame = target_in_image(tx, ty, *cam, axes, half, f, 960, 480, SCALAR)
+    pose = geometry.gimbal_pose(yaw, pitch, SCALAR)
+    u, v, w, h, front, in_frame = target_in_image(tx, ty, *cam, pose, half, f, 960, 480, SCALAR)
     assert w == pytest.approx(cu.max() - cu.min(), rel=1e-12) and h == pytest.approx(cv.max() - cv.min(), rel=1e-12)
     assert front and in_frame
 
@@ -84,9 +84,9 @@ def test_zero_aim_error_and_centred_target_when_the_gimbal_points_at_it(flight):
 
 def test_target_right_of_centre_is_reduced_by_yaw_right_and_below_by_pitch_down():
     cam, f = (0.0, 0.0, 10.0), camera.focal_px(96, 80.0)
-    u0, v0, *_ = target_in_image(1.0, 4.0, *cam, geometry.camera_axes(0.0, -60.0, SCALAR), 0.5, f, 96, 64, SCALAR)
-    u1, *_ = target_in_image(1.0, 4.0, *cam, geometry.camera_axes(2.0, -60.0, SCALAR), 0.5, f, 96, 64, SCALAR)
-    _, v1, *_ = target_in_image(1.0, 4.0, *cam, geometry.camera_axes(0.0, -62.0, SCALAR), 0.5, f, 96, 64, SCALAR)
+    u0, v0, *_ = target_in_image(1.0, 4.0, *cam, geometry.gimbal_pose(0.0, -60.0, SCALAR), 0.5, f, 96, 64, SCALAR)
+    u1, *_ = target_in_image(1.0, 4.0, *cam, geometry.gimbal_pose(2.0, -60.0, SCALAR), 0.5, f, 96, 64, SCALAR)
+    _, v1, *_ = target_in_image(1.0, 4.0, *cam, geometry.gimbal_pose(0.0, -62.0, SCALAR), 0.5, f, 96, 64, SCALAR)
     assert u0 > 48 and u1 < u0  # DESIGN.md: increasing yaw moves a right-of-centre target left
     assert v0 > 32 and v1 < v0  # and decreasing pitch moves a below-centre target up
 

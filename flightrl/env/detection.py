@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flightrl.env.geometry import Axes
+from flightrl.env.geometry import Pose
 from flightrl.env.mathops import ARRAY
 
 
@@ -45,29 +45,29 @@ class DetectorNoise:
         return cls(p_lose=p_lose, p_recover=p_recover, jitter_halfwidth=math.sqrt(3.0) * jitter_std)
 
 
-def target_in_image(tx, ty, cam_x, cam_y, cam_z, axes: Axes, half_size: float, f_px: float, width: int,
+def target_in_image(tx, ty, cam_x, cam_y, cam_z, pose: Pose, half_size: float, f_px: float, width: int,
                     height: int, xp=ARRAY):
     """Projected target: centre (u, v) px, box (w, h) px, centre in front of the camera, centre inside the image.
 
     geometry.camera_frame and to_pixel, written out inline: this runs every step of every env.
     """
-    dx, dy, dz, rx, ry, bx, by, bz = axes
+    sy, cy, sp, cp = pose
     east, north, up = tx - cam_x, ty - cam_y, -cam_z
-    right, down, depth = east * rx + north * ry, east * bx + north * by + up * bz, east * dx + north * dy + up * dz
+    forward = east * sy + north * cy
+    right, down, depth = east * cy - north * sy, forward * sp - up * cp, forward * cp + up * sp
     inv = f_px / xp.maximum(depth, 1e-6)
     u, v = width * 0.5 + right * inv, height * 0.5 + down * inv
-    # Camera coordinates are linear in the ground point: a corner at (±s, ±s) from the centre shifts
-    # them by ±s·(east part) ± s·(north part) of each camera axis. The box is the corners' extent
-    # (the image-centre offset cancels in it).
-    r_sum, r_diff = half_size * (rx + ry), half_size * (rx - ry)
-    d_sum, d_diff = half_size * (bx + by), half_size * (bx - by)
-    z_sum, z_diff = half_size * (dx + dy), half_size * (dx - dy)
-    inv0 = f_px / xp.maximum(depth - z_sum, 1e-6)  # south-west
-    inv1 = f_px / xp.maximum(depth + z_diff, 1e-6)  # south-east
-    inv2 = f_px / xp.maximum(depth + z_sum, 1e-6)  # north-east
-    inv3 = f_px / xp.maximum(depth - z_diff, 1e-6)  # north-west
-    u0, u1, u2, u3 = (right - r_sum) * inv0, (right + r_diff) * inv1, (right + r_sum) * inv2, (right - r_diff) * inv3
-    v0, v1, v2, v3 = (down - d_sum) * inv0, (down + d_diff) * inv1, (down + d_sum) * inv2, (down - d_diff) * inv3
+    # The footprint's corners (±s, ±s) from the centre move `forward` and `right` by ±a or ±b,
+    # a = s (sin ψ + cos ψ), b = s (sin ψ − cos ψ); down and depth follow forward (× sin θ, cos θ).
+    # The box is the corners' extent (the image-centre offset cancels in it).
+    a, b = half_size * (sy + cy), half_size * (sy - cy)
+    depth_a, depth_b, down_a, down_b = cp * a, cp * b, sp * a, sp * b
+    inv0 = f_px / xp.maximum(depth - depth_a, 1e-6)  # south-west: forward − a, right + b
+    inv1 = f_px / xp.maximum(depth + depth_b, 1e-6)  # south-east: forward + b, right + a
+    inv2 = f_px / xp.maximum(depth + depth_a, 1e-6)  # north-east: forward + a, right − b
+    inv3 = f_px / xp.maximum(depth - depth_b, 1e-6)  # north-west: forward − b, right − a
+    u0, u1, u2, u3 = (right + b) * inv0, (right + a) * inv1, (right - b) * inv2, (right - a) * inv3
+    v0, v1, v2, v3 = (down - down_a) * inv0, (down + down_b) * inv1, (down + down_a) * inv2, (down - down_b) * inv3
     box_w = xp.max4(u0, u1, u2, u3) - xp.min4(u0, u1, u2, u3)
     box_h = xp.max4(v0, v1, v2, v3) - xp.min4(v0, v1, v2, v3)
     front = depth > 1e-6

@@ -17,40 +17,44 @@ MAX_AIM_RANGE_M = 1000.0
 """An axis at or above the horizon never meets the ground: its aim point is taken this far out."""
 
 
-class Axes(NamedTuple):
-    """Camera axes in the world frame: optical axis d, image-right r (no z part), image-down b."""
+class Pose(NamedTuple):
+    """A gimbal pose as the sines and cosines every camera formula needs (floats or arrays)."""
 
-    dx: object
-    dy: object
-    dz: object
-    rx: object
-    ry: object
-    bx: object
-    by: object
-    bz: object
+    sin_yaw: object
+    cos_yaw: object
+    sin_pitch: object
+    cos_pitch: object
 
 
 DEG = np.pi / 180.0
 
 
-def camera_axes(yaw_deg, pitch_deg, xp=ARRAY) -> Axes:
+def gimbal_pose(yaw_deg, pitch_deg, xp=ARRAY) -> Pose:
     psi, theta = yaw_deg * DEG, pitch_deg * DEG
-    sp, cp, st, ct = xp.sin(psi), xp.cos(psi), xp.sin(theta), xp.cos(theta)
-    return Axes(ct * sp, ct * cp, st, cp, -sp, st * sp, st * cp, -ct)
+    return Pose(xp.sin(psi), xp.cos(psi), xp.sin(theta), xp.cos(theta))
 
 
-def aim_point(cam_x, cam_y, cam_z, axes: Axes, xp=ARRAY):
-    """Where the optical axis meets the ground z = 0 (capped at MAX_AIM_RANGE_M for a raised axis)."""
-    # Distance along the axis to the ground; an axis pointing up would give a negative one.
-    along = cam_z / xp.maximum(-axes.dz, cam_z / MAX_AIM_RANGE_M)
-    return cam_x + axes.dx * along, cam_y + axes.dy * along
+def aim_point(cam_x, cam_y, cam_z, pose: Pose, xp=ARRAY):
+    """Where the optical axis d = (cos θ sin ψ, cos θ cos ψ, sin θ) meets the ground z = 0.
+
+    An axis at or above the horizon is capped at MAX_AIM_RANGE_M along the axis.
+    """
+    along = cam_z / xp.maximum(-pose.sin_pitch, cam_z / MAX_AIM_RANGE_M)
+    horizontal = pose.cos_pitch * along
+    return cam_x + pose.sin_yaw * horizontal, cam_y + pose.cos_yaw * horizontal
 
 
-def camera_frame(px, py, cam_x, cam_y, cam_z, axes: Axes):
-    """The ground point (px, py, 0) in camera coordinates: (right, down, depth along the axis), metres."""
-    rx, ry, rz = px - cam_x, py - cam_y, -cam_z
-    return (rx * axes.rx + ry * axes.ry, rx * axes.bx + ry * axes.by + rz * axes.bz,
-            rx * axes.dx + ry * axes.dy + rz * axes.dz)
+def camera_frame(px, py, cam_x, cam_y, cam_z, pose: Pose):
+    """The ground point (px, py, 0) in camera coordinates (right, down, depth along the axis), metres.
+
+    With ``forward`` the point's horizontal distance along the gimbal's heading, the dot products
+    with r = (cos ψ, −sin ψ, 0), b = (sin θ sin ψ, sin θ cos ψ, −cos θ) and d (DESIGN.md) are:
+    right = e cos ψ − n sin ψ, down = forward sin θ − up cos θ, depth = forward cos θ + up sin θ.
+    """
+    east, north, up = px - cam_x, py - cam_y, -cam_z
+    forward = east * pose.sin_yaw + north * pose.cos_yaw
+    return (east * pose.cos_yaw - north * pose.sin_yaw, forward * pose.sin_pitch - up * pose.cos_pitch,
+            forward * pose.cos_pitch + up * pose.sin_pitch)
 
 
 def to_pixel(right, down, depth, f_px, width, height, xp=ARRAY):
@@ -60,9 +64,9 @@ def to_pixel(right, down, depth, f_px, width, height, xp=ARRAY):
     return width * 0.5 + right * inv, height * 0.5 + down * inv
 
 
-def ground_to_pixel(px, py, cam_x, cam_y, cam_z, axes: Axes, f_px, width, height, xp=ARRAY):
+def ground_to_pixel(px, py, cam_x, cam_y, cam_z, pose: Pose, f_px, width, height, xp=ARRAY):
     """Pixel (u right, v down) of the ground point (px, py, 0), and its depth along the axis (> 0: in front)."""
-    right, down, depth = camera_frame(px, py, cam_x, cam_y, cam_z, axes)
+    right, down, depth = camera_frame(px, py, cam_x, cam_y, cam_z, pose)
     u, v = to_pixel(right, down, depth, f_px, width, height, xp)
     return u, v, depth
 

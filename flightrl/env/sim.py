@@ -22,7 +22,7 @@ import numpy as np
 from flightrl.env import camera, noise, rewards, target, wind
 from flightrl.env.config import EnvConfig
 from flightrl.env.detection import DetectorNoise, detector_missing, jitter, target_in_image
-from flightrl.env.geometry import aim_point, camera_axes
+from flightrl.env.geometry import aim_point, gimbal_pose
 from flightrl.env.gimbal import gimbal_step, response_alpha
 from flightrl.env.mathops import ARRAY
 from flightrl.env.observation import observation
@@ -281,9 +281,9 @@ def initial_state(yaw0, pitch0, horizon, xp=ARRAY) -> SimState:
 def sense(s: SimState, tx, ty, miss_draw, jitter_u, jitter_v, p: SimParams, xp=ARRAY) -> None:
     """Camera, aim point and detector at the current pose; sets the observation's box features and the error."""
     cam_z = p.altitude + s.dz
-    axes = camera_axes(s.yaw, s.pitch, xp)
-    s.aim_x, s.aim_y = aim_point(s.dx, s.dy, cam_z, axes, xp)
-    u, v, box_w, box_h, front, in_frame = target_in_image(tx, ty, s.dx, s.dy, cam_z, axes, p.half_pad, p.f_px,
+    pose = gimbal_pose(s.yaw, s.pitch, xp)
+    s.aim_x, s.aim_y = aim_point(s.dx, s.dy, cam_z, pose, xp)
+    u, v, box_w, box_h, front, in_frame = target_in_image(tx, ty, s.dx, s.dy, cam_z, pose, p.half_pad, p.f_px,
                                                           p.width, p.height, xp)
     s.missing = detector_missing(s.missing, miss_draw, p.noise, xp)
     visible = in_frame & xp.logical_not(s.missing)

@@ -19,7 +19,7 @@ from flightrl.dataset import schema
 from flightrl.env import camera, rewards, target
 from flightrl.env.config import EnvConfig
 from flightrl.env.detection import target_in_image
-from flightrl.env.geometry import aim_point, camera_axes
+from flightrl.env.geometry import aim_point, gimbal_pose
 from flightrl.env.gimbal_env import open_flight, resolve_config
 from flightrl.env.mathops import SCALAR
 from flightrl.env.observation import hold_last_seen, observation
@@ -73,10 +73,10 @@ def _episode(flight, ep: int, cfg: EnvConfig) -> dict[str, np.ndarray] | None:
                       pitch_limits_deg=cfg.pitch_limits_deg, max_rate_dps=cfg.max_rate_dps)
 
     # The same error, frame and engage rules as sim.sense, on the recorded camera (hovering at the origin).
-    axes = camera_axes(yaw, pitch)
-    aim_x, aim_y = aim_point(0.0, 0.0, meta.altitude_m, axes)
+    pose = gimbal_pose(yaw, pitch)
+    aim_x, aim_y = aim_point(0.0, 0.0, meta.altitude_m, pose)
     f_px = camera.focal_px(flight.width, meta.camera.hfov_deg)
-    *_, in_frame = target_in_image(track[:, 0], track[:, 1], 0.0, 0.0, meta.altitude_m, axes, cfg.pad_size_m / 2,
+    *_, in_frame = target_in_image(track[:, 0], track[:, 1], 0.0, 0.0, meta.altitude_m, pose, cfg.pad_size_m / 2,
                                    f_px, flight.width, flight.height)
     dist = np.hypot(aim_x - track[:, 0], aim_y - track[:, 1])
     engaged = dist < cfg.engage_radius_m
