@@ -29,7 +29,7 @@ def observation(err_x, err_y, box_w, box_h, visible, yaw_deg, pitch_deg, yaw_rat
     if isinstance(err_x, float):  # one env: a list of floats is ~10× cheaper than stacking 0-d arrays
         obs = np.array(values, dtype=np.float32)
     else:
-        obs = np.empty(np.broadcast_shapes(*(np.shape(x) for x in values)) + (len(values),), dtype=np.float32)
+        obs = np.empty(np.shape(yaw_deg) + (len(values),), dtype=np.float32)  # columns broadcast on assignment
         for i, x in enumerate(values):
             obs[..., i] = x
     return np.minimum(np.maximum(obs, OBS_LOW, out=obs), OBS_HIGH, out=obs)
