@@ -270,10 +270,10 @@ def initial_state(yaw0, pitch0, horizon, xp=ARRAY) -> SimState:
                  "err_x", "err_y", "box_w", "box_h", "prev_yaw_cmd", "prev_pitch_cmd", "dist", "target_x",
                  "target_y", "aim_x", "aim_y", "u", "v", "fx", "fy", "fz", "cmd_yaw_dps", "cmd_pitch_dps",
                  "jitter_yaw_dps", "jitter_pitch_dps"):
-        setattr(s, name, zero)
-    false = zero > 0.0
-    s.missing = s.visible = s.front = s.engaged = s.left_frame = false
-    s.in_frame = xp.logical_not(false)  # so that a target starting outside the image is no "leaving" event
+        setattr(s, name, zero + 0.0)  # each its own array: the vector env writes rows into them in place
+    for name in ("missing", "visible", "front", "engaged", "left_frame"):
+        setattr(s, name, zero > 0.0)
+    s.in_frame = zero == 0.0  # so that a target starting outside the image is no "leaving" event
     s.hold_count = np.zeros(np.shape(yaw0), dtype=np.int64) if xp is ARRAY else 0
     return s
 
