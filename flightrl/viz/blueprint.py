@@ -15,8 +15,9 @@ from flightrl.viz.log import entity, ground_view
 from flightrl.viz.trace import EpisodeTrace
 
 
-def _title(prefix: str) -> str:
-    return prefix.rsplit("/", 1)[-1] if prefix else "camera"
+def _title(prefix: str, view: str) -> str:
+    """``"pid: camera"`` for an evaluation prefix, just ``"camera"`` for a dataset episode."""
+    return f"{prefix.rsplit('/', 1)[-1]}: {view}" if prefix else view
 
 
 def ground_bounds(traces: list[EpisodeTrace], margin_m: float = 1.5) -> rrb.VisualBounds2D | None:
@@ -42,9 +43,9 @@ def episode_blueprint(prefixes: list[str], traces: list[EpisodeTrace] | None = N
 
     ``traces`` (one per prefix, optional) frame the ground views on what the episodes visit.
     """
-    cameras = [rrb.Spatial2DView(origin=entity(p, "camera/image"), name=f"{_title(p)}: camera") for p in prefixes]
+    cameras = [rrb.Spatial2DView(origin=entity(p, "camera/image"), name=_title(p, "camera")) for p in prefixes]
     bounds = ground_bounds(traces) if traces else None
-    grounds = [rrb.Spatial2DView(origin=entity(p, "ground"), name=f"{_title(p)}: ground (north up, m)",
+    grounds = [rrb.Spatial2DView(origin=entity(p, "ground"), name=_title(p, "ground (north up, m)"),
                                  visual_bounds=bounds) for p in prefixes]
 
     def plot(name: str, *paths: str) -> rrb.TimeSeriesView:
@@ -56,12 +57,16 @@ def episode_blueprint(prefixes: list[str], traces: list[EpisodeTrace] | None = N
         plot("pixel error (px)", "error/pixel"),
         plot("aim error (m)", "error/aim_x", "error/aim_y"),
     ]
-    plots.append(plot("reward", "reward"))
+    # Rewards and engage/out-of-frame events exist for env episodes only, not for dataset episodes.
+    from_env = traces is None or any(t.reward is not None or t.engaged is not None for t in traces)
+    if from_env:
+        plots.append(plot("reward", "reward"))
     if len(prefixes) == 1:
         top = rrb.Horizontal(cameras[0], grounds[0], column_shares=[2, 1])
     else:
         top = rrb.Vertical(rrb.Horizontal(*cameras), rrb.Horizontal(*grounds), row_shares=[3, 2])
-    side = [rrb.TextLogView(origin="/", contents=[entity(p, "events") for p in prefixes], name="events")]
+    side = [rrb.TextLogView(origin="/", contents=[entity(p, "events") for p in prefixes], name="events")] \
+        if from_env else []
     return rrb.Blueprint(
         rrb.Vertical(top, rrb.Grid(*plots, *side), row_shares=[3, 2]),
         collapse_panels=True,
