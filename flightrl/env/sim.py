@@ -250,7 +250,7 @@ class World:
             force = wind.continuous_force(u[..., noise.WIND_X:noise.WIND_Z + 1], c.wind_force_n)
             fx, fy, fz = force[..., 0], force[..., 1], force[..., 2]
         else:
-            fx, fy, fz = zeros, zeros, zeros
+            fx, fy, fz = zeros, np.zeros(t.shape), np.zeros(t.shape)  # three arrays: the state owns each
         if self.gusts:
             gx, gy = wind.gust_force(t, plan.gust_starts, self.gust_steps, plan.gust_cos, plan.gust_sin,
                                      c.gust_force_n)
