@@ -259,3 +259,28 @@ def test_pad_detector_finds_the_rendered_pad_where_it_is_drawn(sample_flight):
         found += any(abs(b.cx - u) < 6 and abs(b.cy - v) < 6 for b in boxes)
     assert in_view >= 20
     assert found >= 0.9 * in_view, f"pad found in {found} of {in_view} rendered frames"
+
+
+def test_tiled_mirror_draws_the_same_pixels_as_reflecting_the_texture(auair_renderer):
+    """The speed-up (a tiled mirror image, BORDER_WRAP) must not change what is drawn."""
+    from flightrl.env.render import _CONTINUOUS_TO_INDEX, _INDEX_TO_CONTINUOUS
+
+    state = nominal_state(yaw=-35.0, pitch=-45.0, target_dx=40.0, cam=(37.0, -12.0, ALT))
+    drawn = auair_renderer.render(state)
+    g2i = camera.ground_to_image_homography(state.cam_pos, state.yaw_deg, state.pitch_deg, auair_renderer.f_px, W, H)
+    m = _CONTINUOUS_TO_INDEX @ g2i @ auair_renderer.texture.pixel_to_ground @ _INDEX_TO_CONTINUOUS
+    reflected = cv2.warpPerspective(auair_renderer.texture.image, m, (W, H), flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_REFLECT)
+    v0, v1 = ground_rows(H, auair_renderer.f_px, state.pitch_deg, auair_renderer.config.min_depression_deg)
+    diff = np.abs(drawn[v0:v1].astype(int) - reflected[v0:v1])
+    assert v1 - v0 > H // 2 and np.percentile(diff, 99) <= 2  # equal up to fixed-point rounding
+
+
+def test_recorded_patch_keeps_the_target_opaque_and_its_surroundings_clear(factory_flight):
+    renderer = SceneRenderer(factory_flight, W, H, HFOV, altitude_m=ALT)
+    alpha = renderer.patch.rgba[..., 3]
+    h, w = alpha.shape
+    assert alpha[h // 2 - 2:h // 2 + 3, w // 2 - 2:w // 2 + 3].min() > 240  # the white square
+    corners = [alpha[:h // 10, :w // 10], alpha[:h // 10, -w // 10:], alpha[-h // 10:, :w // 10],
+               alpha[-h // 10:, -w // 10:]]
+    assert max(float(c.mean()) for c in corners) < 30  # the recorded ground around it does not show

@@ -282,7 +282,33 @@ def target_patch_from_frame(frame: np.ndarray, box: np.ndarray, yaw_deg: float, 
     affine = _rectangle_affine(yaw_deg, centre, grow * depth_m / 2, grow * width_m / 2, px_per_m)
     size = (max(2, int(round(grow * width_m * px_per_m))), max(2, int(round(grow * depth_m * px_per_m))))
     rgb = rectify_to_ground(frame, yaw_deg, pitch_deg, altitude_m, hfov_deg, affine, size)
-    return target_patch_from_image(rgb, feather, size_m=(width_m, depth_m), margin=margin)
+    patch = target_patch_from_image(rgb, feather, size_m=(width_m, depth_m), margin=margin)
+    if margin > 0:  # let the recorded surroundings show through as little as possible
+        alpha = patch.rgba[..., 3].astype(np.float32) * background_matte(rgb, margin / grow)
+        patch.rgba[..., 3] = (alpha + 0.5).astype(np.uint8)
+    return patch
+
+
+def background_matte(rgb: np.ndarray, band: float) -> np.ndarray:
+    """float32 0…1: how unlike the surroundings each pixel is (0 = ground like the patch's border band).
+
+    The band (``band`` × the size on each side) is ground around the target; pixels whose colour
+    lies within the band's own spread of its median are ground too. A target box's corners
+    then show the renderer's ground, not a square of the recorded one.
+    """
+    h, w = rgb.shape[:2]
+    by, bx = max(1, int(band * h)), max(1, int(band * w))
+    border = np.ones((h, w), bool)
+    border[by:h - by, bx:w - bx] = False
+    colour = rgb.astype(np.float32)
+    ground = np.median(colour[border], axis=0)
+    distance = np.linalg.norm(colour - ground, axis=2)
+    spread = float(np.percentile(distance[border], 80))
+    matte = np.clip((distance - spread) / (spread + 20.0), 0.0, 1.0)
+    # Close the target's small holes and soften the matte's edge over a few pixels.
+    k = max(3, (min(h, w) // 24) | 1)
+    matte = cv2.morphologyEx(matte, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8))
+    return cv2.GaussianBlur(matte, (k, k), 0)
 
 
 def landing_pad_patch(size_px: int = 128, feather: float = 0.1) -> TargetPatch:
@@ -296,14 +322,39 @@ def landing_pad_patch(size_px: int = 128, feather: float = 0.1) -> TargetPatch:
 
 
 def erase_box(frame: np.ndarray, box: np.ndarray, margin: float) -> np.ndarray:
-    """Inpaint the target's box (grown by ``margin``) out of a frame, so the ground holds no copy of it."""
+    """Cover the target's box (grown by ``margin``) with ground from beside it, so the ground holds no copy of it.
+
+    The cover is the same-sized region beside the box (left, right, above or below) whose mean
+    colour best matches the box's margin, blended in with a soft edge over the margin: it keeps the ground's texture,
+    where inpainting would leave a smooth blob. A box with no room beside it is inpainted.
+    """
     h, w = frame.shape[:2]
     cx, cy, bw, bh = np.asarray(box[:4], dtype=np.float64) * [w, h, w, h]
-    bw, bh = bw * (1 + margin), bh * (1 + margin)
-    mask = np.zeros((h, w), np.uint8)
-    cv2.rectangle(mask, (int(cx - bw / 2), int(cy - bh / 2)), (int(np.ceil(cx + bw / 2)), int(np.ceil(cy + bh / 2))),
-                  255, -1)
-    return cv2.inpaint(frame, mask, max(3, int(min(bw, bh) / 8)), cv2.INPAINT_TELEA)
+    bw, bh = bw * (1 + 2 * margin), bh * (1 + 2 * margin)
+    x0, y0 = max(int(np.floor(cx - bw / 2)), 0), max(int(np.floor(cy - bh / 2)), 0)
+    x1, y1 = min(int(np.ceil(cx + bw / 2)), w), min(int(np.ceil(cy + bh / 2)), h)
+    if x1 <= x0 or y1 <= y0:
+        return frame
+    width, height = x1 - x0, y1 - y0
+    sources = [(sx, sy) for sx, sy in ((x0 - width, y0), (x1, y0), (x0, y0 - height), (x0, y1))
+               if sx >= 0 and sy >= 0 and sx + width <= w and sy + height <= h]
+    if not sources:
+        mask = np.zeros((h, w), np.uint8)
+        mask[y0:y1, x0:x1] = 255
+        return cv2.inpaint(frame, mask, 5, cv2.INPAINT_TELEA)
+    # The neighbour whose colour best matches the ground right around the target (its margin).
+    ring = np.ones((height, width), bool)
+    ring[int(height * 0.2):int(height * 0.8), int(width * 0.2):int(width * 0.8)] = False
+    around = frame[y0:y1, x0:x1][ring].mean(axis=0)
+    sx, sy = min(sources, key=lambda xy: float(np.abs(
+        frame[xy[1]:xy[1] + height, xy[0]:xy[0] + width].reshape(-1, frame.shape[2]).mean(axis=0) - around).sum()))
+    out = frame.copy()
+    alpha = soft_mask(height, width, margin / (1 + 2 * margin))[..., None].astype(np.float32) / 255.0
+    cover = frame[sy:sy + height, sx:sx + width].astype(np.float32)
+    region = out[y0:y1, x0:x1].astype(np.float32)
+    # The soft edge spans the margin only: the box itself is wholly covered.
+    out[y0:y1, x0:x1] = (region + alpha * (cover - region) + 0.5).astype(np.uint8)
+    return out
 
 
 # --- the renderer ------------------------------------------------------------------------------------
