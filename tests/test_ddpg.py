@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
 from flightrl.agents.buffers import Batch, ReplayBuffer
-from flightrl.agents.ddpg import DDPGAgent, DDPGConfig, NonFiniteBatchError, OrnsteinUhlenbeckNoise
+from flightrl.agents.ddpg import DDPGAgent, DDPGConfig, MultiSeedDDPG, NonFiniteBatchError, OrnsteinUhlenbeckNoise
 from flightrl.errors import CheckpointError, ConfigError
 
 
@@ -230,3 +231,37 @@ def test_init_from_copies_networks_but_starts_learning_afresh():
     assert fresh.counters.updates == 0 and not fresh.critic_optimizer.state
     with pytest.raises(CheckpointError, match="hidden"):
         DDPGAgent(3, 2, DDPGConfig(hidden=(8, 8))).init_from(trained)
+
+
+@pytest.mark.parametrize("config", [
+    DDPGConfig(hidden=(32, 32), policy_delay=2),
+    DDPGConfig(hidden=(32, 32), policy_delay=2, twin_critics=True, critic_layernorm=True, policy_noise=0.2),
+    DDPGConfig(hidden=(32, 32), policy_delay=3, bc_warmstart_steps=2, noise="ou"),
+], ids=["ddpg", "td3-layernorm", "bc-warmstart-ou"])
+def test_multi_seed_ensemble_learns_what_separate_agents_learn(config):
+    seeds = [3, 7, 11]
+    multi = MultiSeedDDPG(3, 2, config, seeds=seeds)
+    separate = [DDPGAgent(3, 2, replace(config, seed=s)) for s in seeds]
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        batches = [small_batch(rng) for _ in seeds]
+        metrics = multi.update(batches)
+        singles = [agent.update(batch) for agent, batch in zip(separate, batches, strict=True)]
+        assert set(metrics) == set(singles[0])
+        for name, values in metrics.items():
+            torch.testing.assert_close(values, torch.stack([m[name] for m in singles]), rtol=1e-4, atol=1e-5)
+    obs = rng.normal(size=(len(seeds), 4, 3)).astype(np.float32)
+    explored = multi.act(obs, explore=True)
+    for i, (synced, agent) in enumerate(zip(multi.sync_agents(), separate, strict=True)):
+        assert synced.counters == agent.counters
+        for a, b in zip(parameters(synced), parameters(agent), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+        for opt in ("actor_optimizer", "critic_optimizer"):
+            ours, theirs = (getattr(x, opt).state_dict()["state"] for x in (synced, agent))
+            assert ours.keys() == theirs.keys()
+            for key in theirs:
+                for moment in ("step", "exp_avg", "exp_avg_sq"):
+                    torch.testing.assert_close(ours[key][moment], theirs[key][moment], rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(explored[i], agent.act(obs[i], explore=True), atol=1e-5)
+    # The seeds really differ (else the comparison above would prove little).
+    assert not torch.allclose(multi.actor.layers[0].weight[0], multi.actor.layers[0].weight[1])

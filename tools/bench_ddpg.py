@@ -13,7 +13,12 @@ flightrl's agent differs only in mechanics: fused Adam, one ``torch._foreach_ler
 targets, the twin critics as one batched (bmm) ensemble, the actor's backward pass skipping the
 critic's weight gradients, Q1 alone for the actor loss, no ``.item()``.
 
-    .venv/bin/python tools/bench_ddpg.py [--algo ddpg|td3|both] [--chunk 20] [--rounds 30] [--threads N]
+Several seeds (``--seeds 1 4``, the default): with S > 1 the reference trains S seeds one after
+another (S CleanRL-style agents, one update each per round), flightrl trains them at once with
+`MultiSeedDDPG` (every layer of all seeds in one batched matmul, one fused Adam step); figures
+are updates per second *per seed* (one update of every seed counts S).
+
+    .venv/bin/python tools/bench_ddpg.py [--algo ddpg|td3|both] [--seeds 1 4] [--chunk 20] [--rounds 30] [--threads N]
     .venv/bin/python tools/bench_ddpg.py --pendulum 10000     # sanity: DDPG learns Pendulum-v1
 
 Timings alternate between the two in short chunks (reference, flightrl, reference, ...) so that
@@ -33,7 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from flightrl.agents.buffers import Batch
-from flightrl.agents.ddpg import DDPGAgent, DDPGConfig
+from flightrl.agents.ddpg import DDPGAgent, DDPGConfig, MultiSeedDDPG
 
 OBS_DIM, ACT_DIM, HIDDEN, BATCH = 11, 2, 256, 256
 
@@ -166,11 +171,19 @@ def random_batches(count: int, seed: int = 0) -> list[Batch]:
 
 
 def time_chunk(update, batches: list[Batch], updates: int, offset: int) -> tuple[float, float]:
-    """(wall seconds, process CPU seconds) for ``updates`` updates."""
+    """(wall seconds, process CPU seconds) for ``updates`` calls of ``update``."""
     wall, cpu = time.perf_counter(), time.process_time()
     for i in range(updates):
         update(batches[(offset + i) % len(batches)])
     return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def one_after_another(agents):
+    """One update of each seed's agent, seed after seed, on the seed's own batch."""
+    def update(seed_batches: list[Batch]) -> None:
+        for agent, batch in zip(agents, seed_batches, strict=True):
+            agent.update(batch)
+    return update
 
 
 def pendulum_sanity(steps: int, seed: int = 0) -> None:
@@ -213,6 +226,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=30, help="alternating chunks of each contender")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--algo", choices=("ddpg", "td3", "both"), default="both", help="which update to time")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 4],
+                        help="seed counts to time (S > 1: MultiSeedDDPG vs S reference agents in turn)")
     parser.add_argument("--pendulum", type=int, default=0, metavar="STEPS",
                         help="instead: train STEPS env steps on Pendulum-v1 and print the return")
     args = parser.parse_args()
@@ -228,16 +243,27 @@ def main() -> None:
           f"torch.get_num_threads() = {torch.get_num_threads()}")
     ddpg = DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2)
     td3 = DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2, twin_critics=True, policy_noise=0.2)
-    if args.algo in ("ddpg", "both"):
-        compare("DDPG", CleanRLStyleDDPG().update, DDPGAgent(OBS_DIM, ACT_DIM, ddpg).update, batches, args)
-    if args.algo in ("td3", "both"):
-        compare("TD3 (twin critics)", CleanRLStyleTD3().update, DDPGAgent(OBS_DIM, ACT_DIM, td3).update, batches, args)
+    algos = {"DDPG": (ddpg, CleanRLStyleDDPG), "TD3 (twin critics)": (td3, CleanRLStyleTD3)}
+    if args.algo != "both":
+        algos = {name: v for name, v in algos.items() if name.lower().startswith(args.algo)}
+    for title, (config, reference) in algos.items():
+        for num in args.seeds:
+            if num == 1:
+                compare(f"{title}, 1 seed: DDPGAgent.update", reference().update,
+                        DDPGAgent(OBS_DIM, ACT_DIM, config).update, batches, args, 1)
+            else:
+                seed_batches = [batches[i:] + batches[:i] for i in range(num)]  # seed i starts at batch i
+                rounds = [list(b) for b in zip(*seed_batches, strict=True)]
+                multi = MultiSeedDDPG(OBS_DIM, ACT_DIM, config, seeds=range(num))
+                compare(f"{title}, {num} seeds: MultiSeedDDPG.update vs {num} reference agents in turn",
+                        one_after_another([reference() for _ in range(num)]), multi.update, rounds, args, num)
 
 
-def compare(title: str, reference, ours, batches: list[Batch], args) -> None:
+def compare(title: str, reference, ours, batches: list, args, seeds: int) -> None:
+    """Alternating timed chunks of the two; prints updates/s per seed and the ratios."""
     contenders = {"cleanrl-style": reference, "flightrl": ours}
     for update in contenders.values():  # warm up allocator and kernels
-        time_chunk(update, batches, 20, 0)
+        time_chunk(update, batches, 10, 0)
     # Short chunks, alternating, many rounds: a load spike from other processes hits a few chunks
     # of both contenders, and the per-chunk best and median stay meaningful.
     wall: dict[str, list[float]] = {name: [] for name in contenders}
@@ -245,9 +271,9 @@ def compare(title: str, reference, ours, batches: list[Batch], args) -> None:
     for r in range(args.rounds):
         for name, update in contenders.items():
             w, c = time_chunk(update, batches, args.chunk, r * args.chunk)
-            wall[name].append(args.chunk / w)
-            cpu[name].append(args.chunk / max(c, 1e-9))
-    print(title)
+            wall[name].append(seeds * args.chunk / w)
+            cpu[name].append(seeds * args.chunk / max(c, 1e-9))
+    print(title + " (updates/s per seed)")
     for name in contenders:
         print(f"  {name:14s} wall: best {max(wall[name]):7.1f}  median {statistics.median(wall[name]):7.1f}   "
               f"per CPU-second: median {statistics.median(cpu[name]):7.1f}")
@@ -255,7 +281,8 @@ def compare(title: str, reference, ours, batches: list[Batch], args) -> None:
     median = statistics.median(wall["flightrl"]) / statistics.median(wall["cleanrl-style"])
     per_cpu = statistics.median(cpu["flightrl"]) / statistics.median(cpu["cleanrl-style"])
     print(f"  speed-up flightrl / cleanrl-style: wall best {best:.2f}x, wall median {median:.2f}x, "
-          f"per CPU-second {per_cpu:.2f}x (target >= 1.3x)")
+          f"per CPU-second {per_cpu:.2f}x (target >= 1.3x)", flush=True)
+
 
 if __name__ == "__main__":
     main()

@@ -33,7 +33,8 @@ update; call ``float()`` on them when you log.
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -41,7 +42,7 @@ import torch
 import torch.nn.functional as F
 
 from flightrl.agents.buffers import Batch
-from flightrl.agents.networks import Actor, Critic
+from flightrl.agents.networks import Actor, Critic, EnsembleActor
 from flightrl.errors import CheckpointError, ConfigError, FlightrlError
 
 
@@ -377,6 +378,164 @@ class DDPGAgent:
         return agent
 
 
+class MultiSeedDDPG:
+    """Several seeds of `DDPGAgent` trained in lockstep, as one ensemble: each layer of all the seeds'
+    networks is one batched matmul (``torch.baddbmm``), and one fused Adam step updates all seeds.
+
+    Each seed learns exactly what a separate ``DDPGAgent(obs_dim, act_dim, replace(config, seed=s))``
+    fed the same batches would learn (to float rounding: a batched matmul sums in another order):
+    the same initial weights, exploration noise, TD3 target noise, and per-seed losses whose
+    gradients never mix (the loss summed over seeds has each seed's loss as its gradient). What it
+    saves is per-update overhead, paid once for all seeds (see ``tools/bench_ddpg.py --seeds``).
+
+    ``agents[i]`` is seed i's `DDPGAgent` (its noise, RNGs and config); `sync_agents` copies the
+    ensemble's networks, targets and Adam moments into them, to checkpoint or export one seed.
+    Shapes: ``act`` takes (S, N, obs_dim); ``update`` takes one `Batch` per seed.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config: DDPGConfig | None = None, *,
+                 seeds: Sequence[int] = (0, 1), action_low: float = -1.0, action_high: float = 1.0):
+        config = config or DDPGConfig()
+        self.config, self.seeds = config, list(seeds)
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.action_low, self.action_high = float(action_low), float(action_high)
+        self.device = torch.device(config.device)
+        # Built only to start from the very weights (and RNG streams) a separate agent per seed has.
+        self.agents = [DDPGAgent(obs_dim, act_dim, replace(config, seed=s), action_low=action_low,
+                                 action_high=action_high) for s in self.seeds]
+        num, num_q = len(self.seeds), 2 if config.twin_critics else 1
+        self.actor = EnsembleActor(num, obs_dim, act_dim, config.hidden, action_low, action_high).to(self.device)
+        self.critic = Critic(obs_dim, act_dim, config.hidden, num_q=num_q, layernorm=config.critic_layernorm,
+                             num_seeds=num).to(self.device)
+        for i, agent in enumerate(self.agents):
+            self.actor.load_member(i, agent.actor)
+            self._critic_member(i, agent.critic, into_agent=False)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_optimizer = _adam(self.actor.parameters(), config.actor_lr)
+        self.critic_optimizer = _adam(self.critic.parameters(), config.critic_lr)
+        self._online_params = [*self.actor.parameters(), *self.critic.parameters()]
+        self._target_params = [*self.actor_target.parameters(), *self.critic_target.parameters()]
+        self._actor_params = list(self.actor.parameters())
+        self.counters = _Counters()
+
+    @torch.no_grad()
+    def _critic_member(self, i: int, critic: Critic, into_agent: bool, ensemble: Critic | None = None) -> None:
+        """Copy seed i's heads between the ensemble critic and one agent's critic (member h·S + i ↔ h)."""
+        ensemble = ensemble or self.critic
+        num = len(self.seeds)
+        for ens, single in zip(ensemble.parameters(), critic.parameters(), strict=True):
+            for h in range(critic.num_q):
+                if into_agent:
+                    single[h].copy_(ens[h * num + i])
+                else:
+                    ens[h * num + i].copy_(single[h])
+
+    @property
+    def action_scale(self) -> float:
+        return (self.action_high - self.action_low) / 2
+
+    @property
+    def in_warmstart(self) -> bool:
+        return self.counters.updates < self.config.bc_warmstart_steps
+
+    def random_action(self, n: int) -> np.ndarray:
+        """(S, n, act_dim) uniform random actions, each seed from its own RNG."""
+        return np.stack([agent.random_action(n) for agent in self.agents])
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
+        """Actions (S, N, act_dim) for each seed's observations (S, N, obs_dim)."""
+        obs_t = torch.from_numpy(np.asarray(obs, dtype=np.float32)).to(self.device)
+        action = self.actor(obs_t).cpu().numpy()
+        if explore:
+            noise = np.stack([a.noise.sample(a.rng, action.shape[1]) for a in self.agents])
+            action = np.clip(action + self.action_scale * noise, self.action_low, self.action_high)
+        return action.astype(np.float32)
+
+    def reset_noise(self, done: np.ndarray | None = None) -> None:
+        """``done``: (S, N) episode ends per seed and env (None: restart all)."""
+        for i, agent in enumerate(self.agents):
+            agent.reset_noise(None if done is None else done[i])
+
+    def update(self, batches: Sequence[Batch]) -> dict[str, torch.Tensor]:
+        """One `DDPGAgent.update` for every seed, seed i on ``batches[i]``; metrics are (S,) tensors."""
+        if len(batches) != len(self.seeds):
+            raise ConfigError(f"{len(batches)} batches for {len(self.seeds)} seeds", where="MultiSeedDDPG.update",
+                              fix="pass one batch per seed")
+        for batch in batches:
+            check_finite(batch)
+        cfg = self.config
+        obs, action, reward, next_obs, discount = (
+            torch.from_numpy(np.stack([np.asarray(getattr(b, name), dtype=np.float32) for b in batches])).to(self.device)
+            for name in ("obs", "action", "reward", "next_obs", "discount"))  # (S, B, ·)
+
+        with torch.no_grad():
+            next_action = self.actor_target(next_obs)
+            if cfg.policy_noise > 0:  # each seed draws from its own generator, as its own agent would
+                noise = torch.stack([torch.randn(next_action.shape[1:], generator=a.torch_rng, device=self.device)
+                                     for a in self.agents])
+                noise = (noise * cfg.policy_noise).clamp_(-cfg.noise_clip, cfg.noise_clip) * self.action_scale
+                next_action = (next_action + noise).clamp_(self.action_low, self.action_high)
+            next_q = self.critic_target(next_obs, next_action).min(dim=0).values  # (S, B)
+            target_q = reward + discount * next_q
+        q = self.critic(obs, action)  # (num_q, S, B)
+        per_seed = (q - target_q).square().mean(dim=-1).sum(dim=0)  # (S,): each seed's DDPGAgent critic loss
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        per_seed.sum().backward()
+        self.critic_optimizer.step()
+        self.counters.updates += 1
+        metrics = {"critic_loss": per_seed.detach(), "q_mean": q.detach().mean(dim=(0, 2))}
+
+        warm = self.counters.updates <= cfg.bc_warmstart_steps
+        if warm or self.counters.updates % cfg.policy_delay == 0:
+            pi = self.actor(obs)
+            if warm:
+                actor_loss = (pi - action).square().mean(dim=(1, 2))
+                metrics["bc_loss"] = actor_loss.detach()
+            else:
+                actor_loss = -self.critic(obs, pi, heads=1)[0].mean(dim=-1)
+                metrics["actor_loss"] = actor_loss.detach()
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            actor_loss.sum().backward(inputs=self._actor_params)
+            self.actor_optimizer.step()
+            self.counters.actor_updates += 1
+            torch._foreach_lerp_(self._target_params, self._online_params, cfg.tau)
+        return metrics
+
+    @torch.no_grad()
+    def sync_agents(self) -> list[DDPGAgent]:
+        """Copy every seed's networks, targets, Adam moments and counters into ``agents`` and return them."""
+        for i, agent in enumerate(self.agents):
+            self.actor.member_into(i, agent.actor)
+            self.actor_target.member_into(i, agent.actor_target)
+            self._critic_member(i, agent.critic, into_agent=True)
+            self._critic_member(i, agent.critic_target, into_agent=True, ensemble=self.critic_target)
+            agent.counters = _Counters(**asdict(self.counters))
+            self._moments_into(i, agent)
+        return self.agents
+
+    def _moments_into(self, i: int, agent: DDPGAgent) -> None:
+        """Seed i's Adam state (step, exp_avg, exp_avg_sq) into its agent's optimizers."""
+        num = len(self.seeds)
+        # Actor: ensemble weights are (S, in, out), nn.Linear's (out, in); biases (S, 1, out).
+        for ens, single in zip(self.actor.layers, [*agent.actor.hidden, agent.actor.mu], strict=True):
+            for ens_p, single_p, member in ((ens.weight, single.weight, lambda v: v[i].T),
+                                            (ens.bias, single.bias, lambda v: v[i, 0])):
+                state = self.actor_optimizer.state.get(ens_p)
+                if state:
+                    agent.actor_optimizer.state[single_p] = {
+                        k: (v if k == "step" else member(v)).clone() for k, v in state.items()}
+        # Critic: the same layout, with seed i's heads at members h·S + i.
+        for ens_p, single_p in zip(self.critic.parameters(), agent.critic.parameters(), strict=True):
+            state = self.critic_optimizer.state.get(ens_p)
+            if state:
+                heads = range(agent.critic.num_q)
+                agent.critic_optimizer.state[single_p] = {
+                    k: (v.clone() if k == "step" else torch.stack([v[h * num + i] for h in heads]))
+                    for k, v in state.items()}
+
+
 def describe_mismatch(expected: dict[str, Any], saved: dict[str, Any]) -> list[str]:
     """What differs between two agents' structure (dims, hidden sizes, critic heads, LayerNorm)."""
     problems = []
@@ -410,5 +569,5 @@ def check_finite(batch: Batch) -> None:
                                   fix="check the env's observations/rewards and the recording the offline data came from")
 
 
-__all__ = ["DDPGAgent", "DDPGConfig", "GaussianNoise", "NonFiniteBatchError", "OrnsteinUhlenbeckNoise",
+__all__ = ["DDPGAgent", "DDPGConfig", "GaussianNoise", "MultiSeedDDPG", "NonFiniteBatchError", "OrnsteinUhlenbeckNoise",
            "check_finite", "describe_mismatch"]
