@@ -128,3 +128,23 @@ def test_vector_env_takes_numpy_seeds_and_one_seed_per_env(flight):
     np.testing.assert_array_equal(a, b)
     c, _ = envs.reset(seed=[6, 5, 4])
     np.testing.assert_array_equal(c, b[::-1])
+
+
+def test_vector_env_state_snapshot_resumes_exactly(flight):
+    envs = GimbalTrackVectorEnv(6, flight, wind="mixed", path="random")
+    envs.reset(seed=3)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (80, 6, 2)).astype(np.float32)
+    for a in actions[:20]:
+        envs.step(a)
+    snapshot = envs.get_state()
+
+    def run_on(env):
+        return [np.concatenate([o.ravel(), r, te, tr]) for o, r, te, tr, _ in (env.step(a) for a in actions[20:])]
+
+    first = run_on(envs)
+    other = GimbalTrackVectorEnv(6, flight, wind="mixed", path="random")
+    other.set_state(snapshot)
+    np.testing.assert_array_equal(np.array(first), np.array(run_on(other)))
+    envs.set_state(snapshot)  # and the snapshot was a copy: the run after it did not change it
+    np.testing.assert_array_equal(np.array(first), np.array(run_on(envs)))

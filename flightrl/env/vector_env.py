@@ -29,7 +29,7 @@ from flightrl.env.gimbal_env import open_flight, resolve_config
 from flightrl.env.mathops import ARRAY
 from flightrl.env.metrics import pixel_error
 from flightrl.env.observation import OBS_HIGH, OBS_LOW
-from flightrl.env.sim import Plan, World, advance, initial_state, observe, sense
+from flightrl.env.sim import Plan, SimState, World, advance, initial_state, observe, sense
 
 
 class GimbalTrackVectorEnv(VectorEnv):
@@ -101,6 +101,36 @@ class GimbalTrackVectorEnv(VectorEnv):
         else:
             info["final_obs"] = obs
         return obs, reward.astype(np.float64), terminated, truncated, info
+
+    # -- exact resume ------------------------------------------------------------------------------------
+
+    def get_state(self) -> dict:
+        """Everything that decides the envs' future given the actions (copies): episode keys, per-episode
+        plans and the sim state, as numpy arrays keyed by name. ``set_state`` restores it exactly."""
+        if self._state is None:
+            from flightrl.errors import ConfigError
+
+            raise ConfigError("the vector env has not been reset", where="get_state", fix="call reset() first")
+        return {"keys": self._keys.copy(),
+                "plan": {name: np.array(f) for name, f in zip(Plan._fields, self._plan, strict=True)},
+                "state": {name: np.array(getattr(self._state, name)) for name in SimState.__slots__},
+                "np_random": self.np_random.bit_generator.state}
+
+    def set_state(self, snapshot: dict) -> None:
+        """Restore a ``get_state`` snapshot (of an env with the same config and number of envs)."""
+        keys = np.asarray(snapshot["keys"], dtype=np.uint64)
+        if keys.shape != (self.num_envs,):
+            from flightrl.errors import ConfigError
+
+            raise ConfigError(f"a snapshot of {keys.shape[0]} envs for {self.num_envs}", where="set_state",
+                              fix="restore into a vector env made with the same num_envs and config")
+        self._keys = keys.copy()
+        self._plan = Plan(*(np.array(snapshot["plan"][name]) for name in Plan._fields))
+        state = SimState()
+        for name in SimState.__slots__:
+            setattr(state, name, np.array(snapshot["state"][name]))
+        self._state = state
+        self.np_random.bit_generator.state = snapshot["np_random"]
 
     def _info(self) -> dict:
         s, p = self._state, self.params
