@@ -181,6 +181,15 @@ def test_a_rerun_skips_finished_trials_and_redoes_an_unfinished_one(smoke, capsy
     assert json.loads((redo / rp.DONE_FILE).read_text())["attempts"] == 2
 
 
+def test_a_rerun_with_another_budget_is_refused(smoke, tmp_path, capsys):
+    spec = json.loads((smoke / rp.TRIALS_DIR / "pid" / rp.SPEC_FILE).read_text())
+    assert main(["reproduce", "--dataset", spec["dataset"], "--out", str(smoke), "--budget", "small"]) == 2
+    assert "another reproduction" in capsys.readouterr().err
+    (tmp_path / "notes.txt").write_text("someone's files")
+    assert main(["reproduce", "--dataset", spec["dataset"], "--out", str(tmp_path)]) == 2
+    assert "not a `flightrl reproduce` output" in capsys.readouterr().err
+
+
 def test_bad_input_exits_2_before_ray_starts(tmp_path, capsys):
     assert main(["reproduce", "--dataset", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
     assert "error:" in capsys.readouterr().err

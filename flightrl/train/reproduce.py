@@ -136,7 +136,7 @@ def base_matrix(budget: Budget, seed: int = 0) -> list[TrialSpec]:
 def transfer_matrix(budget: Budget, bases: dict[int, int], seed: int = 0) -> list[TrialSpec]:
     """Stage 2: RLc 9-12 (paper Table 10), each continuing from ``bases[number]``."""
     trials = []
-    for number in range(9, 13):
+    for number in sorted(bases):
         wind, mode = paper.MODELS[number]
         trials.append(TrialSpec(rlc_name(number), "ddpg", wind, mode, number, init=rlc_name(bases[number]),
                                 steps=budget.transfer_steps, seed=seed))
@@ -308,6 +308,21 @@ class ReproduceResult:
     files: list[Path]
 
 
+def claim_out_folder(out: Path, settings: dict[str, Any]) -> None:
+    """Create OUT, or check that a rerun continues the same reproduction (finished trials are reused)."""
+    marker = out / "reproduce.json"
+    if marker.is_file():
+        saved = json.loads(marker.read_text())
+        changed = [f"{k}: {saved.get(k)!r} before, {v!r} now" for k, v in settings.items() if saved.get(k) != v]
+        if changed:
+            raise ConfigError(f"this folder holds another reproduction ({'; '.join(changed)})", where=out,
+                              fix="rerun with the same --dataset, --budget and --seed, or choose another --out")
+    elif out.is_dir() and any(out.iterdir()) and not (out / TRIALS_DIR).is_dir():
+        raise ConfigError("the folder exists and is not a `flightrl reproduce` output", where=out,
+                          fix="choose a new or empty --out")
+    _write_json(marker, settings)
+
+
 def start_ray(address: str | None, num_cpus: int | None) -> bool:
     """Start (or join) Ray quietly; False when the caller had it running already (then we leave it up)."""
     import logging
@@ -353,7 +368,7 @@ def reproduce(cfg: ReproduceConfig, *, trial_fn: Callable = run_trial, log: Call
         raise ConfigError(f"unknown budget {cfg.budget!r}", where="--budget", fix=f"choose one of: {', '.join(BUDGETS)}")
     open_flight(cfg.dataset)  # a bad dataset fails here, with its own error, before Ray starts
     budget, out = BUDGETS[cfg.budget], Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_out_folder(out, {"budget": cfg.budget, "dataset": str(Path(cfg.dataset).resolve()), "seed": cfg.seed})
     already = {p.parent.name for p in (out / TRIALS_DIR).glob(f"*/{DONE_FILE}")}
     started_ray = start_ray(cfg.address, cfg.num_cpus)
     try:
@@ -362,7 +377,7 @@ def reproduce(cfg: ReproduceConfig, *, trial_fn: Callable = run_trial, log: Call
         finished, failed = run_trials(base, cfg, trial_fn, log)
         results = read_results(out)
         bases = choose_transfer_bases(rlc_totals(results))
-        transfer = [s for s in transfer_matrix(budget, bases, cfg.seed)] if len(bases) == 4 else []
+        transfer = transfer_matrix(budget, bases, cfg.seed)
         for number in range(9, 13):
             if number not in bases:
                 failed[rlc_name(number)] = "not run: no finished base model to transfer from"
