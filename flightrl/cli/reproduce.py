@@ -14,8 +14,12 @@ DESCRIPTION = (
 def add_arguments(p):
     p.add_argument("--dataset", required=True, metavar="DATASET_DIR", help="a flightrl dataset (`flightrl ingest`)")
     p.add_argument("--out", required=True, metavar="DIR", help="the output folder (a rerun continues it)")
-    p.add_argument("--budget", choices=["smoke", "small", "paper"], default="smoke",
-                   help="smoke: minutes (CI); small: about an hour on 2 cores; paper: the paper's step counts")
+    from flightrl.train.reproduce import BUDGETS
+
+    sizes = "; ".join(f"{b.name}: RLc 1-8 {b.train_steps:,} env steps, RLc 9-12 {b.transfer_steps:,} more, "
+                      f"{b.test_episodes} test episodes" for b in BUDGETS.values())
+    p.add_argument("--budget", choices=list(BUDGETS), default="smoke",
+                   help=f"smoke: minutes (CI); small: under an hour on 2 cores; paper: the paper's scale ({sizes})")
     p.add_argument("--address", default=None, metavar="RAY_ADDRESS",
                    help="join this Ray cluster (the dataset and --out must be on a shared filesystem); "
                         "default: a local Ray on this machine")
