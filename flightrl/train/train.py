@@ -49,6 +49,7 @@ CONTROLLERS = ("ddpg", "pid")
 def default_ddpg() -> DDPGConfig:
     """DDPG settings for this task on a laptop CPU (the 15-minute budget of the README's core result)."""
     return DDPGConfig(hidden=(128, 128), learning_starts=2_000, batch_size=256, n_step=3, utd_ratio=2,
+                      offline_ratio=0.5, offline_ratio_decay_steps=30_000,
                       noise="gaussian", noise_sigma=0.05, twin_critics=True, policy_noise=0.1,
                       critic_layernorm=True, actor_lr=3e-4, critic_lr=3e-4, policy_delay=2)
 
@@ -75,7 +76,7 @@ class TrainConfig:
     """the run folder"""
     controller: str = "ddpg"
     """ddpg (train a policy) or pid (search PID gains on the same conditions)"""
-    steps: int = 120_000
+    steps: int = 90_000
     """env steps in all (all envs together)"""
     seed: int = 0
     """seeds the envs, the networks, exploration and the replay sampling"""
