@@ -7,7 +7,7 @@ Budget (issue 7): ≤ 5 s on 2 cores. Two cases:
 2. a dataset episode: ``record_dataset_episode`` on a 300-frame 960×480 flightrl dataset,
    video decoding included (what ``flightrl view DATASET_DIR`` does).
 
-Also times the JPEG encoding alone, so the share of the budget it takes is visible.
+Also times the JPEG encoding alone (``viz.log.jpeg_image`` over the same frames), for scale.
 
     .venv/bin/python tools/bench_viz.py [--frames 300] [--quality 75] [--repeat 3]
 """
@@ -83,15 +83,13 @@ def main() -> None:
     budget = 5.0
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        jpeg = []
-        for _ in range(args.repeat):
+        # Alternate the two timings, so load from other processes falls on both alike.
+        jpeg, evals = [], []
+        for r in range(args.repeat):
             start = time.perf_counter()
             for f in frames:
                 jpeg_image(f, args.quality)
             jpeg.append(time.perf_counter() - start)
-
-        evals = []
-        for r in range(args.repeat):
             start = time.perf_counter()
             out = record_eval_episodes(tmp / f"eval{r}.rrd", {"ddpg": EvalEpisode(trace, frames)},
                                        jpeg_quality=args.quality)
@@ -120,7 +118,6 @@ def main() -> None:
     print(line("JPEG encode only (viz.log.jpeg_image)", jpeg))
     print(line("eval episode: record_eval_episodes", evals, eval_mb))
     print(line("dataset episode: record_dataset_episode", views, ds_mb))
-    print(f"JPEG share of the eval episode's time: {min(jpeg) / min(evals):.0%}")
 
 
 if __name__ == "__main__":
