@@ -5,16 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 HELP = "show a dataset or a run's evaluation episodes in rerun"
-DESCRIPTION = """\
-Write a rerun recording (.rrd) with a ready-made layout: the camera image with the target box,
-centre crosshair and aim error; gimbal angles and commanded rates; error and reward plots; a
-top-down ground view with the target's and the aim point's paths and the wind.
-
-  flightrl view DATASET_DIR [--episode N] [--out FILE.rrd] [--spawn]
-  flightrl view RUN_DIR [--dataset DATASET_DIR] [--out FILE.rrd] [--spawn]
-
-A run folder shows the evaluation episodes saved in RUN_DIR/eval/episodes/, one column per
-controller. Open a recording later with `rerun FILE.rrd` (the viewer ships with rerun-sdk)."""
+DESCRIPTION = (
+    "Write a rerun recording (.rrd) with a ready-made layout: the camera image with the target box, centre "
+    "crosshair and aim error; gimbal angles and commanded rates; error and reward plots; a top-down ground view "
+    "with the target's and the aim point's paths and the wind. A dataset folder shows one episode (--episode). "
+    "A run folder shows its evaluation episodes (RUN_DIR/eval/episodes/, one column per controller); a trained "
+    "run without saved episodes flies one now on its dataset. Open a recording later with `rerun FILE.rrd` "
+    "(the viewer ships with rerun-sdk)."
+)
 
 
 def add_arguments(p):
