@@ -44,7 +44,7 @@ def test_the_notebook_shows_every_table_and_plot_of_a_reproduction(tmp_path_fact
     assert markdown.count("### Generalisation") == 2
     assert "## Outcome against the paper" in markdown
     images = outputs(nb, "image/png")
-    assert len(images) == len(list((out / "plots").glob("*.png"))) == 6
+    assert len(images) == len(list((out / "plots").glob("*.png"))) == 6 + 3  # one per table, one per interference
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
     assert "Spearman" in text and "0 failed" in text
 

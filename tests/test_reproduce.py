@@ -84,6 +84,8 @@ def test_every_table_and_plot_is_written(smoke):
         assert md.count("\n| PID ") == 1 and md.count("\n| RLc ") == len(numbers)
         png = smoke / "plots" / f"{stem}_response.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for wind in rp.INTERFERENCES:
+        assert (smoke / "plots" / f"pid_vs_best_rl_{wind}_response.png").read_bytes()[:4] == b"\x89PNG"
     for wind, path in rp.GENERALISATION:
         rows = read_csv(smoke / "tables" / f"generalisation_{wind}_{path}.csv")
         assert len(rows) == 13 and all(r["paper_total_error"] == "" for r in rows)  # no paper numbers there

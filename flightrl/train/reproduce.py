@@ -87,7 +87,7 @@ BUDGETS = {
                     validation_episodes=1,
                     tuning=TuningConfig(episodes=2, episode_steps=40, random_samples=3, refine_rounds=0)),
     # A laptop hour on 2 cores: enough for the policies to track, far from converged.
-    "small": Budget("small", train_steps=10_000, transfer_steps=5_000, test_episodes=4, hidden=(64, 64),
+    "small": Budget("small", train_steps=20_000, transfer_steps=8_000, test_episodes=4, hidden=(64, 64),
                     batch_size=128, tuning=TuningConfig(episodes=8, random_samples=16, refine_rounds=2)),
     # The paper's scale: 7.5 M iterations for the transfer models (§4.6, Figure 31). It gives no number
     # for RLc 1-8; its Figures 22-23 run well past 0.5 M steps, so 2.5 M each is our reading.
@@ -524,6 +524,15 @@ def write_plots(out: Path, results) -> list[Path]:
         if rollouts:
             files.append(plot_response(rollouts, out / "plots" / f"{stem}_response.png",
                                        title=f"{title.split(':')[0]}: X and Y response, {wind} interference"))
+    # The headline figure per interference (README): PID against the best of all twelve RLc, two lines only.
+    for wind, o in compare_outcome(results).items():
+        if o["winner"] is None:
+            continue
+        best = rlc_name(o["best_rl"])
+        rollouts = {"PID": load_rollout(out / TRIALS_DIR / "pid" / "rollouts" / f"{wind}_square.npz"),
+                    f"RLc {o['best_rl']} (best RL)": load_rollout(out / TRIALS_DIR / best / "rollouts" / f"{wind}_square.npz")}
+        files.append(plot_response(rollouts, out / "plots" / f"pid_vs_best_rl_{wind}_response.png",
+                                   title=f"PID against the best RL model, {wind} interference, square path"))
     return files
 
 
