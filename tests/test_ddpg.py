@@ -10,7 +10,13 @@ import pytest
 import torch
 
 from flightrl.agents.buffers import Batch, ReplayBuffer
-from flightrl.agents.ddpg import DDPGAgent, DDPGConfig, MultiSeedDDPG, NonFiniteBatchError, OrnsteinUhlenbeckNoise
+from flightrl.agents.ddpg import (
+    DDPGAgent,
+    DDPGConfig,
+    MultiSeedDDPG,
+    NonFiniteBatchError,
+    OrnsteinUhlenbeckNoise,
+)
 from flightrl.errors import CheckpointError, ConfigError
 
 

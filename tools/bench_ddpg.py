@@ -11,7 +11,7 @@ The references are written out here: separate modules, plain ``torch.optim.Adam`
 kernels on CPU), a Python loop for the soft target update and ``.item()`` every update.
 flightrl's agent differs only in mechanics: fused Adam, one ``torch._foreach_lerp_`` for the
 targets, the twin critics as one batched (bmm) ensemble, the actor's backward pass skipping the
-critic's weight gradients, Q1 alone for the actor loss, no ``.item()``.
+critic's weight gradients, Q1 alone for the actor loss, in-place ReLU in the critic, no ``.item()``.
 
 Several seeds (``--seeds 1 4``, the default): with S > 1 the reference trains S seeds one after
 another (S CleanRL-style agents, one update each per round), flightrl trains them at once with

@@ -28,6 +28,9 @@ How a training loop uses it (``flightrl/train/train.py``)::
 
 ``update`` returns its metrics as 0-d tensors so that nothing waits on a ``.item()`` per
 update; call ``float()`` on them when you log.
+
+`MultiSeedDDPG` trains several seeds at once (the same results as one `DDPGAgent` per seed, for
+less time per seed): every array gains a leading seed axis, ``update`` takes one batch per seed.
 """
 
 from __future__ import annotations

@@ -88,7 +88,7 @@ class EnsembleActor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs
         for layer in self.layers[:-1]:
-            x = F.relu(layer(x))
+            x = F.relu(layer(x), inplace=True)  # in place: one activation buffer fewer per layer
         return torch.tanh(self.layers[-1](x)) * self.action_scale + self.action_bias
 
     def _linears(self, actor: Actor) -> list[nn.Linear]:
@@ -141,6 +141,8 @@ class Critic(nn.Module):
             x = layer(x, members)
             if self.norms is not None:
                 x = self.norms[i](x, members)
-            x = F.relu(x)
+            # In place: a fresh (members, B, width) buffer per layer costs more than the ReLU itself
+            # on CPU, and the matmul's (or LayerNorm's) backward needs only its inputs.
+            x = F.relu(x, inplace=True)
         q = self.q(x, members).squeeze(-1)
         return q if self.num_seeds == 1 else q.view(heads, self.num_seeds, batch)
