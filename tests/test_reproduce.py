@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -181,6 +182,29 @@ def test_a_rerun_skips_finished_trials_and_redoes_an_unfinished_one(smoke, capsy
     assert "12 trials already done" in capsys.readouterr().out
     assert all(p.stat().st_mtime_ns == t for p, t in kept.items())  # untouched
     assert json.loads((redo / rp.DONE_FILE).read_text())["attempts"] == 2
+
+
+def always_fails_rlc05(spec, out, dataset, budget_name):
+    if spec["name"] == "rlc05":
+        rp.count_attempt(Path(out) / rp.TRIALS_DIR / "rlc05")
+        raise RuntimeError("simulated bug in this trial")
+    return rp.run_trial(spec, out, dataset, budget_name)
+
+
+def test_a_trial_that_keeps_failing_is_reported_not_dropped(smoke, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(smoke, out)
+    for name in (rp.DONE_FILE, rp.ATTEMPTS_FILE):
+        (out / rp.TRIALS_DIR / "rlc05" / name).unlink()
+    dataset = json.loads((out / rp.TRIALS_DIR / "pid" / rp.SPEC_FILE).read_text())["dataset"]
+    result = rp.reproduce(rp.ReproduceConfig(dataset=dataset, out=str(out), budget="smoke", max_retries=1),
+                          trial_fn=always_fails_rlc05, log=lambda line: None)
+    assert list(result.failed) == ["rlc05"] and "simulated bug in this trial" in result.failed["rlc05"]
+    assert "`rlc05`: **FAILED**" in (out / "report.md").read_text()
+    assert json.loads((out / "summary.json").read_text())["failed"] == result.failed
+    assert int((out / rp.TRIALS_DIR / "rlc05" / rp.ATTEMPTS_FILE).read_text()) == 2  # tried, then retried once
+    rows = read_csv(out / "tables" / "table7_base_continuous.csv")
+    assert [r["controller"] for r in rows] == ["PID", "RLc 1", "RLc 2", "RLc 3", "RLc 4", "RLc 6", "RLc 7", "RLc 8"]
 
 
 def test_a_rerun_with_another_budget_is_refused(smoke, tmp_path, capsys):
