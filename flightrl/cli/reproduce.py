@@ -7,7 +7,8 @@ DESCRIPTION = (
     "learning, modes 5-7), and test every controller on the square path under single, continuous and "
     "mixed interference (plus a circle and the recorded motion for generalisation) on identical seeds. "
     "Writes OUT/trials/<name>/ per trial, OUT/tables/ (Tables 6-8 and 11-13 as markdown and CSV, the "
-    "paper's numbers beside ours), OUT/plots/ and OUT/report.md. A rerun skips finished trials."
+    "paper's numbers beside ours), OUT/plots/ and OUT/report.md. A rerun skips finished trials. Exit "
+    "status 1 when a trial still failed after its retries (report.md lists it)."
 )
 
 
