@@ -230,8 +230,9 @@ def run_trial(spec: dict[str, Any], out: str, dataset: str, budget_name: str) ->
     if done.is_file():
         return json.loads(done.read_text())
     attempts = count_attempt(trial_dir)
-    for leftover in (trial_dir / RUN_DIR, trial_dir / "rollouts", trial_dir / RESULTS_FILE):
-        shutil.rmtree(leftover, ignore_errors=True) if leftover.is_dir() else leftover.unlink(missing_ok=True)
+    shutil.rmtree(trial_dir / RUN_DIR, ignore_errors=True)  # `train` refuses a non-empty run folder
+    shutil.rmtree(trial_dir / "rollouts", ignore_errors=True)
+    (trial_dir / RESULTS_FILE).unlink(missing_ok=True)
     _write_json(trial_dir / SPEC_FILE, trial.to_dict() | {"budget": budget_name, "dataset": dataset})
 
     started = time.perf_counter()
