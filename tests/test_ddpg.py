@@ -239,13 +239,13 @@ def test_init_from_copies_networks_but_starts_learning_afresh():
         DDPGAgent(3, 2, DDPGConfig(hidden=(8, 8))).init_from(trained)
 
 
-@pytest.mark.parametrize("config", [
-    DDPGConfig(hidden=(32, 32), policy_delay=2),
-    DDPGConfig(hidden=(32, 32), policy_delay=2, twin_critics=True, critic_layernorm=True, policy_noise=0.2),
-    DDPGConfig(hidden=(32, 32), policy_delay=3, bc_warmstart_steps=2, noise="ou"),
-], ids=["ddpg", "td3-layernorm", "bc-warmstart-ou"])
-def test_multi_seed_ensemble_learns_what_separate_agents_learn(config):
-    seeds = [3, 7, 11]
+@pytest.mark.parametrize(("config", "seeds"), [
+    (DDPGConfig(hidden=(32, 32), policy_delay=2), [3, 7, 11]),
+    (DDPGConfig(hidden=(32, 32), policy_delay=2, twin_critics=True, critic_layernorm=True, policy_noise=0.2), [3, 7]),
+    (DDPGConfig(hidden=(32, 32), policy_delay=3, bc_warmstart_steps=2, noise="ou"), [3, 7]),
+    (DDPGConfig(hidden=(32, 32), policy_delay=1, twin_critics=True, policy_noise=0.2), [5]),
+], ids=["ddpg", "td3-layernorm", "bc-warmstart-ou", "td3-one-seed"])
+def test_multi_seed_ensemble_learns_what_separate_agents_learn(config, seeds):
     multi = MultiSeedDDPG(3, 2, config, seeds=seeds)
     separate = [DDPGAgent(3, 2, replace(config, seed=s)) for s in seeds]
     rng = np.random.default_rng(0)
@@ -269,5 +269,12 @@ def test_multi_seed_ensemble_learns_what_separate_agents_learn(config):
                 for moment in ("step", "exp_avg", "exp_avg_sq"):
                     torch.testing.assert_close(ours[key][moment], theirs[key][moment], rtol=1e-4, atol=1e-6)
         np.testing.assert_allclose(explored[i], agent.act(obs[i], explore=True), atol=1e-5)
-    # The seeds really differ (else the comparison above would prove little).
-    assert not torch.allclose(multi.actor.layers[0].weight[0], multi.actor.layers[0].weight[1])
+    assert all(values.shape == (len(seeds),) for values in metrics.values())
+    if len(seeds) > 1:  # the seeds really differ (else the comparison above would prove little)
+        assert not torch.allclose(multi.actor.layers[0].weight[0], multi.actor.layers[0].weight[1])
+
+
+def test_multi_seed_wants_one_batch_per_seed():
+    multi = MultiSeedDDPG(3, 2, DDPGConfig(hidden=(8, 8)), seeds=[0, 1])
+    with pytest.raises(ConfigError, match="1 batches for 2 seeds"):
+        multi.update([small_batch(np.random.default_rng(0))])

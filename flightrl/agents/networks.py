@@ -133,7 +133,7 @@ class Critic(nn.Module):
         default; TD3's actor needs only Q1)."""
         heads = heads or self.num_q
         x = torch.cat([obs, action], dim=-1)
-        batch, features = x.shape[-2:]
+        *seeds, batch, features = x.shape  # seeds: [] for one critic, [S] for S seeds
         # Every head sees the same input: expand is a view (the reshape copies only for S seeds × 2 heads).
         x = x.expand(heads, *x.shape).reshape(heads * self.num_seeds, batch, features)
         members = heads * self.num_seeds
@@ -144,5 +144,4 @@ class Critic(nn.Module):
             # In place: a fresh (members, B, width) buffer per layer costs more than the ReLU itself
             # on CPU, and the matmul's (or LayerNorm's) backward needs only its inputs.
             x = F.relu(x, inplace=True)
-        q = self.q(x, members).squeeze(-1)
-        return q if self.num_seeds == 1 else q.view(heads, self.num_seeds, batch)
+        return self.q(x, members).view(heads, *seeds, batch)
