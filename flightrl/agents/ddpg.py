@@ -389,7 +389,8 @@ class MultiSeedDDPG:
     fed the same batches would learn (to float rounding: a batched matmul sums in another order):
     the same initial weights, exploration noise, TD3 target noise, and per-seed losses whose
     gradients never mix (the loss summed over seeds has each seed's loss as its gradient). What it
-    saves is per-update overhead, paid once for all seeds (see ``tools/bench_ddpg.py --seeds``).
+    saves is per-update overhead, paid once for all seeds, and bigger matmuls keep both cores busy
+    (see ``tools/bench_ddpg.py --seeds``).
 
     ``agents[i]`` is seed i's `DDPGAgent` (its noise, RNGs and config); `sync_agents` copies the
     ensemble's networks, targets and Adam moments into them, to checkpoint or export one seed.
@@ -407,9 +408,10 @@ class MultiSeedDDPG:
         self.agents = [DDPGAgent(obs_dim, act_dim, replace(config, seed=s), action_low=action_low,
                                  action_high=action_high) for s in self.seeds]
         num, num_q = len(self.seeds), 2 if config.twin_critics else 1
-        self.actor = EnsembleActor(num, obs_dim, act_dim, config.hidden, action_low, action_high).to(self.device)
-        self.critic = Critic(obs_dim, act_dim, config.hidden, num_q=num_q, layernorm=config.critic_layernorm,
-                             num_seeds=num).to(self.device)
+        with torch.random.fork_rng(devices=[]):  # their own init is overwritten: leave the caller's RNG alone
+            self.actor = EnsembleActor(num, obs_dim, act_dim, config.hidden, action_low, action_high).to(self.device)
+            self.critic = Critic(obs_dim, act_dim, config.hidden, num_q=num_q, layernorm=config.critic_layernorm,
+                                 num_seeds=num).to(self.device)
         for i, agent in enumerate(self.agents):
             self.actor.load_member(i, agent.actor)
             self._critic_member(i, agent.critic, into_agent=False)
