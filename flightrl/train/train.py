@@ -59,10 +59,11 @@ def default_env() -> EnvConfig:
 
     Why square and not the paper's §4.5.1 random start (``--path random``): trained on the random
     drift the actor did not beat the tuned PID on the square (sample flight, 90k steps: 104.6 m vs
-    103.0; a drifting target never turns, which may be why). Trained on the square (seed 0) it beat the PID tuned on
-    the same conditions on the square (96.4 vs 101.1 m) and on the circle it never saw (85.9 vs
-    98.7 m); it lost on the figure-eight (103.8 vs 91.5 m). ``flightrl eval`` tunes the PID on the
-    run's own conditions, so both controllers see the same training path.
+    103.0; a drifting target never turns, which may be why). Trained on the square (seed 0, 120k
+    steps) it beat the PID tuned on the same conditions on the square (94.3 vs 101.1 m, 10 test
+    episodes) and on the circle it never saw (85.5 vs 98.7 m); it lost on the figure-eight (99.7
+    vs 91.5 m). ``flightrl eval`` tunes the PID on the run's own conditions, so both controllers
+    see the same training path.
 
     Episodes end when the target leaves the frame or at the time limit, not at the first engage
     (the paper's rule for modes 1-4, ``--paper-episodes``): the test is holding a moving target
@@ -83,8 +84,8 @@ class TrainConfig:
     """the run folder"""
     controller: str = "ddpg"
     """ddpg (train a policy) or pid (search PID gains on the same conditions)"""
-    steps: int = 100_000
-    """env steps in all (all envs together); ~340 s of one core on the sample flight"""
+    steps: int = 120_000
+    """env steps in all (all envs together); ~7 minutes of one core on the sample flight"""
     seed: int = 0
     """seeds the envs, the networks, exploration and the replay sampling"""
     num_envs: int = 4
