@@ -86,8 +86,8 @@ BUDGETS = {
                     train_episode_steps=40, num_envs=2, hidden=(16, 16), batch_size=32, learning_starts=40,
                     validation_episodes=1,
                     tuning=TuningConfig(episodes=2, episode_steps=40, random_samples=3, refine_rounds=0)),
-    # A laptop hour on 2 cores: enough for the policies to track, far from converged.
-    "small": Budget("small", train_steps=20_000, transfer_steps=8_000, test_episodes=4, hidden=(64, 64),
+    # Under an hour on 2 cores (20 min measured on 2 shared cores): policies that track, far from converged.
+    "small": Budget("small", train_steps=60_000, transfer_steps=30_000, test_episodes=4, hidden=(64, 64),
                     batch_size=128, tuning=TuningConfig(episodes=8, random_samples=16, refine_rounds=2)),
     # The paper's scale: 7.5 M iterations for the transfer models (§4.6, Figure 31). It gives no number
     # for RLc 1-8; its Figures 22-23 run well past 0.5 M steps, so 2.5 M each is our reading.
