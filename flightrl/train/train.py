@@ -62,7 +62,7 @@ def default_env() -> EnvConfig:
     103.0; a drifting target never turns, which may be why). Trained on the square (seed 0, 120k
     steps) it beat the PID tuned on the same conditions on the square (94.3 vs 101.1 m, 10 test
     episodes) and on the circle it never saw (85.5 vs 98.7 m); it lost on the figure-eight (99.7
-    vs 91.5 m). Seed 1 did not (100k steps: square 116.8 vs 101.1 m): the result depends on the
+    vs 91.5 m). Seed 1 did not (120k steps: square 114.6 vs 101.1 m): the result depends on the
     seed. ``flightrl eval`` tunes the PID on the run's own conditions, so both controllers see the
     same training path.
 
