@@ -6,7 +6,7 @@ DESCRIPTION = (
     "with the recorded flight, or (--controller pid) search PID gains on the same conditions. Writes "
     "RUN_DIR/config.json, metrics.csv and checkpoints/ (pid.json for PID); `flightrl eval --policy "
     "RUN_DIR` evaluates either. Defaults are the README's core result: reward mode 4, continuous wind, "
-    "random target motion."
+    "training on the square path (circle and figure8 stay unseen for evaluation)."
 )
 
 

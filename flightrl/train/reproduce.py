@@ -184,7 +184,9 @@ def train_config(spec: TrialSpec, budget: Budget, dataset: str, run_dir: Path, i
     """The `flightrl train` config of a trial (its defaults, scaled by the budget)."""
     from flightrl.train.train import TrainConfig, default_ddpg, default_env
 
-    env = dataclasses.replace(default_env(), wind=spec.wind, reward_mode=spec.reward_mode,
+    # The paper trains on a randomly placed target (§4.5.1) and tests on the square: keep that here,
+    # whatever `flightrl train`'s own default training path is.
+    env = dataclasses.replace(default_env(), wind=spec.wind, reward_mode=spec.reward_mode, path="random",
                               episode_steps=budget.train_episode_steps)
     ddpg = dataclasses.replace(default_ddpg(), hidden=tuple(budget.hidden), batch_size=budget.batch_size,
                                learning_starts=budget.learning_starts)
