@@ -229,6 +229,7 @@ def finish(out: Path, steps: list[StepResult]) -> int:
             print(f"  {row['controller']:<14} total error {row['total_error_m']:.1f} m, mean pixel error "
                   f"{row['mean_pixel_error']:.1f} px, control effort {row['control_effort']:.0f}° "
                   f"({row['wind']} wind, {row['path']} path, {row['episodes']} episode(s))")
+        print("  (the demo trains DDPG briefly; `flightrl train` with its defaults is the README's result)")
     failed = [s.name for s in steps if s.status == "failed"]
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
