@@ -59,7 +59,7 @@ def make_detector(
     conf: float = 0.25,
     iou: float = 0.45,
     imgsz: int = 640,
-    batch: int = 1,  # on 2 CPU cores batch 1 measured 7.8 frames/s against 4.6 for batch 8 (tools/bench_detect.py)
+    batch: int = 8,
 ) -> Detector | None:
     """The detector named by ``--detector``; ``None`` for ``log`` (use the recording's boxes)."""
     if name not in DETECTORS:
