@@ -192,6 +192,19 @@ def _adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
+def _add_targets_and_optimizers(agent, config: DDPGConfig) -> None:
+    """Target networks, Adam optimizers and the flat parameter lists of ``agent.actor``/``agent.critic``."""
+    agent.actor_target = copy.deepcopy(agent.actor).requires_grad_(False)
+    agent.critic_target = copy.deepcopy(agent.critic).requires_grad_(False)
+    agent.actor_optimizer = _adam(agent.actor.parameters(), config.actor_lr)
+    agent.critic_optimizer = _adam(agent.critic.parameters(), config.critic_lr)
+    # Flat lists for the one-call soft update (parameters only: the actor's action-scale
+    # buffers never change, and deepcopy gave the targets the same ones).
+    agent._online_params = [*agent.actor.parameters(), *agent.critic.parameters()]
+    agent._target_params = [*agent.actor_target.parameters(), *agent.critic_target.parameters()]
+    agent._actor_params = list(agent.actor.parameters())
+
+
 @dataclass
 class _Counters:
     updates: int = 0  # critic updates done (behaviour-cloning warm start included)
@@ -216,15 +229,7 @@ class DDPGAgent:
             self.actor = Actor(obs_dim, act_dim, config.hidden, action_low, action_high).to(self.device)
             self.critic = Critic(obs_dim, act_dim, config.hidden, num_q=2 if config.twin_critics else 1,
                                  layernorm=config.critic_layernorm).to(self.device)
-        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = _adam(self.actor.parameters(), config.actor_lr)
-        self.critic_optimizer = _adam(self.critic.parameters(), config.critic_lr)
-        # Flat lists for the one-call soft update (parameters only: the actor's action-scale
-        # buffers never change, and deepcopy gave the targets the same ones).
-        self._online_params = [*self.actor.parameters(), *self.critic.parameters()]
-        self._target_params = [*self.actor_target.parameters(), *self.critic_target.parameters()]
-        self._actor_params = list(self.actor.parameters())
+        _add_targets_and_optimizers(self, config)
         # Randomness the agent owns, saved in its state: exploration (numpy) and TD3 target noise (torch).
         self.rng = np.random.default_rng(config.seed)
         self.torch_rng = torch.Generator(device=self.device).manual_seed(config.seed)
@@ -415,13 +420,7 @@ class MultiSeedDDPG:
         for i, agent in enumerate(self.agents):
             self.actor.load_member(i, agent.actor)
             self._critic_member(i, agent.critic, into_agent=False)
-        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = _adam(self.actor.parameters(), config.actor_lr)
-        self.critic_optimizer = _adam(self.critic.parameters(), config.critic_lr)
-        self._online_params = [*self.actor.parameters(), *self.critic.parameters()]
-        self._target_params = [*self.actor_target.parameters(), *self.critic_target.parameters()]
-        self._actor_params = list(self.actor.parameters())
+        _add_targets_and_optimizers(self, config)
         self.counters = _Counters()
 
     @torch.no_grad()
