@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flightrl.agents.pid import IBVSController, IBVSGains, PIDController, PIDGains
-from flightrl.agents.tuning import TuningConfig, load_tuning, save_tuning, score, tune_pid, tuned_gains
+from flightrl.train.tuning import TuningConfig, load_tuning, save_tuning, score, tune_pid, tuned_gains
 from tests.factory import make_dataset
 
 DT = 0.1
@@ -128,7 +128,7 @@ def test_tuned_pid_beats_the_untuned_gains_on_unseen_seeds(flight, train_config,
     assert result.evaluations == len(result.history) > SMALL_SEARCH.random_samples
     # Judged on other seeds than the search used, the tuned gains still win.
     held_out = TuningConfig(episodes=4, episode_steps=80, seed=777)
-    from flightrl.agents.tuning import scoring_config
+    from flightrl.train.tuning import scoring_config
 
     cfg = scoring_config(flight, train_config, held_out)
     assert score(result.gains, flight, cfg, held_out) < score(PIDGains(), flight, cfg, held_out)

@@ -133,7 +133,7 @@ def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
 
 
 def test_cli_pid_run_writes_gains_that_eval_accepts(dataset, tmp_path, capsys):
-    from flightrl.agents.tuning import TuningConfig
+    from flightrl.train.tuning import TuningConfig
 
     out = tmp_path / "pid"
     cfg = small_config(dataset, out, controller="pid",

@@ -86,8 +86,8 @@ def _training_conditions(args, flight, wind):
 def _controllers(args, flight, base, env_config) -> dict:
     from pathlib import Path
 
-    from flightrl.agents.tuning import tuned_gains
     from flightrl.train import evaluate as ev
+    from flightrl.train.tuning import tuned_gains
 
     controllers = {}
     for run_dir in args.policy:

@@ -37,9 +37,9 @@ from typing import Any
 
 import numpy as np
 
-from flightrl.agents.tuning import TuningConfig
 from flightrl.errors import ConfigError
 from flightrl.train import paper
+from flightrl.train.tuning import TuningConfig
 
 TRIALS_DIR = "trials"
 DONE_FILE = "done.json"

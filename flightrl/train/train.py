@@ -16,7 +16,7 @@ The policy sees the observation plus the image error magnified and its change si
 (``obs_delta``; 15 inputs, `flightrl.train.evaluate.with_delta`), so it can sense the target's image
 velocity as a PID's derivative does.
 
-``--controller pid`` runs the gain search of ``flightrl.agents.tuning`` on the same training
+``--controller pid`` runs the gain search of ``flightrl.train.tuning`` on the same training
 conditions instead and writes ``RUN_DIR/pid.json``; ``flightrl eval --policy RUN_DIR`` takes both.
 """
 
@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 
 from flightrl.agents.ddpg import DDPGConfig
-from flightrl.agents.tuning import TuningConfig
 from flightrl.env.config import EnvConfig
 from flightrl.errors import CheckpointError, ConfigError, DatasetError
 from flightrl.train.evaluate import CONFIG_FILE, PID_FILE
+from flightrl.train.tuning import TuningConfig
 
 METRICS_FILE = "metrics.csv"
 CONTROLLERS = ("ddpg", "pid")
@@ -315,7 +315,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, call
 
 
 def _tune(cfg: TrainConfig, flight, progress: bool) -> TrainResult:
-    from flightrl.agents.tuning import save_tuning, tune_pid
+    from flightrl.train.tuning import save_tuning, tune_pid
 
     start = time.perf_counter()
     bar = _progress_bar(progress, cfg.tuning.random_samples + 1 + cfg.tuning.refine_rounds * 12, "tune PID")

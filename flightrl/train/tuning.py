@@ -2,7 +2,8 @@
 
 The search minimises the paper's metric, the total tracking error (Σ |aim − target| over X and
 Y, metres), of the PID over fixed seeds of the vector env under the training wind and target
-motion (path ``random`` by default: the test paths square/circle/figure8 are never seen). It has
+motion of the run it belongs to (``flightrl train``'s path: square by default, so the PID is tuned
+on exactly what DDPG trains on; circle and figure8 stay unseen by both). It has
 two stages over the six gains (kp, ki, kd per axis, searched in log space):
 
 1. **random search**: ``random_samples`` gain vectors drawn log-uniformly over wide ranges
