@@ -324,6 +324,19 @@ def _ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
+def _prepare(flight, *, ros1, image_encoding, angle_msg, angle_units, command_msg, legacy_vision, topics,
+             zero_stamps, attitude_distractor):
+    """What every writer needs: the flight, its typestore, the topic roles, the messages and what to expect back."""
+    flight = flight or make_flight()
+    store = make_typestore(ros1=ros1, legacy_vision=legacy_vision)
+    chosen, roles = _plan(flight, image_encoding, topics, attitude_distractor)
+    messages, expected = _messages(
+        store, flight, image_encoding=image_encoding, angle_msg=angle_msg, angle_units=angle_units,
+        command_msg=command_msg, legacy_vision=legacy_vision, topics=chosen, zero_stamps=zero_stamps,
+        attitude_distractor=attitude_distractor)
+    return flight, store, roles, messages, expected
+
+
 def write_ros1_bag(
     path: str | Path, flight: Flight | None = None, *, image_encoding: str = "rgb8",
     angle_msg: str = "vector3", angle_units: str = "rad", command_msg: str = "vector3",
@@ -331,12 +344,9 @@ def write_ros1_bag(
     attitude_distractor: bool = False,
 ) -> Written:
     """A ROS1 ``.bag`` (rosbags Writer, Noetic types, legacy vision_msgs unless told otherwise)."""
-    flight = flight or make_flight()
-    store = make_typestore(ros1=True, legacy_vision=legacy_vision)
-    chosen, roles = _plan(flight, image_encoding, topics, attitude_distractor)
-    messages, expected = _messages(
-        store, flight, image_encoding=image_encoding, angle_msg=angle_msg, angle_units=angle_units,
-        command_msg=command_msg, legacy_vision=legacy_vision, topics=chosen, zero_stamps=zero_stamps,
+    flight, store, roles, messages, expected = _prepare(
+        flight, ros1=True, image_encoding=image_encoding, angle_msg=angle_msg, angle_units=angle_units,
+        command_msg=command_msg, legacy_vision=legacy_vision, topics=topics, zero_stamps=zero_stamps,
         attitude_distractor=attitude_distractor)
     path = Path(path)
     with Ros1Writer(path) as writer:
@@ -355,12 +365,9 @@ def write_ros2_bag(
     attitude_distractor: bool = False,
 ) -> Written:
     """A ROS2 bag folder (``metadata.yaml`` + sqlite3 ``.db3`` or ``.mcap``), Humble types."""
-    flight = flight or make_flight()
-    store = make_typestore(ros1=False, legacy_vision=legacy_vision)
-    chosen, roles = _plan(flight, image_encoding, topics, attitude_distractor)
-    messages, expected = _messages(
-        store, flight, image_encoding=image_encoding, angle_msg=angle_msg, angle_units=angle_units,
-        command_msg=command_msg, legacy_vision=legacy_vision, topics=chosen, zero_stamps=zero_stamps,
+    flight, store, roles, messages, expected = _prepare(
+        flight, ros1=False, image_encoding=image_encoding, angle_msg=angle_msg, angle_units=angle_units,
+        command_msg=command_msg, legacy_vision=legacy_vision, topics=topics, zero_stamps=zero_stamps,
         attitude_distractor=attitude_distractor)
     plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
     path = Path(path)
@@ -382,12 +389,9 @@ def write_mcap(
     """A plain ``.mcap`` file (no metadata.yaml), ROS2 CDR messages encoded by mcap-ros2-support."""
     from mcap_ros2.writer import Writer as McapRos2Writer
 
-    flight = flight or make_flight()
-    store = make_typestore(ros1=False, legacy_vision=legacy_vision)
-    chosen, roles = _plan(flight, image_encoding, topics, attitude_distractor)
-    messages, expected = _messages(
-        store, flight, image_encoding=image_encoding, angle_msg=angle_msg, angle_units=angle_units,
-        command_msg=command_msg, legacy_vision=legacy_vision, topics=chosen, zero_stamps=zero_stamps,
+    flight, store, roles, messages, expected = _prepare(
+        flight, ros1=False, image_encoding=image_encoding, angle_msg=angle_msg, angle_units=angle_units,
+        command_msg=command_msg, legacy_vision=legacy_vision, topics=topics, zero_stamps=zero_stamps,
         attitude_distractor=attitude_distractor)
     path = Path(path)
     with path.open("wb") as stream:
