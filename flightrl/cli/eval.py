@@ -6,13 +6,19 @@ DESCRIPTION = (
     "target path and wind sequence, one whole path per episode (nothing ends an episode early), and "
     "print X, Y and total error (m, the paper's Tables 6-8) with mean pixel error, engaged fraction, "
     "out-of-frame events and control effort, each as mean ± 95% CI over episodes. `--controller pid` "
-    "without a run folder tunes PID gains on the training conditions (cached in ~/.cache/flightrl/pid)."
+    "without a run folder tunes PID gains on the training conditions (cached in ~/.cache/flightrl/pid). "
+    "A DDPG run is evaluated with its best policy (RUN_DIR/best/, chosen on validation seeds during "
+    "training) unless --checkpoint latest; the table and JSON say which was used."
 )
 
 
 def add_arguments(p):
     p.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
                    help="a `flightrl train` run folder (DDPG or tuned PID); repeat to compare")
+    p.add_argument("--checkpoint", choices=("best", "latest"), default="best",
+                   help="which policy of a DDPG run: best = RUN_DIR/best/, the lowest validation error seen "
+                        "in training (the latest checkpoint if the run has none yet); latest = the last "
+                        "checkpoint, where training stopped")
     p.add_argument("--controller", action="append", default=[], choices=("pid", "ibvs"),
                    help="a baseline without a run folder; repeat for both")
     p.add_argument("--dataset", required=True, metavar="DATASET_DIR")
@@ -95,7 +101,7 @@ def _controllers(args, flight, base, env_config) -> dict:
         name = f"{kind}:{Path(run_dir).name}"
         while name in controllers:
             name += "'"
-        controllers[name] = ev.load_run_controller(run_dir, args.episodes, env_config)
+        controllers[name] = ev.load_run_controller(run_dir, args.episodes, env_config, checkpoint=args.checkpoint)
     for kind in dict.fromkeys(args.controller):
         gains = None
         if kind == "pid":

@@ -2,9 +2,10 @@
 
 HELP = "export a trained actor as ONNX (and numpy weights) for onboard computers"
 DESCRIPTION = (
-    "Export the actor of RUN_DIR's latest checkpoint: as ONNX (opset 17, any batch size; input `obs` "
-    "(batch, 11) float32, output `action` (batch, 2) in [-1, 1]) and optionally as numpy weights that "
-    "flightrl.train.export.NumpyPolicy runs without torch. The ONNX file is checked against torch."
+    "Export the actor of RUN_DIR's best policy (RUN_DIR/best/, or --checkpoint latest): as ONNX (opset 17, "
+    "any batch size; input `obs` (batch, obs_dim) float32: 15 policy inputs for a run with obs_delta, "
+    "else the 11 observations; output `action` (batch, 2) in [-1, 1]) and optionally as numpy weights "
+    "that flightrl.train.export.NumpyPolicy runs without torch. The ONNX file is checked against torch."
 )
 
 
@@ -12,17 +13,21 @@ def add_arguments(p):
     p.add_argument("run_dir", metavar="RUN_DIR", help="a `flightrl train --out` folder")
     p.add_argument("--onnx", required=True, metavar="FILE.onnx", help="where to write the ONNX actor")
     p.add_argument("--npz", metavar="FILE.npz", default=None, help="also write numpy weights here")
+    p.add_argument("--checkpoint", choices=("best", "latest"), default="best",
+                   help="best = RUN_DIR/best/, the lowest validation error seen in training (the latest "
+                        "checkpoint if the run has none yet); latest = the last checkpoint")
 
 
 def run(args) -> int:
-    from flightrl.train.checkpoint import load_checkpoint
+    from flightrl.train.checkpoint import load_policy
     from flightrl.train.export import export_numpy, export_onnx, onnx_max_error
 
-    ckpt = load_checkpoint(args.run_dir, restore_torch_rng=False)
-    onnx_path = export_onnx(ckpt.agent, args.onnx)
-    error = onnx_max_error(ckpt.agent, onnx_path)
-    print(f"wrote {onnx_path} (step {ckpt.step}, obs {ckpt.agent.obs_dim} -> action {ckpt.agent.act_dim}; "
-          f"max |onnx - torch| = {error:.1e})")
+    policy = load_policy(args.run_dir, args.checkpoint)
+    agent = policy.agent
+    onnx_path = export_onnx(agent, args.onnx)
+    error = onnx_max_error(agent, onnx_path)
+    print(f"wrote {onnx_path} from the {policy.describe()}: obs {agent.obs_dim} -> action {agent.act_dim}; "
+          f"max |onnx - torch| = {error:.1e}")
     if args.npz:
-        print(f"wrote {export_numpy(ckpt.agent, args.npz)}")
+        print(f"wrote {export_numpy(agent, args.npz)}")
     return 0

@@ -4,8 +4,9 @@ HELP = "train DDPG (or tune PID gains) in the replay environment built from a da
 DESCRIPTION = (
     "Train a DDPG policy in the replay environment built from DATASET_DIR, its replay buffer seeded "
     "with the recorded flight, or (--controller pid) search PID gains on the same conditions. Writes "
-    "RUN_DIR/config.json, metrics.csv and checkpoints/ (pid.json for PID); `flightrl eval --policy "
-    "RUN_DIR` evaluates either. Defaults are the README's core result: reward mode 4, continuous wind, "
+    "RUN_DIR/config.json, metrics.csv, checkpoints/ and best/ (the policy of the lowest validation error, "
+    "which eval and export use by default; pid.json for PID); `flightrl eval --policy RUN_DIR` "
+    "evaluates either. Defaults are the README's core result: reward mode 4, continuous wind, "
     "training on the square path (circle and figure8 stay unseen for evaluation)."
 )
 
@@ -36,7 +37,8 @@ def add_arguments(p):
     p.add_argument("--num-envs", type=int, default=t.num_envs, help="envs stepped together")
     p.add_argument("--utd-ratio", type=int, default=d.utd_ratio, help="gradient updates per vector step")
     p.add_argument("--eval-every", type=int, default=t.eval_every, metavar="STEPS",
-                   help="env steps between evaluations on validation seeds (0 = at the end only)")
+                   help="env steps between evaluations on validation seeds (0 = at the end only); "
+                        "each new lowest error rewrites RUN_DIR/best/")
     p.add_argument("--eval-episodes", type=int, default=t.eval_episodes)
     p.add_argument("--checkpoint-every", type=int, default=t.checkpoint_every, metavar="STEPS")
     p.add_argument("--init", metavar="RUN_DIR", default=None,
@@ -81,6 +83,10 @@ def run(args) -> int:
     if result.last_eval:
         line += f" (validation total error {result.last_eval['total_error_m']:.1f} m per episode)"
     print(line)
+    best = result.best_eval
+    if best:
+        print(f"best policy: {best['path']} (env step {best['env_step']}, validation total error "
+              f"{best['total_error_m']:.1f} m per episode); eval and export use it unless --checkpoint latest")
     if args.rerun:
         _log_rerun(result.run_dir, cfg, args.rerun)
     return 0

@@ -6,10 +6,16 @@ Layout of a run folder::
                                  state.json          everything else: configs, counters, RNG states, shapes
                                  buffer-<name>.npz   each replay buffer (with its sampling RNG)
     RUN_DIR/checkpoints/latest                       "step-<n>": the newest complete checkpoint
+    RUN_DIR/best/model.safetensors, state.json       the agent of the best validation so far, and its meta
 
 Crash safety: a checkpoint is written into ``ckpt-<n>.tmp/``, renamed into place with
 ``os.replace`` once complete, and only then does ``latest`` move to it (itself replaced
 atomically). A crash at any point leaves ``latest`` naming a whole checkpoint.
+
+A *policy* (`save_policy` / `load_policy`) is the agent alone, no buffers or loop state: what
+evaluation and export need. ``best/`` is one, rewritten by the training loop whenever validation
+improves (SB3's EvalCallback keeps the same). `load_policy(run_dir, "best")` falls back to the
+latest checkpoint for a run that has no ``best/`` yet.
 
 What "everything" means: the agent (`DDPGAgent.state_dict`), the replay buffers, the torch
 global RNG, any RNGs of the caller (numpy Generators, torch Generators, or an env's RNG state as
@@ -36,6 +42,8 @@ from flightrl.errors import CheckpointError
 
 CHECKPOINTS = "checkpoints"
 LATEST = "latest"
+BEST = "best"
+POLICY_CHOICES = (BEST, LATEST)
 MODEL_FILE = "model.safetensors"
 STATE_FILE = "state.json"
 FORMAT_VERSION = 1
@@ -122,23 +130,140 @@ def latest_checkpoint(run_dir: str | os.PathLike) -> Path:
 
 def load_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent | None = None, *,
                     obs_dim: int | None = None, act_dim: int | None = None,
-                    restore_torch_rng: bool = True) -> Checkpoint:
+                    restore_torch_rng: bool = True, load_buffers: bool = True) -> Checkpoint:
     """Restore the latest checkpoint of ``run_dir``.
 
     With ``agent``, its weights and state are replaced in place (its dims and network sizes must
     match: CheckpointError says what differs); without, a new agent is built from the saved
     config. ``obs_dim``/``act_dim`` check the saved agent fits an env. The torch global RNG is
-    set back too (``restore_torch_rng``).
+    set back too (``restore_torch_rng``). ``load_buffers=False`` skips the replay buffers (evaluation
+    and export need only the agent).
     """
     path = latest_checkpoint(run_dir)
+    state, tensors = _read(path, fix="the file is damaged; delete this checkpoint folder and checkpoints/latest, "
+                                     "or train again")
+    agent = _restore_agent(path, state, tensors, agent, obs_dim, act_dim)
+    rngs = _load_rngs(state["rngs"], tensors)
+    torch_global = rngs.pop("torch_global")
+    if restore_torch_rng:
+        torch.set_rng_state(torch_global)
+    names = state["buffers"] if load_buffers else []
+    buffers = {name: ReplayBuffer.load(path / f"buffer-{name}.npz") for name in names}
+    return Checkpoint(path=path, step=state["step"], agent=agent, buffers=buffers, rngs=rngs,
+                      counters=state["counters"], config=state["config"])
+
+
+# ---- policies: the agent alone (best/), for evaluation and export ------------------------------------
+
+
+@dataclass
+class Policy:
+    """A trained agent as evaluation and export load it, and where it came from."""
+
+    agent: DDPGAgent
+    which: str  # "best" or "latest": what was actually loaded (a run without best/ gives "latest")
+    step: int  # env steps trained when it was saved
+    path: Path
+    meta: dict[str, Any] = field(default_factory=dict)  # best/: the validation that chose it
+
+    def describe(self) -> str:
+        text = f"{self.which} policy ({self.path}, env step {self.step}"
+        if "total_error_m" in self.meta:
+            text += f", validation total error {self.meta['total_error_m']:.1f} m per episode"
+        return text + ")"
+
+
+def best_dir(run_dir: str | os.PathLike) -> Path:
+    return Path(run_dir) / BEST
+
+
+def save_policy(run_dir: str | os.PathLike, agent: DDPGAgent, meta: dict[str, Any], *, name: str = BEST) -> Path:
+    """Write ``RUN_DIR/<name>/`` (the agent's tensors and ``meta``) so that a crash never leaves it half-written.
+
+    The folder is written as ``<name>.tmp/``; the previous one steps aside as ``<name>.old/`` and
+    the new one moves in with ``os.replace``. Linux cannot swap two folders in one rename, so a
+    crash between the two renames leaves only ``<name>.old/``, complete: `load_policy` reads it then.
+    """
+    run_dir = Path(run_dir)
+    final, tmp, old = run_dir / name, run_dir / f"{name}.tmp", run_dir / f"{name}.old"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        tensors: dict[str, torch.Tensor] = {}
+        state = {"format": FORMAT_VERSION, "kind": "policy", "step": int(meta.get("env_step", 0)),
+                 "agent": _split_tensors(agent.state_dict(), "agent", tensors), "meta": meta}
+        save_file(tensors, tmp / MODEL_FILE)
+        (tmp / STATE_FILE).write_text(json.dumps(state, indent=1))
+        if final.exists():
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(final, old)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def load_policy(run_dir: str | os.PathLike, which: str = BEST, *, obs_dim: int | None = None,
+                act_dim: int | None = None) -> Policy:
+    """The agent of ``RUN_DIR/best/`` (``which="best"``) or of the latest checkpoint (``"latest"``).
+
+    ``best`` falls back to the latest checkpoint when the run has no ``best/`` yet (a run from
+    before best/ existed, or one killed before its first validation); `Policy.which` says what was
+    loaded. A ``best/`` that cannot be read is a CheckpointError, never a silent fallback. The torch
+    global RNG is left alone (loading a policy must not change a caller's random sequence).
+    """
+    if which not in POLICY_CHOICES:
+        raise CheckpointError(f"unknown checkpoint {which!r}", where="--checkpoint",
+                              fix=f"choose one of: {', '.join(POLICY_CHOICES)}")
+    run_dir = Path(run_dir)
+    path = _complete_best(run_dir) if which == BEST else None
+    if path is None:
+        ckpt = load_checkpoint(run_dir, obs_dim=obs_dim, act_dim=act_dim, restore_torch_rng=False,
+                               load_buffers=False)
+        return Policy(agent=ckpt.agent, which=LATEST, step=ckpt.step, path=ckpt.path)
+    fix = (f"delete {path} to use the latest checkpoint (or pass --checkpoint latest); "
+           "training on with --resume writes it again at the next better validation")
+    state, tensors = _read(path, fix=fix)
+    if state.get("kind") != "policy" or "meta" not in state:
+        raise CheckpointError("best/ does not hold a flightrl policy", where=path, fix=fix)
+    agent = _restore_agent(path, state, tensors, None, obs_dim, act_dim)
+    return Policy(agent=agent, which=BEST, step=state["step"], path=path, meta=state["meta"])
+
+
+def _complete_best(run_dir: Path) -> Path | None:
+    """best/, or best.old/ when a crash came between `save_policy`'s two renames; None when neither exists."""
+    for path in (best_dir(run_dir), run_dir / f"{BEST}.old"):
+        if path.exists():
+            return path
+    return None
+
+
+# ---- plumbing: tensors apart from JSON, RNG states, atomic files -----------------------------
+
+
+def _read(path: Path, *, fix: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """state.json and model.safetensors of a checkpoint or policy folder; CheckpointError when damaged."""
     try:
         state = json.loads((path / STATE_FILE).read_text())
         tensors = load_file(path / MODEL_FILE)
-    except (OSError, ValueError) as err:
-        raise CheckpointError(f"cannot read checkpoint: {err}", where=path, fix="the file is damaged; "
-                              "delete this checkpoint folder and checkpoints/latest, or train again") from err
-    agent_state = _join_tensors(state["agent"], tensors)
-    saved = agent_state["dims"]
+    except (OSError, ValueError) as err:  # missing file, bad JSON, a truncated safetensors header
+        raise CheckpointError(f"cannot read {path.name}/: {err}", where=path, fix=fix) from err
+    if not isinstance(state, dict) or "agent" not in state:
+        raise CheckpointError(f"{STATE_FILE} holds no agent", where=path / STATE_FILE, fix=fix)
+    return state, tensors
+
+
+def _restore_agent(path: Path, state: dict[str, Any], tensors: dict[str, torch.Tensor], agent: DDPGAgent | None,
+                   obs_dim: int | None, act_dim: int | None) -> DDPGAgent:
+    """The saved agent, into ``agent`` in place or a new one; CheckpointError when sizes differ."""
+    try:
+        agent_state = _join_tensors(state["agent"], tensors)
+        saved = agent_state["dims"]
+    except KeyError as err:  # a tensor or field named in state.json is missing from the files
+        raise CheckpointError(f"checkpoint is incomplete: {err} is missing", where=path,
+                              fix="the files are damaged; train again or restore the folder") from err
     wanted = {"obs_dim": obs_dim, "act_dim": act_dim}
     problems = [f"{key} {saved[key]} saved, {value} expected" for key, value in wanted.items()
                 if value is not None and value != saved[key]]
@@ -148,19 +273,9 @@ def load_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent | None = None, 
         raise CheckpointError(f"checkpoint is from another config: {'; '.join(problems)}", where=path,
                               fix="use the same observation/action sizes and network sizes, or train a new run")
     if agent is None:
-        agent = DDPGAgent.from_state_dict(agent_state)
-    else:
-        agent.load_state_dict(agent_state)
-    rngs = _load_rngs(state["rngs"], tensors)
-    torch_global = rngs.pop("torch_global")
-    if restore_torch_rng:
-        torch.set_rng_state(torch_global)
-    buffers = {name: ReplayBuffer.load(path / f"buffer-{name}.npz") for name in state["buffers"]}
-    return Checkpoint(path=path, step=state["step"], agent=agent, buffers=buffers, rngs=rngs,
-                      counters=state["counters"], config=state["config"])
-
-
-# ---- plumbing: tensors apart from JSON, RNG states, atomic files -----------------------------
+        return DDPGAgent.from_state_dict(agent_state)
+    agent.load_state_dict(agent_state)
+    return agent
 
 
 def _split_tensors(tree: Any, prefix: str, tensors: dict[str, torch.Tensor]) -> Any:

@@ -96,11 +96,16 @@ def policy_input_dim(obs_dim: int, obs_delta: bool) -> int:
 
 
 class PolicyController:
-    """A trained DDPG actor as a controller: deterministic actions (no exploration noise)."""
+    """A trained DDPG actor as a controller: deterministic actions (no exploration noise).
 
-    def __init__(self, agent, obs_delta: bool):
+    ``source`` (e.g. ``{"checkpoint": "best", "checkpoint_step": 60000}``) says which saved policy it
+    is; `evaluate` copies it into each result, so ``eval --json`` and the table name it.
+    """
+
+    def __init__(self, agent, obs_delta: bool, source: dict[str, Any] | None = None):
         self.agent = agent
         self.history = ObservationHistory(obs_delta)
+        self.source = dict(source or {})
         self._fresh: np.ndarray | None = None  # envs whose next observation starts an episode; None: all
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -138,8 +143,14 @@ def run_env_config(run_config: dict[str, Any]) -> EnvConfig:
     return EnvConfig.from_dict(run_config["env"])
 
 
-def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfig) -> Controller:
-    """The controller a run folder holds: a tuned PID (pid.json) or a DDPG actor (latest checkpoint)."""
+def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfig, *,
+                        checkpoint: str = "best") -> Controller:
+    """The controller a run folder holds: a tuned PID (pid.json) or a DDPG actor.
+
+    For DDPG, ``checkpoint="best"`` takes ``RUN_DIR/best/`` (the best validation of the run), or the
+    latest checkpoint when the run has none yet; ``"latest"`` the latest checkpoint. The controller's
+    ``source`` says which was loaded and its env step.
+    """
     run_dir = Path(run_dir)
     cfg = read_run_config(run_dir)
     kind = cfg.get("controller")
@@ -151,11 +162,11 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
         return PIDController(gains, env_config.dt, num_envs)
     if kind == "ddpg":
         from flightrl.env.observation import OBS_NAMES
-        from flightrl.train.checkpoint import load_checkpoint
+        from flightrl.train.checkpoint import load_policy
 
         obs_delta = bool(cfg.get("obs_delta", False))
-        ckpt = load_checkpoint(run_dir, obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta), restore_torch_rng=False)
-        return PolicyController(ckpt.agent, obs_delta)
+        policy = load_policy(run_dir, checkpoint, obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta))
+        return PolicyController(policy.agent, obs_delta, {"checkpoint": policy.which, "checkpoint_step": policy.step})
     raise CheckpointError(f"config.json names controller {kind!r}", where=run_dir / CONFIG_FILE,
                           fix="expected 'ddpg' or 'pid': pass a `flightrl train` run folder")
 
@@ -278,7 +289,8 @@ def evaluate(flight, env_config: EnvConfig, controllers: dict[str, Controller], 
     for name, controller in controllers.items():
         r = rollout(flight, env_config, controller, episodes=episodes, seed=seed, steps=steps)
         rollouts[name] = r
-        results.append(summarize(r, controller=name, wind=env_config.wind, path=env_config.path, seed=seed))
+        source = getattr(controller, "source", {})  # which checkpoint a trained policy came from
+        results.append(summarize(r, controller=name, wind=env_config.wind, path=env_config.path, seed=seed, **source))
     return results, rollouts
 
 
@@ -298,4 +310,7 @@ def format_table(results: list[dict[str, Any]]) -> str:
              "  ".join(["controller".ljust(name_width), *(t.rjust(w) for (t, _, _), w in zip(columns, widths, strict=True))])]
     for r, row in zip(results, cells, strict=True):
         lines.append("  ".join([r["controller"].ljust(name_width), *(c.rjust(w) for c, w in zip(row, widths, strict=True))]))
+    for r in results:
+        if "checkpoint" in r:
+            lines.append(f"{r['controller']}: {r['checkpoint']} policy, env step {r['checkpoint_step']}")
     return "\n".join(lines)

@@ -7,7 +7,8 @@
   This module imports torch only inside the export functions, so
   ``from flightrl.train.export import NumpyPolicy`` stays numpy-only.
 
-Both take a `DDPGAgent` or a run folder (its latest checkpoint).
+Both take a `DDPGAgent` or a run folder: its best policy (``RUN_DIR/best/``, else the latest
+checkpoint), or the latest checkpoint with ``checkpoint="latest"``.
 """
 
 from __future__ import annotations
@@ -28,21 +29,25 @@ ONNX_OPSET = 17
 NUMPY_FORMAT = "flightrl-actor-mlp-v1"
 
 
-def _agent(run_dir_or_agent) -> DDPGAgent:
+def _agent(run_dir_or_agent, checkpoint: str = "best") -> DDPGAgent:
     from flightrl.agents.ddpg import DDPGAgent
-    from flightrl.train.checkpoint import load_checkpoint
+    from flightrl.train.checkpoint import load_policy
 
     if isinstance(run_dir_or_agent, DDPGAgent):
         return run_dir_or_agent
-    return load_checkpoint(run_dir_or_agent, restore_torch_rng=False).agent
+    return load_policy(run_dir_or_agent, checkpoint).agent
 
 
-def export_onnx(run_dir_or_agent, path: str | os.PathLike, *, opset: int = ONNX_OPSET) -> Path:
-    """Write the actor as ONNX: input ``obs`` (batch, obs_dim) float32 → output ``action`` (batch, act_dim)."""
+def export_onnx(run_dir_or_agent, path: str | os.PathLike, *, opset: int = ONNX_OPSET,
+                checkpoint: str = "best") -> Path:
+    """Write the actor as ONNX: input ``obs`` (batch, obs_dim) float32 → output ``action`` (batch, act_dim).
+
+    ``checkpoint`` ("best" or "latest") picks the policy when a run folder is given.
+    """
     import onnx
     import torch
 
-    agent = _agent(run_dir_or_agent)
+    agent = _agent(run_dir_or_agent, checkpoint)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     actor = copy.deepcopy(agent.actor).cpu().eval()  # a copy: the agent keeps its device
@@ -63,9 +68,9 @@ def export_onnx(run_dir_or_agent, path: str | os.PathLike, *, opset: int = ONNX_
     return path
 
 
-def export_numpy(run_dir_or_agent, path: str | os.PathLike) -> Path:
+def export_numpy(run_dir_or_agent, path: str | os.PathLike, *, checkpoint: str = "best") -> Path:
     """Write the actor's layers as ``w<i>`` (in, out) and ``b<i>`` arrays plus the action scale."""
-    agent = _agent(run_dir_or_agent)
+    agent = _agent(run_dir_or_agent, checkpoint)
     actor = agent.actor
     layers = [*actor.hidden, actor.mu]
     arrays = {}
@@ -119,11 +124,12 @@ class NumpyPolicy:
         return (x * self.action_scale + self.action_bias).astype(np.float32)
 
 
-def onnx_max_error(run_dir_or_agent, path: str | os.PathLike, *, samples: int = 256, seed: int = 0) -> float:
+def onnx_max_error(run_dir_or_agent, path: str | os.PathLike, *, samples: int = 256, seed: int = 0,
+                   checkpoint: str = "best") -> float:
     """Largest |onnxruntime − torch| action difference on random observations (a parity check)."""
     import onnxruntime
 
-    agent = _agent(run_dir_or_agent)
+    agent = _agent(run_dir_or_agent, checkpoint)
     obs = np.random.default_rng(seed).normal(size=(samples, agent.obs_dim)).astype(np.float32)
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     (onnx_action,) = session.run(["action"], {"obs": obs})

@@ -10,7 +10,9 @@ then `train`, the loop, top to bottom:
    exploration noise), step the envs, store the transition, and make ``utd_ratio`` updates on
    minibatches mixed offline/online at ``offline_ratio`` (RLPD);
 4. every ``eval_every`` env steps: the deterministic policy on fixed validation seeds of the
-   training conditions; every ``checkpoint_every``: a checkpoint `--resume` continues exactly from.
+   training conditions; a new lowest total error rewrites ``RUN_DIR/best/`` (the policy ``flightrl
+   eval`` and ``export`` take by default: DDPG's learning curve is not monotone); every
+   ``checkpoint_every``: a checkpoint `--resume` continues exactly from.
 
 The policy sees the observation plus the image error magnified and its change since the last step
 (``obs_delta``; 15 inputs, `flightrl.train.evaluate.with_delta`), so it can sense the target's image
@@ -93,8 +95,9 @@ class TrainConfig:
     """envs stepped together; each vector step makes ``ddpg.utd_ratio`` updates"""
     obs_delta: bool = True
     """give the policy the magnified image error and its change per step too (15 inputs instead of 11)"""
-    eval_every: int = 20_000
-    """env steps between evaluations of the deterministic policy (0 = only at the end)"""
+    eval_every: int = 10_000
+    """env steps between evaluations of the deterministic policy (0 = only at the end); each may rewrite
+    RUN_DIR/best/, so more points choose the best policy finer (one evaluation takes ~0.1 s)"""
     eval_episodes: int = 8
     """episodes per evaluation (validation seeds, the training conditions)"""
     eval_seed: int = 1_000_000
@@ -197,7 +200,7 @@ class MetricsLog:
 
     COLUMNS = ("env_step", "updates", "episodes", "return_mean", "episode_length", "tracking_error_m",
                "critic_loss", "actor_loss", "q_mean", "updates_per_s", "env_steps_per_s", "eval_total_error_m",
-               "eval_mean_pixel_error", "eval_engaged_fraction", "wall_s", "cpu_s")
+               "eval_mean_pixel_error", "eval_engaged_fraction", "best_total_error_m", "wall_s", "cpu_s")
 
     def __init__(self, run_dir: Path, resume_step: int | None):
         self.path = run_dir / METRICS_FILE
@@ -281,6 +284,8 @@ class TrainResult:
     updates: int
     wall_s: float
     last_eval: dict[str, Any] | None
+    best_eval: dict[str, Any] | None = None
+    """the meta of RUN_DIR/best/ (env step, validation summary and seeds); None for PID runs"""
 
 
 def resolve(cfg: TrainConfig, flight) -> TrainConfig:
@@ -373,7 +378,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     from flightrl.agents.ddpg import DDPGAgent
     from flightrl.env.observation import OBS_NAMES
     from flightrl.env.vector_env import GimbalTrackVectorEnv
-    from flightrl.train.checkpoint import load_checkpoint, save_checkpoint
+    from flightrl.train.checkpoint import best_dir, load_checkpoint, save_checkpoint, save_policy
     from flightrl.train.evaluate import (
         ObservationHistory,
         PolicyController,
@@ -394,13 +399,15 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
 
     # --- the buffers, a fresh start or the checkpoint's state ---
     offline = offline_buffer(flight, cfg, obs_dim) if d.offline_ratio > 0 else None
-    counters = {"vstep": 0, "episodes": 0}
+    # best_*: the lowest validation error so far and the meta of the policy in best/; kept in the checkpoint's
+    # counters so that a resumed run compares against the same score as an uninterrupted one.
+    counters = {"vstep": 0, "episodes": 0, "best_total_error_m": None, "best_eval": None}
     ep_return, ep_length = np.zeros(n), np.zeros(n, dtype=np.int64)
     if resume:
         ckpt = load_checkpoint(run_dir, agent, obs_dim=obs_dim)
         online = ckpt.buffers["online"]
         offline = ckpt.buffers.get("offline", offline)
-        counters = dict(ckpt.counters)
+        counters |= ckpt.counters  # a checkpoint from before best/ existed has no best_* yet
         loop = ckpt.rngs["loop"]
         restore_env_snapshot(envs, loop["env"])
         history.prev = np.array(loop["prev_obs"], dtype=np.float32)
@@ -433,6 +440,15 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
         results, _ = evaluate(flight, val_config, {"ddpg": PolicyController(agent, cfg.obs_delta)},
                               episodes=cfg.eval_episodes, seed=cfg.eval_seed)
         return results[0]
+
+    def keep_if_best(result: dict[str, Any], env_step: int) -> None:
+        """Write best/ when this validation beats every earlier one (a NaN score never counts)."""
+        score, best = result["total_error_m"], counters["best_total_error_m"]
+        if not math.isfinite(score) or (best is not None and score >= best):
+            return
+        meta = best_meta(result, env_step, agent.counters.updates, cfg, val_config)
+        save_policy(run_dir, agent, meta)
+        counters["best_total_error_m"], counters["best_eval"] = score, meta
 
     bar = _progress_bar(progress, total_vsteps * n, "train DDPG", initial=start_vstep * n)
     t0, cpu0, last_eval, loss = time.perf_counter(), time.process_time(), None, {}
@@ -468,6 +484,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
         finished = vstep + 1 == total_vsteps
         if (vstep + 1) % eval_vsteps == 0 or finished:
             last_eval = validate()
+            keep_if_best(last_eval, (vstep + 1) * n)
         if (vstep + 1) % max(1, min(eval_vsteps, ckpt_vsteps, 1000 // n or 1)) == 0 or finished:
             now = time.perf_counter()
             row = {"env_step": (vstep + 1) * n, "updates": agent.counters.updates, "episodes": counters["episodes"],
@@ -482,19 +499,39 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
                 row |= {"eval_total_error_m": last_eval["total_error_m"],
                         "eval_mean_pixel_error": last_eval["mean_pixel_error"],
                         "eval_engaged_fraction": last_eval["engaged_fraction"]}
+            best = counters["best_total_error_m"]
+            if best is not None:
+                row["best_total_error_m"] = best
             log.write(row)
             bar.set_postfix(ret=f"{row['return_mean']:.1f}", err_m=f"{row['tracking_error_m']:.3f}",
                             upd_s=f"{row['updates_per_s']:.0f}",
-                            eval_err=f"{last_eval['total_error_m']:.1f}" if last_eval else "-")
+                            eval_err=f"{last_eval['total_error_m']:.1f}" if last_eval else "-",
+                            best=f"{best:.1f}" if best is not None else "-")
             window_t, window_updates, window_steps, error_sum, error_count = now, 0, 0, 0.0, 0
         if (vstep + 1) % ckpt_vsteps == 0 or finished:
             save(vstep + 1)
         if callback is not None:
             callback({"vstep": vstep + 1, "env_step": (vstep + 1) * n, "agent": agent, "last_eval": last_eval,
-                      "evaluated": (vstep + 1) % eval_vsteps == 0 or finished})
+                      "evaluated": (vstep + 1) % eval_vsteps == 0 or finished,
+                      "best_eval": counters["best_eval"]})
     bar.close()
     log.close()
-    return TrainResult(run_dir, total_vsteps * n, agent.counters.updates, time.perf_counter() - t0, last_eval)
+    best_eval = counters["best_eval"]
+    if best_eval is not None:
+        best_eval = {**best_eval, "path": str(best_dir(run_dir))}
+    return TrainResult(run_dir, total_vsteps * n, agent.counters.updates, time.perf_counter() - t0, last_eval,
+                       best_eval)
+
+
+def best_meta(result: dict[str, Any], env_step: int, updates: int, cfg: TrainConfig, val_config: EnvConfig
+              ) -> dict[str, Any]:
+    """What RUN_DIR/best/ says about its policy: when it was saved and the validation that chose it."""
+    summary = {k: result[k] for k in ("total_error_m", "total_error_m_ci95", "x_total_error_m", "y_total_error_m",
+                                      "mean_pixel_error", "engaged_fraction", "out_of_frame_events")}
+    return {"env_step": env_step, "updates": updates, **summary,
+            "validation": {"seeds": list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes)),
+                           "episodes": cfg.eval_episodes, "steps": result["steps"], "wind": val_config.wind,
+                           "path": val_config.path}}
 
 
 def remove_run(run_dir: str | Path) -> None:
