@@ -7,17 +7,21 @@ they must land in the original frame after the inverse letterbox.
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 import onnx
 import pytest
 import torch
 
 from flightrl.errors import ConfigError, SourceError
-from flightrl.ingest.detect import make_detector
+from flightrl.ingest.detect import Int8Options, make_detector
 from flightrl.ingest.detect.yolo import (
     SUPPORTED_LAYOUTS,
     YoloDetector,
     from_letterbox,
+    int8_cache_path,
     letterbox_geometry,
     letterbox_image,
     nms,
@@ -304,19 +308,23 @@ class TinyConvYolo(torch.nn.Module):
         return torch.cat([out[:, :4].sigmoid() * 128, out[:, 4:].sigmoid()], 1)
 
 
+def export_tiny_conv_yolo(path) -> Path:
+    """``TinyConvYolo`` as a named 128×128 ONNX model (quantises in about a second)."""
+    torch.onnx.export(TinyConvYolo(), (torch.zeros(1, 3, 128, 128),), str(path), input_names=["images"],
+                      opset_version=17, dynamo=False)  # fmt: skip
+    proto = onnx.load(str(path))
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = "names", repr(dict(enumerate(NAMES)))
+    onnx.save(proto, str(path))
+    return Path(path)
+
+
 def test_int8_copy_keeps_layout_names_and_outputs(tmp_path):
     import onnxruntime as ort
 
     from flightrl.ingest.detect.yolo import quantize_int8
 
-    weights = tmp_path / "tiny.onnx"
-    torch.onnx.export(TinyConvYolo(), (torch.zeros(1, 3, 128, 128),), str(weights), input_names=["images"],
-                      opset_version=17, dynamo=False)  # fmt: skip
-    proto = onnx.load(str(weights))
-    entry = proto.metadata_props.add()
-    entry.key, entry.value = "names", repr(dict(enumerate(NAMES)))
-    onnx.save(proto, str(weights))
-
+    weights = export_tiny_conv_yolo(tmp_path / "tiny.onnx")
     rng = np.random.default_rng(0)
     frames = [cv2_smooth_frame(rng) for _ in range(6)]
     int8 = quantize_int8(weights, tmp_path / "tiny_int8.onnx", frames[:4], imgsz=128)
@@ -334,6 +342,57 @@ def test_int8_copy_keeps_layout_names_and_outputs(tmp_path):
     assert np.abs(int8_out[0, :4] - fp32_out[0, :4]).mean() < 2.0  # pixels
     assert np.abs(int8_out[0, 4:] - fp32_out[0, 4:]).mean() < 0.03
     assert len(np.unique(int8_out[0, 4:])) > 100
+
+
+def test_int8_cache_key_is_the_weights_content_and_imgsz(tmp_path):
+    weights = export_tiny_conv_yolo(tmp_path / "tiny.onnx")
+    renamed = Path(shutil.copy(weights, tmp_path / "renamed.onnx"))
+    key = int8_cache_path(weights, imgsz=128, cache_dir=tmp_path / "cache")
+    assert key.parent == tmp_path / "cache" and key.suffix == ".onnx"
+    assert int8_cache_path(renamed, imgsz=128, cache_dir=tmp_path / "cache") == key  # same model, other name
+    assert int8_cache_path(weights, imgsz=640, cache_dir=tmp_path / "cache") != key
+    renamed.write_bytes(renamed.read_bytes() + b"\0")  # a retrained model: other bytes
+    assert int8_cache_path(renamed, imgsz=128, cache_dir=tmp_path / "cache") != key
+    with pytest.raises(ConfigError) as info:
+        int8_cache_path(tmp_path / "missing.onnx")
+    assert info.value.where == str(tmp_path / "missing.onnx")
+
+
+def test_int8_detector_quantises_once_then_reuses_the_cache(tmp_path):
+    weights = export_tiny_conv_yolo(tmp_path / "tiny.onnx")
+    calls, lines = [], []
+
+    def frames():
+        calls.append(1)
+        rng = np.random.default_rng(len(calls))
+        return [cv2_smooth_frame(rng) for _ in range(4)]
+
+    options = Int8Options(calibration_frames=frames, cache_dir=tmp_path / "cache", progress=False,
+                          log=lines.append)
+    first = make_detector("yolo", weights=weights, imgsz=128, int8=options)
+    cached = int8_cache_path(weights, imgsz=128, cache_dir=tmp_path / "cache")
+    assert first.weights == cached and cached.is_file()
+    assert first.settings["precision"] == "int8" and first.settings["int8_cache"] == "created"
+    assert first.settings["weights"] == "tiny.onnx"  # the model the user named, not the hash
+    assert sorted(p.name for p in cached.parent.iterdir()) == [cached.name]  # no partial file left
+    assert calls == [1] and "calibrating" in lines[0] and "4 frames" in lines[0]
+    stamp = cached.stat().st_mtime_ns, cached.stat().st_ino
+
+    second = make_detector("yolo", weights=weights, imgsz=128, int8=options)
+    assert calls == [1]  # no frames decoded for a model already cached
+    assert second.settings["int8_cache"] == "reused" and "reusing" in lines[-1]
+    assert (cached.stat().st_mtime_ns, cached.stat().st_ino) == stamp
+    assert as_rows(second.detect([cv2_smooth_frame(np.random.default_rng(9))])[0]) == as_rows(
+        first.detect([cv2_smooth_frame(np.random.default_rng(9))])[0])
+
+
+def test_int8_with_another_detector_is_a_config_error(tmp_path):
+    options = Int8Options(calibration_frames=lambda: [], cache_dir=tmp_path)
+    for name in ("pad", "none", "log"):
+        with pytest.raises(ConfigError) as info:
+            make_detector(name, int8=options)
+        assert info.value.where == "--int8" and "--detector yolo" in info.value.fix
+    assert list(tmp_path.iterdir()) == []
 
 
 def cv2_smooth_frame(rng) -> np.ndarray:

@@ -7,7 +7,8 @@ Detectors (``--detector``):
   use the logged boxes".
 * ``pad``: landing pads (an H on a disc or square), OpenCV only, no weights (``pad.py``).
 * ``yolo``: any YOLOv5/YOLOv8/YOLO11 model exported to ONNX, run with onnxruntime on the CPU
-  (``yolo.py``; ``--weights FILE.onnx``).
+  (``yolo.py``; ``--weights FILE.onnx``). With ``int8=Int8Options(...)`` (``--int8``) it runs a
+  static INT8 copy of the model, calibrated on frames of the flight once and cached.
 * ``none``: no boxes at all; every frame has the target invisible.
 
 Whatever the source of boxes, ``TargetTracker`` turns them into one target per episode, and
@@ -16,6 +17,8 @@ Whatever the source of boxes, ``TargetTracker`` turns them into one target per e
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -27,8 +30,12 @@ from flightrl.ingest.detect.tracker import TargetTracker
 from flightrl.ingest.records import Box
 
 DETECTORS = ("log", "pad", "yolo", "none")
+CALIBRATION_FRAMES = 16
+"""``--int8`` calibrates on this many frames spread over the flight: enough for stable activation
+ranges, few enough to take tens of seconds."""
 
-__all__ = ["DETECTORS", "Detector", "NoDetector", "TargetTracker", "detection_stats", "make_detector"]
+__all__ = ["CALIBRATION_FRAMES", "DETECTORS", "Detector", "Int8Options", "NoDetector", "TargetTracker", "detection_stats",
+           "check_int8", "make_detector"]
 
 
 class Detector(Protocol):
@@ -51,6 +58,28 @@ class NoDetector:
         return [[] for _ in images]
 
 
+@dataclass
+class Int8Options:
+    """``--int8``: run YOLO as a static INT8 copy of its weights (``yolo.cached_int8``)."""
+
+    calibration_frames: Callable[[], Sequence[np.ndarray]]
+    """RGB frames of the flight to calibrate on; called only when the cache lacks the model."""
+    cache_dir: str | Path | None = None
+    """Default ``~/.cache/flightrl/int8``."""
+    progress: bool = True
+    """A bar over the calibration frames on stderr."""
+    log: Callable[[str], None] | None = None
+    """Says whether the copy was reused or made (default: a line on stderr)."""
+
+
+def check_int8(name: str | None) -> None:
+    """``--int8`` quantises a YOLO model; with any other detector it is a mistake worth saying."""
+    if name != "yolo":
+        given = f"--detector {name}" if name else "no --detector"
+        raise ConfigError(f"--int8 quantises the YOLO model, but {given} was given", where="--int8",
+                          fix="add --detector yolo --weights FILE.onnx, or leave out --int8")
+
+
 def make_detector(
     name: str,
     *,
@@ -60,10 +89,13 @@ def make_detector(
     iou: float = 0.45,
     imgsz: int = 640,
     batch: int = 8,
+    int8: Int8Options | None = None,
 ) -> Detector | None:
     """The detector named by ``--detector``; ``None`` for ``log`` (use the recording's boxes)."""
     if name not in DETECTORS:
         raise choice_error("detector", name, DETECTORS)
+    if int8 is not None:
+        check_int8(name)
     if name == "log":
         return None
     if name == "none":
@@ -78,6 +110,15 @@ def make_detector(
             where="--weights",
             fix="pass --weights FILE.onnx (export one with `yolo export model=yolov8n.pt format=onnx`)",
         )
-    from flightrl.ingest.detect.yolo import YoloDetector
+    from flightrl.ingest.detect.yolo import YoloDetector, cached_int8
 
-    return YoloDetector(weights, classes=classes, conf=conf, iou=iou, imgsz=imgsz, batch=batch)
+    if int8 is None:
+        return YoloDetector(weights, classes=classes, conf=conf, iou=iou, imgsz=imgsz, batch=batch)
+    extra = {"log": int8.log} if int8.log is not None else {}
+    model, reused = cached_int8(weights, int8.calibration_frames, imgsz=imgsz, cache_dir=int8.cache_dir,
+                                progress=int8.progress, **extra)
+    detector = YoloDetector(model, classes=classes, conf=conf, iou=iou, imgsz=imgsz, batch=batch)
+    # The metadata names the model the user gave, and says that its INT8 copy ran.
+    detector.settings.update(weights=Path(weights).name, precision="int8", int8_model=str(model),
+                             int8_cache="reused" if reused else "created")
+    return detector

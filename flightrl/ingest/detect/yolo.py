@@ -31,12 +31,18 @@ heads such as YOLOv10 ``[B, 300, 6]``) are not supported: export without NMS.
 Speed: a yolov8n-sized model (8.7 GFLOPs) runs at roughly 10–20 frames/s on 2 CPU cores in
 float32. ``quantize_int8`` writes a static INT8 copy of a model, calibrated on frames of the
 flight itself, which runs about 1.5–2× faster; ``YoloDetector`` loads it like any other.
+``cached_int8`` (behind ``flightrl ingest --int8``) quantises a model once and keeps the copy in
+``~/.cache/flightrl/int8/``, keyed by the weights' content and ``imgsz``, so later ingests with the
+same weights load it straight away.
 """
 
 from __future__ import annotations
 
 import ast
+import hashlib
 import os
+import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -412,17 +418,21 @@ def _decoding_tail(model) -> list[str]:
 
 
 def quantize_int8(
-    weights: str | Path, out: str | Path, frames: list[np.ndarray], *, imgsz: int = 640
+    weights: str | Path, out: str | Path, frames: list[np.ndarray], *, imgsz: int = 640, progress: bool = False
 ) -> Path:
     """A static INT8 (QDQ, per-channel) copy of a YOLO ONNX model at ``out``, calibrated on
-    ``frames`` (a few RGB frames of the flight: 8–16 are enough). Takes tens of seconds."""
+    ``frames`` (a few RGB frames of the flight: 8–16 are enough). Takes tens of seconds;
+    ``progress`` shows a bar over the calibration frames on stderr."""
     import tempfile
 
     import onnx
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
+    from tqdm import tqdm
 
     detector = YoloDetector(weights, imgsz=imgsz, batch=1)
+    bar = tqdm(total=len(frames), unit="frame", desc="int8 calibration", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True, leave=False)
 
     class Frames(CalibrationDataReader):
         def __init__(self):
@@ -432,9 +442,12 @@ def quantize_int8(
             frame = next(self._frames, None)
             if frame is None:
                 return None
+            bar.update(1)
             size = (frame.shape[1], frame.shape[0])
             geometry = letterbox_geometry(size, detector.input_size, imgsz=imgsz, stride=detector.stride)
             tensor = letterbox_image(frame, geometry)[None].transpose(0, 3, 1, 2).astype(np.float32) / 255
+            if detector.fixed_batch:  # a model exported for a fixed batch sees the frame that many times
+                tensor = np.repeat(tensor, detector.fixed_batch, 0)
             return {detector.input_name: tensor}
 
     out = Path(out)
@@ -451,6 +464,7 @@ def quantize_int8(
             weight_type=QuantType.QInt8,
             nodes_to_exclude=_decoding_tail(onnx.load(str(prepared))),
         )
+        bar.close()
     # Keep the class names and stride the exporter wrote.
     model = onnx.load(str(out))
     original = {p.key: p.value for p in onnx.load(str(weights), load_external_data=False).metadata_props}
@@ -461,3 +475,79 @@ def quantize_int8(
             entry.key, entry.value = key, value
     onnx.save(model, str(out))
     return out
+
+
+# --- the INT8 cache behind `flightrl ingest --int8` ---------------------------------------------------
+
+INT8_RECIPE = "qdq-per-channel-u8s8-float-tail-v1"
+"""Part of the cache key: change it with ``quantize_int8``'s recipe, so older copies are not reused."""
+
+
+def default_int8_cache_dir() -> Path:
+    """``~/.cache/flightrl/int8`` (``$XDG_CACHE_HOME`` respected, as for the sample flight)."""
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "flightrl" / "int8"
+
+
+def int8_cache_path(weights: str | Path, *, imgsz: int = 640, cache_dir: str | Path | None = None) -> Path:
+    """Where the INT8 copy of ``weights`` lives: named by the sha256 of the model's bytes, ``imgsz``
+    and the recipe, so a renamed copy of the same model shares it and a retrained one does not."""
+    weights = Path(weights)
+    if not weights.is_file():
+        raise ConfigError("weights file not found", where=weights, fix="pass --weights FILE.onnx")
+    digest = hashlib.sha256(f"{INT8_RECIPE}\0imgsz={int(imgsz)}\0".encode())
+    with weights.open("rb") as f:
+        while chunk := f.read(1 << 20):
+            digest.update(chunk)
+    folder = Path(cache_dir) if cache_dir is not None else default_int8_cache_dir()
+    return folder / f"{digest.hexdigest()}.onnx"
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def cached_int8(
+    weights: str | Path,
+    calibration_frames: Callable[[], Sequence[np.ndarray]],
+    *,
+    imgsz: int = 640,
+    cache_dir: str | Path | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = _stderr,
+) -> tuple[Path, bool]:
+    """(path of the INT8 copy of ``weights``, whether it was reused from the cache).
+
+    On a miss, ``calibration_frames()`` is called (only then: decoding frames costs time) and the
+    model is quantised into a temporary file beside the cache entry, then renamed into place, so
+    a crash or a second ingest running at the same time never sees half a model. ``log`` says
+    which of the two happened.
+    """
+    cached = int8_cache_path(weights, imgsz=imgsz, cache_dir=cache_dir)
+    if cached.is_file():
+        log(f"int8: reusing the cached INT8 copy of {Path(weights).name}: {cached}")
+        return cached, True
+    frames = list(calibration_frames())
+    if not frames:
+        raise SourceError("no camera frames to calibrate the INT8 model on", where=weights,
+                          fix="run without --int8")
+    log(f"int8: calibrating an INT8 copy of {Path(weights).name} on {len(frames)} frames of this flight "
+        f"(tens of seconds, once per model); caching it at {cached}")
+    try:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the INT8 cache folder ({exc.strerror})", where=cached.parent,
+                          fix="pass --int8-cache DIR, a folder you can write to") from None
+    partial = cached.with_name(f".{cached.stem}.{os.getpid()}.partial.onnx")
+    try:
+        quantize_int8(weights, partial, frames, imgsz=imgsz, progress=progress)
+        partial.replace(cached)
+    except (ConfigError, SourceError):
+        raise
+    except Exception as exc:  # onnxruntime's quantiser raises plain exceptions for graphs it cannot handle
+        raise SourceError(f"INT8 quantisation failed ({type(exc).__name__}: {exc})", where=weights,
+                          fix="run without --int8 (the float model works as it is)") from exc
+    finally:
+        partial.unlink(missing_ok=True)
+    log(f"int8: cached {cached}")
+    return cached, False
