@@ -319,3 +319,69 @@ def test_rows_come_in_order_from_one_read_of_a_jittered_stream():
     assert [row for row, _ in rows] == [0, 1, 2, 3, 4]
     assert [rec.t for _, rec in rows] == [0.0, 2.0, 1.0, 3.0, 3.0]
     assert read == [0.0, 1.0, 2.0, 3.0]  # stops once every row is served: record 4 is never read
+
+
+def test_spread_sample_covers_a_stream_of_unknown_length():
+    from flightrl.ingest.pipeline import SpreadSample
+
+    for n in (3, 16, 17, 31, 100, 1000, 4097):
+        sample = SpreadSample(16)
+        for i in range(n):
+            sample.offer(i)
+            assert len(sample.held) < 32  # never more than twice the sample held
+        picked = sample.items()
+        assert len(picked) == min(n, 16) and picked == sorted(set(picked))
+        assert picked[0] == 0 and picked[-1] >= n - 1 - n / 16  # from the start to near the end
+        if n >= 32:
+            gaps = np.diff(picked)
+            assert gaps.max() <= 2 * gaps.min() + 1, (n, picked)  # evenly spread
+
+
+def test_int8_yolo_ingest_quantises_once_and_reuses_the_cache(tmp_path, capsys):
+    from flightrl.ingest.detect.yolo import int8_cache_path
+    from tests.test_detect_yolo import export_tiny_conv_yolo
+
+    weights = export_tiny_conv_yolo(tmp_path / "tiny.onnx")
+    cache = tmp_path / "int8-cache"
+    int8 = ("--detector", "yolo", "--weights", weights, "--int8", "--int8-cache", cache)
+    first = bagfactory.write_ros1_bag(tmp_path / "a.bag", bagfactory.make_flight(8, width=96, height=64, seed=1),
+                                      image_encoding="jpeg")
+    assert ingest_cli(first.path, "--out", tmp_path / "a", *int8) == 0
+    captured = capsys.readouterr()
+    assert "calibrating" in captured.err and "8 frames" in captured.err  # every frame of a short flight
+    assert "(yolo int8)" in captured.out
+    cached = int8_cache_path(weights, imgsz=640, cache_dir=cache)
+    assert [p.name for p in cache.iterdir()] == [cached.name]
+    stamp = cached.stat().st_mtime_ns, cached.stat().st_ino
+
+    ds, cols = load(tmp_path / "a")
+    assert ds.num_frames == 8
+    meta = FlightMetadata.load(tmp_path / "a")
+    assert meta.detector.name == "yolo" and meta.detector.settings["precision"] == "int8"
+    assert meta.detector.settings["int8_cache"] == "created" and meta.detector.settings["weights"] == "tiny.onnx"
+    assert meta.detector.stats.visible_frames > 0  # the INT8 model's scores survived quantisation
+    np.testing.assert_array_equal(cols[schema.TARGET][:, schema.TVIS] > 0,
+                                  cols[schema.TARGET][:, schema.TCONF] > 0.25)
+
+    # Another flight, the same weights: the cached copy is loaded, not made again.
+    other = bagfactory.write_ros2_bag(tmp_path / "b", bagfactory.make_flight(5, width=64, height=48, seed=2))
+    assert ingest_cli(other.path, "--out", tmp_path / "b_ds", *int8) == 0
+    err = capsys.readouterr().err
+    assert "reusing" in err and "calibrating" not in err
+    assert (cached.stat().st_mtime_ns, cached.stat().st_ino) == stamp
+    assert FlightMetadata.load(tmp_path / "b_ds").detector.settings["int8_cache"] == "reused"
+
+
+def test_int8_needs_the_yolo_detector(tmp_path, flight, capsys):
+    from flightrl.errors import ConfigError
+    from flightrl.ingest.pipeline import ingest
+
+    written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
+    out = tmp_path / "ds"
+    assert_failed_cleanly(ingest_cli(written.path, "--out", out, "--detector", "pad", "--int8"), capsys, out,
+                          "--int8", "--detector yolo")
+    assert_failed_cleanly(ingest_cli(written.path, "--out", out, "--int8"), capsys, out, "--int8")
+    with pytest.raises(ConfigError) as info:  # the Python entry refuses it too, before reading anything
+        ingest(tmp_path / "missing.bag", out, detector="none", int8=True)
+    assert info.value.where == "--int8"
+    assert not out.exists() and leftovers(tmp_path, "ds") == []

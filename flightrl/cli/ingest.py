@@ -12,7 +12,13 @@ the tracked target's box and the gimbal rate command, resampled onto one clock.
 
 Topics are found by message type; the flags or a --profile YAML name them instead. The dataset
 is written beside --out and moved into place only when complete; an existing dataset is
-replaced only with --overwrite. Prints how well each stream lined up with the camera."""
+replaced only with --overwrite. Prints how well each stream lined up with the camera.
+
+--detector yolo --int8 runs a static INT8 copy of the model: about 1.5x faster on the CPU (a
+yolov8n-sized model: 29 vs 19 frames/s on 2 cores), with boxes and scores shifted slightly. The
+first ingest with given weights calibrates the copy on 16 frames spread over its flight (tens of
+seconds) and caches it under --int8-cache; later ingests with the same weights and any flight
+reuse it (delete the cached file to recalibrate). The log says which happened."""
 
 DETECTORS = ("log", "pad", "yolo", "none")
 
@@ -32,6 +38,12 @@ def add_arguments(p) -> None:
                         "(landing-pad finder), yolo (ONNX model, --weights), none (default: log if the "
                         "recording has detections, else none)")
     p.add_argument("--weights", metavar="FILE.onnx", help="YOLO model exported to ONNX, for --detector yolo")
+    p.add_argument("--int8", action="store_true",
+                   help="run --detector yolo as a static INT8 copy of --weights: ~1.5x faster on the CPU, "
+                        "boxes and scores shift slightly; calibrated on 16 frames of this flight the first time "
+                        "(tens of seconds), then cached and reused for these weights")
+    p.add_argument("--int8-cache", metavar="DIR",
+                   help="folder of cached INT8 models (default: ~/.cache/flightrl/int8, $XDG_CACHE_HOME respected)")
     p.add_argument("--classes", nargs="+", metavar="C", help="detector classes to keep (names or ids)")
     p.add_argument("--target-class", metavar="C",
                    help="class of the target to track (default: the most confident box's class)")
@@ -60,6 +72,10 @@ def run(args) -> int:
     if args.altitude is not None and args.altitude <= 0:
         raise ConfigError(f"--altitude {args.altitude} must be above the ground", where="--altitude",
                           fix="pass the hover height in metres, e.g. --altitude 10")
+    if args.int8:
+        from flightrl.ingest.detect import check_int8
+
+        check_int8(args.detector)
     if args.detector == "yolo" and not args.weights:
         raise ConfigError("--detector yolo needs a model", where="--weights",
                           fix="pass --weights FILE.onnx (a YOLO model exported to ONNX)")
@@ -69,14 +85,15 @@ def run(args) -> int:
         weights=args.weights, classes=args.classes, target_class=args.target_class,
         fixed_angles=tuple(args.fixed_angles) if args.fixed_angles else schema.DEFAULT_FIXED_ANGLES_DEG,
         hfov_deg=args.hfov, altitude_m=args.altitude, overwrite=args.overwrite, repo_id=args.repo_id,
-        progress=not args.no_progress,
+        progress=not args.no_progress, int8=args.int8, int8_cache=args.int8_cache,
     )
     meta = result.metadata
     print(format_report(meta.sync.streams, meta.topics))
     angles = "fixed angles" if meta.gimbal.angles_source == "fixed" else "recorded angles"
     visible = meta.detector.stats.visible_frames
+    detector = meta.detector.name + (" int8" if meta.detector.settings.get("precision") == "int8" else "")
     print(f"wrote {result.out}: {result.frames} frames, {result.episodes} episode(s) at {int(meta.sync.fps)} fps, "
           f"{meta.camera.width}×{meta.camera.height}, {angles}, {meta.gimbal.action_source} actions, "
-          f"target visible in {visible}/{result.frames} frames ({meta.detector.name}), "
+          f"target visible in {visible}/{result.frames} frames ({detector}), "
           f"{result.seconds:.1f} s", file=sys.stdout)
     return 0

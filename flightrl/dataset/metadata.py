@@ -105,6 +105,8 @@ class DetectorInfo:
     name: str = "none"
     """log | pad | yolo | none."""
     settings: dict[str, Any] = field(default_factory=dict)
+    """The detector's own settings (thresholds, model file...); yolo run with ``--int8`` adds
+    ``precision: "int8"``, ``int8_model`` (the cached copy) and ``int8_cache`` (created | reused)."""
     target_class: str | None = None
     stats: DetectionStats = field(default_factory=DetectionStats)
 

@@ -127,6 +127,53 @@ def read_images_again(source_path: Path, overrides) -> Iterator[ImageRecord]:
         yield from src.images()
 
 
+class SpreadSample:
+    """Up to ``size`` items spread evenly over a stream of unknown length, taken in one pass.
+
+    Every ``stride``-th item is kept; when ``2 × size`` are held, every other one is dropped and
+    the stride doubles, so at most ``2 × size`` items are ever held and the kept ones stay evenly
+    spaced from the first item to near the last. ``keep`` transforms an item as it is kept.
+    """
+
+    def __init__(self, size: int, keep=lambda item: item):
+        self.size, self.keep = size, keep
+        self.stride, self.seen = 1, 0
+        self.held: list = []
+
+    def offer(self, item) -> None:
+        if self.seen % self.stride == 0:
+            self.held.append(self.keep(item))
+            if len(self.held) == 2 * self.size:
+                self.held, self.stride = self.held[::2], self.stride * 2
+        self.seen += 1
+
+    def items(self) -> list:
+        """``size`` of the held items (all of them for a shorter stream), evenly spaced."""
+        if len(self.held) <= self.size:
+            return list(self.held)
+        picks = np.linspace(0, len(self.held) - 1, self.size).round().astype(int)
+        return [self.held[i] for i in picks]
+
+
+CALIBRATION_MAX_SIDE = 1280
+"""Decoded frames held for INT8 calibration are shrunk to this (YOLO inputs are 640 or 1280)."""
+
+
+def calibration_copy(record: ImageRecord) -> ImageRecord:
+    """A record safe to hold until pass 1 ends: encoded bytes as they are (small), decoded pixels
+    copied (a reader may reuse its buffer) and shrunk, so 32 held 4K frames are not 800 MB."""
+    if not isinstance(record.data, np.ndarray):
+        return record
+    height, width = record.data.shape[:2]
+    scale = CALIBRATION_MAX_SIDE / max(height, width)
+    if scale >= 1:
+        return dataclasses.replace(record, data=record.data.copy())
+    import cv2
+
+    small = cv2.resize(record.data, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA)
+    return dataclasses.replace(record, data=small)
+
+
 def normalised_target(box: Box | None, image_size: tuple[int, int]) -> np.ndarray:
     """One ``observation.target`` row: the box normalised by the image size, confidence, visible."""
     row = np.zeros(len(schema.TARGET_NAMES), np.float32)  # unseen: all zeros (DESIGN.md)
@@ -204,8 +251,11 @@ class TargetSource:
         return rows_out
 
 
-def resolve_detector(name: str | None, has_logged: bool, *, weights, classes):
-    """(detector to run or None, name recorded); fails before any frame is written."""
+def resolve_detector(name: str | None, has_logged: bool, *, weights, classes, int8=None):
+    """(detector to run or None, name recorded); fails before any frame is written.
+
+    ``int8``: ``detect.Int8Options`` to run YOLO as its cached INT8 copy (quantised here if absent).
+    """
     if name is None:  # auto: the recording's own boxes when it has them
         name = "log" if has_logged else "none"
     if name == "log" and not has_logged:
@@ -214,7 +264,7 @@ def resolve_detector(name: str | None, has_logged: bool, *, weights, classes):
     from flightrl.ingest.detect import make_detector
 
     try:
-        return make_detector(name, weights=weights, classes=classes), name
+        return make_detector(name, weights=weights, classes=classes, int8=int8), name
     except ImportError as err:  # a detector whose module (or its dependency) is not installed
         raise ConfigError(f"the {name} detector is not available ({err})", where="--detector",
                           fix="use --detector log or none") from err
@@ -241,16 +291,23 @@ def ingest(
     progress: bool = True,
     gimbal: GimbalInfo | None = None,
     sync_config: SyncConfig | None = None,
+    int8: bool = False,
+    int8_cache: str | Path | None = None,
 ) -> IngestResult:
     """Convert one recording into a dataset at ``out``; see the module docstring for the stages.
 
     ``detector``: ``log`` (the recording's Detection2DArray boxes), ``pad``, ``yolo`` (with
     ``weights``), ``none``, or None for log-if-present-else-none. ``gimbal`` carries limits and
     the maximum rate to record (defaults otherwise); ``sync_config`` tolerances beyond ``fps``.
+    ``int8`` runs YOLO as a static INT8 copy of ``weights``, calibrated on frames sampled during
+    pass 1 and cached in ``int8_cache`` (default ``~/.cache/flightrl/int8``) for later ingests.
     """
     from flightrl.dataset.writer import DatasetWriter
+    from flightrl.ingest.detect import CALIBRATION_FRAMES, Int8Options, check_int8
     from flightrl.ingest.sources import TopicOverrides, open_source
 
+    if int8:
+        check_int8(detector)  # before anything is read or written
     started = time.perf_counter()
     source_path, out = Path(source_path), Path(out).resolve()
     overrides = overrides or TopicOverrides()
@@ -261,17 +318,27 @@ def ingest(
         selection = src.selection()
         where = f"{source_path} topic {selection.get('image')}"
 
-        # Pass 1: everything but the pixels (the first frame is decoded, for the camera size).
+        # Pass 1: everything but the pixels (the first frame is decoded, for the camera size; with
+        # --int8, 16 frames spread over the flight are held back (JPEGs still encoded) to calibrate on).
         times, first = [], None
+        calibration = SpreadSample(CALIBRATION_FRAMES, keep=calibration_copy) if int8 else None
         for record in src.images():
             times.append(record.t)
             if first is None:
                 first = decode_frame(record, where)
+            if calibration is not None:
+                calibration.offer(record)
         if first is None:
             raise SourceError("the image stream holds no frames", where=where, fix="pick another --image-topic")
         height, width = first.shape[:2]
         gimbal_records, commands, logged = src.gimbal(), src.commands(), src.detections()
-        run_detector, detector_name = resolve_detector(detector, bool(logged), weights=weights, classes=classes)
+        int8_options = None
+        if calibration is not None:
+            int8_options = Int8Options(
+                calibration_frames=lambda: [decode_frame(r, where) for r in calibration.items()],
+                cache_dir=int8_cache, progress=progress)
+        run_detector, detector_name = resolve_detector(detector, bool(logged), weights=weights, classes=classes,
+                                                       int8=int8_options)
         sync = synchronize(times, gimbal=gimbal_records, commands=commands,
                            detections=logged if run_detector is None else (), config=sync_config, where=where)
 

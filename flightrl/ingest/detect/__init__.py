@@ -24,7 +24,7 @@ from typing import Protocol
 
 import numpy as np
 
-from flightrl.errors import ConfigError, choice_error
+from flightrl.errors import ConfigError, SourceError, choice_error
 from flightrl.ingest.detect.stats import detection_stats
 from flightrl.ingest.detect.tracker import TargetTracker
 from flightrl.ingest.records import Box
@@ -110,14 +110,26 @@ def make_detector(
             where="--weights",
             fix="pass --weights FILE.onnx (export one with `yolo export model=yolov8n.pt format=onnx`)",
         )
-    from flightrl.ingest.detect.yolo import YoloDetector, cached_int8
+    from flightrl.ingest.detect.yolo import YoloDetector
 
     if int8 is None:
         return YoloDetector(weights, classes=classes, conf=conf, iou=iou, imgsz=imgsz, batch=batch)
-    extra = {"log": int8.log} if int8.log is not None else {}
+    return _int8_yolo(weights, int8, classes=classes, conf=conf, iou=iou, imgsz=imgsz, batch=batch)
+
+
+def _int8_yolo(weights: str | Path, int8: Int8Options, *, imgsz: int, **options) -> Detector:
+    """``--int8``: the cached INT8 copy of ``weights`` (made first if absent) as a YoloDetector."""
+    from flightrl.ingest.detect.yolo import YoloDetector, cached_int8
+
     model, reused = cached_int8(weights, int8.calibration_frames, imgsz=imgsz, cache_dir=int8.cache_dir,
-                                progress=int8.progress, **extra)
-    detector = YoloDetector(model, classes=classes, conf=conf, iou=iou, imgsz=imgsz, batch=batch)
+                                progress=int8.progress, log=int8.log)
+    try:
+        detector = YoloDetector(model, imgsz=imgsz, **options)
+    except SourceError as err:
+        if not reused:
+            raise
+        raise SourceError(f"the cached INT8 model cannot be loaded ({err.message})", where=model,
+                          fix="delete it; the next --int8 ingest quantises the weights again") from None
     # The metadata names the model the user gave, and says that its INT8 copy ran.
     detector.settings.update(weights=Path(weights).name, precision="int8", int8_model=str(model),
                              int8_cache="reused" if reused else "created")

@@ -42,6 +42,7 @@ import ast
 import hashlib
 import os
 import sys
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -514,15 +515,16 @@ def cached_int8(
     imgsz: int = 640,
     cache_dir: str | Path | None = None,
     progress: bool = True,
-    log: Callable[[str], None] = _stderr,
+    log: Callable[[str], None] | None = None,
 ) -> tuple[Path, bool]:
     """(path of the INT8 copy of ``weights``, whether it was reused from the cache).
 
     On a miss, ``calibration_frames()`` is called (only then: decoding frames costs time) and the
     model is quantised into a temporary file beside the cache entry, then renamed into place, so
     a crash or a second ingest running at the same time never sees half a model. ``log`` says
-    which of the two happened.
+    which of the two happened (default: a line on stderr).
     """
+    log = log or _stderr
     cached = int8_cache_path(weights, imgsz=imgsz, cache_dir=cache_dir)
     if cached.is_file():
         log(f"int8: reusing the cached INT8 copy of {Path(weights).name}: {cached}")
@@ -539,15 +541,17 @@ def cached_int8(
         raise ConfigError(f"cannot create the INT8 cache folder ({exc.strerror})", where=cached.parent,
                           fix="pass --int8-cache DIR, a folder you can write to") from None
     partial = cached.with_name(f".{cached.stem}.{os.getpid()}.partial.onnx")
+    started = time.perf_counter()
     try:
         quantize_int8(weights, partial, frames, imgsz=imgsz, progress=progress)
         partial.replace(cached)
     except (ConfigError, SourceError):
         raise
     except Exception as exc:  # onnxruntime's quantiser raises plain exceptions for graphs it cannot handle
-        raise SourceError(f"INT8 quantisation failed ({type(exc).__name__}: {exc})", where=weights,
+        reason = (str(exc).strip().splitlines() or [""])[0][:200]  # the CLI prints one line
+        raise SourceError(f"INT8 quantisation failed ({type(exc).__name__}: {reason})", where=weights,
                           fix="run without --int8 (the float model works as it is)") from exc
     finally:
         partial.unlink(missing_ok=True)
-    log(f"int8: cached {cached}")
+    log(f"int8: quantised in {time.perf_counter() - started:.1f} s, cached at {cached}")
     return cached, False
