@@ -1,7 +1,10 @@
 """Checkpoints: a killed and resumed run ends bit-identical to an uninterrupted one; crashes and
-mismatches are reported, never half-loaded."""
+mismatches are reported, never half-loaded. Policies (best/): written whole or not at all, read back
+exactly, the latest checkpoint when a run has none, a CheckpointError when damaged."""
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pytest
@@ -10,7 +13,13 @@ import torch
 from flightrl.agents.buffers import ReplayBuffer
 from flightrl.agents.ddpg import DDPGAgent, DDPGConfig
 from flightrl.errors import CheckpointError
-from flightrl.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from flightrl.train.checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    load_policy,
+    save_checkpoint,
+    save_policy,
+)
 from tests.test_ddpg import PointingTask, train_steps
 
 # OU noise, TD3 smoothing and twin critics: every kind of saved randomness and state is exercised.
@@ -117,3 +126,88 @@ def test_missing_run_folder_or_checkpoint_is_a_checkpoint_error(tmp_path):
         load_checkpoint(tmp_path / "nope")
     with pytest.raises(CheckpointError, match="no checkpoint"):
         load_checkpoint(tmp_path)
+
+
+# ---- policies: RUN_DIR/best/ ---------------------------------------------------------------------------
+
+
+def two_agents():
+    """Two agents of the same shape with different weights (seeds), as a run's best and latest."""
+    config = DDPGConfig(hidden=(8, 8))
+    return DDPGAgent(3, 2, DDPGConfig(hidden=(8, 8), seed=1)), DDPGAgent(3, 2, config)
+
+
+def actor_equal(a: DDPGAgent, b: DDPGAgent) -> bool:
+    sa, sb = a.actor.state_dict(), b.actor.state_dict()
+    return all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_a_policy_reads_back_with_its_meta_and_best_is_preferred_to_latest(tmp_path):
+    best, latest = two_agents()
+    assert not actor_equal(best, latest)
+    save_checkpoint(tmp_path, latest, step=200)
+    meta = {"env_step": 120, "total_error_m": 12.5, "validation": {"seeds": [7, 8]}}
+    save_policy(tmp_path, best, meta)
+    policy = load_policy(tmp_path)  # best by default
+    assert (policy.which, policy.step, policy.meta, policy.path) == ("best", 120, meta, tmp_path / "best")
+    assert actor_equal(policy.agent, best)
+    obs = np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
+    np.testing.assert_array_equal(policy.agent.act(obs), best.act(obs))
+    other = load_policy(tmp_path, "latest")
+    assert (other.which, other.step) == ("latest", 200) and actor_equal(other.agent, latest)
+    # A newer best replaces the old one whole.
+    save_policy(tmp_path, latest, {**meta, "env_step": 160})
+    assert load_policy(tmp_path).step == 160 and actor_equal(load_policy(tmp_path).agent, latest)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["best", "checkpoints"]
+
+
+def test_a_run_without_best_gives_the_latest_checkpoint(tmp_path):
+    _, latest = two_agents()
+    save_checkpoint(tmp_path, latest, step=40)
+    policy = load_policy(tmp_path, "best")
+    assert (policy.which, policy.step, policy.meta) == ("latest", 40, {})
+    assert actor_equal(policy.agent, latest)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_policy(tmp_path / "empty")  # neither best/ nor a checkpoint
+
+
+def test_a_crash_while_writing_best_leaves_the_previous_best(tmp_path):
+    best, other = two_agents()
+    save_policy(tmp_path, best, {"env_step": 40})
+    with pytest.raises(TypeError):  # meta that cannot be written: the crash comes after the tensors
+        save_policy(tmp_path, other, {"env_step": 80, "bad": object()})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["best"]
+    assert load_policy(tmp_path).step == 40 and actor_equal(load_policy(tmp_path).agent, best)
+
+
+def test_a_crash_between_the_renames_keeps_the_previous_best_readable(tmp_path):
+    best, _ = two_agents()
+    save_policy(tmp_path, best, {"env_step": 40})
+    os.replace(tmp_path / "best", tmp_path / "best.old")  # save_policy's first rename, then the process died
+    policy = load_policy(tmp_path)
+    assert (policy.which, policy.step) == ("best", 40) and actor_equal(policy.agent, best)
+
+
+@pytest.mark.parametrize("damage", ["truncated tensors", "no state", "not a policy"])
+def test_a_damaged_best_is_a_checkpoint_error_naming_the_folder_and_the_fix(tmp_path, damage):
+    best, latest = two_agents()
+    save_checkpoint(tmp_path, latest, step=40)
+    folder = save_policy(tmp_path, best, {"env_step": 20})
+    if damage == "truncated tensors":
+        data = (folder / "model.safetensors").read_bytes()
+        (folder / "model.safetensors").write_bytes(data[: len(data) // 2])
+    elif damage == "no state":
+        (folder / "state.json").unlink()
+    else:
+        (folder / "state.json").write_text('{"agent": {}, "step": 1}')
+    with pytest.raises(CheckpointError) as err:
+        load_policy(tmp_path)
+    assert err.value.where == str(folder) and "--checkpoint latest" in err.value.fix
+    assert load_policy(tmp_path, "latest").step == 40  # the latest checkpoint is still there
+
+
+def test_an_unknown_policy_choice_lists_the_choices(tmp_path):
+    with pytest.raises(CheckpointError, match="unknown checkpoint 'newest'") as err:
+        load_policy(tmp_path, "newest")
+    assert "best, latest" in err.value.fix

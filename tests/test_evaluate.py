@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
+import torch
 
 from flightrl.agents.pid import PIDGains
 from flightrl.cli import main
@@ -102,6 +104,61 @@ def test_cli_json_has_the_spec_keys_and_reproduces_exactly(dataset, ddpg_run, tm
     # Re-evaluating the saved policy gives the same numbers, bit for bit.
     assert main([*args, "--json", str(tmp_path / "b.json")]) == 0
     assert json.loads((tmp_path / "b.json").read_text()) == first
+
+
+@pytest.fixture
+def run_with_an_earlier_best(ddpg_run, tmp_path):
+    """A copy of ddpg_run whose best/ holds other weights than its latest checkpoint (as after a run that got
+    worse late): the latest actor with its weights shifted, saved as the best of env step 60."""
+    from flightrl.train.checkpoint import load_policy, save_policy
+
+    run = tmp_path / "run"
+    shutil.copytree(ddpg_run, run)
+    agent = load_policy(run, "latest").agent
+    with torch.no_grad():
+        for p in agent.actor.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=torch.Generator().manual_seed(0)))
+    save_policy(run, agent, {"env_step": 60, "total_error_m": 1.0})
+    return run
+
+
+def test_a_finished_run_is_evaluated_with_its_best_policy(ddpg_run, flight):
+    controller = ev.load_run_controller(ddpg_run, 1, square_config(flight))
+    assert controller.source == {"checkpoint": "best", "checkpoint_step": 120}  # eval_every=0: the end's
+    latest = ev.load_run_controller(ddpg_run, 1, square_config(flight), checkpoint="latest")
+    assert latest.source == {"checkpoint": "latest", "checkpoint_step": 120}
+
+
+def test_cli_eval_uses_best_by_default_and_latest_on_request(run_with_an_earlier_best, dataset, tmp_path, capsys):
+    args = ["eval", "--policy", str(run_with_an_earlier_best), "--dataset", str(dataset), "--episodes", "2",
+            "--episode-steps", "30", "--seed", "3"]
+
+    def evaluated(*flags):
+        assert main([*args, *flags, "--json", str(tmp_path / "r.json")]) == 0
+        (row,) = json.loads((tmp_path / "r.json").read_text())
+        return row, capsys.readouterr().out
+
+    best, table = evaluated()
+    assert (best["checkpoint"], best["checkpoint_step"]) == ("best", 60)
+    assert "ddpg:run: best policy, env step 60" in table
+    latest, table = evaluated("--checkpoint", "latest")
+    assert (latest["checkpoint"], latest["checkpoint_step"]) == ("latest", 120)
+    assert "ddpg:run: latest policy, env step 120" in table
+    assert best["per_episode"]["total_error_m"] != latest["per_episode"]["total_error_m"]  # other weights flew
+    # A run without best/ (older runs, or killed before its first validation) is evaluated with its latest.
+    shutil.rmtree(run_with_an_earlier_best / "best")
+    fallback, _ = evaluated()
+    assert fallback == latest
+
+
+def test_cli_eval_with_a_damaged_best_names_the_folder_and_the_fix(run_with_an_earlier_best, dataset, capsys):
+    (run_with_an_earlier_best / "best" / "state.json").write_text("{not json")
+    args = ["eval", "--policy", str(run_with_an_earlier_best), "--dataset", str(dataset), "--episodes", "1",
+            "--episode-steps", "10"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert str(run_with_an_earlier_best / "best") in err and "--checkpoint latest" in err
+    assert main([*args, "--checkpoint", "latest"]) == 0
 
 
 def test_cli_plots_are_png_files(tmp_path, dataset, ddpg_run):

@@ -14,7 +14,7 @@ import torch
 from flightrl.agents.buffers import Batch
 from flightrl.agents.ddpg import DDPGAgent, DDPGConfig
 from flightrl.cli import main
-from flightrl.train.checkpoint import save_checkpoint
+from flightrl.train.checkpoint import save_checkpoint, save_policy
 from flightrl.train.export import NumpyPolicy, export_numpy, export_onnx
 
 OBS_DIM, ACT_DIM = 11, 2  # the gimbal env's sizes
@@ -91,11 +91,51 @@ def test_export_cli_reads_the_latest_checkpoint(trained_agent, tmp_path, capsys)
     save_checkpoint(run_dir, trained_agent, step=5)
     onnx_path, npz_path = tmp_path / "out" / "actor.onnx", tmp_path / "out" / "actor.npz"
     assert main(["export", str(run_dir), "--onnx", str(onnx_path), "--npz", str(npz_path)]) == 0
-    assert "max |onnx - torch|" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "max |onnx - torch|" in printed and "latest policy" in printed  # no best/: the latest checkpoint
     obs = observations(16)
     (action,) = onnxruntime.InferenceSession(str(onnx_path)).run(["action"], {"obs": obs})
     np.testing.assert_allclose(action, trained_agent.act(obs), atol=1e-5, rtol=0)
     np.testing.assert_allclose(NumpyPolicy.load(npz_path).act(obs), action, atol=1e-5, rtol=0)
+
+
+def test_export_cli_takes_best_by_default_and_latest_on_request(trained_agent, tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    save_checkpoint(run_dir, trained_agent, step=200)
+    earlier = DDPGAgent(OBS_DIM, ACT_DIM, DDPGConfig(hidden=(64, 48), seed=7), action_low=-2.0, action_high=1.0)
+    save_policy(run_dir, earlier, {"env_step": 120, "total_error_m": 3.5})
+    obs = observations(16)
+    assert np.abs(earlier.act(obs) - trained_agent.act(obs)).max() > 1e-2  # two different policies
+
+    def exported(*flags):
+        path = tmp_path / f"actor{len(flags)}.onnx"
+        assert main(["export", str(run_dir), "--onnx", str(path), *flags]) == 0
+        (action,) = onnxruntime.InferenceSession(str(path)).run(["action"], {"obs": obs})
+        return action, capsys.readouterr().out
+
+    action, printed = exported()
+    np.testing.assert_allclose(action, earlier.act(obs), atol=1e-5, rtol=0)
+    assert "best policy" in printed and "env step 120" in printed and "3.5 m" in printed
+    action, printed = exported("--checkpoint", "latest")
+    np.testing.assert_allclose(action, trained_agent.act(obs), atol=1e-5, rtol=0)
+    assert "latest policy" in printed and "env step 200" in printed
+    # The Python API picks the same way.
+    np.testing.assert_allclose(NumpyPolicy.load(export_numpy(run_dir, tmp_path / "b.npz")).act(obs), earlier.act(obs),
+                               atol=1e-5, rtol=0)
+    latest = NumpyPolicy.load(export_numpy(run_dir, tmp_path / "l.npz", checkpoint="latest"))
+    np.testing.assert_allclose(latest.act(obs), trained_agent.act(obs), atol=1e-5, rtol=0)
+
+
+def test_export_cli_with_a_damaged_best_says_which_folder_and_what_to_do(trained_agent, tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    save_checkpoint(run_dir, trained_agent, step=200)
+    save_policy(run_dir, trained_agent, {"env_step": 120})
+    (run_dir / "best" / "model.safetensors").write_bytes(b"not tensors")
+    assert main(["export", str(run_dir), "--onnx", str(tmp_path / "a.onnx")]) == 2
+    err = capsys.readouterr().err
+    assert str(run_dir / "best") in err and "--checkpoint latest" in err
+    assert not (tmp_path / "a.onnx").exists()
+    assert main(["export", str(run_dir), "--onnx", str(tmp_path / "a.onnx"), "--checkpoint", "latest"]) == 0
 
 
 def test_export_cli_without_a_checkpoint_says_so(tmp_path, capsys):

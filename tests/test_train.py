@@ -1,10 +1,13 @@
-"""flightrl train: run folder contents, exact resume of a killed run, --init, PID runs and bad input."""
+"""flightrl train: run folder contents, best/ (the lowest validation error), exact resume of a killed run,
+--init, PID runs and bad input."""
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
+import math
 
 import pytest
 import torch
@@ -25,7 +28,7 @@ def small_config(dataset, out, **changes) -> TrainConfig:
     """A run of a few hundred env steps with tiny networks: seconds, but every part of the loop runs."""
     ddpg = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=60)
     env = EnvConfig(reward_mode="4", wind="continuous", path="random", episode_steps=40)
-    base = TrainConfig(dataset=str(dataset), out=str(out), steps=240, num_envs=2, eval_every=120, eval_episodes=2,
+    base = TrainConfig(dataset=str(dataset), out=str(out), steps=240, num_envs=2, eval_every=40, eval_episodes=2,
                        checkpoint_every=80, env=env, ddpg=ddpg)
     return dataclasses.replace(base, **changes)
 
@@ -41,19 +44,41 @@ def actor_weights(run_dir):
     return load_checkpoint(run_dir, restore_torch_rng=False).agent.actor.state_dict()
 
 
+def best_policy(run_dir):
+    from flightrl.train.checkpoint import load_policy
+
+    policy = load_policy(run_dir, "best")
+    assert policy.which == "best"
+    return policy
+
+
 def same_weights(a, b) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+class ValidationLog:
+    """A train() callback keeping every validation's score and the actor weights it was measured on."""
+
+    def __init__(self):
+        self.steps, self.scores, self.actors = [], [], []
+
+    def __call__(self, state):
+        if state["evaluated"]:
+            self.steps.append(state["env_step"])
+            self.scores.append(state["last_eval"]["total_error_m"])
+            self.actors.append(copy.deepcopy(state["agent"].actor.state_dict()))
 
 
 @pytest.fixture(scope="module")
 def finished_run(dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "full"
-    result = train(small_config(dataset, out), progress=False)
-    return out, result
+    validations = ValidationLog()
+    result = train(small_config(dataset, out), progress=False, callback=validations)
+    return out, result, validations
 
 
 def test_a_short_run_writes_config_metrics_and_a_checkpoint(finished_run):
-    out, result = finished_run
+    out, result, _ = finished_run
     config = json.loads((out / "config.json").read_text())
     assert config["controller"] == "ddpg" and config["env"]["wind"] == "continuous"
     assert config["env"]["fps"] == 10.0  # resolved against the dataset
@@ -65,8 +90,28 @@ def test_a_short_run_writes_config_metrics_and_a_checkpoint(finished_run):
     assert (out / "checkpoints" / "latest").read_text().strip() == "step-240"
 
 
+def test_best_holds_the_policy_of_the_lowest_validation_error(finished_run):
+    out, result, validations = finished_run
+    assert validations.steps == [40, 80, 120, 160, 200, 240]
+    assert len(set(validations.scores)) > 1  # the policy changed between validations
+    i = min(range(len(validations.scores)), key=validations.scores.__getitem__)  # the first of equal lows
+    best = best_policy(out)
+    assert same_weights(best.agent.actor.state_dict(), validations.actors[i])
+    assert best.step == best.meta["env_step"] == validations.steps[i]
+    assert best.meta["total_error_m"] == validations.scores[i]
+    assert best.meta["validation"]["seeds"] == [1_000_000, 1_000_001]  # cfg.eval_seed, eval_episodes = 2
+    assert {"mean_pixel_error", "engaged_fraction"} <= set(best.meta)
+    assert result.best_eval["env_step"] == validations.steps[i] and result.best_eval["path"] == str(out / "best")
+    # metrics.csv: best_total_error_m is the running minimum of the validations.
+    logged = {int(r["env_step"]): r for r in read_metrics(out)}
+    for k, step in enumerate(validations.steps):
+        assert float(logged[step]["eval_total_error_m"]) == validations.scores[k]
+        assert float(logged[step]["best_total_error_m"]) == min(validations.scores[:k + 1])
+    assert not any(p.name.endswith((".tmp", ".old")) for p in out.iterdir())  # no leftovers of the swaps
+
+
 def test_resume_of_a_killed_run_ends_with_the_same_weights(dataset, finished_run, tmp_path):
-    full_dir, _ = finished_run
+    full_dir, _, validations = finished_run
     out = tmp_path / "killed"
 
     class Killed(Exception):
@@ -80,22 +125,30 @@ def test_resume_of_a_killed_run_ends_with_the_same_weights(dataset, finished_run
         train(small_config(dataset, out), progress=False, callback=kill_after_200)
     assert (out / "checkpoints" / "latest").read_text().strip() == "step-160"
     assert not same_weights(actor_weights(out), actor_weights(full_dir))
-    train(small_config(dataset, out), resume=True, progress=False)
+    # The checkpoint remembers the best score so far, so the resumed run compares against it.
+    from flightrl.train.checkpoint import load_checkpoint
+
+    counters = load_checkpoint(out, restore_torch_rng=False).counters
+    assert counters["best_total_error_m"] == min(validations.scores[:4])  # validations at 40 … 160
+    result = train(small_config(dataset, out), resume=True, progress=False)
     assert same_weights(actor_weights(out), actor_weights(full_dir))
+    resumed, uninterrupted = best_policy(out), best_policy(full_dir)
+    assert same_weights(resumed.agent.actor.state_dict(), uninterrupted.agent.actor.state_dict())
+    assert resumed.meta == uninterrupted.meta and result.best_eval["env_step"] == uninterrupted.step
     # The metrics of the steps run twice appear once.
     steps = [int(r["env_step"]) for r in read_metrics(out)]
     assert len(steps) == len(set(steps))
 
 
 def test_resume_with_another_config_says_what_differs(dataset, finished_run):
-    out, _ = finished_run
+    out, _, _ = finished_run
     other = small_config(dataset, out, num_envs=3)
     with pytest.raises(CheckpointError, match="num_envs"):
         train(other, resume=True, progress=False)
 
 
 def test_init_starts_from_another_runs_weights(dataset, finished_run, tmp_path):
-    source, _ = finished_run
+    source, _, _ = finished_run
     no_learning = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=10_000)
     transferred = tmp_path / "init"
     train(small_config(dataset, transferred, steps=20, ddpg=no_learning, init=str(source)), progress=False)
@@ -106,14 +159,14 @@ def test_init_starts_from_another_runs_weights(dataset, finished_run, tmp_path):
 
 
 def test_init_from_a_run_with_other_network_sizes_is_refused(dataset, finished_run, tmp_path):
-    source, _ = finished_run
+    source, _, _ = finished_run
     bigger = dataclasses.replace(default_ddpg(), hidden=(24, 24), learning_starts=10_000)
     with pytest.raises(CheckpointError, match="hidden"):
         train(small_config(dataset, tmp_path / "x", steps=20, ddpg=bigger, init=str(source)), progress=False)
 
 
 def test_cli_refuses_an_existing_run_folder_without_resume(dataset, finished_run, capsys):
-    out, _ = finished_run
+    out, _, _ = finished_run
     code = main(["train", "--dataset", str(dataset), "--out", str(out), "--steps", "10", "--no-progress"])
     assert code == 2
     err = capsys.readouterr().err
@@ -124,6 +177,17 @@ def test_cli_resume_of_a_missing_run_folder_is_exit_2(dataset, tmp_path, capsys)
     code = main(["train", "--dataset", str(dataset), "--out", str(tmp_path / "nope"), "--resume", "--no-progress"])
     assert code == 2
     assert "nothing to resume" in capsys.readouterr().err
+
+
+def test_cli_train_says_where_the_best_policy_is(dataset, tmp_path, capsys):
+    out = tmp_path / "cli"
+    code = main(["train", "--dataset", str(dataset), "--out", str(out), "--steps", "8", "--num-envs", "2",
+                 "--eval-episodes", "1", "--no-progress"])
+    assert code == 0
+    best = best_policy(out)
+    printed = capsys.readouterr().out
+    assert f"best policy: {out / 'best'} (env step {best.step}, validation total error" in printed
+    assert math.isfinite(best.meta["total_error_m"])
 
 
 def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from flightrl.agents.buffers import ReplayBuffer
@@ -248,7 +249,7 @@ def _read(path: Path, *, fix: str) -> tuple[dict[str, Any], dict[str, torch.Tens
     try:
         state = json.loads((path / STATE_FILE).read_text())
         tensors = load_file(path / MODEL_FILE)
-    except (OSError, ValueError) as err:  # missing file, bad JSON, a truncated safetensors header
+    except (OSError, ValueError, SafetensorError) as err:  # missing file, bad JSON, truncated tensors
         raise CheckpointError(f"cannot read {path.name}/: {err}", where=path, fix=fix) from err
     if not isinstance(state, dict) or "agent" not in state:
         raise CheckpointError(f"{STATE_FILE} holds no agent", where=path / STATE_FILE, fix=fix)
