@@ -263,7 +263,8 @@ def log_policy_episode(run_dir: str | Path, dataset: str | Path, path_rrd: str |
                        max_steps: int | None = None) -> Path:
     """One evaluation episode of a trained run beside baseline controllers, as a ``.rrd``, and kept in the run.
 
-    The run's controller (``RUN_DIR/config.json``: DDPG actor or tuned PID) and each baseline
+    The run's controller (``RUN_DIR/config.json``: the DDPG actor of ``best/``, else of the latest
+    checkpoint, or the tuned PID) and each baseline
     (``flightrl.train.evaluate.make_controller`` names; ``ibvs`` needs no tuning) fly the same
     seed, path and wind with the camera rendered. The episodes go to ``path_rrd`` and to
     ``RUN_DIR/eval/episodes/`` (so ``flightrl view RUN_DIR`` shows them again).
