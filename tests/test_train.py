@@ -101,7 +101,7 @@ def test_best_holds_the_policy_of_the_lowest_validation_error(finished_run):
     assert best.meta["total_error_m"] == validations.scores[i]
     assert best.meta["validation"]["seeds"] == [1_000_000, 1_000_001]  # cfg.eval_seed, eval_episodes = 2
     assert {"mean_pixel_error", "engaged_fraction"} <= set(best.meta)
-    assert result.best_eval["env_step"] == validations.steps[i] and result.best_eval["path"] == str(out / "best")
+    assert result.best_eval["env_step"] == validations.steps[i] and result.best_eval["folder"] == str(out / "best")
     # metrics.csv: best_total_error_m is the running minimum of the validations.
     logged = {int(r["env_step"]): r for r in read_metrics(out)}
     for k, step in enumerate(validations.steps):

@@ -85,7 +85,7 @@ def run(args) -> int:
     print(line)
     best = result.best_eval
     if best:
-        print(f"best policy: {best['path']} (env step {best['env_step']}, validation total error "
+        print(f"best policy: {best['folder']} (env step {best['env_step']}, validation total error "
               f"{best['total_error_m']:.1f} m per episode); eval and export use it unless --checkpoint latest")
     if args.rerun:
         _log_rerun(result.run_dir, cfg, args.rerun)

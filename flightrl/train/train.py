@@ -285,7 +285,7 @@ class TrainResult:
     wall_s: float
     last_eval: dict[str, Any] | None
     best_eval: dict[str, Any] | None = None
-    """the meta of RUN_DIR/best/ (env step, validation summary and seeds); None for PID runs"""
+    """the meta of RUN_DIR/best/ (env step, validation summary and seeds) plus its "folder"; None for PID runs"""
 
 
 def resolve(cfg: TrainConfig, flight) -> TrainConfig:
@@ -518,7 +518,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     log.close()
     best_eval = counters["best_eval"]
     if best_eval is not None:
-        best_eval = {**best_eval, "path": str(best_dir(run_dir))}
+        best_eval = {**best_eval, "folder": str(best_dir(run_dir))}
     return TrainResult(run_dir, total_vsteps * n, agent.counters.updates, time.perf_counter() - t0, last_eval,
                        best_eval)
 
