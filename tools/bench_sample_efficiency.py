@@ -6,7 +6,7 @@ For each of several seeds, trains DDPG twice with the default `flightrl train` s
 episode of the training conditions, fixed validation seeds) first drops below a threshold. Prints
 each run, the medians and their ratio (target: seeded needs at most half the steps).
 
-    .venv/bin/python tools/bench_sample_efficiency.py            # 5 seeds (long: tens of minutes)
+    .venv/bin/python tools/bench_sample_efficiency.py --jobs 2   # 5 seeds × 2 runs, two at a time
     .venv/bin/python tools/bench_sample_efficiency.py --quick    # 2 seeds, looser threshold
 
 The dataset defaults to the sample flight, ingested into /tmp/flightrl_sample_ds when missing.
@@ -15,9 +15,11 @@ The dataset defaults to the sample flight, ingested into /tmp/flightrl_sample_ds
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import contextlib
 import dataclasses
 import math
+import multiprocessing
 import statistics
 import sys
 import tempfile
@@ -74,22 +76,27 @@ def main() -> int:
     p.add_argument("--threshold", type=float, default=110.0,
                    help="validation total error per episode (m) to reach (the tuned PID scores ~90 on the sample)")
     p.add_argument("--max-steps", type=int, default=120_000)
-    p.add_argument("--eval-every", type=int, default=5_000)
+    p.add_argument("--eval-every", type=int, default=2_500,
+                   help="env steps between validations: the resolution of the measured steps")
+    p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each (one torch thread each)")
     p.add_argument("--quick", action="store_true", help="2 seeds, threshold 200 m, at most 40k steps")
     args = p.parse_args()
     if args.quick:
         args.seeds, args.threshold, args.max_steps = 2, 200.0, 40_000
     dataset = args.dataset or sample_dataset()
     results: dict[str, list[float]] = {"seeded": [], "unseeded": []}
-    with tempfile.TemporaryDirectory(prefix="bench_sample_eff_") as tmp:
-        for seed in range(args.seeds):
-            for label, ratio in (("seeded", 0.5), ("unseeded", 0.0)):
-                steps, best, wall = steps_to_threshold(dataset, seed, ratio, args.threshold, args.max_steps,
-                                                       args.eval_every, Path(tmp))
-                results[label].append(steps)
-                shown = f"{steps:.0f}" if math.isfinite(steps) else f">{args.max_steps}"
-                print(f"seed {seed} {label:9s} env steps to < {args.threshold:g} m: {shown:>8s} "
-                      f"(best {best:.1f} m, {wall:.0f} s)", flush=True)
+    runs = [(seed, label, ratio) for seed in range(args.seeds) for label, ratio in (("seeded", 0.5), ("unseeded", 0.0))]
+    with tempfile.TemporaryDirectory(prefix="bench_sample_eff_") as tmp, \
+            concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(steps_to_threshold, dataset, seed, ratio, args.threshold, args.max_steps,
+                               args.eval_every, Path(tmp)): (seed, label) for seed, label, ratio in runs}
+        for future in concurrent.futures.as_completed(futures):
+            seed, label = futures[future]
+            steps, best, wall = future.result()
+            results[label].append(steps)
+            shown = f"{steps:.0f}" if math.isfinite(steps) else f">{args.max_steps}"
+            print(f"seed {seed} {label:9s} env steps to < {args.threshold:g} m: {shown:>8s} "
+                  f"(best {best:.1f} m, {wall:.0f} s)", flush=True)
     seeded, unseeded = statistics.median(results["seeded"]), statistics.median(results["unseeded"])
     ratio = seeded / unseeded if math.isfinite(unseeded) and unseeded > 0 else float("nan")
     print(f"median env steps: seeded {seeded:.0f}, unseeded {unseeded:.0f}, ratio seeded/unseeded {ratio:.2f} "

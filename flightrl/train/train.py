@@ -49,8 +49,14 @@ CONTROLLERS = ("ddpg", "pid")
 
 
 def default_ddpg() -> DDPGConfig:
-    """DDPG settings for this task on a laptop CPU (the 15-minute budget of the README's core result)."""
-    return DDPGConfig(hidden=(128, 128), learning_starts=2_000, batch_size=256, n_step=3, utd_ratio=2,
+    """DDPG settings for this task on a laptop CPU (the 15-minute budget of the README's core result).
+
+    ``gamma`` 0.95, not CleanRL's 0.99: tracking pays for the next second, not the next minute (a
+    horizon of ~20 steps at 30 fps). With 0.99 the result hung on the seed (sample flight, square,
+    120k steps: seed 0 beat the tuned PID, seed 1 lost by 13%, its validation error rising from 60k
+    steps on); with 0.95 seeds 0, 1 and 2 all learned steadily and beat it by ~20% (README).
+    """
+    return DDPGConfig(hidden=(128, 128), learning_starts=2_000, batch_size=256, n_step=3, utd_ratio=2, gamma=0.95,
                       offline_ratio=0.5, offline_ratio_decay_steps=30_000,
                       noise="gaussian", noise_sigma=0.05, twin_critics=True, policy_noise=0.1,
                       critic_layernorm=True, actor_lr=3e-4, critic_lr=3e-4, policy_delay=2)
