@@ -152,7 +152,8 @@ def test_init_starts_from_another_runs_weights(dataset, finished_run, tmp_path):
     no_learning = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=10_000)
     transferred = tmp_path / "init"
     train(small_config(dataset, transferred, steps=20, ddpg=no_learning, init=str(source)), progress=False)
-    assert same_weights(actor_weights(transferred), actor_weights(source))
+    # The source's best/ policy is what transfers (the paper transfers its best models), not its last step.
+    assert same_weights(actor_weights(transferred), best_policy(source).agent.actor.state_dict())
     fresh = tmp_path / "fresh"
     train(small_config(dataset, fresh, steps=20, ddpg=no_learning), progress=False)
     assert not same_weights(actor_weights(fresh), actor_weights(source))

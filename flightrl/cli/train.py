@@ -42,7 +42,8 @@ def add_arguments(p):
     p.add_argument("--eval-episodes", type=int, default=t.eval_episodes)
     p.add_argument("--checkpoint-every", type=int, default=t.checkpoint_every, metavar="STEPS")
     p.add_argument("--init", metavar="RUN_DIR", default=None,
-                   help="start from this run's actor and critic (transfer learning, paper §4.6)")
+                   help="start from this run's actor and critic: its best/ policy, else its latest checkpoint "
+                        "(transfer learning, paper §4.6)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--no-obs-delta", action="store_true",
                    help="give the policy the 11 observations only, not their change since the last step")

@@ -384,7 +384,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     from flightrl.agents.ddpg import DDPGAgent
     from flightrl.env.observation import OBS_NAMES
     from flightrl.env.vector_env import GimbalTrackVectorEnv
-    from flightrl.train.checkpoint import best_dir, load_checkpoint, save_checkpoint, save_policy
+    from flightrl.train.checkpoint import best_dir, load_checkpoint, load_policy, save_checkpoint, save_policy
     from flightrl.train.evaluate import (
         ObservationHistory,
         PolicyController,
@@ -423,7 +423,8 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     else:
         online = ReplayBuffer(d.buffer_size, obs_dim, 2, num_envs=n, n_step=d.n_step, gamma=d.gamma, seed=cfg.seed)
         if cfg.init:
-            agent.init_from(load_checkpoint(cfg.init, obs_dim=obs_dim, restore_torch_rng=False).agent)
+            # The paper transfers its best models (§4.6): the initial run's best/ (else its latest checkpoint).
+            agent.init_from(load_policy(cfg.init, obs_dim=obs_dim).agent)
         obs, _ = envs.reset(seed=cfg.seed)
         x = history.start(obs)
         recent_returns, recent_lengths = deque(maxlen=20), deque(maxlen=20)
