@@ -184,10 +184,43 @@ class OrnsteinUhlenbeckNoise:
 # ---- the agent -----------------------------------------------------------------------------
 
 
+class FusedAdam(torch.optim.Adam):
+    """``torch.optim.Adam(fused=True)`` whose ``step`` goes straight to the fused kernel.
+
+    torch's own step spends ~50 µs of Python per call on bookkeeping a fixed training loop does
+    not need (grouping tensors by device, lazy state checks, profiler hooks), more than the
+    kernel itself takes for these small networks. Here a step makes exactly the two calls torch's
+    fused path makes (step counts + 1, then ``torch._fused_adam_``), so the numbers are the same
+    to the bit; every case it does not cover (the first step, which creates the state, a missing
+    gradient, several parameter groups, AMSGrad) goes through ``torch.optim.Adam.step``.
+    """
+
+    def __init__(self, params, lr: float):
+        super().__init__(params, lr=lr, fused=True)
+
+    @torch.no_grad()
+    def step(self, closure=None):
+        group = self.param_groups[0]
+        params = group["params"]
+        grads = [p.grad for p in params]
+        states = [self.state.get(p) for p in params]
+        if closure is not None or len(self.param_groups) > 1 or group["amsgrad"] or not all(states) \
+                or any(g is None for g in grads):
+            return super().step(closure)
+        steps = [state["step"] for state in states]
+        torch._foreach_add_(steps, 1)
+        beta1, beta2 = group["betas"]
+        torch._fused_adam_(params, grads, [state["exp_avg"] for state in states],
+                           [state["exp_avg_sq"] for state in states], [], steps, amsgrad=False, lr=group["lr"],
+                           beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
+                           maximize=group["maximize"], grad_scale=None, found_inf=None)
+        return None
+
+
 def _adam(params, lr: float) -> torch.optim.Adam:
     """Adam with one fused kernel for all parameters where torch has it (CPU since 2.4)."""
     try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
+        return FusedAdam(params, lr=lr)
     except (RuntimeError, TypeError):  # older torch or a device without a fused kernel
         return torch.optim.Adam(params, lr=lr, foreach=True)
 

@@ -37,8 +37,14 @@ class Actor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs
         for layer in self.hidden:
-            x = F.relu(layer(x))
+            x = F.relu(layer(x), inplace=True)  # in place: nn.Linear's backward needs its input, not its output
         return torch.tanh(self.mu(x)) * self.action_scale + self.action_bias
+
+
+def _first_members(stacked: torch.Tensor, first: int | None) -> torch.Tensor:
+    """The first ``first`` members of a stacked parameter; the parameter itself when that is all of
+    them. (A slice, even a full one, costs its backward a zero-filled gradient plus a copy.)"""
+    return stacked if first is None or first >= len(stacked) else stacked[:first]
 
 
 class EnsembleLinear(nn.Module):
@@ -56,7 +62,8 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: torch.Tensor, first: int | None = None) -> torch.Tensor:
-        return torch.baddbmm(self.bias[:first], x, self.weight[:first])
+        weight, bias = _first_members(self.weight, first), _first_members(self.bias, first)
+        return torch.baddbmm(bias, x, weight)
 
 
 class EnsembleLayerNorm(nn.Module):
@@ -68,7 +75,14 @@ class EnsembleLayerNorm(nn.Module):
         self.bias = nn.Parameter(torch.zeros(num, 1, features))
 
     def forward(self, x: torch.Tensor, first: int | None = None) -> torch.Tensor:
-        return torch.addcmul(self.bias[:first], F.layer_norm(x, x.shape[-1:]), self.weight[:first])
+        weight = _first_members(self.weight, first).flatten(1)  # (members, features)
+        bias = _first_members(self.bias, first).flatten(1)
+        # One F.layer_norm per member, gain and offset included: its kernel normalises and scales
+        # in one pass, forward and backward. Normalising all members at once and then scaling with
+        # an ensemble-wide addcmul computes the same numbers, but that addcmul's backward costs
+        # three full-size multiplies and two reductions: ~15% of a TD3+LayerNorm critic step.
+        members = zip(x.unbind(0), weight.unbind(0), bias.unbind(0), strict=True)
+        return torch.stack([F.layer_norm(xm, xm.shape[-1:], w, b) for xm, w, b in members])
 
 
 class EnsembleActor(nn.Module):
