@@ -184,45 +184,48 @@ class OrnsteinUhlenbeckNoise:
 # ---- the agent -----------------------------------------------------------------------------
 
 
-class FusedAdam(torch.optim.Adam):
-    """``torch.optim.Adam(fused=True)`` whose ``step`` goes straight to the fused kernel.
-
-    torch's own step spends ~50 µs of Python per call on bookkeeping a fixed training loop does
-    not need (grouping tensors by device, lazy state checks, profiler hooks), more than the
-    kernel itself takes for these small networks. Here a step makes exactly the two calls torch's
-    fused path makes (step counts + 1, then ``torch._fused_adam_``), so the numbers are the same
-    to the bit; every case it does not cover (the first step, which creates the state, a missing
-    gradient, several parameter groups, AMSGrad) goes through ``torch.optim.Adam.step``.
-    """
-
-    def __init__(self, params, lr: float):
-        super().__init__(params, lr=lr, fused=True)
-
-    @torch.no_grad()
-    def step(self, closure=None):
-        group = self.param_groups[0]
-        params = group["params"]
-        grads = [p.grad for p in params]
-        states = [self.state.get(p) for p in params]
-        if closure is not None or len(self.param_groups) > 1 or group["amsgrad"] or not all(states) \
-                or any(g is None for g in grads):
-            return super().step(closure)
-        steps = [state["step"] for state in states]
-        torch._foreach_add_(steps, 1)
-        beta1, beta2 = group["betas"]
-        torch._fused_adam_(params, grads, [state["exp_avg"] for state in states],
-                           [state["exp_avg_sq"] for state in states], [], steps, amsgrad=False, lr=group["lr"],
-                           beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
-                           maximize=group["maximize"], grad_scale=None, found_inf=None)
-        return None
-
-
 def _adam(params, lr: float) -> torch.optim.Adam:
     """Adam with one fused kernel for all parameters where torch has it (CPU since 2.4)."""
     try:
-        return FusedAdam(params, lr=lr)
+        return torch.optim.Adam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError):  # older torch or a device without a fused kernel
         return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+def zero_grad(optimizer: torch.optim.Optimizer) -> None:
+    """``optimizer.zero_grad(set_to_none=True)`` without its wrappers (profiler, dynamo guards)."""
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            p.grad = None
+
+
+def adam_step(optimizer: torch.optim.Adam) -> None:
+    """``optimizer.step()``, for the fused Adam of `_adam`, straight to its kernel.
+
+    torch's step spends ~50-100 µs of Python per call on bookkeeping that a fixed training loop
+    does not need (its profiler and hook wrapper, grouping tensors by device, lazy state checks):
+    more than the kernel itself takes for these small networks, twice per update. Here a step
+    makes exactly the two calls torch's fused path makes (step counts + 1, then
+    ``torch._fused_adam_``), so the numbers are the same to the bit. Whatever it does not cover
+    (the first step, which creates the state; a parameter without gradient; several groups;
+    AMSGrad; a non-fused optimizer) goes through ``optimizer.step()``.
+    """
+    group = optimizer.param_groups[0]
+    params = group["params"]
+    grads = [p.grad for p in params]
+    states = [optimizer.state.get(p) for p in params]
+    plain = (len(optimizer.param_groups) == 1 and group["fused"] and not group["amsgrad"]
+             and not group.get("decoupled_weight_decay", False))
+    if not (plain and all(states) and all(g is not None for g in grads)):
+        optimizer.step()
+        return
+    steps = [state["step"] for state in states]
+    torch._foreach_add_(steps, 1)
+    beta1, beta2 = group["betas"]
+    torch._fused_adam_(params, grads, [state["exp_avg"] for state in states],
+                       [state["exp_avg_sq"] for state in states], [], steps, amsgrad=False, lr=group["lr"],
+                       beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
+                       maximize=group["maximize"], grad_scale=None, found_inf=None)
 
 
 def _add_targets_and_optimizers(agent, config: DDPGConfig) -> None:
@@ -327,13 +330,13 @@ class DDPGAgent:
                 noise = torch.randn(next_action.shape, generator=self.torch_rng, device=self.device)
                 noise = (noise * cfg.policy_noise).clamp_(-cfg.noise_clip, cfg.noise_clip) * self.action_scale
                 next_action = (next_action + noise).clamp_(self.action_low, self.action_high)
-            next_q = self.critic_target(next_obs, next_action).min(dim=0).values
-            target_q = reward + discount * next_q
+            next_q = self.critic_target(next_obs, next_action).amin(dim=0)  # min over the heads
+            target_q = torch.addcmul(reward, discount, next_q)  # reward + discount * next_q
         q = self.critic(obs, action)  # (num_q, B)
         critic_loss = F.mse_loss(q, target_q.expand_as(q)) * q.shape[0]  # sum over heads, mean over batch
-        self.critic_optimizer.zero_grad(set_to_none=True)
+        zero_grad(self.critic_optimizer)
         critic_loss.backward()
-        self.critic_optimizer.step()
+        adam_step(self.critic_optimizer)
         self.counters.updates += 1
         metrics = {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
 
@@ -347,10 +350,10 @@ class DDPGAgent:
             else:
                 actor_loss = -self.critic(obs, pi, heads=1)[0].mean()  # Q1 only, as in TD3
                 metrics["actor_loss"] = actor_loss.detach()
-            self.actor_optimizer.zero_grad(set_to_none=True)
+            zero_grad(self.actor_optimizer)
             # Gradients for the actor only: the critic's weight gradients are never computed.
             actor_loss.backward(inputs=self._actor_params)
-            self.actor_optimizer.step()
+            adam_step(self.actor_optimizer)
             self.counters.actor_updates += 1
             self.soft_update_targets()
         return metrics
@@ -518,9 +521,9 @@ class MultiSeedDDPG:
             target_q = reward + discount * next_q
         q = self.critic(obs, action)  # (num_q, S, B)
         per_seed = (q - target_q).square().mean(dim=-1).sum(dim=0)  # (S,): each seed's DDPGAgent critic loss
-        self.critic_optimizer.zero_grad(set_to_none=True)
+        zero_grad(self.critic_optimizer)
         per_seed.sum().backward()
-        self.critic_optimizer.step()
+        adam_step(self.critic_optimizer)
         self.counters.updates += 1
         metrics = {"critic_loss": per_seed.detach(), "q_mean": q.detach().mean(dim=(0, 2))}
 
@@ -533,9 +536,9 @@ class MultiSeedDDPG:
             else:
                 actor_loss = -self.critic(obs, pi, heads=1)[0].mean(dim=-1)
                 metrics["actor_loss"] = actor_loss.detach()
-            self.actor_optimizer.zero_grad(set_to_none=True)
+            zero_grad(self.actor_optimizer)
             actor_loss.sum().backward(inputs=self._actor_params)
-            self.actor_optimizer.step()
+            adam_step(self.actor_optimizer)
             self.counters.actor_updates += 1
             torch._foreach_lerp_(self._target_params, self._online_params, cfg.tau)
         return metrics
@@ -592,7 +595,7 @@ def check_finite(batch: Batch) -> None:
     """Raise `NonFiniteBatchError` naming each field with NaN/Inf values and how many."""
     fields_ = ("obs", "action", "reward", "next_obs", "discount")
     # Fast path, every update: a NaN or Inf anywhere makes the sum non-finite (float64: no overflow).
-    if all(np.isfinite(np.sum(getattr(batch, name), dtype=np.float64)) for name in fields_):
+    if np.isfinite(sum(np.add.reduce(getattr(batch, name), axis=None, dtype=np.float64) for name in fields_)):
         return
     bad = []
     for name in fields_:

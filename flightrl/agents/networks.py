@@ -44,7 +44,7 @@ class Actor(nn.Module):
 def _first_members(stacked: torch.Tensor, first: int | None) -> torch.Tensor:
     """The first ``first`` members of a stacked parameter; the parameter itself when that is all of
     them. (A slice, even a full one, costs its backward a zero-filled gradient plus a copy.)"""
-    return stacked if first is None or first >= len(stacked) else stacked[:first]
+    return stacked if first is None or first >= stacked.shape[0] else stacked[:first]
 
 
 class EnsembleLinear(nn.Module):
@@ -81,6 +81,8 @@ class EnsembleLayerNorm(nn.Module):
         # in one pass, forward and backward. Normalising all members at once and then scaling with
         # an ensemble-wide addcmul computes the same numbers, but that addcmul's backward costs
         # three full-size multiplies and two reductions: ~15% of a TD3+LayerNorm critic step.
+        if weight.shape[0] == 1:  # one member (DDPG's critic, TD3's Q1 for the actor): nothing to split
+            return F.layer_norm(x, x.shape[-1:], weight[0], bias[0])
         members = zip(x.unbind(0), weight.unbind(0), bias.unbind(0), strict=True)
         return torch.stack([F.layer_norm(xm, xm.shape[-1:], w, b) for xm, w, b in members])
 
