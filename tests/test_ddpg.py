@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import replace
 
@@ -16,7 +17,9 @@ from flightrl.agents.ddpg import (
     MultiSeedDDPG,
     NonFiniteBatchError,
     OrnsteinUhlenbeckNoise,
+    adam_step,
 )
+from flightrl.agents.networks import Critic, EnsembleLayerNorm
 from flightrl.errors import CheckpointError, ConfigError
 
 
@@ -278,3 +281,65 @@ def test_multi_seed_wants_one_batch_per_seed():
     multi = MultiSeedDDPG(3, 2, DDPGConfig(hidden=(8, 8)), seeds=[0, 1])
     with pytest.raises(ConfigError, match="1 batches for 2 seeds"):
         multi.update([small_batch(np.random.default_rng(0))])
+
+
+def test_adam_step_matches_torch_fused_adam_bit_for_bit_through_a_state_reload():
+    torch.manual_seed(0)
+    ours = [torch.nn.Parameter(torch.randn(4, 3)), torch.nn.Parameter(torch.randn(3))]
+    theirs = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    opt_ours = torch.optim.Adam(ours, lr=1e-2, fused=True)
+    opt_theirs = torch.optim.Adam(theirs, lr=1e-2, fused=True)
+
+    def step_both():
+        for a, b in zip(ours, theirs, strict=True):
+            a.grad = torch.randn_like(a)
+            b.grad = a.grad.clone()
+        adam_step(opt_ours)
+        opt_theirs.step()
+
+    for _ in range(3):  # the first creates the state (torch's own step), the others take the short cut
+        step_both()
+    # New state tensors (a copy: torch's load keeps the tensors it is given): the short cut must use them.
+    opt_ours.load_state_dict(copy.deepcopy(opt_theirs.state_dict()))
+    for _ in range(3):
+        step_both()
+    for a, b in zip(ours, theirs, strict=True):
+        assert torch.equal(a, b)
+    assert int(opt_ours.state[ours[0]]["step"]) == 6 == int(opt_theirs.state[theirs[0]]["step"])
+    ours[1].grad = None  # a parameter without gradient: torch's step, which leaves it alone
+    ours[0].grad = torch.ones_like(ours[0])
+    before = ours[1].detach().clone()
+    adam_step(opt_ours)
+    assert torch.equal(ours[1], before) and int(opt_ours.state[ours[0]]["step"]) == 7
+
+
+def test_ensemble_layernorm_normalises_each_member_with_its_own_gain_and_offset():
+    torch.manual_seed(0)
+    norm = EnsembleLayerNorm(3, 5)
+    with torch.no_grad():
+        norm.weight.normal_()
+        norm.bias.normal_()
+    x = torch.randn(3, 4, 5, requires_grad=True)
+    y = norm(x)
+    # The textbook formula, member by member: (x - mean) / sqrt(var + eps) * gain + offset.
+    mean, var = x.mean(-1, keepdim=True), x.var(-1, unbiased=False, keepdim=True)
+    expected = (x - mean) / torch.sqrt(var + 1e-5) * norm.weight + norm.bias
+    torch.testing.assert_close(y, expected)
+    grads = torch.autograd.grad((y * torch.arange(60.0).view(3, 4, 5)).sum(), [x, norm.weight, norm.bias])
+    expected_grads = torch.autograd.grad((expected * torch.arange(60.0).view(3, 4, 5)).sum(),
+                                         [x, norm.weight, norm.bias])
+    for got, want in zip(grads, expected_grads, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(norm(x[:1], first=1), y[:1])  # the first member alone (TD3's Q1)
+
+
+def test_critic_q1_alone_gets_the_same_values_and_actor_gradient_as_both_heads():
+    critic = Critic(3, 2, (16, 16), num_q=2, layernorm=True)
+    obs = torch.randn(6, 3)
+    action = torch.randn(6, 2, requires_grad=True)
+    both = critic(obs, action)
+    (grad_both,) = torch.autograd.grad(both[0].sum(), action)
+    q1 = critic(obs, action, heads=1)
+    (grad_q1,) = torch.autograd.grad(q1.sum(), action)
+    torch.testing.assert_close(q1, both[:1])
+    torch.testing.assert_close(grad_q1, grad_both)

@@ -348,7 +348,7 @@ class DDPGAgent:
                 actor_loss = F.mse_loss(pi, action)
                 metrics["bc_loss"] = actor_loss.detach()
             else:
-                actor_loss = -self.critic(obs, pi, heads=1)[0].mean()  # Q1 only, as in TD3
+                actor_loss = -self.critic(obs, pi, heads=1).mean()  # Q1 only, as in TD3: (1, B)
                 metrics["actor_loss"] = actor_loss.detach()
             zero_grad(self.actor_optimizer)
             # Gradients for the actor only: the critic's weight gradients are never computed.
