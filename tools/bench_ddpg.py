@@ -9,16 +9,32 @@ Each pair runs the same algorithm on the same batches (obs 11, action 2 as in th
 
 The references are written out here: separate modules, plain ``torch.optim.Adam`` (for-loop
 kernels on CPU), a Python loop for the soft target update and ``.item()`` every update.
-flightrl's agent differs only in mechanics: fused Adam, one ``torch._foreach_lerp_`` for the
-targets, the twin critics as one batched (bmm) ensemble, the actor's backward pass skipping the
-critic's weight gradients, Q1 alone for the actor loss, in-place ReLU in the critic, no ``.item()``.
+flightrl's agent computes the same losses and gradients; it differs only in mechanics:
+
+- Adam: one fused kernel per optimizer (``fused=True``), called straight (`adam_step`: the same
+  two kernel calls torch's fused step makes, without its ~50-100 µs of per-call Python), and
+  gradients cleared without ``zero_grad``'s wrappers;
+- one ``torch._foreach_lerp_`` for all target networks instead of a loop of three ops per tensor;
+- the twin critics as one batched (``baddbmm``) ensemble, whose parameters are used whole (a
+  slice, even of all members, costs its backward a zero-filled gradient and a copy);
+- critic LayerNorm (training config) as one fused ``F.layer_norm`` per member, gain and offset
+  included, instead of a shared normalisation and an ensemble ``addcmul`` (whose backward costs
+  three full-size multiplies);
+- the actor's backward skips the critic's weight gradients, the actor loss uses Q1 alone;
+- in-place ReLU, the TD3 target as one ``addcmul``, no ``.item()``, a one-pass NaN check.
 
 Several seeds (``--seeds 1 4``, the default): with S > 1 the reference trains S seeds one after
 another (S CleanRL-style agents, one update each per round), flightrl trains them at once with
 `MultiSeedDDPG` (every layer of all seeds in one batched matmul, one fused Adam step); figures
 are updates per second *per seed* (one update of every seed counts S).
 
-    .venv/bin/python tools/bench_ddpg.py [--algo ddpg|td3|both] [--seeds 1 4] [--chunk 20] [--rounds 30] [--threads N]
+Training config (``--algo train``, part of ``all``): what ``flightrl train`` runs
+(`flightrl.train.train.default_ddpg`: 128×128, TD3 + critic LayerNorm, n-step, batch 256) on
+one torch thread, flightrl today vs flightrl at git revision ``--previous`` (default: the last
+one before this speed work), both loaded side by side.
+
+    .venv/bin/python tools/bench_ddpg.py [--algo ddpg|td3|train|both|all] [--seeds 1 4] [--chunk 20]
+                                         [--rounds 30] [--threads N] [--previous REV]
     .venv/bin/python tools/bench_ddpg.py --pendulum 10000     # sanity: DDPG learns Pendulum-v1
 
 Timings alternate between the two in short chunks (reference, flightrl, reference, ...) so that
@@ -30,7 +46,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import time
+import types
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -41,6 +61,7 @@ from flightrl.agents.buffers import Batch
 from flightrl.agents.ddpg import DDPGAgent, DDPGConfig, MultiSeedDDPG
 
 OBS_DIM, ACT_DIM, HIDDEN, BATCH = 11, 2, 256, 256
+PREVIOUS = "e99aab4"  # the last revision of flightrl/agents/ before the update was made faster
 
 
 # ---- the CleanRL-style reference ----------------------------------------------------------
@@ -186,6 +207,49 @@ def one_after_another(agents):
     return update
 
 
+def previous_agent(rev: str) -> type | None:
+    """`DDPGAgent` as flightrl had it at git revision ``rev``: its ``ddpg.py`` and ``networks.py``
+    read with ``git show`` and loaded as modules of their own, beside today's. None without git."""
+    root = Path(__file__).resolve().parents[1]
+    modules = {}
+    for name in ("networks", "ddpg"):
+        path = f"flightrl/agents/{name}.py"
+        try:
+            source = subprocess.run(["git", "-C", str(root), "show", f"{rev}:{path}"], check=True,
+                                    capture_output=True, text=True).stdout
+        except (OSError, subprocess.CalledProcessError) as err:
+            print(f"(no training-config comparison: cannot read {rev}:{path}: {err})")
+            return None
+        module = types.ModuleType(f"_previous_{name}")
+        sys.modules[module.__name__] = module  # dataclasses look their class's module up
+        source = source.replace("from flightrl.agents.networks import", "from _previous_networks import")
+        exec(compile(source, f"{rev}:{path}", "exec"), module.__dict__)  # our own git history, not input
+        modules[name] = module
+    return modules["ddpg"].DDPGAgent
+
+
+def training_config(args, batches: list[Batch]) -> None:
+    """``flightrl train``'s agent on one thread: today's update vs the one at ``args.previous``."""
+    from flightrl.train.train import default_ddpg
+
+    old_agent = previous_agent(args.previous)
+    if old_agent is None:
+        return
+    config = default_ddpg()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        previous = old_agent(OBS_DIM, ACT_DIM, sys.modules["_previous_ddpg"].DDPGConfig.from_dict(config.to_dict()))
+        today = DDPGAgent(OBS_DIM, ACT_DIM, config)
+        print(f"Training config (flightrl.train.train.default_ddpg: hidden {config.hidden}, twin critics "
+              f"{config.twin_critics}, critic LayerNorm {config.critic_layernorm}, batch {config.batch_size}), "
+              "1 torch thread")
+        compare("  DDPGAgent.update today vs at " + args.previous, previous.update, today.update, batches, args, 1,
+                names=(f"flightrl@{args.previous}", "flightrl"), target="")
+    finally:
+        torch.set_num_threads(threads)
+
+
 def pendulum_sanity(steps: int, seed: int = 0) -> None:
     """Train on gymnasium's Pendulum-v1 with the loop of `flightrl.agents.ddpg`'s docstring and
     print the greedy return (random ≈ −1200, solved ≈ −150 to −200)."""
@@ -225,7 +289,10 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=20, help="updates per timed chunk")
     parser.add_argument("--rounds", type=int, default=30, help="alternating chunks of each contender")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
-    parser.add_argument("--algo", choices=("ddpg", "td3", "both"), default="both", help="which update to time")
+    parser.add_argument("--algo", choices=("ddpg", "td3", "train", "both", "all"), default="all",
+                        help="which update to time: both = ddpg + td3; all = both + the training config")
+    parser.add_argument("--previous", default=PREVIOUS, metavar="REV",
+                        help="git revision whose DDPGAgent the training config is compared with")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 4],
                         help="seed counts to time (S > 1: MultiSeedDDPG vs S reference agents in turn)")
     parser.add_argument("--pendulum", type=int, default=0, metavar="STEPS",
@@ -244,7 +311,7 @@ def main() -> None:
     ddpg = DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2)
     td3 = DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2, twin_critics=True, policy_noise=0.2)
     algos = {"DDPG": (ddpg, CleanRLStyleDDPG), "TD3 (twin critics)": (td3, CleanRLStyleTD3)}
-    if args.algo != "both":
+    if args.algo not in ("both", "all"):
         algos = {name: v for name, v in algos.items() if name.lower().startswith(args.algo)}
     for title, (config, reference) in algos.items():
         for num in args.seeds:
@@ -257,11 +324,14 @@ def main() -> None:
                 multi = MultiSeedDDPG(OBS_DIM, ACT_DIM, config, seeds=range(num))
                 compare(f"{title}, {num} seeds: MultiSeedDDPG.update vs {num} reference agents in turn",
                         one_after_another([reference() for _ in range(num)]), multi.update, rounds, args, num)
+    if args.algo in ("train", "all"):
+        training_config(args, batches)
 
 
-def compare(title: str, reference, ours, batches: list, args, seeds: int) -> None:
+def compare(title: str, reference, ours, batches: list, args, seeds: int, *,
+            names: tuple[str, str] = ("cleanrl-style", "flightrl"), target: str = " (target >= 1.3x)") -> None:
     """Alternating timed chunks of the two; prints updates/s per seed and the ratios."""
-    contenders = {"cleanrl-style": reference, "flightrl": ours}
+    contenders = dict(zip(names, (reference, ours), strict=True))
     for update in contenders.values():  # warm up allocator and kernels
         time_chunk(update, batches, 10, 0)
     # Short chunks, alternating, many rounds: a load spike from other processes hits a few chunks
@@ -275,13 +345,14 @@ def compare(title: str, reference, ours, batches: list, args, seeds: int) -> Non
             cpu[name].append(seeds * args.chunk / max(c, 1e-9))
     print(title + " (updates/s per seed)")
     for name in contenders:
-        print(f"  {name:14s} wall: best {max(wall[name]):7.1f}  median {statistics.median(wall[name]):7.1f}   "
+        print(f"  {name:18s} wall: best {max(wall[name]):7.1f}  median {statistics.median(wall[name]):7.1f}   "
               f"per CPU-second: median {statistics.median(cpu[name]):7.1f}")
-    best = max(wall["flightrl"]) / max(wall["cleanrl-style"])
-    median = statistics.median(wall["flightrl"]) / statistics.median(wall["cleanrl-style"])
-    per_cpu = statistics.median(cpu["flightrl"]) / statistics.median(cpu["cleanrl-style"])
-    print(f"  speed-up flightrl / cleanrl-style: wall best {best:.2f}x, wall median {median:.2f}x, "
-          f"per CPU-second {per_cpu:.2f}x (target >= 1.3x)", flush=True)
+    slow, fast = names
+    best = max(wall[fast]) / max(wall[slow])
+    median = statistics.median(wall[fast]) / statistics.median(wall[slow])
+    per_cpu = statistics.median(cpu[fast]) / statistics.median(cpu[slow])
+    print(f"  speed-up {fast} / {slow}: wall best {best:.2f}x, wall median {median:.2f}x, "
+          f"per CPU-second {per_cpu:.2f}x{target}", flush=True)
 
 
 if __name__ == "__main__":
