@@ -610,4 +610,4 @@ def check_finite(batch: Batch) -> None:
 
 
 __all__ = ["DDPGAgent", "DDPGConfig", "GaussianNoise", "MultiSeedDDPG", "NonFiniteBatchError", "OrnsteinUhlenbeckNoise",
-           "check_finite", "describe_mismatch"]
+           "adam_step", "check_finite", "describe_mismatch", "zero_grad"]
