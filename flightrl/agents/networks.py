@@ -80,7 +80,7 @@ class EnsembleLayerNorm(nn.Module):
         # One F.layer_norm per member, gain and offset included: its kernel normalises and scales
         # in one pass, forward and backward. Normalising all members at once and then scaling with
         # an ensemble-wide addcmul computes the same numbers, but that addcmul's backward costs
-        # three full-size multiplies and two reductions (~10% of a TD3+LayerNorm critic step).
+        # three full-size multiplies and two reductions (measured: ~13% of a whole TD3+LayerNorm update).
         if weight.shape[0] == 1:  # one member (DDPG's critic, TD3's Q1 for the actor): nothing to split
             return F.layer_norm(x, x.shape[-1:], weight[0], bias[0])
         members = zip(x.unbind(0), weight.unbind(0), bias.unbind(0), strict=True)
