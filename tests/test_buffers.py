@@ -154,3 +154,20 @@ def test_autoreset_slots_marked_invalid_are_never_sampled():
     batch = buf.sample(2000)
     assert batch.reward.min() > 0  # neither sampled nor summed into an n-step return
     assert len(buf) == 20 and not buf.valid[5, 0]
+
+
+def test_samples_are_contiguous_float32_so_the_agent_takes_them_without_a_copy():
+    online = ReplayBuffer(64, 3, 2, num_envs=2, n_step=3, gamma=GAMMA, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(10):  # float64 in: the buffer stores float32
+        online.add_batch(rng.normal(size=(2, 3)), rng.normal(size=(2, 2)), rng.normal(size=2),
+                         rng.normal(size=(2, 3)), np.zeros(2, bool), np.zeros(2, bool))
+    offline = ReplayBuffer(64, 3, 2)
+    offline.extend(rng.normal(size=(20, 3)), rng.normal(size=(20, 2)), rng.normal(size=20), rng.normal(size=(20, 3)),
+                   np.zeros(20, bool), np.ones(20, bool))
+    for batch in (online.sample(16), MixedSampler(offline, online, 0.5).sample(16)):
+        for name in ("obs", "action", "reward", "next_obs", "discount"):
+            values = getattr(batch, name)
+            assert values.dtype == np.float32 and values.flags.c_contiguous, name
+            # What DDPGAgent.update does to each field: with such arrays, no copy.
+            assert np.ascontiguousarray(values, dtype=np.float32) is values, name
