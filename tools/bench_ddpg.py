@@ -29,7 +29,7 @@ another (S CleanRL-style agents, one update each per round), flightrl trains the
 are updates per second *per seed* (one update of every seed counts S).
 
 Training config (``--algo train``, part of ``all``): what ``flightrl train`` runs
-(`flightrl.train.train.default_ddpg`: 128×128, TD3 + critic LayerNorm, n-step, batch 256) on
+(`flightrl.train.train.default_ddpg`: 128×128, TD3 + critic LayerNorm, batch 256) on
 one torch thread, flightrl today vs flightrl at git revision ``--previous`` (default: the last
 one before this speed work), both loaded side by side.
 
