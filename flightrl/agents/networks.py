@@ -75,14 +75,14 @@ class EnsembleLayerNorm(nn.Module):
         self.bias = nn.Parameter(torch.zeros(num, 1, features))
 
     def forward(self, x: torch.Tensor, first: int | None = None) -> torch.Tensor:
+        if first == 1 or self.weight.shape[0] == 1:  # one member (DDPG's critic, TD3's Q1 for the actor)
+            return F.layer_norm(x, x.shape[-1:], self.weight[0, 0], self.bias[0, 0])
         weight = _first_members(self.weight, first).flatten(1)  # (members, features)
         bias = _first_members(self.bias, first).flatten(1)
         # One F.layer_norm per member, gain and offset included: its kernel normalises and scales
         # in one pass, forward and backward. Normalising all members at once and then scaling with
         # an ensemble-wide addcmul computes the same numbers, but that addcmul's backward costs
         # three full-size multiplies and two reductions (measured: ~13% of a whole TD3+LayerNorm update).
-        if weight.shape[0] == 1:  # one member (DDPG's critic, TD3's Q1 for the actor): nothing to split
-            return F.layer_norm(x, x.shape[-1:], weight[0], bias[0])
         members = zip(x.unbind(0), weight.unbind(0), bias.unbind(0), strict=True)
         return torch.stack([F.layer_norm(xm, xm.shape[-1:], w, b) for xm, w, b in members])
 
