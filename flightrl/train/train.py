@@ -66,13 +66,13 @@ def default_env() -> EnvConfig:
     """The training conditions: the square path (the paper's test path) under continuous wind.
 
     Why square and not the paper's §4.5.1 random start (``--path random``): trained on the random
-    drift the actor did not beat the tuned PID on the square (sample flight, 90k steps: 104.6 m vs
-    103.0; a drifting target never turns, which may be why). Trained on the square (seed 0, 120k
-    steps) it beat the PID tuned on the same conditions on the square (94.3 vs 101.1 m, 10 test
-    episodes) and on the circle it never saw (85.5 vs 98.7 m); it lost on the figure-eight (99.7
-    vs 91.5 m). Seed 1 did not (120k steps: square 114.6 vs 101.1 m): the result depends on the
-    seed. ``flightrl eval`` tunes the PID on the run's own conditions, so both controllers see the
-    same training path.
+    drift the actor did not beat the tuned PID on the square (sample flight, 90k steps, γ 0.99:
+    104.6 m vs 103.0; a drifting target never turns, which may be why). Trained on the square
+    (120k steps, γ 0.95) seeds 0, 1 and 2 each beat the PID tuned on the same conditions by about
+    20% on the square (82.1, 81.0, 80.5 vs 101.1 m, 10 test episodes) and on the circle they never
+    saw (77.7, 77.6, 80.9 vs 98.7 m); all three lost on the figure-eight (104.1, 94.8, 99.8 vs
+    91.5 m). ``flightrl eval`` tunes the PID on the run's own conditions, so both controllers see
+    the same training path.
 
     Episodes end when the target leaves the frame or at the time limit, not at the first engage
     (the paper's rule for modes 1-4, ``--paper-episodes``): the test is holding a moving target
@@ -94,7 +94,7 @@ class TrainConfig:
     controller: str = "ddpg"
     """ddpg (train a policy) or pid (search PID gains on the same conditions)"""
     steps: int = 120_000
-    """env steps in all (all envs together); ~7 minutes of one core on the sample flight"""
+    """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281 s CPU measured)"""
     seed: int = 0
     """seeds the envs, the networks, exploration and the replay sampling"""
     num_envs: int = 4
