@@ -1,4 +1,4 @@
-"""``flightrl train``: DDPG in the replay environment, seeded with the recorded flight (or a tuned PID).
+"""``flightrl train``: DDPG in the replay environment, seeded with the recorded flight (or a PID gain search).
 
 Reading order: `TrainConfig` (every knob of a run, one line each; saved as ``RUN_DIR/config.json``),
 then `train`, the loop, top to bottom:
