@@ -191,6 +191,17 @@ def test_cli_train_says_where_the_best_policy_is(dataset, tmp_path, capsys):
     assert math.isfinite(best.meta["total_error_m"])
 
 
+def test_cli_flags_reach_the_saved_config(dataset, tmp_path):
+    out = tmp_path / "flags"
+    code = main(["train", "--dataset", str(dataset), "--out", str(out), "--steps", "8", "--num-envs", "2",
+                 "--eval-episodes", "1", "--gamma", "0.9", "--utd-ratio", "3", "--offline-ratio", "0.25",
+                 "--no-progress"])
+    assert code == 0
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["ddpg"]["gamma"] == 0.9 and default_ddpg().gamma != 0.9
+    assert saved["ddpg"]["utd_ratio"] == 3 and saved["ddpg"]["offline_ratio"] == 0.25
+
+
 def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
     (tmp_path / "not_a_dataset").mkdir()
     with pytest.raises(DatasetError, match="not a LeRobot dataset"):

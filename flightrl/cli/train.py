@@ -36,6 +36,8 @@ def add_arguments(p):
                    help="behaviour-cloning updates on the recorded flight before RL")
     p.add_argument("--num-envs", type=int, default=t.num_envs, help="envs stepped together")
     p.add_argument("--utd-ratio", type=int, default=d.utd_ratio, help="gradient updates per vector step")
+    p.add_argument("--gamma", type=float, default=d.gamma,
+                   help="discount factor (default %(default)s: a horizon of ~20 steps; see the README's result)")
     p.add_argument("--eval-every", type=int, default=t.eval_every, metavar="STEPS",
                    help="env steps between evaluations on validation seeds (0 = at the end only); "
                         "each new lowest error rewrites RUN_DIR/best/")
@@ -62,7 +64,8 @@ def config_from_args(args):
         env = dataclasses.replace(env, terminate_on_engage=None)  # None: by reward mode (SPEC §3)
     ddpg = dataclasses.replace(default_ddpg(), offline_ratio=args.offline_ratio,
                                offline_ratio_decay_steps=args.offline_ratio_decay,
-                               bc_warmstart_steps=args.bc_warmstart, utd_ratio=args.utd_ratio, seed=args.seed)
+                               bc_warmstart_steps=args.bc_warmstart, utd_ratio=args.utd_ratio, gamma=args.gamma,
+                               seed=args.seed)
     return TrainConfig(dataset=str(args.dataset), out=str(args.out), controller=args.controller, steps=args.steps,
                        seed=args.seed, num_envs=args.num_envs, obs_delta=not args.no_obs_delta,
                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
