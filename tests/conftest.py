@@ -22,3 +22,21 @@ def shared_file(relative: str) -> Path:
 @pytest.fixture
 def shared_data():
     return shared_file
+
+
+@pytest.fixture(scope="session")
+def env_dataset_dir(tmp_path_factory):
+    """One small real dataset for all env test modules of the session (writing one takes seconds)."""
+    from tests.factory import make_dataset
+
+    root = tmp_path_factory.getbasetemp() / "env_dataset"
+    make_dataset(root, episodes=(40,), width=96, height=64, fps=10)
+    return root
+
+
+@pytest.fixture(scope="module")
+def env_flight(env_dataset_dir):
+    """That dataset loaded (`FlightData`), once per test module."""
+    from flightrl.dataset.load import load_flight
+
+    return load_flight(env_dataset_dir)

@@ -12,16 +12,11 @@ from flightrl.dataset.load import load_flight
 from flightrl.env.gimbal_env import GimbalTrackEnv
 from flightrl.env.observation import OBS_NAMES
 from flightrl.env.vector_env import GimbalTrackVectorEnv
-from tests.factory import make_dataset
 
 
 @pytest.fixture(scope="module")
-def dataset_dir(tmp_path_factory):
-    # One small real dataset for all env test modules of the session (writing one takes seconds).
-    root = tmp_path_factory.getbasetemp() / "env_dataset"
-    if not (root / "meta" / "flightrl.json").is_file():
-        make_dataset(root, episodes=(40,), width=96, height=64, fps=10)
-    return root
+def dataset_dir(env_dataset_dir):
+    return env_dataset_dir
 
 
 @pytest.fixture(scope="module")

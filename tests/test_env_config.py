@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 
-from flightrl.dataset.load import load_flight
 from flightrl.env.config import EnvConfig, make_config
 from flightrl.env.gimbal_env import GimbalTrackEnv
 from flightrl.env.rewards import REWARD_MODES
@@ -18,15 +17,11 @@ from flightrl.env.transitions import transitions_from_dataset
 from flightrl.env.vector_env import GimbalTrackVectorEnv
 from flightrl.env.wind import WIND_MODES
 from flightrl.errors import ConfigError, DatasetError, FlightrlError
-from tests.factory import make_dataset
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    root = tmp_path_factory.getbasetemp() / "env_dataset"
-    if not (root / "meta" / "flightrl.json").is_file():
-        make_dataset(root, episodes=(40,), width=96, height=64, fps=10)
-    return load_flight(root)
+def flight(env_flight):
+    return env_flight
 
 
 def without_boxes(flight):

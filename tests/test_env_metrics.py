@@ -5,18 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightrl.dataset.load import load_flight
 from flightrl.env import metrics
 from flightrl.env.vector_env import GimbalTrackVectorEnv
-from tests.factory import make_dataset
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    root = tmp_path_factory.getbasetemp() / "env_dataset"
-    if not (root / "meta" / "flightrl.json").is_file():
-        make_dataset(root, episodes=(40,), width=96, height=64, fps=10)
-    return load_flight(root)
+def flight(env_flight):
+    return env_flight
 
 
 def test_metrics_on_hand_made_arrays():

@@ -9,22 +9,17 @@ import numpy as np
 import pytest
 
 from flightrl.dataset import schema
-from flightrl.dataset.load import load_flight
 from flightrl.env import camera, geometry, noise, target, wind
 from flightrl.env.config import make_config
 from flightrl.env.detection import DetectorNoise, detector_missing, jitter, target_in_image
 from flightrl.env.gimbal import gimbal_step, response_alpha
 from flightrl.env.mathops import ARRAY, SCALAR
 from flightrl.env.sim import World, initial_state, sense
-from tests.factory import make_dataset
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    root = tmp_path_factory.getbasetemp() / "env_dataset"
-    if not (root / "meta" / "flightrl.json").is_file():
-        make_dataset(root, episodes=(40,), width=96, height=64, fps=10)
-    return load_flight(root)
+def flight(env_flight):
+    return env_flight
 
 
 def world(flight, **overrides) -> World:

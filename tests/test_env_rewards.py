@@ -5,11 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightrl.dataset.load import load_flight
 from flightrl.env import rewards
 from flightrl.env.gimbal_env import GimbalTrackEnv
 from flightrl.env.mathops import SCALAR
-from tests.factory import make_dataset
 
 # SPEC §3, copied here by hand: (engage, out of frame, per step, closer, farther, hold bonus).
 SPEC_TABLE = {
@@ -20,11 +18,8 @@ SPEC_TABLE = {
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    root = tmp_path_factory.getbasetemp() / "env_dataset"
-    if not (root / "meta" / "flightrl.json").is_file():
-        make_dataset(root, episodes=(40,), width=96, height=64, fps=10)
-    return load_flight(root)
+def flight(env_flight):
+    return env_flight
 
 
 def test_every_mode_of_the_spec_exists():
