@@ -9,9 +9,12 @@ renders one. The scene follows docs/DESIGN.md exactly, so every value in the bag
   paper's target, §3.2, is 1.1 m) wanders slowly over the ground;
 - the drone hovers at ~10 m; wind makes its position drift (an Ornstein-Uhlenbeck process) and the
   stabiliser leaves a small high-frequency shake on the camera angles;
-- a 2-axis gimbal (yaw positive right, pitch negative down, nominal −60°) is driven by a simple
-  onboard tracker: a proportional rate command on the detected box's angular offset, applied after
-  the detector's latency through a first-order rate response, so the pad wanders around the centre;
+- a 2-axis gimbal (yaw positive right, pitch negative down, nominal −60°) is driven by an onboard
+  tracker: a proportional rate command on the detected box's angular offset, applied after the
+  detector's latency through a first-order rate response. Its gain is that of a working tracker
+  (the pad stays within ~10 px of the centre), because the recording is also the offline data
+  `flightrl train` seeds its buffer with, and flight logs worth learning from come from gimbals
+  that tracked;
 - each camera frame is the ground texture warped through the pinhole homography of DESIGN.md
   (rendered at 2× and area-averaged, so far ground does not alias), plus a little sensor noise;
 - the onboard detector reports the true pad box with jitter, size noise, confidence 0.6–0.95,
@@ -53,7 +56,7 @@ import numpy as np
 from flightrl.env.camera import focal_px, ground_to_image_homography, project
 from flightrl.errors import ConfigError
 
-SAMPLE_VERSION = "v1"
+SAMPLE_VERSION = "v2"
 """Bump when the rendering changes, so cached sample flights are regenerated."""
 
 TRUTH_FILE = "sample_truth.json"
@@ -86,7 +89,7 @@ def vision_msgs_typestore():
 class SampleFlightConfig:
     """Everything that shapes the sample flight; the seed draws all the randomness."""
 
-    seconds: float = 20.0
+    seconds: float = 60.0
     fps: int = 15
     width: int = 640
     height: int = 320
@@ -108,8 +111,9 @@ class SampleFlightConfig:
     shake_deg: float = 0.12
     """Amplitude of each of the three sinusoids (2–7 Hz) of residual camera shake, per axis."""
 
-    tracker_gain: float = 1.2
-    """Rate command per degree of angular error (1/s)."""
+    tracker_gain: float = 6.0
+    """Rate command per degree of angular error (1/s). v1 used 1.2, a sluggish loop: a policy cloned from
+    it scored 601 m on validation (the tuned PID ~100) and seeding from it slowed learning (README)."""
     tracker_min_confidence: float = 0.5
     max_rate_dps: float = 60.0
     rate_time_constant_s: float = 0.15
@@ -671,8 +675,8 @@ def _write_bag(path: Path, cfg: SampleFlightConfig, sim: SimulatedFlight, render
             nxt = next(pending, None)
 
 
-def render_sample_flight(out_path: str | Path, *, seconds: float = 20.0, fps: int = 15, width: int = 640,
-                         height: int = 320, seed: int = 0, storage: str = "mcap",
+def render_sample_flight(out_path: str | Path, *, seconds: float = SampleFlightConfig.seconds, fps: int = 15,
+                         width: int = 640, height: int = 320, seed: int = 0, storage: str = "mcap",
                          config: SampleFlightConfig | None = None) -> SampleTruth:
     """Render the sample flight as a ROS2 bag folder at ``out_path`` (+ ``sample_truth.json`` inside it).
 
@@ -710,12 +714,12 @@ def default_cache_dir() -> Path:
     return base / "flightrl" / f"sample_flight_{SAMPLE_VERSION}"
 
 
-def sample_flight_path(cache_dir: str | Path | None = None, *, seconds: float = 20.0, fps: int = 15,
-                       width: int = 640, height: int = 320, seed: int = 0) -> Path:
+def sample_flight_path(cache_dir: str | Path | None = None, *, seconds: float = SampleFlightConfig.seconds,
+                       fps: int = 15, width: int = 640, height: int = 320, seed: int = 0) -> Path:
     """The bag folder of the sample flight with these settings, rendered into ``cache_dir`` if not there yet.
 
-    The default cache is ``~/.cache/flightrl/sample_flight_v1/`` (``$XDG_CACHE_HOME`` respected).
-    Rendering the default 20 s flight takes a few seconds.
+    The default cache is ``~/.cache/flightrl/sample_flight_v2/`` (``$XDG_CACHE_HOME`` respected).
+    Rendering the default 60 s flight takes about 15 seconds.
     """
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     bag = cache / f"sample_{width}x{height}_{fps}fps_{seconds:g}s_seed{seed}"

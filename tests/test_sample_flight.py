@@ -186,6 +186,22 @@ def test_detector_noise_has_the_stated_statistics():
     assert np.all(noise.fp_confidence < cfg.tracker_min_confidence + 0.1)
 
 
+def test_the_default_tracker_holds_the_pad_near_the_centre():
+    """The recording is also the offline data training is seeded with: its tracker must track (v2).
+    The v1 gain (1.2/s) let the pad wander ~30 px from the centre (median) and fails this."""
+    cfg = sf.SampleFlightConfig()
+    flight = sf.simulate_flight(cfg)
+    offset = np.hypot(flight.pad_center[:, 0] - cfg.width / 2, flight.pad_center[:, 1] - cfg.height / 2)
+    assert flight.visible.all()
+    assert np.median(offset) < 12 and np.percentile(offset, 95) < 30
+
+
+def test_the_demo_renders_the_default_sample_flight():
+    from flightrl.cli.demo import DemoBudget
+
+    assert DemoBudget.seconds == sf.SampleFlightConfig.seconds
+
+
 def test_truth_round_trips_through_json(small_bag):
     bag, truth = small_bag
     loaded = sf.SampleTruth.load(bag)

@@ -221,3 +221,30 @@ def test_cli_pid_run_writes_gains_that_eval_accepts(dataset, tmp_path, capsys):
     code = main(["eval", "--policy", str(out), "--dataset", str(dataset), "--episodes", "2", "--episode-steps", "20"])
     assert code == 0
     assert "pid:pid" in capsys.readouterr().out
+
+
+def test_recorded_transitions_count_towards_learning_starts(dataset, tmp_path):
+    from flightrl.env.transitions import transitions_from_dataset
+    from flightrl.train.train import learning_start
+
+    recorded = len(transitions_from_dataset(dataset)["reward"])
+    assert recorded > 10  # the 40-frame dataset: the shift below is visible
+    assert learning_start(100, recorded) == 100 - recorded
+    assert learning_start(10, recorded) == 0  # more recorded data than the warm-up asks for: learn at once
+
+    def first_update_step(offline_ratio: float) -> int:
+        steps = []
+
+        def watch(state):
+            if state["agent"].counters.updates > 0 and not steps:
+                steps.append(state["env_step"])
+
+        ddpg = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=100,
+                                   offline_ratio=offline_ratio)
+        train(small_config(dataset, tmp_path / f"r{offline_ratio}", steps=160, ddpg=ddpg), progress=False,
+              callback=watch)
+        return steps[0]
+
+    online_only, seeded = first_update_step(0.0), first_update_step(0.5)
+    assert online_only >= 100
+    assert abs((online_only - seeded) - recorded) <= 2  # 2 envs: a vector step is 2 env steps

@@ -6,10 +6,11 @@ For each of several seeds, trains DDPG twice with the default `flightrl train` s
 episode of the training conditions, fixed validation seeds) first drops below a threshold. Prints
 each run, the medians and their ratio (target: seeded needs at most half the steps).
 
-    .venv/bin/python tools/bench_sample_efficiency.py --jobs 2   # 5 seeds × 2 runs, two at a time
-    .venv/bin/python tools/bench_sample_efficiency.py --quick    # 2 seeds, looser threshold
+    .venv/bin/python tools/bench_sample_efficiency.py --jobs 2                  # seeds 0-4 × 2 runs, two at a time
+    .venv/bin/python tools/bench_sample_efficiency.py --jobs 2 --first-seed 5   # fresh seeds 5-9 (a confirmation)
+    .venv/bin/python tools/bench_sample_efficiency.py --quick                   # 2 seeds, looser threshold
 
-The dataset defaults to the sample flight, ingested into /tmp/flightrl_sample_ds when missing.
+The dataset defaults to the sample flight, ingested into /tmp/flightrl_sample_ds_<version> when missing.
 """
 
 from __future__ import annotations
@@ -28,9 +29,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from flightrl.sample_flight import SAMPLE_VERSION  # noqa: E402
 from flightrl.train.train import TrainConfig, default_ddpg, default_env, train  # noqa: E402
 
-SAMPLE_DS = Path("/tmp/flightrl_sample_ds")
+SAMPLE_DS = Path(tempfile.gettempdir()) / f"flightrl_sample_ds_{SAMPLE_VERSION}"
 
 
 class Reached(Exception):
@@ -73,6 +75,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", type=Path, default=None, help="a flightrl dataset (default: the sample flight)")
     p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="seeds first-seed … first-seed + seeds − 1 (a fresh range checks a setting chosen on another)")
     p.add_argument("--threshold", type=float, default=110.0,
                    help="validation total error per episode (m) to reach (the tuned PID scores ~90 on the sample)")
     p.add_argument("--max-steps", type=int, default=120_000)
@@ -85,7 +89,8 @@ def main() -> int:
         args.seeds, args.threshold, args.max_steps = 2, 200.0, 40_000
     dataset = args.dataset or sample_dataset()
     results: dict[str, list[float]] = {"seeded": [], "unseeded": []}
-    runs = [(seed, label, ratio) for seed in range(args.seeds) for label, ratio in (("seeded", 0.5), ("unseeded", 0.0))]
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    runs = [(seed, label, ratio) for seed in seeds for label, ratio in (("seeded", 0.5), ("unseeded", 0.0))]
     with tempfile.TemporaryDirectory(prefix="bench_sample_eff_") as tmp, \
             concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = {pool.submit(steps_to_threshold, dataset, seed, ratio, args.threshold, args.max_steps,
@@ -97,10 +102,12 @@ def main() -> int:
             shown = f"{steps:.0f}" if math.isfinite(steps) else f">{args.max_steps}"
             print(f"seed {seed} {label:9s} env steps to < {args.threshold:g} m: {shown:>8s} "
                   f"(best {best:.1f} m, {wall:.0f} s)", flush=True)
+    for label, steps in results.items():
+        print(f"{label:9s} env steps, sorted: {', '.join(f'{s:.0f}' for s in sorted(steps))}")
     seeded, unseeded = statistics.median(results["seeded"]), statistics.median(results["unseeded"])
     ratio = seeded / unseeded if math.isfinite(unseeded) and unseeded > 0 else float("nan")
     print(f"median env steps: seeded {seeded:.0f}, unseeded {unseeded:.0f}, ratio seeded/unseeded {ratio:.2f} "
-          f"(target <= 0.5) over {args.seeds} seeds")
+          f"(target <= 0.5) over seeds {seeds.start}-{seeds.stop - 1}")
     return 0
 
 

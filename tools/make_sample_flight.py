@@ -1,6 +1,6 @@
 """Render flightrl's synthetic sample flight as a ROS2 bag (MCAP storage) folder.
 
-    python tools/make_sample_flight.py OUT [--seconds 20 --fps 15 --width 640 --height 320 --seed 0]
+    python tools/make_sample_flight.py OUT [--seconds 60 --fps 15 --width 640 --height 320 --seed 0]
 
 OUT must not exist; it becomes the bag folder (metadata.yaml, OUT.mcap and sample_truth.json).
 See flightrl/sample_flight.py for what the flight holds.
@@ -14,13 +14,13 @@ import time
 from pathlib import Path
 
 from flightrl.errors import FlightrlError
-from flightrl.sample_flight import render_sample_flight
+from flightrl.sample_flight import SampleFlightConfig, render_sample_flight
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("out", type=Path, help="bag folder to create (must not exist)")
-    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--seconds", type=float, default=SampleFlightConfig.seconds)
     parser.add_argument("--fps", type=int, default=15)
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=320)

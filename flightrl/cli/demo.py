@@ -40,8 +40,8 @@ SUMMARY = "demo_summary.json"
 class DemoBudget:
     """How big each step is: the full demo, or --quick for tests and a first look."""
 
-    seconds: float = 20.0
-    """Length of the sample flight."""
+    seconds: float = 60.0
+    """Length of the sample flight (the default of ``flightrl.sample_flight``, kept out of this import for --help)."""
     train_steps: int = 20_000
     eval_every: int = 0
     """Env steps between evaluations during training (0 = at the end only)."""
@@ -66,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"DDPG training steps (default {DemoBudget.train_steps}; {QUICK.train_steps} with --quick)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sample flight, training and evaluation")
     p.add_argument("--cache", default=argparse.SUPPRESS, help="where the sample flight is rendered and kept "
-                                                             "(default ~/.cache/flightrl/sample_flight_v1)")
+                                                             "(default ~/.cache/flightrl/sample_flight_v2)")
     p.add_argument("--data-only", action="store_true",
                    help="only the sample flight, dataset and its rerun recording: no training, evaluation or export")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -88,7 +88,7 @@ def budget_from(args) -> DemoBudget:
     steps = getattr(args, "steps", base.train_steps)
     if seconds <= 0 or steps <= 0:
         raise ConfigError(f"--seconds {seconds} and --steps {steps} must be positive", where="--seconds/--steps",
-                          fix="pass e.g. --seconds 20 --steps 20000, or --quick")
+                          fix="pass e.g. --seconds 60 --steps 20000, or --quick")
     return replace(base, seconds=seconds, train_steps=steps)
 
 

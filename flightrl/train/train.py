@@ -6,9 +6,11 @@ then `train`, the loop, top to bottom:
 1. **offline buffer**: the recorded flight as transitions (`transitions_from_dataset`, under the
    run's reward mode), what the pilot or onboard tracker did;
 2. **online buffer**: N envs of `GimbalTrackVectorEnv`, one row per vector step;
-3. every vector step: act (random for the first ``learning_starts`` env steps, then the actor plus
-   exploration noise), step the envs, store the transition, and make ``utd_ratio`` updates on
-   minibatches mixed offline/online at ``offline_ratio`` (RLPD);
+3. every vector step: act (random until learning starts, then the actor plus exploration noise),
+   step the envs, store the transition, and make ``utd_ratio`` updates on minibatches mixed
+   offline/online at ``offline_ratio`` (RLPD). Learning starts once the buffers hold
+   ``learning_starts`` transitions, the recorded ones included (`learning_start`): a recorded
+   flight stands in for part of the random warm-up;
 4. every ``eval_every`` env steps: the deterministic policy on fixed validation seeds of the
    training conditions; a new lowest total error rewrites ``RUN_DIR/best/`` (the policy ``flightrl
    eval`` and ``export`` take by default: DDPG's learning curve is not monotone); every
@@ -55,9 +57,14 @@ def default_ddpg() -> DDPGConfig:
     horizon of ~20 steps at 30 fps). With 0.99 the result hung on the seed (sample flight, square,
     120k steps: seed 0 beat the tuned PID, seed 1 lost by 13%, its validation error rising from 60k
     steps on); with 0.95 seeds 0, 1 and 2 all learned steadily and beat it by ~20% (README).
+
+    ``offline_ratio_decay_steps`` 5k: the recorded flight helps while the online buffer is small
+    and holds learning back once the agent tracks better than the pilot did. Env steps until the
+    validation error fell below 110 m (sample flight, seeds 0–4, medians): decay over 30k 25,000,
+    10k 17,500, 5k 12,500; online only 22,500 (README, sample efficiency).
     """
     return DDPGConfig(hidden=(128, 128), learning_starts=2_000, batch_size=256, n_step=3, utd_ratio=2, gamma=0.95,
-                      offline_ratio=0.5, offline_ratio_decay_steps=30_000,
+                      offline_ratio=0.5, offline_ratio_decay_steps=5_000,
                       noise="gaussian", noise_sigma=0.05, twin_critics=True, policy_noise=0.1,
                       critic_layernorm=True, actor_lr=3e-4, critic_lr=3e-4, policy_delay=2)
 
@@ -367,6 +374,17 @@ def offline_buffer(flight, cfg: TrainConfig, obs_dim: int):
     return buffer
 
 
+def learning_start(learning_starts: int, recorded: int) -> int:
+    """The env step from which the loop acts with the actor and learns: once the buffers hold
+    ``learning_starts`` transitions, the ``recorded`` (offline) ones included.
+
+    The random warm-up exists to give the first updates enough varied data; recorded transitions
+    do that too. On the sample flight (899 recorded) learning then starts at 1,101 env steps
+    instead of 2,000, which is part of what seeding gains (README, sample efficiency).
+    """
+    return max(0, learning_starts - recorded)
+
+
 def _episode_ends(tr: dict[str, np.ndarray]) -> np.ndarray:
     return np.r_[tr["episode"][1:] != tr["episode"][:-1], True]
 
@@ -405,6 +423,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
 
     # --- the buffers, a fresh start or the checkpoint's state ---
     offline = offline_buffer(flight, cfg, obs_dim) if d.offline_ratio > 0 else None
+    learn_from = learning_start(d.learning_starts, len(offline) if offline is not None else 0)
     # best_*: the lowest validation error so far and the meta of the policy in best/; kept in the checkpoint's
     # counters so that a resumed run compares against the same score as an uninterrupted one.
     counters = {"vstep": 0, "episodes": 0, "best_total_error_m": None, "best_eval": None}
@@ -463,7 +482,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     for vstep in range(start_vstep, total_vsteps):
         env_step = vstep * n
         # --- act and store (algorithm logic) ---
-        action = agent.random_action(n) if env_step < d.learning_starts else agent.act(x, explore=True)
+        action = agent.random_action(n) if env_step < learn_from else agent.act(x, explore=True)
         obs, reward, terminated, truncated, info = envs.step(action)
         done = terminated | truncated
         online.add_batch(x, action, reward, history.peek(info["final_obs"]), terminated, truncated)
@@ -471,7 +490,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
         x = history.advance(obs, done)
 
         # --- learn ---
-        if env_step >= d.learning_starts:
+        if env_step >= learn_from:
             for _ in range(d.utd_ratio):
                 loss = agent.update(sampler.sample(d.batch_size, env_step))
             window_updates += d.utd_ratio
