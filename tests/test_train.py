@@ -195,11 +195,12 @@ def test_cli_flags_reach_the_saved_config(dataset, tmp_path):
     out = tmp_path / "flags"
     code = main(["train", "--dataset", str(dataset), "--out", str(out), "--steps", "8", "--num-envs", "2",
                  "--eval-episodes", "1", "--gamma", "0.9", "--utd-ratio", "3", "--offline-ratio", "0.25",
-                 "--no-progress"])
+                 "--learning-starts", "500", "--no-progress"])
     assert code == 0
     saved = json.loads((out / "config.json").read_text())
     assert saved["ddpg"]["gamma"] == 0.9 and default_ddpg().gamma != 0.9
     assert saved["ddpg"]["utd_ratio"] == 3 and saved["ddpg"]["offline_ratio"] == 0.25
+    assert saved["ddpg"]["learning_starts"] == 500 != default_ddpg().learning_starts
 
 
 def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):

@@ -68,7 +68,8 @@ class DDPGConfig:
     buffer_size: int = 1_000_000
     """capacity of the online replay buffer (transitions)"""
     learning_starts: int = 25_000
-    """env steps of uniform random actions before learning starts"""
+    """transitions in hand before learning starts, uniform random actions until then (``flightrl train``
+    counts the recorded flight's transitions too: `flightrl.train.train.learning_start`)"""
     noise: str = "gaussian"
     """exploration noise: 'gaussian' (independent per step) or 'ou' (Ornstein-Uhlenbeck, correlated)"""
     noise_sigma: float = 0.1

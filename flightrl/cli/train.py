@@ -32,6 +32,9 @@ def add_arguments(p):
                    help="share of each minibatch drawn from the recorded flight (0 = online only)")
     p.add_argument("--offline-ratio-decay", type=int, default=d.offline_ratio_decay_steps, metavar="STEPS",
                    help="env steps over which the offline ratio decays to 0 (0 = never)")
+    p.add_argument("--learning-starts", type=int, default=d.learning_starts, metavar="TRANSITIONS",
+                   help="random actions and no updates until the buffers hold this many transitions, the recorded "
+                        "flight's included (so seeded runs start sooner)")
     p.add_argument("--bc-warmstart", type=int, default=d.bc_warmstart_steps, metavar="UPDATES",
                    help="behaviour-cloning updates on the recorded flight before RL")
     p.add_argument("--num-envs", type=int, default=t.num_envs, help="envs stepped together")
@@ -64,7 +67,7 @@ def config_from_args(args):
         env = dataclasses.replace(env, terminate_on_engage=None)  # None: by reward mode (SPEC §3)
     ddpg = dataclasses.replace(default_ddpg(), offline_ratio=args.offline_ratio,
                                offline_ratio_decay_steps=args.offline_ratio_decay,
-                               bc_warmstart_steps=args.bc_warmstart, utd_ratio=args.utd_ratio, gamma=args.gamma,
+                               learning_starts=args.learning_starts, bc_warmstart_steps=args.bc_warmstart, utd_ratio=args.utd_ratio, gamma=args.gamma,
                                seed=args.seed)
     return TrainConfig(dataset=str(args.dataset), out=str(args.out), controller=args.controller, steps=args.steps,
                        seed=args.seed, num_envs=args.num_envs, obs_delta=not args.no_obs_delta,
