@@ -3,8 +3,9 @@
 For each of several seeds, trains DDPG twice with the default `flightrl train` settings: *seeded*
 (minibatches half from the recorded flight, ``--offline-ratio 0.5``) and *unseeded* (online only,
 ``--offline-ratio 0``), and records the env steps until the validation total error (per 657-step
-episode of the training conditions, fixed validation seeds) first drops below a threshold. Prints
-each run, the medians and their ratio (target: seeded needs at most half the steps).
+episode of the training conditions, fixed validation seeds) first drops below a threshold (110 m;
+looser ones, ``--also``, are reported from the same runs). Prints each run, the medians and their
+ratio (target: seeded needs at most half the steps to 110 m).
 
     .venv/bin/python tools/bench_sample_efficiency.py --jobs 2                  # seeds 0-4 × 2 runs, two at a time
     .venv/bin/python tools/bench_sample_efficiency.py --jobs 2 --first-seed 5   # fresh seeds 5-9 (a confirmation)
@@ -48,27 +49,34 @@ def sample_dataset() -> Path:
     return SAMPLE_DS
 
 
-def steps_to_threshold(dataset: Path, seed: int, offline_ratio: float, threshold: float, max_steps: int,
-                       eval_every: int, work: Path) -> tuple[float, float, float]:
-    """(env steps until validation total error < threshold (inf if never), best error seen, wall s)."""
+def steps_to_thresholds(dataset: Path, seed: int, offline_ratio: float, thresholds: list[float], max_steps: int,
+                        eval_every: int, work: Path) -> tuple[dict[float, float], float, float]:
+    """({threshold: env steps until the validation total error first fell below it (inf if never)},
+    best error seen, wall s). The run stops once the lowest threshold is reached."""
     ddpg = dataclasses.replace(default_ddpg(), offline_ratio=offline_ratio)
     cfg = TrainConfig(dataset=str(dataset), out=str(work / f"seed{seed}_offline{offline_ratio}"), steps=max_steps,
                       seed=seed, eval_every=eval_every, checkpoint_every=max_steps, env=default_env(), ddpg=ddpg)
     best = math.inf
-    reached = math.inf
+    reached = dict.fromkeys(thresholds, math.inf)
 
     def watch(state):
-        nonlocal best, reached
+        nonlocal best
         if state["evaluated"] and state["last_eval"] is not None:
             best = min(best, state["last_eval"]["total_error_m"])
-            if best < threshold:
-                reached = state["env_step"]
+            for threshold in thresholds:
+                if best < threshold and math.isinf(reached[threshold]):
+                    reached[threshold] = state["env_step"]
+            if best < min(thresholds):
                 raise Reached
 
     start = time.perf_counter()
     with contextlib.suppress(Reached):
         train(cfg, progress=False, callback=watch)
     return reached, best, time.perf_counter() - start
+
+
+def shown(steps: float, max_steps: int) -> str:
+    return f"{steps:.0f}" if math.isfinite(steps) else f">{max_steps}"
 
 
 def main() -> int:
@@ -78,7 +86,10 @@ def main() -> int:
     p.add_argument("--first-seed", type=int, default=0,
                    help="seeds first-seed … first-seed + seeds − 1 (a fresh range checks a setting chosen on another)")
     p.add_argument("--threshold", type=float, default=110.0,
-                   help="validation total error per episode (m) to reach (the tuned PID scores ~90 on the sample)")
+                   help="validation total error per episode (m) to reach, the figure of the ratio "
+                        "(the tuned PID scores ~90 on the sample)")
+    p.add_argument("--also", type=float, nargs="*", default=[200.0, 150.0],
+                   help="looser thresholds whose crossings the same runs report too (where seeding helps)")
     p.add_argument("--max-steps", type=int, default=120_000)
     p.add_argument("--eval-every", type=int, default=2_500,
                    help="env steps between validations: the resolution of the measured steps")
@@ -88,26 +99,32 @@ def main() -> int:
     if args.quick:
         args.seeds, args.threshold, args.max_steps = 2, 200.0, 40_000
     dataset = args.dataset or sample_dataset()
-    results: dict[str, list[float]] = {"seeded": [], "unseeded": []}
+    thresholds = sorted({args.threshold, *(t for t in args.also if t > args.threshold)}, reverse=True)
+    results: dict[str, list[dict[float, float]]] = {"seeded": [], "unseeded": []}
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     runs = [(seed, label, ratio) for seed in seeds for label, ratio in (("seeded", 0.5), ("unseeded", 0.0))]
     with tempfile.TemporaryDirectory(prefix="bench_sample_eff_") as tmp, \
             concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(steps_to_threshold, dataset, seed, ratio, args.threshold, args.max_steps,
+        futures = {pool.submit(steps_to_thresholds, dataset, seed, ratio, thresholds, args.max_steps,
                                args.eval_every, Path(tmp)): (seed, label) for seed, label, ratio in runs}
         for future in concurrent.futures.as_completed(futures):
             seed, label = futures[future]
-            steps, best, wall = future.result()
-            results[label].append(steps)
-            shown = f"{steps:.0f}" if math.isfinite(steps) else f">{args.max_steps}"
-            print(f"seed {seed} {label:9s} env steps to < {args.threshold:g} m: {shown:>8s} "
-                  f"(best {best:.1f} m, {wall:.0f} s)", flush=True)
-    for label, steps in results.items():
-        print(f"{label:9s} env steps, sorted: {', '.join(f'{s:.0f}' for s in sorted(steps))}")
-    seeded, unseeded = statistics.median(results["seeded"]), statistics.median(results["unseeded"])
-    ratio = seeded / unseeded if math.isfinite(unseeded) and unseeded > 0 else float("nan")
-    print(f"median env steps: seeded {seeded:.0f}, unseeded {unseeded:.0f}, ratio seeded/unseeded {ratio:.2f} "
-          f"(target <= 0.5) over seeds {seeds.start}-{seeds.stop - 1}")
+            reached, best, wall = future.result()
+            results[label].append(reached)
+            steps = ", ".join(f"< {t:g} m: {shown(reached[t], args.max_steps)}" for t in thresholds)
+            print(f"seed {seed} {label:9s} env steps to {steps} (best {best:.1f} m, {wall:.0f} s)", flush=True)
+    print(f"over seeds {seeds.start}-{seeds.stop - 1}:")
+    for t in thresholds:
+        medians = {}
+        for label, runs_of in results.items():
+            steps = sorted(r[t] for r in runs_of)
+            medians[label] = statistics.median(steps)
+            print(f"  < {t:g} m {label:9s} env steps, sorted: {', '.join(shown(x, args.max_steps) for x in steps)}")
+        seeded, unseeded = medians["seeded"], medians["unseeded"]
+        ratio = seeded / unseeded if math.isfinite(unseeded) and unseeded > 0 else float("nan")
+        target = " (target <= 0.5)" if t == args.threshold else ""
+        print(f"  < {t:g} m median env steps: seeded {seeded:.0f}, unseeded {unseeded:.0f}, "
+              f"ratio seeded/unseeded {ratio:.2f}{target}")
     return 0
 
 
