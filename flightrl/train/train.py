@@ -56,11 +56,11 @@ def default_ddpg() -> DDPGConfig:
     ``gamma`` 0.95, not CleanRL's 0.99: tracking pays for the next second, not the next minute (a
     horizon of ~20 steps at 30 fps). With 0.99 the result hung on the seed (sample flight, square,
     120k steps: seed 0 beat the tuned PID, seed 1 lost by 13%, its validation error rising from 60k
-    steps on); with 0.95 seeds 0, 1 and 2 all learned steadily and beat it by ~20% (README).
+    steps on); with 0.95 seeds 0, 1 and 2 all learned steadily and beat it by ~20% (README; v1).
 
     ``offline_ratio_decay_steps`` 5k: the recorded flight helps while the online buffer is small
     and holds learning back once the agent tracks better than the pilot did. Env steps until the
-    validation error fell below 110 m (sample flight, seeds 0–4, medians): decay over 30k 25,000,
+    validation error fell below 110 m (sample flight v2, seeds 0–4, medians): decay over 30k 25,000,
     10k 17,500, 5k 12,500; online only 22,500 (README, sample efficiency).
     """
     return DDPGConfig(hidden=(128, 128), learning_starts=2_000, batch_size=256, n_step=3, utd_ratio=2, gamma=0.95,
@@ -73,13 +73,13 @@ def default_env() -> EnvConfig:
     """The training conditions: the square path (the paper's test path) under continuous wind.
 
     Why square and not the paper's §4.5.1 random start (``--path random``): trained on the random
-    drift the actor did not beat the tuned PID on the square (sample flight, 90k steps, γ 0.99:
+    drift the actor did not beat the tuned PID on the square (sample flight v1, 90k steps, γ 0.99:
     104.6 m vs 103.0; a drifting target never turns, which may be why). Trained on the square
-    (120k steps, γ 0.95) seeds 0, 1 and 2 each beat the PID tuned on the same conditions by about
-    20% on the square (82.1, 81.0, 80.5 vs 101.1 m, 10 test episodes) and on the circle they never
-    saw (77.7, 77.6, 80.9 vs 98.7 m); all three lost on the figure-eight (104.1, 94.8, 99.8 vs
-    91.5 m). ``flightrl eval`` tunes the PID on the run's own conditions, so both controllers see
-    the same training path.
+    (sample flight v2, 120k steps) seeds 0, 1 and 2 each beat the PID tuned on the same conditions
+    on the square (83.6, 80.0, 80.1 vs 97.7 m, 10 test episodes) and on the circle they never saw
+    (76.2, 75.9, 81.4 vs 94.1 m); all three lost on the figure-eight (98.2, 103.0, 96.3 vs 87.9 m).
+    ``flightrl eval`` tunes the PID on the run's own conditions, so both controllers see the same
+    training path.
 
     Episodes end when the target leaves the frame or at the time limit, not at the first engage
     (the paper's rule for modes 1-4, ``--paper-episodes``): the test is holding a moving target
@@ -101,7 +101,7 @@ class TrainConfig:
     controller: str = "ddpg"
     """ddpg (train a policy) or pid (search PID gains on the same conditions)"""
     steps: int = 120_000
-    """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281 s CPU measured)"""
+    """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281–340 s CPU measured)"""
     seed: int = 0
     """seeds the envs, the networks, exploration and the replay sampling"""
     num_envs: int = 4
