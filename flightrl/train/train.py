@@ -61,7 +61,7 @@ def default_ddpg() -> DDPGConfig:
     ``offline_ratio_decay_steps`` 5k: the recorded flight helps while the online buffer is small
     and holds learning back once the agent tracks better than the pilot did. Env steps until the
     validation error fell below 110 m (sample flight v2, seeds 0–4, medians): decay over 30k 25,000,
-    10k 17,500, 5k 12,500; online only 22,500 (README, sample efficiency).
+    10k 17,500, 5k 12,500 (before `learning_start`); online only 22,500 (README, sample efficiency).
     """
     return DDPGConfig(hidden=(128, 128), learning_starts=2_000, batch_size=256, n_step=3, utd_ratio=2, gamma=0.95,
                       offline_ratio=0.5, offline_ratio_decay_steps=5_000,
@@ -380,7 +380,8 @@ def learning_start(learning_starts: int, recorded: int) -> int:
 
     The random warm-up exists to give the first updates enough varied data; recorded transitions
     do that too. On the sample flight (899 recorded) learning then starts at 1,101 env steps
-    instead of 2,000, which is part of what seeding gains (README, sample efficiency).
+    instead of 2,000. Its effect on the sample-efficiency bench is within that bench's noise
+    (README); it is kept because it costs nothing and follows from why the warm-up exists.
     """
     return max(0, learning_starts - recorded)
 
