@@ -84,7 +84,8 @@ def main() -> int:
     p.add_argument("--dataset", type=Path, default=None, help="a flightrl dataset (default: the sample flight)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--first-seed", type=int, default=0,
-                   help="seeds first-seed … first-seed + seeds − 1 (a fresh range checks a setting chosen on another)")
+                   help="seeds first-seed … first-seed + seeds − 1 "
+                        "(a fresh range checks a setting chosen on another)")
     p.add_argument("--threshold", type=float, default=110.0,
                    help="validation total error per episode (m) to reach, the figure of the ratio "
                         "(the tuned PID scores ~90 on the sample)")

@@ -67,8 +67,8 @@ def config_from_args(args):
         env = dataclasses.replace(env, terminate_on_engage=None)  # None: by reward mode (SPEC §3)
     ddpg = dataclasses.replace(default_ddpg(), offline_ratio=args.offline_ratio,
                                offline_ratio_decay_steps=args.offline_ratio_decay,
-                               learning_starts=args.learning_starts, bc_warmstart_steps=args.bc_warmstart, utd_ratio=args.utd_ratio, gamma=args.gamma,
-                               seed=args.seed)
+                               learning_starts=args.learning_starts, bc_warmstart_steps=args.bc_warmstart,
+                               utd_ratio=args.utd_ratio, gamma=args.gamma, seed=args.seed)
     return TrainConfig(dataset=str(args.dataset), out=str(args.out), controller=args.controller, steps=args.steps,
                        seed=args.seed, num_envs=args.num_envs, obs_delta=not args.no_obs_delta,
                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
