@@ -110,6 +110,18 @@ def test_best_holds_the_policy_of_the_lowest_validation_error(finished_run):
     assert not any(p.name.endswith((".tmp", ".old")) for p in out.iterdir())  # no leftovers of the swaps
 
 
+def test_every_validation_is_logged_even_between_log_rows(dataset, tmp_path):
+    # Rows fall every checkpoint_every (20) env steps here; validations every 24, off that grid.
+    validations = ValidationLog()
+    out = tmp_path / "offgrid"
+    train(small_config(dataset, out, steps=120, eval_every=24, checkpoint_every=20), progress=False,
+          callback=validations)
+    logged = {int(r["env_step"]): r["eval_total_error_m"] for r in read_metrics(out)}
+    assert validations.steps == [24, 48, 72, 96, 120]
+    assert [float(logged[step]) for step in validations.steps] == validations.scores
+    assert logged[20] == "" and logged[40] == ""  # rows without a validation leave it empty
+
+
 def test_resume_of_a_killed_run_ends_with_the_same_weights(dataset, finished_run, tmp_path):
     full_dir, _, validations = finished_run
     out = tmp_path / "killed"

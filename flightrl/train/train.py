@@ -509,10 +509,12 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
         window_steps += n
         bar.update(n)
         finished = vstep + 1 == total_vsteps
-        if (vstep + 1) % eval_vsteps == 0 or finished:
+        evaluated = (vstep + 1) % eval_vsteps == 0 or finished
+        if evaluated:
             last_eval = validate()
             keep_if_best(last_eval, (vstep + 1) * n)
-        if (vstep + 1) % max(1, min(eval_vsteps, ckpt_vsteps, 1000 // n or 1)) == 0 or finished:
+        # A row every ~1,000 env steps, and one at every evaluation (its figures go nowhere else).
+        if (vstep + 1) % max(1, min(eval_vsteps, ckpt_vsteps, 1000 // n or 1)) == 0 or evaluated:
             now = time.perf_counter()
             row = {"env_step": (vstep + 1) * n, "updates": agent.counters.updates, "episodes": counters["episodes"],
                    "return_mean": float(np.mean(recent_returns)) if recent_returns else float("nan"),
@@ -522,7 +524,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
                    "updates_per_s": window_updates / max(now - window_t, 1e-9),
                    "env_steps_per_s": window_steps / max(now - window_t, 1e-9), "wall_s": now - t0,
                    "cpu_s": time.process_time() - cpu0}
-            if last_eval is not None and ((vstep + 1) % eval_vsteps == 0 or finished):
+            if evaluated:
                 row |= {"eval_total_error_m": last_eval["total_error_m"],
                         "eval_mean_pixel_error": last_eval["mean_pixel_error"],
                         "eval_engaged_fraction": last_eval["engaged_fraction"]}
@@ -539,7 +541,7 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
             save(vstep + 1)
         if callback is not None:
             callback({"vstep": vstep + 1, "env_step": (vstep + 1) * n, "agent": agent, "last_eval": last_eval,
-                      "evaluated": (vstep + 1) % eval_vsteps == 0 or finished,
+                      "evaluated": evaluated,
                       "best_eval": counters["best_eval"]})
     bar.close()
     log.close()
