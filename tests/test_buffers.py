@@ -109,6 +109,8 @@ def test_mixed_sampler_draws_exact_proportions(ratio, batch_size):
         batch = sampler.sample(batch_size)
         assert len(batch) == batch_size
         assert int(batch.reward.sum()) == round(ratio * batch_size)  # offline rows carry reward 1
+        assert batch.n_offline == round(ratio * batch_size)  # they come first, and the batch says how many
+        assert batch.reward[:batch.n_offline].all() and not batch.reward[batch.n_offline:].any()
 
 
 def test_mixed_sampler_decays_linearly_to_online_only():

@@ -18,6 +18,7 @@ from flightrl.agents.ddpg import (
     NonFiniteBatchError,
     OrnsteinUhlenbeckNoise,
     adam_step,
+    q_filtered_bc,
 )
 from flightrl.agents.networks import Critic, EnsembleLayerNorm
 from flightrl.errors import CheckpointError, ConfigError
@@ -190,6 +191,47 @@ def test_behaviour_cloning_warm_start_imitates_the_offline_actions():
     assert "bc_loss" not in agent.update(offline.sample(128))  # warm start over: plain DDPG
 
 
+def test_q_filter_keeps_only_rows_where_the_recorded_action_is_valued_higher():
+    pi = torch.tensor([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
+    recorded = torch.tensor([[1.0, 0.0], [0.0, 2.0], [1.0, 1.0]])
+    loss, kept = q_filtered_bc(pi, recorded, q_recorded=torch.tensor([2.0, 0.0, 5.0]), q_pi=torch.tensor([1.0, 1.0, 1.0]))
+    # Row 0 kept (squared distance 1), row 1 dropped (the actor is valued higher), row 2 kept (distance 0).
+    torch.testing.assert_close(loss, torch.tensor(1.0 / 3))
+    torch.testing.assert_close(kept, torch.tensor(2.0 / 3))
+
+
+def test_q_filtered_bc_pulls_the_actor_only_towards_preferred_recorded_actions():
+    cfg = DDPGConfig(hidden=(16, 16), policy_delay=1)
+    plain, cloning = DDPGAgent(3, 2, cfg), DDPGAgent(3, 2, replace(cfg, bc_weight=100.0))
+    rng = np.random.default_rng(0)
+    batch = replace(small_batch(rng), n_offline=32)  # all rows recorded
+    # Recorded actions equal to the actor's own: never valued higher, so nothing to imitate.
+    batch.action[:] = plain.act(batch.obs)
+    metrics = cloning.update(batch)
+    plain.update(batch)
+    assert float(metrics["bc_accepted"]) == 0.0 and float(metrics["bc_loss"]) == 0.0
+    for a, b in zip(parameters(plain), parameters(cloning), strict=True):
+        assert torch.equal(a, b)
+    # Other recorded actions: the critic prefers some, and one step moves the actor towards those
+    # (a large weight, so that imitation, not the critic, sets the step's direction).
+    batch = replace(small_batch(rng), n_offline=32)
+    obs, recorded = torch.from_numpy(batch.obs), torch.from_numpy(batch.action)
+    with torch.no_grad():
+        preferred = cloning.critic(obs, recorded, heads=1)[0] > cloning.critic(obs, cloning.actor(obs), heads=1)[0]
+    assert 0 < int(preferred.sum()) < 32  # the filter has something to keep and something to drop
+
+    def distance(agent):
+        rows = preferred.numpy()
+        return float(np.abs(agent.act(batch.obs)[rows] - batch.action[rows]).mean())
+
+    before = distance(cloning)
+    metrics = cloning.update(batch)
+    plain.update(batch)
+    assert 0.0 < float(metrics["bc_accepted"]) < 1.0  # (the filter uses the critic after its step)
+    assert distance(cloning) < before and distance(cloning) < distance(plain)
+    assert "bc_loss" not in cloning.update(replace(batch, n_offline=0))  # no recorded rows: plain DDPG
+
+
 def test_ou_noise_is_correlated_and_resets_per_env():
     noise = OrnsteinUhlenbeckNoise(sigma=0.2, theta=0.05, act_dim=1)
     rng = np.random.default_rng(0)
@@ -247,13 +289,14 @@ def test_init_from_copies_networks_but_starts_learning_afresh():
     (DDPGConfig(hidden=(32, 32), policy_delay=2, twin_critics=True, critic_layernorm=True, policy_noise=0.2), [3, 7]),
     (DDPGConfig(hidden=(32, 32), policy_delay=3, bc_warmstart_steps=2, noise="ou"), [3, 7]),
     (DDPGConfig(hidden=(32, 32), policy_delay=1, twin_critics=True, policy_noise=0.2), [5]),
-], ids=["ddpg", "td3-layernorm", "bc-warmstart-ou", "td3-one-seed"])
+    (DDPGConfig(hidden=(32, 32), policy_delay=1, twin_critics=True, bc_weight=0.5), [3, 7]),
+], ids=["ddpg", "td3-layernorm", "bc-warmstart-ou", "td3-one-seed", "q-filtered-bc"])
 def test_multi_seed_ensemble_learns_what_separate_agents_learn(config, seeds):
     multi = MultiSeedDDPG(3, 2, config, seeds=seeds)
     separate = [DDPGAgent(3, 2, replace(config, seed=s)) for s in seeds]
     rng = np.random.default_rng(0)
     for _ in range(6):
-        batches = [small_batch(rng) for _ in seeds]
+        batches = [replace(small_batch(rng), n_offline=12) for _ in seeds]  # 12 recorded rows each
         metrics = multi.update(batches)
         singles = [agent.update(batch) for agent, batch in zip(separate, batches, strict=True)]
         assert set(metrics) == set(singles[0])
@@ -281,6 +324,9 @@ def test_multi_seed_wants_one_batch_per_seed():
     multi = MultiSeedDDPG(3, 2, DDPGConfig(hidden=(8, 8)), seeds=[0, 1])
     with pytest.raises(ConfigError, match="1 batches for 2 seeds"):
         multi.update([small_batch(np.random.default_rng(0))])
+    rng = np.random.default_rng(0)
+    with pytest.raises(ConfigError, match=r"offline rows per batch differ: \[4, 0\]"):
+        multi.update([replace(small_batch(rng), n_offline=4), small_batch(rng)])
 
 
 def test_adam_step_matches_torch_fused_adam_bit_for_bit_through_a_state_reload():

@@ -45,6 +45,7 @@ updates per CPU-second of this process (less sensitive to a shared machine).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import subprocess
 import sys
@@ -239,7 +240,11 @@ def training_config(args, batches: list[Batch]) -> None:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        previous = old_agent(OBS_DIM, ACT_DIM, sys.modules["_previous_ddpg"].DDPGConfig.from_dict(config.to_dict()))
+        old_config = sys.modules["_previous_ddpg"].DDPGConfig
+        # Only the keys that revision knew (the bench's batches hold no recorded rows, so e.g. bc_weight is idle).
+        known = {f.name for f in dataclasses.fields(old_config)}
+        previous = old_agent(OBS_DIM, ACT_DIM, old_config.from_dict({k: v for k, v in config.to_dict().items()
+                                                                     if k in known}))
         today = DDPGAgent(OBS_DIM, ACT_DIM, config)
         print(f"Training config (flightrl.train.train.default_ddpg: hidden {config.hidden}, twin critics "
               f"{config.twin_critics}, critic LayerNorm {config.critic_layernorm}, batch {config.batch_size}), "

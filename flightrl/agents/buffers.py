@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,14 +39,18 @@ class Batch:
     reward: np.ndarray  # (B,) n-step discounted sum of rewards
     next_obs: np.ndarray  # (B, obs_dim) observation after the last summed step
     discount: np.ndarray  # (B,) γ^k, or 0 where the episode terminated within the k steps
+    n_offline: int = 0  # the first n_offline rows are recorded transitions (`MixedSampler`)
+
+    ARRAYS = ("obs", "action", "reward", "next_obs", "discount")
 
     def __len__(self) -> int:
         return len(self.reward)
 
     @staticmethod
     def concat(*batches: Batch) -> Batch:
-        """One batch made of several, in order."""
-        return Batch(**{f.name: np.concatenate([getattr(b, f.name) for b in batches]) for f in fields(Batch)})
+        """One batch made of several, in order (the rows of each keep their offline mark only in the first)."""
+        return Batch(**{name: np.concatenate([getattr(b, name) for b in batches]) for name in Batch.ARRAYS},
+                     n_offline=batches[0].n_offline)
 
 
 class ReplayBuffer:
@@ -243,11 +247,11 @@ class MixedSampler:
         return n_offline, batch_size - n_offline
 
     def sample(self, batch_size: int, step: int = 0) -> Batch:
-        """A batch whose first ``split(...)[0]`` rows are offline, the rest online."""
+        """A batch whose first ``split(...)[0]`` rows are offline (its ``n_offline``), the rest online."""
         n_offline, n_online = self.split(batch_size, step)
         parts = []
         if n_offline:
-            parts.append(self.offline.sample(n_offline))
+            parts.append(replace(self.offline.sample(n_offline), n_offline=n_offline))
         if n_online:
             parts.append(self.online.sample(n_online))
         return parts[0] if len(parts) == 1 else Batch.concat(*parts)

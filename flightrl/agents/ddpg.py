@@ -96,6 +96,10 @@ class DDPGConfig:
     """env steps over which offline_ratio decays linearly to 0 (0 = never)"""
     bc_warmstart_steps: int = 0
     """first updates train the actor by behaviour cloning of the offline actions"""
+    bc_weight: float = 0.0
+    """Q-filtered behaviour cloning (Nair et al. 2018): the actor also imitates the recorded action of
+    each offline row of its batch that the critic values above the actor's own action, weighted by
+    this times the batch's mean |Q| (TD3+BC's scale: one weight fits every reward mode); 0 = off"""
     seed: int = 0
     """seeds network init, exploration noise and TD3 target noise"""
     device: str = "cpu"
@@ -316,7 +320,8 @@ class DDPGAgent:
 
         Raises `NonFiniteBatchError` (before any optimizer step) if the batch holds NaN or Inf.
         Returns 0-d tensors: ``critic_loss``, ``q_mean``, and ``actor_loss`` (or ``bc_loss``
-        during the warm start) on the calls that update the actor.
+        during the warm start) on the calls that update the actor; with ``bc_weight`` and offline
+        rows also ``bc_loss`` and ``bc_accepted``, the share of offline rows imitated.
         """
         check_finite(batch)
         cfg = self.config
@@ -341,7 +346,8 @@ class DDPGAgent:
         self.counters.updates += 1
         metrics = {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
 
-        # ---- actor (delayed): maximise Q1(s, π(s)), or imitate the pilot during the warm start ----
+        # ---- actor (delayed): maximise Q1(s, π(s)) (and imitate the pilot where the critic prefers it),
+        # or only imitate the pilot during the warm start ----
         warm = self.counters.updates <= cfg.bc_warmstart_steps
         if warm or self.counters.updates % cfg.policy_delay == 0:
             pi = self.actor(obs)
@@ -349,8 +355,16 @@ class DDPGAgent:
                 actor_loss = F.mse_loss(pi, action)
                 metrics["bc_loss"] = actor_loss.detach()
             else:
-                actor_loss = -self.critic(obs, pi, heads=1).mean()  # Q1 only, as in TD3: (1, B)
+                q_pi = self.critic(obs, pi, heads=1)[0]  # Q1 only, as in TD3: (B,)
+                actor_loss = -q_pi.mean()
                 metrics["actor_loss"] = actor_loss.detach()
+                k = batch.n_offline
+                if cfg.bc_weight > 0 and k:  # imitate the recorded actions the critic prefers
+                    with torch.no_grad():
+                        q_recorded = self.critic(obs[:k], action[:k], heads=1)[0]
+                    bc, metrics["bc_accepted"] = q_filtered_bc(pi[:k], action[:k], q_recorded, q_pi[:k].detach())
+                    actor_loss = actor_loss + cfg.bc_weight * q_pi.detach().abs().mean() * bc
+                    metrics["bc_loss"] = bc.detach()
             zero_grad(self.actor_optimizer)
             # Gradients for the actor only: the critic's weight gradients are never computed.
             actor_loss.backward(inputs=self._actor_params)
@@ -506,6 +520,10 @@ class MultiSeedDDPG:
                               fix="pass one batch per seed")
         for batch in batches:
             check_finite(batch)
+        k = batches[0].n_offline
+        if any(batch.n_offline != k for batch in batches):
+            raise ConfigError(f"offline rows per batch differ: {[b.n_offline for b in batches]}",
+                              where="MultiSeedDDPG.update", fix="draw every seed's batch with the same split")
         cfg = self.config
         obs, action, reward, next_obs, discount = (
             torch.from_numpy(np.stack([np.asarray(getattr(b, name), dtype=np.float32) for b in batches])).to(self.device)
@@ -535,8 +553,16 @@ class MultiSeedDDPG:
                 actor_loss = (pi - action).square().mean(dim=(1, 2))
                 metrics["bc_loss"] = actor_loss.detach()
             else:
-                actor_loss = -self.critic(obs, pi, heads=1)[0].mean(dim=-1)
+                q_pi = self.critic(obs, pi, heads=1)[0]  # (S, B)
+                actor_loss = -q_pi.mean(dim=-1)
                 metrics["actor_loss"] = actor_loss.detach()
+                if cfg.bc_weight > 0 and k:
+                    with torch.no_grad():
+                        q_recorded = self.critic(obs[:, :k], action[:, :k], heads=1)[0]
+                    bc, metrics["bc_accepted"] = q_filtered_bc(pi[:, :k], action[:, :k], q_recorded,
+                                                               q_pi[:, :k].detach())
+                    actor_loss = actor_loss + cfg.bc_weight * q_pi.detach().abs().mean(dim=-1) * bc
+                    metrics["bc_loss"] = bc.detach()
             zero_grad(self.actor_optimizer)
             actor_loss.sum().backward(inputs=self._actor_params)
             adam_step(self.actor_optimizer)
@@ -577,6 +603,18 @@ class MultiSeedDDPG:
                     for k, v in state.items()}
 
 
+def q_filtered_bc(pi: torch.Tensor, recorded: torch.Tensor, q_recorded: torch.Tensor, q_pi: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Behaviour cloning where the pilot was better (Nair et al. 2018's Q filter), over the last row axis.
+
+    Rows (..., K): ``pi`` and ``recorded`` actions (..., K, act_dim), their values ``q_recorded`` and
+    ``q_pi``. Returns the mean over rows of 1[Q(s, a_recorded) > Q(s, π(s))]·‖π(s) − a_recorded‖²
+    and the share of rows kept. Once the actor beats the pilot everywhere, the loss is 0.
+    """
+    keep = (q_recorded > q_pi).to(pi.dtype)
+    return (keep * (pi - recorded).square().sum(dim=-1)).mean(dim=-1), keep.mean(dim=-1)
+
+
 def describe_mismatch(expected: dict[str, Any], saved: dict[str, Any]) -> list[str]:
     """What differs between two agents' structure (dims, hidden sizes, critic heads, LayerNorm)."""
     problems = []
@@ -594,7 +632,7 @@ def describe_mismatch(expected: dict[str, Any], saved: dict[str, Any]) -> list[s
 
 def check_finite(batch: Batch) -> None:
     """Raise `NonFiniteBatchError` naming each field with NaN/Inf values and how many."""
-    fields_ = ("obs", "action", "reward", "next_obs", "discount")
+    fields_ = Batch.ARRAYS
     # Fast path, every update: a NaN or Inf anywhere makes the sum non-finite (float64: no overflow).
     if np.isfinite(sum(np.add.reduce(getattr(batch, name), axis=None, dtype=np.float64) for name in fields_)):
         return
@@ -611,4 +649,4 @@ def check_finite(batch: Batch) -> None:
 
 
 __all__ = ["DDPGAgent", "DDPGConfig", "GaussianNoise", "MultiSeedDDPG", "NonFiniteBatchError", "OrnsteinUhlenbeckNoise",
-           "adam_step", "check_finite", "describe_mismatch", "zero_grad"]
+           "adam_step", "check_finite", "describe_mismatch", "q_filtered_bc", "zero_grad"]

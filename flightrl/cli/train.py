@@ -37,6 +37,9 @@ def add_arguments(p):
                         "flight's included (so seeded runs start sooner)")
     p.add_argument("--bc-warmstart", type=int, default=d.bc_warmstart_steps, metavar="UPDATES",
                    help="behaviour-cloning updates on the recorded flight before RL")
+    p.add_argument("--bc-weight", type=float, default=d.bc_weight,
+                   help="Q-filtered behaviour cloning: the actor also imitates the recorded actions the critic "
+                        "rates above its own, while batches hold recorded rows (0 = off)")
     p.add_argument("--num-envs", type=int, default=t.num_envs, help="envs stepped together")
     p.add_argument("--utd-ratio", type=int, default=d.utd_ratio, help="gradient updates per vector step")
     p.add_argument("--gamma", type=float, default=d.gamma,
@@ -68,7 +71,7 @@ def config_from_args(args):
     ddpg = dataclasses.replace(default_ddpg(), offline_ratio=args.offline_ratio,
                                offline_ratio_decay_steps=args.offline_ratio_decay,
                                learning_starts=args.learning_starts, bc_warmstart_steps=args.bc_warmstart,
-                               utd_ratio=args.utd_ratio, gamma=args.gamma, seed=args.seed)
+                               bc_weight=args.bc_weight, utd_ratio=args.utd_ratio, gamma=args.gamma, seed=args.seed)
     return TrainConfig(dataset=str(args.dataset), out=str(args.out), controller=args.controller, steps=args.steps,
                        seed=args.seed, num_envs=args.num_envs, obs_delta=not args.no_obs_delta,
                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,

@@ -62,9 +62,13 @@ def default_ddpg() -> DDPGConfig:
     and holds learning back once the agent tracks better than the pilot did. Env steps until the
     validation error fell below 110 m (sample flight v2, seeds 0–4, medians): decay over 30k 25,000,
     10k 17,500, 5k 12,500 (before `learning_start`); online only 22,500 (README, sample efficiency).
+
+    ``bc_weight`` 1: while batches hold recorded rows, the actor also imitates the recorded actions the
+    critic prefers to its own (Q-filtered behaviour cloning). Seeded medians to 110 m: 15,000 → 7,500
+    on seeds 0–4 (weights 0.4 / 1 / 3: 10,000 / 7,500 / 12,500) and 12,500 → 10,000 on seeds 5–9.
     """
     return DDPGConfig(hidden=(128, 128), learning_starts=2_000, batch_size=256, n_step=3, utd_ratio=2, gamma=0.95,
-                      offline_ratio=0.5, offline_ratio_decay_steps=5_000,
+                      offline_ratio=0.5, offline_ratio_decay_steps=5_000, bc_weight=1.0,
                       noise="gaussian", noise_sigma=0.05, twin_critics=True, policy_noise=0.1,
                       critic_layernorm=True, actor_lr=3e-4, critic_lr=3e-4, policy_delay=2)
 
@@ -212,7 +216,7 @@ class MetricsLog:
     """RUN_DIR/metrics.csv (one row per log point), and TensorBoard when it is installed."""
 
     COLUMNS = ("env_step", "updates", "episodes", "return_mean", "episode_length", "tracking_error_m",
-               "critic_loss", "actor_loss", "q_mean", "updates_per_s", "env_steps_per_s", "eval_total_error_m",
+               "critic_loss", "actor_loss", "q_mean", "bc_loss", "bc_accepted", "updates_per_s", "env_steps_per_s", "eval_total_error_m",
                "eval_mean_pixel_error", "eval_engaged_fraction", "best_total_error_m", "wall_s", "cpu_s")
 
     def __init__(self, run_dir: Path, resume_step: int | None):
