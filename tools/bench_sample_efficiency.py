@@ -1,10 +1,12 @@
 """Sample efficiency of seeding the replay buffer with the recorded flight (RLPD-style offline data).
 
 For each of several seeds, trains DDPG twice with the default `flightrl train` settings: *seeded*
-(minibatches half from the recorded flight, ``--offline-ratio 0.5``) and *unseeded* (online only,
-``--offline-ratio 0``), and records the env steps until the validation total error (per 657-step
-episode of the training conditions, fixed validation seeds) first drops below a threshold (110 m;
-looser ones, ``--also``, are reported from the same runs). Prints each run, the medians and their
+(minibatches half from the recorded flight, ``--offline-ratio 0.5``, whose actions the actor also
+imitates where the critic prefers them, ``--bc-weight``) and *unseeded* (online only,
+``--offline-ratio 0``: no recorded rows, so nothing to imitate either), and records the env steps
+until the validation total error (per 657-step episode of the training conditions, fixed
+validation seeds) first drops below a threshold (110 m; looser ones, ``--also``, are reported from
+the same runs). Prints each run, the medians and their
 ratio (target: seeded needs at most half the steps to 110 m).
 
     .venv/bin/python tools/bench_sample_efficiency.py --jobs 2                  # seeds 0-4 × 2 runs, two at a time
