@@ -223,3 +223,12 @@ def test_bad_input_exits_2_before_ray_starts(tmp_path, capsys):
                  "--num-cpus", "2"]) == 2
     assert "--num-cpus" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_trials_train_the_papers_ddpg_without_imitation(tmp_path):
+    from flightrl.train.train import default_ddpg
+
+    spec = rp.TrialSpec(name="rlc01", controller="ddpg", reward_mode="1", rlc=1, steps=100)
+    cfg = rp.train_config(spec, rp.BUDGETS["small"], "ds", tmp_path / "run", None)
+    assert default_ddpg().bc_weight > 0 and cfg.ddpg.bc_weight == 0.0  # flightrl train imitates; the paper did not
+    assert cfg.ddpg.offline_ratio == default_ddpg().offline_ratio and cfg.env.path == "random"

@@ -188,8 +188,10 @@ def train_config(spec: TrialSpec, budget: Budget, dataset: str, run_dir: Path, i
     # whatever `flightrl train`'s own default training path is.
     env = dataclasses.replace(default_env(), wind=spec.wind, reward_mode=spec.reward_mode, path="random",
                               episode_steps=budget.train_episode_steps)
+    # No Q-filtered imitation: the paper's DDPG has none, and on this matrix (random-path training,
+    # 60k steps, sample flight v2) it left 7 of RLc 1-8 3-6 m worse on the square (README).
     ddpg = dataclasses.replace(default_ddpg(), hidden=tuple(budget.hidden), batch_size=budget.batch_size,
-                               learning_starts=budget.learning_starts)
+                               learning_starts=budget.learning_starts, bc_weight=0.0)
     steps = max(spec.steps, 1)
     return TrainConfig(dataset=dataset, out=str(run_dir), controller=spec.controller, steps=steps, seed=spec.seed,
                        num_envs=budget.num_envs, eval_every=0, eval_episodes=budget.validation_episodes,
