@@ -48,7 +48,7 @@ class Batch:
 
     @staticmethod
     def concat(*batches: Batch) -> Batch:
-        """One batch made of several, in order (the rows of each keep their offline mark only in the first)."""
+        """One batch made of several, in order; its ``n_offline`` is the first one's (put a recorded part first)."""
         return Batch(**{name: np.concatenate([getattr(b, name) for b in batches]) for name in Batch.ARRAYS},
                      n_offline=batches[0].n_offline)
 
