@@ -358,13 +358,10 @@ class DDPGAgent:
                 q_pi = self.critic(obs, pi, heads=1)[0]  # Q1 only, as in TD3: (B,)
                 actor_loss = -q_pi.mean()
                 metrics["actor_loss"] = actor_loss.detach()
-                k = batch.n_offline
-                if cfg.bc_weight > 0 and k:  # imitate the recorded actions the critic prefers
-                    with torch.no_grad():
-                        q_recorded = self.critic(obs[:k], action[:k], heads=1)[0]
-                    bc, metrics["bc_accepted"] = q_filtered_bc(pi[:k], action[:k], q_recorded, q_pi[:k].detach())
-                    actor_loss = actor_loss + cfg.bc_weight * q_pi.detach().abs().mean() * bc
-                    metrics["bc_loss"] = bc.detach()
+                if cfg.bc_weight > 0 and batch.n_offline:  # imitate the recorded actions the critic prefers
+                    imitation, metrics["bc_loss"], metrics["bc_accepted"] = imitation_term(
+                        self.critic, obs, action, pi, q_pi, batch.n_offline, cfg.bc_weight)
+                    actor_loss = actor_loss + imitation
             zero_grad(self.actor_optimizer)
             # Gradients for the actor only: the critic's weight gradients are never computed.
             actor_loss.backward(inputs=self._actor_params)
@@ -557,12 +554,9 @@ class MultiSeedDDPG:
                 actor_loss = -q_pi.mean(dim=-1)
                 metrics["actor_loss"] = actor_loss.detach()
                 if cfg.bc_weight > 0 and k:
-                    with torch.no_grad():
-                        q_recorded = self.critic(obs[:, :k], action[:, :k], heads=1)[0]
-                    bc, metrics["bc_accepted"] = q_filtered_bc(pi[:, :k], action[:, :k], q_recorded,
-                                                               q_pi[:, :k].detach())
-                    actor_loss = actor_loss + cfg.bc_weight * q_pi.detach().abs().mean(dim=-1) * bc
-                    metrics["bc_loss"] = bc.detach()
+                    imitation, metrics["bc_loss"], metrics["bc_accepted"] = imitation_term(
+                        self.critic, obs, action, pi, q_pi, k, cfg.bc_weight)
+                    actor_loss = actor_loss + imitation
             zero_grad(self.actor_optimizer)
             actor_loss.sum().backward(inputs=self._actor_params)
             adam_step(self.actor_optimizer)
@@ -613,6 +607,20 @@ def q_filtered_bc(pi: torch.Tensor, recorded: torch.Tensor, q_recorded: torch.Te
     """
     keep = (q_recorded > q_pi).to(pi.dtype)
     return (keep * (pi - recorded).square().sum(dim=-1)).mean(dim=-1), keep.mean(dim=-1)
+
+
+def imitation_term(critic, obs: torch.Tensor, action: torch.Tensor, pi: torch.Tensor, q_pi: torch.Tensor, k: int,
+                   weight: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The actor loss's Q-filtered imitation of the batch's first ``k`` (recorded) rows, scaled by
+    ``weight`` times the batch's mean |Q1(s, π(s))|, and its ``bc_loss`` and ``bc_accepted`` metrics.
+
+    Rows are the second-to-last axis of ``obs``/``action``/``pi`` and the last of ``q_pi``, so one
+    agent's (B, ·) batch and an ensemble's (S, B, ·) batches both fit (each seed gets its own term).
+    """
+    with torch.no_grad():
+        q_recorded = critic(obs[..., :k, :], action[..., :k, :], heads=1)[0]
+    bc, accepted = q_filtered_bc(pi[..., :k, :], action[..., :k, :], q_recorded, q_pi[..., :k].detach())
+    return weight * q_pi.detach().abs().mean(dim=-1) * bc, bc.detach(), accepted
 
 
 def describe_mismatch(expected: dict[str, Any], saved: dict[str, Any]) -> list[str]:

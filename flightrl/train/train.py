@@ -216,8 +216,9 @@ class MetricsLog:
     """RUN_DIR/metrics.csv (one row per log point), and TensorBoard when it is installed."""
 
     COLUMNS = ("env_step", "updates", "episodes", "return_mean", "episode_length", "tracking_error_m",
-               "critic_loss", "actor_loss", "q_mean", "bc_loss", "bc_accepted", "updates_per_s", "env_steps_per_s", "eval_total_error_m",
-               "eval_mean_pixel_error", "eval_engaged_fraction", "best_total_error_m", "wall_s", "cpu_s")
+               "critic_loss", "actor_loss", "q_mean", "bc_loss", "bc_accepted", "updates_per_s", "env_steps_per_s",
+               "eval_total_error_m", "eval_mean_pixel_error", "eval_engaged_fraction", "best_total_error_m", "wall_s",
+               "cpu_s")
 
     def __init__(self, run_dir: Path, resume_step: int | None):
         self.path = run_dir / METRICS_FILE
