@@ -375,8 +375,12 @@ def box_visible(box: np.ndarray, width: int, height: int, in_front: np.ndarray) 
 
 
 @dataclass
-class DetectorNoise:
-    """Per-frame draws of the simulated onboard detector."""
+class OnboardDetectorDraws:
+    """Per-frame draws of the rendered flight's onboard detector (misses, box noise, false positives).
+
+    Not ``flightrl.env.detection.DetectorNoise``, the replay environment's noise model fitted to a
+    dataset's detection statistics: this one makes the boxes the sample bag logs.
+    """
 
     missed: np.ndarray
     """(N,) bool: misses come in runs (a two-state Markov chain)."""
@@ -393,7 +397,7 @@ class DetectorNoise:
     fp_confidence: np.ndarray
 
 
-def draw_detector_noise(n: int, cfg: SampleFlightConfig, rng: np.random.Generator) -> DetectorNoise:
+def draw_detector_noise(n: int, cfg: SampleFlightConfig, rng: np.random.Generator) -> OnboardDetectorDraws:
     missed = np.zeros(n, bool)
     u = rng.random(n)
     for k in range(n):
@@ -412,10 +416,10 @@ def draw_detector_noise(n: int, cfg: SampleFlightConfig, rng: np.random.Generato
     fp = rng.random(n) < cfg.false_positive_p
     fp_box = np.column_stack([rng.uniform(0.1, 0.9, (n, 2)), rng.uniform(0.6, 1.3, (n, 2))])
     fp_conf = rng.uniform(0.3, 0.55, n)
-    return DetectorNoise(missed, offset, size_scale, confidence, fp, fp_box, fp_conf)
+    return OnboardDetectorDraws(missed, offset, size_scale, confidence, fp, fp_box, fp_conf)
 
 
-def detect(true_box: np.ndarray, visible: bool, noise: DetectorNoise, k: int, width: int, height: int
+def detect(true_box: np.ndarray, visible: bool, noise: OnboardDetectorDraws, k: int, width: int, height: int
            ) -> tuple[np.ndarray | None, list[tuple[np.ndarray, float]]]:
     """Frame k's detections: (the pad's reported box or None, [(box, confidence), ...] all boxes)."""
     boxes: list[tuple[np.ndarray, float]] = []
@@ -742,6 +746,6 @@ def sample_flight_path(cache_dir: str | Path | None = None, *, seconds: float = 
 
 __all__ = [
     "COMMAND_TOPIC", "DETECTIONS_TOPIC", "GIMBAL_TOPIC", "IMAGE_TOPIC", "PAD_CLASS", "TOPICS", "TRUTH_FILE",
-    "DetectorNoise", "SampleFlightConfig", "SampleTruth", "default_cache_dir", "draw_detector_noise",
+    "OnboardDetectorDraws", "SampleFlightConfig", "SampleTruth", "default_cache_dir", "draw_detector_noise",
     "render_sample_flight", "sample_flight_path", "simulate_flight", "vision_msgs_typestore",
 ]

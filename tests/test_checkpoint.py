@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from flightrl.agents.buffers import ReplayBuffer
-from flightrl.agents.ddpg import DDPGAgent, DDPGConfig
+from flightrl.agents.config import cleanrl_ddpg
+from flightrl.agents.ddpg import DDPGAgent
 from flightrl.errors import CheckpointError
 from flightrl.train.checkpoint import (
     latest_checkpoint,
@@ -20,18 +21,19 @@ from flightrl.train.checkpoint import (
     save_checkpoint,
     save_policy,
 )
-from tests.test_ddpg import PointingTask, train_steps
+from tests.test_ddpg import Loop, PointingTask, train_steps
 
 # OU noise, TD3 smoothing and twin critics: every kind of saved randomness and state is exercised.
-RESUME_CONFIG = DDPGConfig(hidden=(32, 32), learning_starts=64, batch_size=32, noise="ou", policy_noise=0.2,
-                           twin_critics=True, critic_layernorm=True, n_step=2, utd_ratio=2, seed=3)
+RESUME_CONFIG = cleanrl_ddpg(hidden=(32, 32), noise="ou", policy_noise=0.2, twin_critics=True, critic_layernorm=True,
+                             seed=3)
+RESUME_LOOP = Loop(learning_starts=64, batch_size=32, n_step=2, utd_ratio=2)
 NUM_ENVS, HALF = 4, 40
 
 
 def fresh_run():
     agent = DDPGAgent(1, 1, RESUME_CONFIG)
     env = PointingTask(NUM_ENVS, seed=11)
-    buffer = ReplayBuffer(1000, 1, 1, num_envs=NUM_ENVS, n_step=RESUME_CONFIG.n_step, gamma=RESUME_CONFIG.gamma,
+    buffer = ReplayBuffer(1000, 1, 1, num_envs=NUM_ENVS, n_step=RESUME_LOOP.n_step, gamma=RESUME_LOOP.gamma,
                           seed=5)
     return agent, env, buffer
 
@@ -47,10 +49,10 @@ def everything(agent: DDPGAgent) -> list[torch.Tensor]:
 
 def test_killed_and_resumed_run_ends_with_the_same_weights(tmp_path):
     agent, env, buffer = fresh_run()
-    train_steps(agent, env, buffer, 0, 2 * HALF)
+    train_steps(agent, env, buffer, 0, 2 * HALF, RESUME_LOOP)
 
     first, env1, buffer1 = fresh_run()
-    train_steps(first, env1, buffer1, 0, HALF)
+    train_steps(first, env1, buffer1, 0, HALF, RESUME_LOOP)
     save_checkpoint(tmp_path, first, {"online": buffer1}, rngs={"env": env1.state()}, counters={"step": HALF},
                     config={"note": "pointing task"})
     del first, env1, buffer1  # the process dies here
@@ -59,7 +61,7 @@ def test_killed_and_resumed_run_ends_with_the_same_weights(tmp_path):
     assert ckpt.step == HALF and ckpt.counters == {"step": HALF} and ckpt.config == {"note": "pointing task"}
     env2 = PointingTask(NUM_ENVS, seed=999)  # a new env whose state comes from the checkpoint
     env2.load(ckpt.rngs["env"])
-    train_steps(ckpt.agent, env2, ckpt.buffers["online"], HALF, 2 * HALF)
+    train_steps(ckpt.agent, env2, ckpt.buffers["online"], HALF, 2 * HALF, RESUME_LOOP)
 
     assert ckpt.agent.counters == agent.counters and agent.counters.updates > 100
     pairs = list(zip(everything(agent), everything(ckpt.agent), strict=True))
@@ -70,7 +72,7 @@ def test_killed_and_resumed_run_ends_with_the_same_weights(tmp_path):
 
 def test_torch_global_rng_is_restored(tmp_path):
     torch.manual_seed(0)
-    save_checkpoint(tmp_path, DDPGAgent(2, 1, DDPGConfig(hidden=(8, 8))), step=1)
+    save_checkpoint(tmp_path, DDPGAgent(2, 1, cleanrl_ddpg(hidden=(8, 8))), step=1)
     expected = torch.rand(2)
     torch.rand(5)  # the run goes on, then dies
     load_checkpoint(tmp_path)
@@ -78,7 +80,7 @@ def test_torch_global_rng_is_restored(tmp_path):
 
 
 def test_caller_rngs_restore_their_sequences(tmp_path):
-    agent = DDPGAgent(2, 1, DDPGConfig(hidden=(8, 8)))
+    agent = DDPGAgent(2, 1, cleanrl_ddpg(hidden=(8, 8)))
     numpy_rng, torch_rng = np.random.default_rng(1), torch.Generator().manual_seed(2)
     save_checkpoint(tmp_path, agent, rngs={"np": numpy_rng, "torch": torch_rng, "env": {"seed": 4}}, step=1)
     rngs = load_checkpoint(tmp_path).rngs
@@ -106,7 +108,7 @@ def test_a_crash_while_saving_leaves_the_previous_checkpoint_latest(tmp_path):
 
 
 def test_old_checkpoints_are_pruned_to_keep_last(tmp_path):
-    agent = DDPGAgent(2, 1, DDPGConfig(hidden=(8, 8)))
+    agent = DDPGAgent(2, 1, cleanrl_ddpg(hidden=(8, 8)))
     for step in (1, 2, 3, 4):
         save_checkpoint(tmp_path, agent, step=step, keep_last=2)
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["latest", "step-3", "step-4"]
@@ -114,9 +116,9 @@ def test_old_checkpoints_are_pruned_to_keep_last(tmp_path):
 
 
 def test_checkpoint_of_another_config_is_refused_saying_what_differs(tmp_path):
-    save_checkpoint(tmp_path, DDPGAgent(1, 1, DDPGConfig(hidden=(8, 8))), step=1)
+    save_checkpoint(tmp_path, DDPGAgent(1, 1, cleanrl_ddpg(hidden=(8, 8))), step=1)
     with pytest.raises(CheckpointError, match=r"obs_dim 1 saved, 11 here.*act_dim 1 saved, 2 here.*hidden \[8, 8\]"):
-        load_checkpoint(tmp_path, DDPGAgent(11, 2, DDPGConfig(hidden=(16, 16))))
+        load_checkpoint(tmp_path, DDPGAgent(11, 2, cleanrl_ddpg(hidden=(16, 16))))
     with pytest.raises(CheckpointError, match="obs_dim 1 saved, 11 expected"):
         load_checkpoint(tmp_path, obs_dim=11)
 
@@ -133,8 +135,8 @@ def test_missing_run_folder_or_checkpoint_is_a_checkpoint_error(tmp_path):
 
 def two_agents():
     """Two agents of the same shape with different weights (seeds), as a run's best and latest."""
-    config = DDPGConfig(hidden=(8, 8))
-    return DDPGAgent(3, 2, DDPGConfig(hidden=(8, 8), seed=1)), DDPGAgent(3, 2, config)
+    config = cleanrl_ddpg(hidden=(8, 8))
+    return DDPGAgent(3, 2, cleanrl_ddpg(hidden=(8, 8), seed=1)), DDPGAgent(3, 2, config)
 
 
 def actor_equal(a: DDPGAgent, b: DDPGAgent) -> bool:

@@ -2,22 +2,19 @@
 
 from __future__ import annotations
 
-import copy
 import json
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 import torch
 
 from flightrl.agents.buffers import Batch, ReplayBuffer
+from flightrl.agents.config import AgentConfig, cleanrl_ddpg
 from flightrl.agents.ddpg import (
     DDPGAgent,
-    DDPGConfig,
-    MultiSeedDDPG,
     NonFiniteBatchError,
     OrnsteinUhlenbeckNoise,
-    adam_step,
     q_filtered_bc,
 )
 from flightrl.agents.networks import Critic, EnsembleLayerNorm
@@ -55,13 +52,23 @@ class PointingTask:
         self.rng.bit_generator.state = state["rng"]
 
 
-POINTING_CONFIG = DDPGConfig(hidden=(64, 64), gamma=0.9, learning_starts=256, batch_size=128, policy_delay=1,
-                             actor_lr=1e-3, critic_lr=1e-3, noise_sigma=0.2, utd_ratio=4, seed=0)
+@dataclass(frozen=True)
+class Loop:
+    """What `train_steps` reads: the loop's share of a `TrainConfig` (defaults: CleanRL's, one update per step)."""
+
+    learning_starts: int
+    batch_size: int
+    gamma: float = 0.99
+    n_step: int = 1
+    utd_ratio: int = 1
 
 
-def train_steps(agent: DDPGAgent, env: PointingTask, buffer: ReplayBuffer, start: int, stop: int) -> None:
+POINTING_CONFIG = cleanrl_ddpg(hidden=(64, 64), policy_delay=1, actor_lr=1e-3, critic_lr=1e-3, noise_sigma=0.2, seed=0)
+POINTING_LOOP = Loop(learning_starts=256, batch_size=128, gamma=0.9, utd_ratio=4)
+
+
+def train_steps(agent: DDPGAgent, env: PointingTask, buffer: ReplayBuffer, start: int, stop: int, cfg: Loop) -> None:
     """The training loop of `flightrl.agents.ddpg`'s docstring, on the pointing task."""
-    cfg = agent.config
     for step in range(start, stop):
         obs = env.obs()
         warming = step * env.num_envs < cfg.learning_starts
@@ -96,9 +103,9 @@ def one_thread():
 def test_ddpg_learns_the_pointing_task_to_near_optimal(one_thread):
     agent = DDPGAgent(1, 1, POINTING_CONFIG)
     env = PointingTask(8, seed=0)
-    buffer = ReplayBuffer(20_000, 1, 1, num_envs=8, gamma=POINTING_CONFIG.gamma)
+    buffer = ReplayBuffer(20_000, 1, 1, num_envs=8, n_step=POINTING_LOOP.n_step, gamma=POINTING_LOOP.gamma)
     before = mean_offset(agent)
-    train_steps(agent, env, buffer, 0, 300)  # ~1100 updates
+    train_steps(agent, env, buffer, 0, 300, POINTING_LOOP)  # ~1100 updates
     # Optimal: first move leaves max(0, |x|-0.5) (mean 0.125 over the starts), then 0: 0.025 per step.
     # Doing nothing scores 0.5.
     after = mean_offset(agent)
@@ -122,7 +129,7 @@ def parameters(agent: DDPGAgent) -> list[torch.Tensor]:
                                                           ("obs", np.inf, "obs: 0 NaN, 3 Inf"),
                                                           ("action", -np.inf, "action: 0 NaN, 3 Inf")])
 def test_non_finite_batch_is_refused_before_any_optimizer_step(field, value, expected):
-    agent = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), policy_delay=1))
+    agent = DDPGAgent(3, 2, cleanrl_ddpg(hidden=(16, 16), policy_delay=1))
     rng = np.random.default_rng(0)
     agent.update(small_batch(rng))
     before, steps_before = parameters(agent), agent.critic_optimizer.state_dict()["state"][0]["step"].clone()
@@ -137,7 +144,7 @@ def test_non_finite_batch_is_refused_before_any_optimizer_step(field, value, exp
 
 
 def test_act_is_batched_bounded_and_deterministic_without_exploration():
-    agent = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), noise_sigma=5.0), action_low=-2.0, action_high=2.0)
+    agent = DDPGAgent(3, 2, cleanrl_ddpg(hidden=(16, 16), noise_sigma=5.0), action_low=-2.0, action_high=2.0)
     obs = np.random.default_rng(0).normal(size=(10, 3)).astype(np.float32)
     greedy = agent.act(obs)
     assert greedy.shape == (10, 2) and greedy.dtype == np.float32
@@ -149,7 +156,7 @@ def test_act_is_batched_bounded_and_deterministic_without_exploration():
 
 
 def test_soft_update_moves_targets_tau_of_the_way():
-    agent = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), tau=0.25))
+    agent = DDPGAgent(3, 2, cleanrl_ddpg(hidden=(16, 16), tau=0.25))
     with torch.no_grad():
         for p in agent._online_params:
             p.add_(1.0)
@@ -160,7 +167,7 @@ def test_soft_update_moves_targets_tau_of_the_way():
 
 
 def test_td3_twin_critics_layernorm_and_smoothing_update():
-    cfg = DDPGConfig(hidden=(32, 32), twin_critics=True, critic_layernorm=True, policy_noise=0.2, policy_delay=2)
+    cfg = cleanrl_ddpg(hidden=(32, 32), twin_critics=True, critic_layernorm=True, policy_noise=0.2, policy_delay=2)
     agent = DDPGAgent(3, 2, cfg)
     rng = np.random.default_rng(1)
     q = agent.critic(torch.zeros(5, 3), torch.zeros(5, 2))
@@ -176,7 +183,7 @@ def test_td3_twin_critics_layernorm_and_smoothing_update():
 
 
 def test_behaviour_cloning_warm_start_imitates_the_offline_actions():
-    agent = DDPGAgent(1, 1, DDPGConfig(hidden=(32, 32), bc_warmstart_steps=400, actor_lr=3e-3, policy_delay=4))
+    agent = DDPGAgent(1, 1, cleanrl_ddpg(hidden=(32, 32), bc_warmstart_steps=400, actor_lr=3e-3, policy_delay=4))
     rng = np.random.default_rng(0)
     obs = rng.uniform(-1, 1, (2000, 1)).astype(np.float32)
     pilot = np.clip(-2 * obs, -1, 1)  # the pilot's (optimal) answer on the pointing task
@@ -201,7 +208,7 @@ def test_q_filter_keeps_only_rows_where_the_recorded_action_is_valued_higher():
 
 
 def test_q_filtered_bc_pulls_the_actor_only_towards_preferred_recorded_actions():
-    cfg = DDPGConfig(hidden=(16, 16), policy_delay=1)
+    cfg = cleanrl_ddpg(hidden=(16, 16), policy_delay=1)
     plain, cloning = DDPGAgent(3, 2, cfg), DDPGAgent(3, 2, replace(cfg, bc_weight=100.0))
     rng = np.random.default_rng(0)
     batch = replace(small_batch(rng), n_offline=32)  # all rows recorded
@@ -243,16 +250,34 @@ def test_ou_noise_is_correlated_and_resets_per_env():
 
 
 def test_config_round_trips_through_json_and_rejects_unknown_keys():
-    cfg = DDPGConfig(hidden=(64, 32), twin_critics=True, n_step=3, noise="ou")
-    assert DDPGConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    cfg = cleanrl_ddpg(hidden=(64, 32), twin_critics=True, noise="ou")
+    assert AgentConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     with pytest.raises(ConfigError, match="lerning_rate"):
-        DDPGConfig.from_dict({"lerning_rate": 1e-3})
+        AgentConfig.from_dict({"lerning_rate": 1e-3})
     with pytest.raises(ConfigError, match="noise"):
-        DDPGConfig(noise="pink")
+        AgentConfig(noise="pink")
+
+
+# A version-1 run's "ddpg" config as `flightrl train` saved it before the split (its `default_ddpg()`):
+# the agent's settings and the loop's together.
+V1_DDPG_CONFIG = {
+    "gamma": 0.95, "tau": 0.005, "actor_lr": 3e-4, "critic_lr": 3e-4, "batch_size": 256, "hidden": [128, 128],
+    "buffer_size": 1_000_000, "learning_starts": 2_000, "noise": "gaussian", "noise_sigma": 0.05, "ou_theta": 0.15,
+    "policy_noise": 0.1, "noise_clip": 0.5, "policy_delay": 2, "twin_critics": True, "critic_layernorm": True,
+    "n_step": 3, "utd_ratio": 2, "offline_ratio": 0.5, "offline_ratio_decay_steps": 5_000, "bc_warmstart_steps": 0,
+    "bc_weight": 1.0, "seed": 4, "device": "cpu",
+}
+
+
+def test_a_version_1_ddpg_config_loads_without_its_loop_keys_and_an_unknown_key_is_still_refused():
+    assert AgentConfig.from_dict(json.loads(json.dumps(V1_DDPG_CONFIG))) == AgentConfig(seed=4)
+    with pytest.raises(ConfigError, match="lerning_rate") as err:
+        AgentConfig.from_dict({**V1_DDPG_CONFIG, "lerning_rate": 1e-3})
+    assert "gamma" not in str(err.value)  # only the unknown key is named, not the loop's
 
 
 def test_state_dict_restores_and_refuses_another_architecture():
-    cfg = DDPGConfig(hidden=(16, 16), noise="ou", policy_delay=1)
+    cfg = cleanrl_ddpg(hidden=(16, 16), noise="ou", policy_delay=1)
     agent = DDPGAgent(3, 2, cfg)
     rng = np.random.default_rng(0)
     for _ in range(3):
@@ -265,98 +290,23 @@ def test_state_dict_restores_and_refuses_another_architecture():
     clone.update(batch), agent.update(batch)
     for a, b in zip(parameters(agent), parameters(clone), strict=True):
         assert torch.equal(a, b)
-    other = DDPGAgent(4, 2, DDPGConfig(hidden=(32, 16)))
+    other = DDPGAgent(4, 2, cleanrl_ddpg(hidden=(32, 16)))
     with pytest.raises(CheckpointError, match=r"obs_dim 3 saved, 4 here.*hidden \[16, 16\] saved, \[32, 16\] here"):
         other.load_state_dict(agent.state_dict())
 
 
 def test_init_from_copies_networks_but_starts_learning_afresh():
     rng = np.random.default_rng(0)
-    trained = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), policy_delay=1))
+    trained = DDPGAgent(3, 2, cleanrl_ddpg(hidden=(16, 16), policy_delay=1))
     for _ in range(3):
         trained.update(small_batch(rng))
-    fresh = DDPGAgent(3, 2, DDPGConfig(hidden=(16, 16), policy_delay=1, seed=1, actor_lr=1e-4))
+    fresh = DDPGAgent(3, 2, cleanrl_ddpg(hidden=(16, 16), policy_delay=1, seed=1, actor_lr=1e-4))
     fresh.init_from(trained)
     for a, b in zip(parameters(trained), parameters(fresh), strict=True):
         assert torch.equal(a, b)
     assert fresh.counters.updates == 0 and not fresh.critic_optimizer.state
     with pytest.raises(CheckpointError, match="hidden"):
-        DDPGAgent(3, 2, DDPGConfig(hidden=(8, 8))).init_from(trained)
-
-
-@pytest.mark.parametrize(("config", "seeds"), [
-    (DDPGConfig(hidden=(32, 32), policy_delay=2), [3, 7, 11]),
-    (DDPGConfig(hidden=(32, 32), policy_delay=2, twin_critics=True, critic_layernorm=True, policy_noise=0.2), [3, 7]),
-    (DDPGConfig(hidden=(32, 32), policy_delay=3, bc_warmstart_steps=2, noise="ou"), [3, 7]),
-    (DDPGConfig(hidden=(32, 32), policy_delay=1, twin_critics=True, policy_noise=0.2), [5]),
-    (DDPGConfig(hidden=(32, 32), policy_delay=1, twin_critics=True, bc_weight=0.5), [3, 7]),
-], ids=["ddpg", "td3-layernorm", "bc-warmstart-ou", "td3-one-seed", "q-filtered-bc"])
-def test_multi_seed_ensemble_learns_what_separate_agents_learn(config, seeds):
-    multi = MultiSeedDDPG(3, 2, config, seeds=seeds)
-    separate = [DDPGAgent(3, 2, replace(config, seed=s)) for s in seeds]
-    rng = np.random.default_rng(0)
-    for _ in range(6):
-        batches = [replace(small_batch(rng), n_offline=12) for _ in seeds]  # 12 recorded rows each
-        metrics = multi.update(batches)
-        singles = [agent.update(batch) for agent, batch in zip(separate, batches, strict=True)]
-        assert set(metrics) == set(singles[0])
-        for name, values in metrics.items():
-            torch.testing.assert_close(values, torch.stack([m[name] for m in singles]), rtol=1e-4, atol=1e-5)
-    obs = rng.normal(size=(len(seeds), 4, 3)).astype(np.float32)
-    explored = multi.act(obs, explore=True)
-    for i, (synced, agent) in enumerate(zip(multi.sync_agents(), separate, strict=True)):
-        assert synced.counters == agent.counters
-        for a, b in zip(parameters(synced), parameters(agent), strict=True):
-            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
-        for opt in ("actor_optimizer", "critic_optimizer"):
-            ours, theirs = (getattr(x, opt).state_dict()["state"] for x in (synced, agent))
-            assert ours.keys() == theirs.keys()
-            for key in theirs:
-                for moment in ("step", "exp_avg", "exp_avg_sq"):
-                    torch.testing.assert_close(ours[key][moment], theirs[key][moment], rtol=1e-4, atol=1e-6)
-        np.testing.assert_allclose(explored[i], agent.act(obs[i], explore=True), atol=1e-5)
-    assert all(values.shape == (len(seeds),) for values in metrics.values())
-    if len(seeds) > 1:  # the seeds really differ (else the comparison above would prove little)
-        assert not torch.allclose(multi.actor.layers[0].weight[0], multi.actor.layers[0].weight[1])
-
-
-def test_multi_seed_wants_one_batch_per_seed():
-    multi = MultiSeedDDPG(3, 2, DDPGConfig(hidden=(8, 8)), seeds=[0, 1])
-    with pytest.raises(ConfigError, match="1 batches for 2 seeds"):
-        multi.update([small_batch(np.random.default_rng(0))])
-    rng = np.random.default_rng(0)
-    with pytest.raises(ConfigError, match=r"offline rows per batch differ: \[4, 0\]"):
-        multi.update([replace(small_batch(rng), n_offline=4), small_batch(rng)])
-
-
-def test_adam_step_matches_torch_fused_adam_bit_for_bit_through_a_state_reload():
-    torch.manual_seed(0)
-    ours = [torch.nn.Parameter(torch.randn(4, 3)), torch.nn.Parameter(torch.randn(3))]
-    theirs = [torch.nn.Parameter(p.detach().clone()) for p in ours]
-    opt_ours = torch.optim.Adam(ours, lr=1e-2, fused=True)
-    opt_theirs = torch.optim.Adam(theirs, lr=1e-2, fused=True)
-
-    def step_both():
-        for a, b in zip(ours, theirs, strict=True):
-            a.grad = torch.randn_like(a)
-            b.grad = a.grad.clone()
-        adam_step(opt_ours)
-        opt_theirs.step()
-
-    for _ in range(3):  # the first creates the state (torch's own step), the others take the short cut
-        step_both()
-    # New state tensors (a copy: torch's load keeps the tensors it is given): the short cut must use them.
-    opt_ours.load_state_dict(copy.deepcopy(opt_theirs.state_dict()))
-    for _ in range(3):
-        step_both()
-    for a, b in zip(ours, theirs, strict=True):
-        assert torch.equal(a, b)
-    assert int(opt_ours.state[ours[0]]["step"]) == 6 == int(opt_theirs.state[theirs[0]]["step"])
-    ours[1].grad = None  # a parameter without gradient: torch's step, which leaves it alone
-    ours[0].grad = torch.ones_like(ours[0])
-    before = ours[1].detach().clone()
-    adam_step(opt_ours)
-    assert torch.equal(ours[1], before) and int(opt_ours.state[ours[0]]["step"]) == 7
+        DDPGAgent(3, 2, cleanrl_ddpg(hidden=(8, 8))).init_from(trained)
 
 
 def test_ensemble_layernorm_normalises_each_member_with_its_own_gain_and_offset():

@@ -132,14 +132,14 @@ def test_vector_env_state_snapshot_resumes_exactly(flight):
     actions = rng.uniform(-1, 1, (80, 6, 2)).astype(np.float32)
     for a in actions[:20]:
         envs.step(a)
-    snapshot = envs.get_state()
+    snapshot = envs.state_dict()
 
     def run_on(env):
         return [np.concatenate([o.ravel(), r, te, tr]) for o, r, te, tr, _ in (env.step(a) for a in actions[20:])]
 
     first = run_on(envs)
     other = GimbalTrackVectorEnv(6, flight, wind="mixed", path="random")
-    other.set_state(snapshot)
+    other.load_state_dict(snapshot)
     np.testing.assert_array_equal(np.array(first), np.array(run_on(other)))
-    envs.set_state(snapshot)  # and the snapshot was a copy: the run after it did not change it
+    envs.load_state_dict(snapshot)  # and the snapshot was a copy: the run after it did not change it
     np.testing.assert_array_equal(np.array(first), np.array(run_on(envs)))

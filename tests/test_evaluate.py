@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 
@@ -10,11 +9,15 @@ import numpy as np
 import pytest
 import torch
 
+from flightrl.agents.config import AgentConfig
 from flightrl.agents.pid import PIDGains
 from flightrl.cli import main
 from flightrl.env.config import EnvConfig
+from flightrl.env.policy_input import ERROR_RATE_GAIN, with_delta
+from flightrl.train import controllers as ctl
 from flightrl.train import evaluate as ev
-from flightrl.train.train import TrainConfig, default_ddpg, train
+from flightrl.train.config import TrainConfig
+from flightrl.train.train import train
 from tests.factory import make_dataset
 
 SPEC_KEYS = {"controller", "wind", "path", "episodes", "steps", "x_total_error_m", "y_total_error_m",
@@ -36,10 +39,10 @@ def flight(dataset):
 @pytest.fixture(scope="module")
 def ddpg_run(dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("evalruns") / "policy"
-    ddpg = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=40)
     env = EnvConfig(path="random", episode_steps=40)
     train(TrainConfig(dataset=str(dataset), out=str(out), steps=120, num_envs=2, eval_every=0, eval_episodes=1,
-                      checkpoint_every=120, env=env, ddpg=ddpg), progress=False)
+                      checkpoint_every=120, batch_size=32, learning_starts=40, env=env,
+                      agent=AgentConfig(hidden=(16, 16))), progress=False)
     return out
 
 
@@ -49,12 +52,12 @@ def square_config(flight, **overrides):
 
 def test_identical_seeds_give_every_controller_the_same_disturbances(flight):
     cfg = square_config(flight)
-    pid = ev.rollout(flight, cfg, ev.make_controller("pid", cfg, 3, pid_gains=PIDGains()), episodes=3, seed=5)
-    ibvs = ev.rollout(flight, cfg, ev.make_controller("ibvs", cfg, 3), episodes=3, seed=5)
+    pid = ev.rollout(flight, cfg, ctl.make_controller("pid", cfg, 3, pid_gains=PIDGains()), episodes=3, seed=5)
+    ibvs = ev.rollout(flight, cfg, ctl.make_controller("ibvs", cfg, 3), episodes=3, seed=5)
     assert np.array_equal(pid.wind_force, ibvs.wind_force)
     assert np.array_equal(pid.target_xy, ibvs.target_xy)
     assert not np.array_equal(pid.aim_xy, ibvs.aim_xy)  # the controllers did differ
-    other = ev.rollout(flight, cfg, ev.make_controller("ibvs", cfg, 3), episodes=3, seed=6)
+    other = ev.rollout(flight, cfg, ctl.make_controller("ibvs", cfg, 3), episodes=3, seed=6)
     assert not np.array_equal(other.wind_force, ibvs.wind_force)
     # The whole path is one episode: nothing ended it early.
     assert pid.steps == 60 and not np.isnan(pid.pixel_error).any()
@@ -62,7 +65,7 @@ def test_identical_seeds_give_every_controller_the_same_disturbances(flight):
 
 def test_summary_is_the_mean_of_episodes_with_a_t_interval(flight):
     cfg = square_config(flight)
-    r = ev.rollout(flight, cfg, ev.make_controller("ibvs", cfg, 4), episodes=4, seed=0)
+    r = ev.rollout(flight, cfg, ctl.make_controller("ibvs", cfg, 4), episodes=4, seed=0)
     out = ev.summarize(r, controller="ibvs", wind=cfg.wind, path=cfg.path)
     per = np.array(out["per_episode"]["total_error_m"])
     assert out["total_error_m"] == pytest.approx(per.mean())
@@ -74,7 +77,7 @@ def test_summary_is_the_mean_of_episodes_with_a_t_interval(flight):
 
 def test_policy_history_restarts_with_each_episode(ddpg_run, flight):
     cfg = square_config(flight)
-    ctrl = ev.load_run_controller(ddpg_run, 2, cfg)
+    ctrl = ctl.load_run_controller(ddpg_run, 2, cfg)
     obs = np.zeros((2, 11), np.float32)
     obs[:, 0] = 0.02
     ctrl.act(obs)
@@ -83,8 +86,8 @@ def test_policy_history_restarts_with_each_episode(ddpg_run, flight):
     moved[:, 0] = 0.03
     ctrl.reset(np.array([True, False]))
     ctrl.act(moved)
-    x = ev.with_delta(moved, np.where([[True], [False]], moved, obs))
-    assert x[0, -2] == 0.0 and x[1, -2] == pytest.approx(ev.ERROR_RATE_GAIN * 0.01)
+    x = with_delta(moved, np.where([[True], [False]], moved, obs))
+    assert x[0, -2] == 0.0 and x[1, -2] == pytest.approx(ERROR_RATE_GAIN * 0.01)
 
 
 def test_cli_json_has_the_spec_keys_and_reproduces_exactly(dataset, ddpg_run, tmp_path, capsys):
@@ -123,9 +126,9 @@ def run_with_an_earlier_best(ddpg_run, tmp_path):
 
 
 def test_a_finished_run_is_evaluated_with_its_best_policy(ddpg_run, flight):
-    controller = ev.load_run_controller(ddpg_run, 1, square_config(flight))
+    controller = ctl.load_run_controller(ddpg_run, 1, square_config(flight))
     assert controller.source == {"checkpoint": "best", "checkpoint_step": 120}  # eval_every=0: the end's
-    latest = ev.load_run_controller(ddpg_run, 1, square_config(flight), checkpoint="latest")
+    latest = ctl.load_run_controller(ddpg_run, 1, square_config(flight), checkpoint="latest")
     assert latest.source == {"checkpoint": "latest", "checkpoint_step": 120}
 
 

@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from flightrl.agents.buffers import Batch
-from flightrl.agents.ddpg import DDPGAgent, DDPGConfig
+from flightrl.agents.config import cleanrl_ddpg
+from flightrl.agents.ddpg import DDPGAgent
 from flightrl.cli import main
 from flightrl.train.checkpoint import save_checkpoint, save_policy
 from flightrl.train.export import NumpyPolicy, export_numpy, export_onnx
@@ -23,7 +24,7 @@ OBS_DIM, ACT_DIM = 11, 2  # the gimbal env's sizes
 @pytest.fixture(scope="module")
 def trained_agent():
     """An agent moved away from its initialisation by a few updates, with a non-unit action range."""
-    agent = DDPGAgent(OBS_DIM, ACT_DIM, DDPGConfig(hidden=(64, 48), policy_delay=1, actor_lr=1e-2),
+    agent = DDPGAgent(OBS_DIM, ACT_DIM, cleanrl_ddpg(hidden=(64, 48), policy_delay=1, actor_lr=1e-2),
                       action_low=-2.0, action_high=1.0)
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -102,7 +103,7 @@ def test_export_cli_reads_the_latest_checkpoint(trained_agent, tmp_path, capsys)
 def test_export_cli_takes_best_by_default_and_latest_on_request(trained_agent, tmp_path, capsys):
     run_dir = tmp_path / "run"
     save_checkpoint(run_dir, trained_agent, step=200)
-    earlier = DDPGAgent(OBS_DIM, ACT_DIM, DDPGConfig(hidden=(64, 48), seed=7), action_low=-2.0, action_high=1.0)
+    earlier = DDPGAgent(OBS_DIM, ACT_DIM, cleanrl_ddpg(hidden=(64, 48), seed=7), action_low=-2.0, action_high=1.0)
     save_policy(run_dir, earlier, {"env_step": 120, "total_error_m": 3.5})
     obs = observations(16)
     assert np.abs(earlier.act(obs) - trained_agent.act(obs)).max() > 1e-2  # two different policies

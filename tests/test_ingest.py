@@ -126,6 +126,33 @@ def test_profile_names_topics_and_flags_beat_it(tmp_path, flight):
     assert meta.topics["gimbal"] == attitude and meta.topics["command"] == written.topics["command"]
 
 
+def test_flags_map_to_ingest_options(tmp_path):
+    """`flightrl ingest`'s flags fill IngestOptions field by field; keyword changes replace fields."""
+    import argparse
+
+    from flightrl.cli.ingest import add_arguments, options_from_args
+    from flightrl.ingest.pipeline import IngestOptions, ingest
+    from flightrl.ingest.sources import TopicOverrides
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    profile = tmp_path / "drone.yaml"
+    profile.write_text("gimbal_topic: /attitude\ncommand: /nope\n")
+    args = parser.parse_args(["f.bag", "--out", "ds", "--profile", str(profile), "--command-topic", "/cmd",
+                              "--fps", "5", "--detector", "pad", "--classes", "2", "--fixed-angles", "15", "-70",
+                              "--hfov", "90", "--altitude", "12", "--repo-id", "local/x", "--overwrite",
+                              "--no-progress"])
+    options = options_from_args(args)
+    assert options == IngestOptions(topics=TopicOverrides(gimbal="/attitude", command="/cmd"), fps=5,
+                                    detector="pad", classes=["2"], fixed_angles=(15.0, -70.0), hfov_deg=90.0,
+                                    altitude_m=12.0, repo_id="local/x", overwrite=True, progress=False)
+    assert dataclasses.asdict(options)["topics"]["gimbal"] == "/attitude"
+    assert options_from_args(parser.parse_args(["f.bag", "--out", "ds"])) == IngestOptions()
+    assert options.sync_config().fps == 5 and IngestOptions().sync_config().fps is None
+    with pytest.raises(TypeError):  # a keyword change must name a field
+        ingest(tmp_path / "f.bag", tmp_path / "ds", detectr="pad")
+
+
 def test_no_gimbal_stream_records_fixed_angles(tmp_path):
     flight = bagfactory.make_flight(8, width=32, height=24, gimbal=False, commands=False, detections=False)
     written = bagfactory.write_ros2_bag(tmp_path / "f", flight, storage="sqlite3")
@@ -374,7 +401,7 @@ def test_int8_yolo_ingest_quantises_once_and_reuses_the_cache(tmp_path, capsys):
 
 def test_int8_needs_the_yolo_detector(tmp_path, flight, capsys):
     from flightrl.errors import ConfigError
-    from flightrl.ingest.pipeline import ingest
+    from flightrl.ingest.pipeline import IngestOptions, ingest
 
     written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
     out = tmp_path / "ds"
@@ -382,6 +409,6 @@ def test_int8_needs_the_yolo_detector(tmp_path, flight, capsys):
                           "--int8", "--detector yolo")
     assert_failed_cleanly(ingest_cli(written.path, "--out", out, "--int8"), capsys, out, "--int8")
     with pytest.raises(ConfigError) as info:  # the Python entry refuses it too, before reading anything
-        ingest(tmp_path / "missing.bag", out, detector="none", int8=True)
+        ingest(tmp_path / "missing.bag", out, IngestOptions(detector="none", int8=True))
     assert info.value.where == "--int8"
     assert not out.exists() and leftovers(tmp_path, "ds") == []

@@ -111,7 +111,8 @@ def test_a_table_row_is_reproduced_by_evaluating_the_saved_controller(smoke, tri
     import torch
 
     from flightrl.env.gimbal_env import open_flight
-    from flightrl.train.evaluate import evaluate, load_run_controller
+    from flightrl.train.controllers import load_run_controller
+    from flightrl.train.evaluate import evaluate
 
     torch.set_num_threads(1)  # as in the trial
     spec = json.loads((smoke / rp.TRIALS_DIR / trial / rp.SPEC_FILE).read_text())
@@ -226,9 +227,9 @@ def test_bad_input_exits_2_before_ray_starts(tmp_path, capsys):
 
 
 def test_trials_train_the_papers_ddpg_without_imitation(tmp_path):
-    from flightrl.train.train import default_ddpg
+    from flightrl.train.config import TrainConfig
 
     spec = rp.TrialSpec(name="rlc01", controller="ddpg", reward_mode="1", rlc=1, steps=100)
     cfg = rp.train_config(spec, rp.BUDGETS["small"], "ds", tmp_path / "run", None)
-    assert default_ddpg().bc_weight > 0 and cfg.ddpg.bc_weight == 0.0  # flightrl train imitates; the paper did not
-    assert cfg.ddpg.offline_ratio == default_ddpg().offline_ratio and cfg.env.path == "random"
+    assert TrainConfig().agent.bc_weight > 0 and cfg.agent.bc_weight == 0.0  # flightrl train imitates; the paper did not
+    assert cfg.offline_ratio == TrainConfig().offline_ratio and cfg.env.path == "random"

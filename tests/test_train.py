@@ -12,10 +12,12 @@ import math
 import pytest
 import torch
 
+from flightrl.agents.config import AgentConfig
 from flightrl.cli import main
 from flightrl.env.config import EnvConfig
 from flightrl.errors import CheckpointError, DatasetError
-from flightrl.train.train import TrainConfig, default_ddpg, train
+from flightrl.train.config import TrainConfig
+from flightrl.train.train import train
 from tests.factory import make_dataset
 
 
@@ -26,10 +28,9 @@ def dataset(tmp_path_factory):
 
 def small_config(dataset, out, **changes) -> TrainConfig:
     """A run of a few hundred env steps with tiny networks: seconds, but every part of the loop runs."""
-    ddpg = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=60)
     env = EnvConfig(reward_mode="4", wind="continuous", path="random", episode_steps=40)
     base = TrainConfig(dataset=str(dataset), out=str(out), steps=240, num_envs=2, eval_every=40, eval_episodes=2,
-                       checkpoint_every=80, env=env, ddpg=ddpg)
+                       checkpoint_every=80, batch_size=32, learning_starts=60, env=env, agent=AgentConfig(hidden=(16, 16)))
     return dataclasses.replace(base, **changes)
 
 
@@ -82,7 +83,7 @@ def test_a_short_run_writes_config_metrics_and_a_checkpoint(finished_run):
     config = json.loads((out / "config.json").read_text())
     assert config["controller"] == "ddpg" and config["env"]["wind"] == "continuous"
     assert config["env"]["fps"] == 10.0  # resolved against the dataset
-    assert TrainConfig.from_dict(config).ddpg.hidden == (16, 16)
+    assert TrainConfig.from_dict(config).agent.hidden == (16, 16)
     rows = read_metrics(out)
     assert [int(r["env_step"]) for r in rows] == sorted(int(r["env_step"]) for r in rows)
     assert int(rows[-1]["env_step"]) == 240 and int(rows[-1]["updates"]) == result.updates > 0
@@ -161,21 +162,21 @@ def test_resume_with_another_config_says_what_differs(dataset, finished_run):
 
 def test_init_starts_from_another_runs_weights(dataset, finished_run, tmp_path):
     source, _, _ = finished_run
-    no_learning = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=10_000)
+    no_learning = {"agent": AgentConfig(hidden=(16, 16)), "batch_size": 32, "learning_starts": 10_000}
     transferred = tmp_path / "init"
-    train(small_config(dataset, transferred, steps=20, ddpg=no_learning, init=str(source)), progress=False)
+    train(small_config(dataset, transferred, steps=20, **no_learning, init=str(source)), progress=False)
     # The source's best/ policy is what transfers (the paper transfers its best models), not its last step.
     assert same_weights(actor_weights(transferred), best_policy(source).agent.actor.state_dict())
     fresh = tmp_path / "fresh"
-    train(small_config(dataset, fresh, steps=20, ddpg=no_learning), progress=False)
+    train(small_config(dataset, fresh, steps=20, **no_learning), progress=False)
     assert not same_weights(actor_weights(fresh), actor_weights(source))
 
 
 def test_init_from_a_run_with_other_network_sizes_is_refused(dataset, finished_run, tmp_path):
     source, _, _ = finished_run
-    bigger = dataclasses.replace(default_ddpg(), hidden=(24, 24), learning_starts=10_000)
+    bigger = {"agent": AgentConfig(hidden=(24, 24)), "learning_starts": 10_000}
     with pytest.raises(CheckpointError, match="hidden"):
-        train(small_config(dataset, tmp_path / "x", steps=20, ddpg=bigger, init=str(source)), progress=False)
+        train(small_config(dataset, tmp_path / "x", steps=20, **bigger, init=str(source)), progress=False)
 
 
 def test_cli_refuses_an_existing_run_folder_without_resume(dataset, finished_run, capsys):
@@ -210,9 +211,9 @@ def test_cli_flags_reach_the_saved_config(dataset, tmp_path):
                  "--learning-starts", "500", "--no-progress"])
     assert code == 0
     saved = json.loads((out / "config.json").read_text())
-    assert saved["ddpg"]["gamma"] == 0.9 and default_ddpg().gamma != 0.9
-    assert saved["ddpg"]["utd_ratio"] == 3 and saved["ddpg"]["offline_ratio"] == 0.25
-    assert saved["ddpg"]["learning_starts"] == 500 != default_ddpg().learning_starts
+    assert saved["gamma"] == 0.9 and TrainConfig().gamma != 0.9
+    assert saved["utd_ratio"] == 3 and saved["offline_ratio"] == 0.25
+    assert saved["learning_starts"] == 500 != TrainConfig().learning_starts
 
 
 def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
@@ -252,10 +253,8 @@ def test_recorded_transitions_count_towards_learning_starts(dataset, tmp_path):
             if state["agent"].counters.updates > 0 and not steps:
                 steps.append(state["env_step"])
 
-        ddpg = dataclasses.replace(default_ddpg(), hidden=(16, 16), batch_size=32, learning_starts=100,
-                                   offline_ratio=offline_ratio)
-        train(small_config(dataset, tmp_path / f"r{offline_ratio}", steps=160, ddpg=ddpg), progress=False,
-              callback=watch)
+        train(small_config(dataset, tmp_path / f"r{offline_ratio}", steps=160, learning_starts=100,
+                           offline_ratio=offline_ratio), progress=False, callback=watch)
         return steps[0]
 
     online_only, seeded = first_update_step(0.0), first_update_step(0.5)

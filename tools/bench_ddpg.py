@@ -11,10 +11,11 @@ The references are written out here: separate modules, plain ``torch.optim.Adam`
 kernels on CPU), a Python loop for the soft target update and ``.item()`` every update.
 flightrl's agent computes the same losses and gradients; it differs only in mechanics:
 
-- Adam: one fused kernel per optimizer (``fused=True``), called straight (`adam_step`: the same
-  two kernel calls torch's fused step makes, without its ~50-100 µs of per-call Python), and
-  gradients cleared without ``zero_grad``'s wrappers;
-- one ``torch._foreach_lerp_`` for all target networks instead of a loop of three ops per tensor;
+- Adam: one fused kernel per optimizer (``fused=True``), called straight
+  (`flightrl.agents.torch_ops.adam_step`: the same two kernel calls torch's fused step makes,
+  without its ~50-100 µs of per-call Python), and gradients cleared without ``zero_grad``'s wrappers;
+- one foreach lerp for all target networks (`flightrl.agents.torch_ops.lerp_`) instead of a loop
+  of three ops per tensor;
 - the twin critics as one batched (``baddbmm``) ensemble, whose parameters are used whole (a
   slice, even of all members, costs its backward a zero-filled gradient and a copy);
 - critic LayerNorm (training config) as one fused ``F.layer_norm`` per member, gain and offset
@@ -23,17 +24,13 @@ flightrl's agent computes the same losses and gradients; it differs only in mech
 - the actor's backward skips the critic's weight gradients, the actor loss uses Q1 alone;
 - in-place ReLU, the TD3 target as one ``addcmul``, no ``.item()``, a one-pass NaN check.
 
-Several seeds (``--seeds 1 4``, the default): with S > 1 the reference trains S seeds one after
-another (S CleanRL-style agents, one update each per round), flightrl trains them at once with
-`MultiSeedDDPG` (every layer of all seeds in one batched matmul, one fused Adam step); figures
-are updates per second *per seed* (one update of every seed counts S).
-
 Training config (``--algo train``, part of ``all``): what ``flightrl train`` runs
-(`flightrl.train.train.default_ddpg`: 128×128, TD3 + critic LayerNorm, batch 256) on
-one torch thread, flightrl today vs flightrl at git revision ``--previous`` (default: the last
-one before this speed work), both loaded side by side.
+(``TrainConfig().agent``, `flightrl.agents.config.AgentConfig`'s defaults: 128×128, TD3 + critic
+LayerNorm; batch ``TrainConfig().batch_size``, 256) on one torch thread, flightrl today vs
+flightrl at git revision ``--previous`` (default: the last one before this speed work), both
+loaded side by side. The DDPG and TD3 pairs use CleanRL's settings (`flightrl.agents.config.cleanrl_ddpg`).
 
-    .venv/bin/python tools/bench_ddpg.py [--algo ddpg|td3|train|both|all] [--seeds 1 4] [--chunk 20]
+    .venv/bin/python tools/bench_ddpg.py [--algo ddpg|td3|train|both|all] [--chunk 20]
                                          [--rounds 30] [--threads N] [--previous REV]
     .venv/bin/python tools/bench_ddpg.py --pendulum 10000     # sanity: DDPG learns Pendulum-v1
 
@@ -59,10 +56,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from flightrl.agents.buffers import Batch
-from flightrl.agents.ddpg import DDPGAgent, DDPGConfig, MultiSeedDDPG
+from flightrl.agents.config import LOOP_KEYS_OF_V1, cleanrl_ddpg
+from flightrl.agents.ddpg import DDPGAgent
 
 OBS_DIM, ACT_DIM, HIDDEN, BATCH = 11, 2, 256, 256
 PREVIOUS = "e99aab4"  # the last revision of flightrl/agents/ before the update was made faster
+# CleanRL's loop settings, for the Pendulum sanity run (the agent's are `cleanrl_ddpg`'s).
+PENDULUM_GAMMA, PENDULUM_BATCH, PENDULUM_LEARNING_STARTS = 0.99, 256, 1000
 
 
 # ---- the CleanRL-style reference ----------------------------------------------------------
@@ -200,14 +200,6 @@ def time_chunk(update, batches: list[Batch], updates: int, offset: int) -> tuple
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
-def one_after_another(agents):
-    """One update of each seed's agent, seed after seed, on the seed's own batch."""
-    def update(seed_batches: list[Batch]) -> None:
-        for agent, batch in zip(agents, seed_batches, strict=True):
-            agent.update(batch)
-    return update
-
-
 def previous_agent(rev: str) -> type | None:
     """`DDPGAgent` as flightrl had it at git revision ``rev``: its ``ddpg.py`` and ``networks.py``
     read with ``git show`` and loaded as modules of their own, beside today's. None without git."""
@@ -229,27 +221,36 @@ def previous_agent(rev: str) -> type | None:
     return modules["ddpg"].DDPGAgent
 
 
+def previous_config(train) -> object:
+    """``train``'s agent settings as the config class of the revision `previous_agent` loaded: its
+    ``DDPGConfig`` (before the split it also held the loop's settings, so those are passed too) or, in
+    a later revision, its ``AgentConfig``. Only the keys that revision knew (the bench's batches hold
+    no recorded rows, so e.g. bc_weight is idle)."""
+    module = sys.modules["_previous_ddpg"]
+    old_config = getattr(module, "DDPGConfig", None) or module.AgentConfig
+    values = {**{key: getattr(train, key) for key in LOOP_KEYS_OF_V1}, **train.agent.to_dict()}
+    known = {f.name for f in dataclasses.fields(old_config)}
+    return old_config.from_dict({k: v for k, v in values.items() if k in known})
+
+
 def training_config(args, batches: list[Batch]) -> None:
     """``flightrl train``'s agent on one thread: today's update vs the one at ``args.previous``."""
-    from flightrl.train.train import default_ddpg
+    from flightrl.train.config import TrainConfig
 
     old_agent = previous_agent(args.previous)
     if old_agent is None:
         return
-    config = default_ddpg()
+    train = TrainConfig()
+    config = train.agent
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        old_config = sys.modules["_previous_ddpg"].DDPGConfig
-        # Only the keys that revision knew (the bench's batches hold no recorded rows, so e.g. bc_weight is idle).
-        known = {f.name for f in dataclasses.fields(old_config)}
-        previous = old_agent(OBS_DIM, ACT_DIM, old_config.from_dict({k: v for k, v in config.to_dict().items()
-                                                                     if k in known}))
+        previous = old_agent(OBS_DIM, ACT_DIM, previous_config(train))
         today = DDPGAgent(OBS_DIM, ACT_DIM, config)
-        print(f"Training config (flightrl.train.train.default_ddpg: hidden {config.hidden}, twin critics "
-              f"{config.twin_critics}, critic LayerNorm {config.critic_layernorm}, batch {config.batch_size}), "
-              "1 torch thread")
-        compare("  DDPGAgent.update today vs at " + args.previous, previous.update, today.update, batches, args, 1,
+        print(f"Training config (TrainConfig().agent: hidden {config.hidden}, twin critics "
+              f"{config.twin_critics}, critic LayerNorm {config.critic_layernorm}; TrainConfig().batch_size "
+              f"{train.batch_size}; the bench's batches hold {BATCH}), 1 torch thread")
+        compare("  DDPGAgent.update today vs at " + args.previous, previous.update, today.update, batches, args,
                 names=(f"flightrl@{args.previous}", "flightrl"), target="")
     finally:
         torch.set_num_threads(threads)
@@ -263,20 +264,19 @@ def pendulum_sanity(steps: int, seed: int = 0) -> None:
     from flightrl.agents.buffers import ReplayBuffer
 
     env = gym.make("Pendulum-v1")
-    config = DDPGConfig(learning_starts=1000, seed=seed)
-    agent = DDPGAgent(3, 1, config, action_low=-2.0, action_high=2.0)
-    buffer = ReplayBuffer(steps, 3, 1, gamma=config.gamma, seed=seed)
+    agent = DDPGAgent(3, 1, cleanrl_ddpg(seed=seed), action_low=-2.0, action_high=2.0)
+    buffer = ReplayBuffer(steps, 3, 1, gamma=PENDULUM_GAMMA, seed=seed)
     obs, _ = env.reset(seed=seed)
     start = time.perf_counter()
     for step in range(steps):
-        action = agent.random_action(1)[0] if step < config.learning_starts else agent.act(obs, explore=True)
+        action = agent.random_action(1)[0] if step < PENDULUM_LEARNING_STARTS else agent.act(obs, explore=True)
         next_obs, reward, terminated, truncated, _ = env.step(action)
         buffer.add(obs, action, reward, next_obs, terminated, truncated)
         obs = next_obs
         if terminated or truncated:
             obs, _ = env.reset()
-        if step >= config.learning_starts:
-            agent.update(buffer.sample(config.batch_size))
+        if step >= PENDULUM_LEARNING_STARTS:
+            agent.update(buffer.sample(PENDULUM_BATCH))
     returns = []
     for episode in range(5):
         obs, _ = env.reset(seed=1000 + episode)
@@ -298,8 +298,6 @@ def main() -> None:
                         help="which update to time: both = ddpg + td3; all = both + the training config")
     parser.add_argument("--previous", default=PREVIOUS, metavar="REV",
                         help="git revision whose DDPGAgent the training config is compared with")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 4],
-                        help="seed counts to time (S > 1: MultiSeedDDPG vs S reference agents in turn)")
     parser.add_argument("--pendulum", type=int, default=0, metavar="STEPS",
                         help="instead: train STEPS env steps on Pendulum-v1 and print the return")
     args = parser.parse_args()
@@ -313,29 +311,21 @@ def main() -> None:
     print(f"DDPG/TD3 updates/s: obs {OBS_DIM}, action {ACT_DIM}, hidden {HIDDEN}x{HIDDEN}, batch {BATCH}, "
           f"actor every 2nd update; {args.rounds} rounds x {args.chunk} updates each; torch {torch.__version__}, "
           f"torch.get_num_threads() = {torch.get_num_threads()}")
-    ddpg = DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2)
-    td3 = DDPGConfig(hidden=(HIDDEN, HIDDEN), batch_size=BATCH, policy_delay=2, twin_critics=True, policy_noise=0.2)
+    ddpg = cleanrl_ddpg(hidden=(HIDDEN, HIDDEN), policy_delay=2)
+    td3 = cleanrl_ddpg(hidden=(HIDDEN, HIDDEN), policy_delay=2, twin_critics=True, policy_noise=0.2)
     algos = {"DDPG": (ddpg, CleanRLStyleDDPG), "TD3 (twin critics)": (td3, CleanRLStyleTD3)}
     if args.algo not in ("both", "all"):
         algos = {name: v for name, v in algos.items() if name.lower().startswith(args.algo)}
     for title, (config, reference) in algos.items():
-        for num in args.seeds:
-            if num == 1:
-                compare(f"{title}, 1 seed: DDPGAgent.update", reference().update,
-                        DDPGAgent(OBS_DIM, ACT_DIM, config).update, batches, args, 1)
-            else:
-                seed_batches = [batches[i:] + batches[:i] for i in range(num)]  # seed i starts at batch i
-                rounds = [list(b) for b in zip(*seed_batches, strict=True)]
-                multi = MultiSeedDDPG(OBS_DIM, ACT_DIM, config, seeds=range(num))
-                compare(f"{title}, {num} seeds: MultiSeedDDPG.update vs {num} reference agents in turn",
-                        one_after_another([reference() for _ in range(num)]), multi.update, rounds, args, num)
+        compare(f"{title}: DDPGAgent.update", reference().update, DDPGAgent(OBS_DIM, ACT_DIM, config).update,
+                batches, args)
     if args.algo in ("train", "all"):
         training_config(args, batches)
 
 
-def compare(title: str, reference, ours, batches: list, args, seeds: int, *,
+def compare(title: str, reference, ours, batches: list[Batch], args, *,
             names: tuple[str, str] = ("cleanrl-style", "flightrl"), target: str = " (target >= 1.3x)") -> None:
-    """Alternating timed chunks of the two; prints updates/s per seed and the ratios."""
+    """Alternating timed chunks of the two; prints updates/s and the ratios."""
     contenders = dict(zip(names, (reference, ours), strict=True))
     for update in contenders.values():  # warm up allocator and kernels
         time_chunk(update, batches, 10, 0)
@@ -346,9 +336,9 @@ def compare(title: str, reference, ours, batches: list, args, seeds: int, *,
     for r in range(args.rounds):
         for name, update in contenders.items():
             w, c = time_chunk(update, batches, args.chunk, r * args.chunk)
-            wall[name].append(seeds * args.chunk / w)
-            cpu[name].append(seeds * args.chunk / max(c, 1e-9))
-    print(title + " (updates/s per seed)")
+            wall[name].append(args.chunk / w)
+            cpu[name].append(args.chunk / max(c, 1e-9))
+    print(title + " (updates/s)")
     for name in contenders:
         print(f"  {name:18s} wall: best {max(wall[name]):7.1f}  median {statistics.median(wall[name]):7.1f}   "
               f"per CPU-second: median {statistics.median(cpu[name]):7.1f}")

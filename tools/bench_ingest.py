@@ -141,10 +141,10 @@ def timed(run):
 
 
 def run_flightrl(bag: Path, out: Path) -> int:
-    from flightrl.ingest.pipeline import ingest
+    from flightrl.ingest.pipeline import IngestOptions, ingest
 
     shutil.rmtree(out, ignore_errors=True)
-    return ingest(bag, out, progress=False).frames
+    return ingest(bag, out, IngestOptions(progress=False)).frames
 
 
 def decoded_frames(bag: Path, limit: int | None = None):
@@ -189,9 +189,9 @@ def run_lerobot_defaults(bag: Path, out: Path, frames: int) -> int:
 
 
 def child_ingest(bag: Path, out: Path) -> None:
-    from flightrl.ingest.pipeline import ingest
+    from flightrl.ingest.pipeline import IngestOptions, ingest
 
-    result = ingest(bag, out, progress=False)
+    result = ingest(bag, out, IngestOptions(progress=False))
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"{result.frames} {result.seconds:.2f} {rss_mb:.1f}")
 

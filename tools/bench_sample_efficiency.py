@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import contextlib
-import dataclasses
 import math
 import multiprocessing
 import statistics
@@ -33,7 +32,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from flightrl.sample_flight import SAMPLE_VERSION  # noqa: E402
-from flightrl.train.train import TrainConfig, default_ddpg, default_env, train  # noqa: E402
+from flightrl.train.config import TrainConfig, training_env  # noqa: E402
+from flightrl.train.train import train  # noqa: E402
 
 SAMPLE_DS = Path(tempfile.gettempdir()) / f"flightrl_sample_ds_{SAMPLE_VERSION}"
 
@@ -55,9 +55,9 @@ def steps_to_thresholds(dataset: Path, seed: int, offline_ratio: float, threshol
                         eval_every: int, work: Path) -> tuple[dict[float, float], float, float]:
     """({threshold: env steps until the validation total error first fell below it (inf if never)},
     best error seen, wall s). The run stops once the lowest threshold is reached."""
-    ddpg = dataclasses.replace(default_ddpg(), offline_ratio=offline_ratio)
     cfg = TrainConfig(dataset=str(dataset), out=str(work / f"seed{seed}_offline{offline_ratio}"), steps=max_steps,
-                      seed=seed, eval_every=eval_every, checkpoint_every=max_steps, env=default_env(), ddpg=ddpg)
+                      seed=seed, eval_every=eval_every, checkpoint_every=max_steps, offline_ratio=offline_ratio,
+                      env=training_env())
     best = math.inf
     reached = dict.fromkeys(thresholds, math.inf)
 

@@ -4,9 +4,6 @@ The actor is a plain MLP so that it exports to ONNX and to numpy weights unchang
 (`flightrl.train.export`). The critic is an *ensemble*: its Q heads (one for DDPG, two for TD3's
 twin critics) keep their weights stacked as ``(num_q, in, out)`` tensors and run together in one
 batched matrix multiply per layer, instead of one small matmul per head.
-
-The same trick trains several seeds at once (`flightrl.agents.ddpg.MultiSeedDDPG`): `EnsembleActor`
-holds one actor per seed, and ``Critic(num_seeds=S)`` one critic (with its heads) per seed.
 """
 
 from __future__ import annotations
@@ -87,77 +84,34 @@ class EnsembleLayerNorm(nn.Module):
         return torch.stack([F.layer_norm(xm, xm.shape[-1:], w, b) for xm, w, b in members])
 
 
-class EnsembleActor(nn.Module):
-    """``num`` independent `Actor` networks (one per seed): (num, B, obs_dim) → (num, B, act_dim).
-
-    `load_member` / `member_into` copy one member from / into a plain `Actor` (whose nn.Linear
-    weights are stored transposed, as (out, in))."""
-
-    def __init__(self, num: int, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256),
-                 action_low: float = -1.0, action_high: float = 1.0):
-        super().__init__()
-        sizes = [obs_dim, *hidden, act_dim]
-        self.layers = nn.ModuleList(EnsembleLinear(num, a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
-        self.action_scale = (action_high - action_low) / 2
-        self.action_bias = (action_high + action_low) / 2
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        x = obs
-        for layer in self.layers[:-1]:
-            x = F.relu(layer(x), inplace=True)  # in place: one activation buffer fewer per layer
-        return torch.tanh(self.layers[-1](x)) * self.action_scale + self.action_bias
-
-    def _linears(self, actor: Actor) -> list[nn.Linear]:
-        return [*actor.hidden, actor.mu]
-
-    @torch.no_grad()
-    def load_member(self, i: int, actor: Actor) -> None:
-        for ens, lin in zip(self.layers, self._linears(actor), strict=True):
-            ens.weight[i].copy_(lin.weight.T)
-            ens.bias[i, 0].copy_(lin.bias)
-
-    @torch.no_grad()
-    def member_into(self, i: int, actor: Actor) -> None:
-        for ens, lin in zip(self.layers, self._linears(actor), strict=True):
-            lin.weight.copy_(ens.weight[i].T)
-            lin.bias.copy_(ens.bias[i, 0])
-
-
 class Critic(nn.Module):
     """(obs, action) → Q values of shape (num_q, B): ``num_q`` = 2 for TD3's twin critics.
 
     ``layernorm`` adds LayerNorm after every hidden layer (RLPD: keeps Q bounded when training on
-    offline data with a high update-to-data ratio).
-
-    ``num_seeds`` = S > 1 holds S independent critics (one per seed) as one ensemble: inputs
-    (S, B, ·) → Q values (num_q, S, B). Members are ordered head-major (member h·S + s is head h of
-    seed s), so that the Q1 heads of all seeds are the first S members: a slice, no copy.
+    offline data with a high update-to-data ratio). Head h is ensemble member h, so that the
+    first heads (TD3's actor needs only Q1) are the first members: a slice, no copy.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256),
-                 num_q: int = 1, layernorm: bool = False, num_seeds: int = 1):
+                 num_q: int = 1, layernorm: bool = False):
         super().__init__()
-        self.num_q, self.num_seeds = num_q, num_seeds
-        members = num_q * num_seeds
+        self.num_q = num_q
         sizes = [obs_dim + act_dim, *hidden]
-        self.hidden = nn.ModuleList(EnsembleLinear(members, a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
-        self.norms = nn.ModuleList(EnsembleLayerNorm(members, b) for b in hidden) if layernorm else None
-        self.q = EnsembleLinear(members, sizes[-1], 1)
+        self.hidden = nn.ModuleList(EnsembleLinear(num_q, a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        self.norms = nn.ModuleList(EnsembleLayerNorm(num_q, b) for b in hidden) if layernorm else None
+        self.q = EnsembleLinear(num_q, sizes[-1], 1)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, heads: int | None = None) -> torch.Tensor:
-        """Q values (heads, B), or (heads, S, B) for S seeds, of the first ``heads`` heads (all by
-        default; TD3's actor needs only Q1)."""
+        """Q values (heads, B) of the first ``heads`` heads (all by default; TD3's actor needs only Q1)."""
         heads = heads or self.num_q
-        x = torch.cat([obs, action], dim=-1)
-        *seeds, batch, features = x.shape  # seeds: [] for one critic, [S] for S seeds
-        # Every head sees the same input: expand is a view (the reshape copies only for S seeds × 2 heads).
-        x = x.expand(heads, *x.shape).reshape(heads * self.num_seeds, batch, features)
-        members = heads * self.num_seeds
+        x = torch.cat([obs, action], dim=-1)  # (B, obs_dim + act_dim)
+        batch = x.shape[0]
+        x = x.expand(heads, *x.shape)  # every head sees the same input: a view, no copy
         for i, layer in enumerate(self.hidden):
-            x = layer(x, members)
+            x = layer(x, heads)
             if self.norms is not None:
-                x = self.norms[i](x, members)
-            # In place: a fresh (members, B, width) buffer per layer costs more than the ReLU itself
+                x = self.norms[i](x, heads)
+            # In place: a fresh (heads, B, width) buffer per layer costs more than the ReLU itself
             # on CPU, and the matmul's (or LayerNorm's) backward needs only its inputs.
             x = F.relu(x, inplace=True)
-        return self.q(x, members).view(heads, *seeds, batch)
+        return self.q(x, heads).view(heads, batch)

@@ -1,7 +1,10 @@
 """The ``flightrl`` command: one sub-command per module in this folder.
 
 Each module defines ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``,
-and keeps heavy imports (torch, lerobot) inside ``run`` so that ``flightrl --help`` is instant.
+and imports nothing heavy (numpy, torch, lerobot, rerun) at module level. ``build_parser`` imports
+every module for its ``HELP`` but calls ``add_arguments`` only for the sub-command being parsed
+(``_LazySubcommands``), so ``flightrl --help`` costs no sub-command's flags and ``flightrl view``
+none of train's. ``tools/bench_startup.py`` measures it.
 """
 
 from __future__ import annotations
@@ -24,6 +27,24 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+class _LazySubcommands(argparse._SubParsersAction):
+    """Sub-parsers whose arguments are added (``module.add_arguments``) when their command is parsed."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        chosen = self._name_parser_map.get(values[0]) if values else None
+        if chosen is not None:
+            populate(chosen)
+        super().__call__(parser, namespace, values, option_string)
+
+
+def populate(cmd: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add a sub-command parser's own flags, once: its module's ``add_arguments``."""
+    if not getattr(cmd, "_flightrl_populated", False):
+        cmd.get_default("_module").add_arguments(cmd)
+        cmd._flightrl_populated = True
+    return cmd
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flightrl",
@@ -35,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    parser.register("action", "parsers", _LazySubcommands)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         module = importlib.import_module(f"flightrl.cli.{name}")
@@ -42,8 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
                              formatter_class=_HelpFormatter)
         cmd.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                          help="show full tracebacks on errors")
-        module.add_arguments(cmd)
-        cmd.set_defaults(_module=module)
+        cmd.set_defaults(_module=module)  # populate() adds the module's own flags when the command is parsed
     return parser
 
 

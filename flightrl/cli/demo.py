@@ -144,7 +144,7 @@ def run_command(name: str, argv: list[str], outputs: list[Path], *, debug: bool)
 
 def run(args) -> int:
     from flightrl.dataset.validate import validate_dataset
-    from flightrl.ingest.pipeline import ingest
+    from flightrl.ingest.pipeline import IngestOptions, ingest
     from flightrl.sample_flight import SampleTruth, sample_flight_path
 
     budget = budget_from(args)
@@ -162,8 +162,8 @@ def run(args) -> int:
     print(f"sample flight: {bag}", flush=True)
 
     dataset = out / "dataset"
-    result = ingest(bag, dataset, detector="log", overwrite=True, repo_id="local/flightrl_demo",
-                    progress=not args.no_progress)
+    result = ingest(bag, dataset, IngestOptions(detector="log", overwrite=True, repo_id="local/flightrl_demo",
+                                                progress=not args.no_progress))
     stats = result.metadata.detector.stats
     steps.append(StepResult("ingest", "done", f"{result.frames} frames, {result.episodes} episode(s), target "
                             f"visible in {stats.visible_frames}/{stats.frames}", [str(dataset)], result.seconds))

@@ -13,13 +13,16 @@ DESCRIPTION = (
 
 
 def add_arguments(p):
+    from flightrl.train.controllers import BASELINES
+    from flightrl.train.run_dir import POLICY_CHOICES
+
     p.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
                    help="a `flightrl train` run folder (DDPG or tuned PID); repeat to compare")
-    p.add_argument("--checkpoint", choices=("best", "latest"), default="best",
+    p.add_argument("--checkpoint", choices=POLICY_CHOICES, default="best",
                    help="which policy of a DDPG run: best = RUN_DIR/best/, the lowest validation error seen "
                         "in training (the latest checkpoint if the run has none yet); latest = the last "
                         "checkpoint, where training stopped")
-    p.add_argument("--controller", action="append", default=[], choices=("pid", "ibvs"),
+    p.add_argument("--controller", action="append", default=[], choices=BASELINES,
                    help="a baseline without a run folder; repeat for both")
     p.add_argument("--dataset", required=True, metavar="DATASET_DIR")
     p.add_argument("--wind", action="append", default=None,
@@ -37,9 +40,10 @@ def run(args) -> int:
     import json
     from pathlib import Path
 
-    from flightrl.env.gimbal_env import open_flight
+    from flightrl.env.gimbal_env import open_flight  # MOVE-ME
     from flightrl.errors import ConfigError
     from flightrl.train import evaluate as ev
+    from flightrl.train.report import format_table
 
     if not args.policy and not args.controller:
         raise ConfigError("nothing to evaluate", where="flightrl eval", fix="pass --policy RUN_DIR and/or --controller pid|ibvs")
@@ -57,7 +61,7 @@ def run(args) -> int:
             env_config = ev.eval_env_config(flight, base, **overrides)
             controllers = _controllers(args, flight, base, env_config)
             rows, rollouts = ev.evaluate(flight, env_config, controllers, episodes=args.episodes, seed=args.seed)
-            print(ev.format_table(rows))
+            print(format_table(rows))
             print()
             results += rows
             if args.plots:
@@ -81,27 +85,29 @@ def _training_conditions(args, flight, wind):
     import dataclasses
 
     from flightrl.env.config import make_config
-    from flightrl.train import evaluate as ev
-    from flightrl.train.train import default_env
+    from flightrl.train.config import training_env
+    from flightrl.train.controllers import run_env_config
+    from flightrl.train.run_dir import read_config
 
     if args.policy:
-        return ev.run_env_config(ev.read_run_config(args.policy[0]))
-    return make_config(flight, dataclasses.replace(default_env(), wind=wind))
+        return run_env_config(read_config(args.policy[0]))
+    return make_config(flight, dataclasses.replace(training_env(), wind=wind))
 
 
 def _controllers(args, flight, base, env_config) -> dict:
     from pathlib import Path
 
-    from flightrl.train import evaluate as ev
+    from flightrl.train import controllers as ctl
+    from flightrl.train.run_dir import read_config
     from flightrl.train.tuning import tuned_gains
 
     controllers = {}
     for run_dir in args.policy:
-        kind = ev.read_run_config(run_dir).get("controller", "?")
+        kind = read_config(run_dir).get("controller", "?")
         name = f"{kind}:{Path(run_dir).name}"
         while name in controllers:
             name += "'"
-        controllers[name] = ev.load_run_controller(run_dir, args.episodes, env_config, checkpoint=args.checkpoint)
+        controllers[name] = ctl.load_run_controller(run_dir, args.episodes, env_config, checkpoint=args.checkpoint)
     for kind in dict.fromkeys(args.controller):
         gains = None
         if kind == "pid":
@@ -109,7 +115,7 @@ def _controllers(args, flight, base, env_config) -> dict:
             print(f"PID gains {'from the cache' if cached else 'tuned'} ({cache}): kp {_fmt(result.gains.kp)} "
                   f"ki {_fmt(result.gains.ki)} kd {_fmt(result.gains.kd)}")
             gains = result.gains
-        controllers[kind] = ev.make_controller(kind, env_config, args.episodes, pid_gains=gains)
+        controllers[kind] = ctl.make_controller(kind, env_config, args.episodes, pid_gains=gains)
     return controllers
 
 

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from flightrl.ingest.pipeline import IngestOptions
 
 HELP = "convert a flight recording into a LeRobot v3.0 dataset"
 DESCRIPTION = """\
@@ -56,11 +60,24 @@ def add_arguments(p) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def run(args) -> int:
+def options_from_args(args) -> IngestOptions:
+    """The flags as ``IngestOptions``: one field a flag, the topic flags over a --profile."""
     from flightrl.dataset import schema
+    from flightrl.ingest.pipeline import IngestOptions
+    from flightrl.ingest.sources import TopicOverrides
+
+    return IngestOptions(
+        topics=TopicOverrides.from_args(args), fps=args.fps, detector=args.detector, weights=args.weights,
+        classes=args.classes, target_class=args.target_class, int8=args.int8, int8_cache=args.int8_cache,
+        fixed_angles=tuple(args.fixed_angles) if args.fixed_angles else schema.DEFAULT_FIXED_ANGLES_DEG,
+        hfov_deg=args.hfov, altitude_m=args.altitude, repo_id=args.repo_id, overwrite=args.overwrite,
+        progress=not args.no_progress,
+    )
+
+
+def run(args) -> int:
     from flightrl.errors import ConfigError
     from flightrl.ingest.pipeline import ingest
-    from flightrl.ingest.sources import TopicOverrides
     from flightrl.ingest.sync import format_report
 
     if args.fps is not None and args.fps <= 0:
@@ -80,13 +97,7 @@ def run(args) -> int:
         raise ConfigError("--detector yolo needs a model", where="--weights",
                           fix="pass --weights FILE.onnx (a YOLO model exported to ONNX)")
 
-    result = ingest(
-        args.source, args.out, overrides=TopicOverrides.from_args(args), fps=args.fps, detector=args.detector,
-        weights=args.weights, classes=args.classes, target_class=args.target_class,
-        fixed_angles=tuple(args.fixed_angles) if args.fixed_angles else schema.DEFAULT_FIXED_ANGLES_DEG,
-        hfov_deg=args.hfov, altitude_m=args.altitude, overwrite=args.overwrite, repo_id=args.repo_id,
-        progress=not args.no_progress, int8=args.int8, int8_cache=args.int8_cache,
-    )
+    result = ingest(args.source, args.out, options_from_args(args))
     meta = result.metadata
     print(format_report(meta.sync.streams, meta.topics))
     angles = "fixed angles" if meta.gimbal.angles_source == "fixed" else "recorded angles"

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+from typing import TYPE_CHECKING
 
-from flightrl.ingest.sources import TopicOverrides, add_override_arguments
+if TYPE_CHECKING:
+    from flightrl.ingest.sources import TopicOverrides
 
 HELP = "list a recording's topics, types, counts and rates, and what ingest would use"
 DESCRIPTION = (
@@ -16,6 +18,8 @@ DESCRIPTION = (
 
 
 def add_arguments(p):
+    from flightrl.ingest.sources import add_override_arguments
+
     p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder or .mcap, or a video file")
     add_override_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -54,6 +58,8 @@ def format_report(report: dict) -> str:
 
 
 def run(args) -> int:
+    from flightrl.ingest.sources import TopicOverrides
+
     report = inspect_source(args.source, TopicOverrides.from_args(args))
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0

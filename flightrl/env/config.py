@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 from flightrl.env.rewards import REWARD_MODES, ends_on_engage
@@ -103,7 +103,10 @@ class EnvConfig:
     """Free-form notes saved with the config (never read by the env)."""
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """JSON-ready (tuples become lists)."""
+        from flightrl.configs import to_dict
+
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvConfig:

@@ -104,25 +104,25 @@ class GimbalTrackVectorEnv(VectorEnv):
 
     # -- exact resume ------------------------------------------------------------------------------------
 
-    def get_state(self) -> dict:
+    def state_dict(self) -> dict:
         """Everything that decides the envs' future given the actions (copies): episode keys, per-episode
-        plans and the sim state, as numpy arrays keyed by name. ``set_state`` restores it exactly."""
+        plans and the sim state, as numpy arrays keyed by name. ``load_state_dict`` restores it exactly."""
         if self._state is None:
             from flightrl.errors import ConfigError
 
-            raise ConfigError("the vector env has not been reset", where="get_state", fix="call reset() first")
+            raise ConfigError("the vector env has not been reset", where="state_dict", fix="call reset() first")
         return {"keys": self._keys.copy(),
                 "plan": {name: np.array(f) for name, f in zip(Plan._fields, self._plan, strict=True)},
                 "state": {name: np.array(getattr(self._state, name)) for name in SimState.__slots__},
                 "np_random": self.np_random.bit_generator.state}
 
-    def set_state(self, snapshot: dict) -> None:
-        """Restore a ``get_state`` snapshot (of an env with the same config and number of envs)."""
+    def load_state_dict(self, snapshot: dict) -> None:
+        """Restore a ``state_dict`` snapshot (of an env with the same config and number of envs)."""
         keys = np.asarray(snapshot["keys"], dtype=np.uint64)
         if keys.shape != (self.num_envs,):
             from flightrl.errors import ConfigError
 
-            raise ConfigError(f"a snapshot of {keys.shape[0]} envs for {self.num_envs}", where="set_state",
+            raise ConfigError(f"a snapshot of {keys.shape[0]} envs for {self.num_envs}", where="load_state_dict",
                               fix="restore into a vector env made with the same num_envs and config")
         self._keys = keys.copy()
         self._plan = Plan(*(np.array(snapshot["plan"][name]) for name in Plan._fields))

@@ -19,6 +19,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from flightrl.dataset.metadata import (
 )
 from flightrl.errors import ConfigError, DatasetError, SourceError
 from flightrl.ingest.records import Box, DetectionRecord, ImageRecord
+from flightrl.ingest.sources import TopicOverrides
 from flightrl.ingest.sync import SyncConfig, SyncResult, finite_difference_rates, synchronize
 
 DEFAULT_ALTITUDE_M = 10.0
@@ -270,108 +272,178 @@ def resolve_detector(name: str | None, has_logged: bool, *, weights, classes, in
                           fix="use --detector log or none") from err
 
 
+# --- the options -----------------------------------------------------------------------------
+
+
+@dataclass
+class IngestOptions:
+    """Everything ``ingest()`` can be told beyond the recording and the dataset folder.
+
+    The defaults are ``flightrl ingest SOURCE --out DIR`` with no other flag (``cli/ingest.py``
+    maps each flag to a field); ``dataclasses.asdict`` gives the options as a plain dict.
+    """
+
+    topics: TopicOverrides = field(default_factory=TopicOverrides)
+    """Topic, unit and telemetry choices replacing auto-detection (the topic flags, --profile)."""
+    fps: int | None = None
+    """Dataset frame rate; None: the camera's median rate, rounded."""
+    sync: SyncConfig | None = None
+    """Match tolerances and the episode gap (its ``fps`` is replaced by ``fps`` when that is set)."""
+    detector: str | None = None
+    """log (the recording's Detection2DArray boxes) | pad | yolo | none; None: log if present, else none."""
+    weights: str | Path | None = None
+    """YOLO model exported to ONNX, for detector yolo."""
+    classes: list[str] | None = None
+    """Detector classes to keep (names or ids); None: all."""
+    target_class: str | None = None
+    """Class of the target to track; None: the most confident box's class."""
+    int8: bool = False
+    """Run YOLO as a static INT8 copy of ``weights``, calibrated on frames sampled during pass 1."""
+    int8_cache: str | Path | None = None
+    """Folder of cached INT8 models; None: ``~/.cache/flightrl/int8``."""
+    fixed_angles: tuple[float, float] = schema.DEFAULT_FIXED_ANGLES_DEG
+    """(yaw, pitch) in degrees for every frame of a recording without gimbal angles."""
+    hfov_deg: float | None = None
+    """Camera horizontal field of view; None: ``schema.DEFAULT_HFOV_DEG``, recorded as a default."""
+    altitude_m: float | None = None
+    """Hover height above the target; None: ``DEFAULT_ALTITUDE_M``."""
+    gimbal: GimbalInfo | None = None
+    """Gimbal limits and maximum rate to record; None: ``GimbalInfo``'s defaults."""
+    repo_id: str | None = None
+    """LeRobot repo id; None: ``local/<name of out>``."""
+    overwrite: bool = False
+    """Replace an existing dataset at ``out``."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+
+    def __post_init__(self):
+        if self.topics is None:  # None: detect every topic, as the default does
+            self.topics = TopicOverrides()
+
+    def sync_config(self) -> SyncConfig:
+        """``sync`` (or the default tolerances) at this ``fps``."""
+        return dataclasses.replace(self.sync or SyncConfig(), **({"fps": self.fps} if self.fps is not None else {}))
+
+
 # --- the pipeline ----------------------------------------------------------------------------
 
 
-def ingest(
-    source_path: str | Path,
-    out: str | Path,
-    *,
-    overrides=None,
-    fps: int | None = None,
-    detector: str | None = None,
-    weights: str | Path | None = None,
-    classes: list[str] | None = None,
-    target_class: str | None = None,
-    fixed_angles: tuple[float, float] = schema.DEFAULT_FIXED_ANGLES_DEG,
-    hfov_deg: float | None = None,
-    altitude_m: float | None = None,
-    overwrite: bool = False,
-    repo_id: str | None = None,
-    progress: bool = True,
-    gimbal: GimbalInfo | None = None,
-    sync_config: SyncConfig | None = None,
-    int8: bool = False,
-    int8_cache: str | Path | None = None,
-) -> IngestResult:
+def ingest(source_path: str | Path, out: str | Path, options: IngestOptions | None = None,
+           **changes: Any) -> IngestResult:
     """Convert one recording into a dataset at ``out``; see the module docstring for the stages.
 
-    ``detector``: ``log`` (the recording's Detection2DArray boxes), ``pad``, ``yolo`` (with
-    ``weights``), ``none``, or None for log-if-present-else-none. ``gimbal`` carries limits and
-    the maximum rate to record (defaults otherwise); ``sync_config`` tolerances beyond ``fps``.
-    ``int8`` runs YOLO as a static INT8 copy of ``weights``, calibrated on frames sampled during
-    pass 1 and cached in ``int8_cache`` (default ``~/.cache/flightrl/int8``) for later ingests.
+    ``changes`` replace fields of ``options`` (or of the defaults): ``ingest(bag, out,
+    detector="log", progress=False)`` is ``ingest(bag, out, IngestOptions(detector="log",
+    progress=False))``; a name that is not a field of ``IngestOptions`` is a TypeError.
     """
-    from flightrl.dataset.writer import DatasetWriter
-    from flightrl.ingest.detect import CALIBRATION_FRAMES, Int8Options, check_int8
-    from flightrl.ingest.sources import TopicOverrides, open_source
+    from flightrl.ingest.detect import check_int8
+    from flightrl.ingest.sources import open_source
 
-    if int8:
-        check_int8(detector)  # before anything is read or written
+    options = dataclasses.replace(options or IngestOptions(), **changes)
+    if options.int8:
+        check_int8(options.detector)  # before anything is read or written
     started = time.perf_counter()
     source_path, out = Path(source_path), Path(out).resolve()
-    overrides = overrides or TopicOverrides()
-    check_paths(source_path.resolve(), out, overwrite)
-    sync_config = dataclasses.replace(sync_config or SyncConfig(), **({"fps": fps} if fps is not None else {}))
+    check_paths(source_path.resolve(), out, options.overwrite)
+    sync_config = options.sync_config()
 
-    with open_source(source_path, overrides) as src:
-        selection = src.selection()
-        where = f"{source_path} topic {selection.get('image')}"
-
-        # Pass 1: everything but the pixels (the first frame is decoded, for the camera size; with
-        # --int8, 16 frames spread over the flight are held back (JPEGs still encoded) to calibrate on).
-        times, first = [], None
-        calibration = SpreadSample(CALIBRATION_FRAMES, keep=calibration_copy) if int8 else None
-        for record in src.images():
-            times.append(record.t)
-            if first is None:
-                first = decode_frame(record, where)
-            if calibration is not None:
-                calibration.offer(record)
-        if first is None:
-            raise SourceError("the image stream holds no frames", where=where, fix="pick another --image-topic")
-        height, width = first.shape[:2]
-        gimbal_records, commands, logged = src.gimbal(), src.commands(), src.detections()
-        int8_options = None
-        if calibration is not None:
-            int8_options = Int8Options(
-                calibration_frames=lambda: [decode_frame(r, where) for r in calibration.items()],
-                cache_dir=int8_cache, progress=progress)
-        run_detector, detector_name = resolve_detector(detector, bool(logged), weights=weights, classes=classes,
-                                                       int8=int8_options)
-        sync = synchronize(times, gimbal=gimbal_records, commands=commands,
-                           detections=logged if run_detector is None else (), config=sync_config, where=where)
-
-        state = sync.angles if sync.angles is not None else np.tile(np.asarray(fixed_angles, float),
-                                                                    (sync.num_frames, 1))
-        action, action_source = actions_for(sync)
-        targets = TargetSource(run_detector, logged, sync.detection_index, target_class, (width, height), classes)
-        task = f"track the {target_class}" if target_class else "track the target"
-
-        # Pass 2: decode, detect, write, frame by frame; commit moves the dataset into place.
-        with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=repo_id, task=task,
-                           overwrite=overwrite) as writer, _progress_bar(sync.num_frames, progress) as bar:
-            target_rows = write_frames(writer, read_images_again(source_path, overrides), sync, state, action,
-                                       targets, (width, height), where, bar)
-            metadata = FlightMetadata(
-                source=_source_info(source_path, src, overrides),
-                topics={role: selection.get(role) for role in ("image", "gimbal", "detections", "command")},
-                sync=sync.info(),
-                camera=CameraInfo(width=int(width), height=int(height),
-                                  hfov_deg=float(hfov_deg) if hfov_deg is not None else schema.DEFAULT_HFOV_DEG,
-                                  hfov_source="flag" if hfov_deg is not None else "default"),
-                gimbal=_gimbal_info(gimbal, src, selection, overrides, sync, fixed_angles, action_source),
-                detector=_detector_info(detector_name, run_detector, weights, classes, target_class,
-                                        targets.tracker, target_rows, sync),
-                episodes=[EpisodeInfo(index=i, frames=s.stop - s.start,
-                                      start_time_s=float(sync.tick_time[s.start] - sync.tick_time[0]))
-                          for i, s in enumerate(sync.episode_slices())],
-                altitude_m=float(altitude_m) if altitude_m is not None else DEFAULT_ALTITUDE_M,
-            )
-            writer.commit(metadata)
+    with open_source(source_path, options.topics) as src:
+        where = f"{source_path} topic {src.selection().get('image')}"
+        camera = read_camera(src, where, options.int8)
+        sync, targets, detector_name = synchronise(src, camera, options, sync_config, where)
+        metadata = write_dataset(src, source_path, out, camera, sync, targets, detector_name, options, where)
 
     return IngestResult(out=out, metadata=metadata, frames=sync.num_frames, episodes=sync.num_episodes,
                         seconds=time.perf_counter() - started, sync=sync)
+
+
+@dataclass
+class CameraPass:
+    """What pass 1 took from the camera stream: no pixels but the first frame's size."""
+
+    times: list[float]
+    """Every frame's time on the recording clock, in stream order."""
+    size: tuple[int, int]
+    """(width, height) of the first frame."""
+    calibration: SpreadSample | None
+    """With --int8: frames spread over the flight (JPEGs still encoded) to calibrate on."""
+
+
+def read_camera(src, where: str, int8: bool) -> CameraPass:
+    """Pass 1 over the image stream: the timestamps, the first frame decoded for the camera size,
+    and with ``int8`` 16 frames spread over the flight held back for calibration."""
+    from flightrl.ingest.detect import CALIBRATION_FRAMES
+
+    times, first = [], None
+    calibration = SpreadSample(CALIBRATION_FRAMES, keep=calibration_copy) if int8 else None
+    for record in src.images():
+        times.append(record.t)
+        if first is None:
+            first = decode_frame(record, where)
+        if calibration is not None:
+            calibration.offer(record)
+    if first is None:
+        raise SourceError("the image stream holds no frames", where=where, fix="pick another --image-topic")
+    height, width = first.shape[:2]
+    return CameraPass(times=times, size=(width, height), calibration=calibration)
+
+
+def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: SyncConfig,
+                where: str) -> tuple[SyncResult, TargetSource, str]:
+    """Read the other streams, pick the detector and put everything on the dataset clock.
+
+    Returns the synchronised rows, where each row's target box comes from, and the detector's
+    recorded name. Logged boxes are synchronised only when no detector runs on the frames.
+    """
+    from flightrl.ingest.detect import Int8Options
+
+    gimbal_records, commands, logged = src.gimbal(), src.commands(), src.detections()
+    int8_options = None
+    if camera.calibration is not None:
+        calibration = camera.calibration
+        int8_options = Int8Options(
+            calibration_frames=lambda: [decode_frame(r, where) for r in calibration.items()],
+            cache_dir=options.int8_cache, progress=options.progress)
+    run_detector, detector_name = resolve_detector(options.detector, bool(logged), weights=options.weights,
+                                                   classes=options.classes, int8=int8_options)
+    sync = synchronize(camera.times, gimbal=gimbal_records, commands=commands,
+                       detections=logged if run_detector is None else (), config=sync_config, where=where)
+    targets = TargetSource(run_detector, logged, sync.detection_index, options.target_class, camera.size,
+                           options.classes)
+    return sync, targets, detector_name
+
+
+def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: SyncResult, targets: TargetSource,
+                  detector_name: str, options: IngestOptions, where: str) -> FlightMetadata:
+    """Pass 2 (decode, detect, write, frame by frame), then the metadata; commit moves it into place."""
+    from flightrl.dataset.writer import DatasetWriter
+
+    width, height = camera.size
+    state = sync.angles if sync.angles is not None else np.tile(np.asarray(options.fixed_angles, float),
+                                                                (sync.num_frames, 1))
+    action, action_source = actions_for(sync)
+    task = f"track the {options.target_class}" if options.target_class else "track the target"
+    topics = options.topics
+    with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=options.repo_id, task=task,
+                       overwrite=options.overwrite) as writer, _progress_bar(sync.num_frames, options.progress) as bar:
+        target_rows = write_frames(writer, read_images_again(source_path, topics), sync, state, action,
+                                   targets, camera.size, where, bar)
+        selection = src.selection()
+        metadata = FlightMetadata(
+            source=_source_info(source_path, src, topics),
+            topics={role: selection.get(role) for role in ("image", "gimbal", "detections", "command")},
+            sync=sync.info(),
+            camera=_camera_info(camera.size, options.hfov_deg),
+            gimbal=_gimbal_info(options.gimbal, src, selection, topics, sync, options.fixed_angles, action_source),
+            detector=_detector_info(detector_name, targets.detector, options.weights, options.classes,
+                                    options.target_class, targets.tracker, target_rows, sync),
+            episodes=[EpisodeInfo(index=i, frames=s.stop - s.start,
+                                  start_time_s=float(sync.tick_time[s.start] - sync.tick_time[0]))
+                      for i, s in enumerate(sync.episode_slices())],
+            altitude_m=float(options.altitude_m) if options.altitude_m is not None else DEFAULT_ALTITUDE_M,
+        )
+        writer.commit(metadata)
+    return metadata
 
 
 def write_frames(writer, records: Iterator[ImageRecord], sync: SyncResult, state: np.ndarray, action: np.ndarray,
@@ -419,6 +491,13 @@ def _progress_bar(total: int, enabled: bool):
 
     return tqdm(total=total, unit="frame", desc="ingest", disable=not enabled, file=sys.stderr,
                 dynamic_ncols=True, leave=False)
+
+
+def _camera_info(size: tuple[int, int], hfov_deg: float | None) -> CameraInfo:
+    width, height = size
+    return CameraInfo(width=int(width), height=int(height),
+                      hfov_deg=float(hfov_deg) if hfov_deg is not None else schema.DEFAULT_HFOV_DEG,
+                      hfov_source="flag" if hfov_deg is not None else "default")
 
 
 def _source_info(path: Path, src, overrides) -> SourceInfo:

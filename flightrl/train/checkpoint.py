@@ -1,12 +1,7 @@
 """Checkpoints a killed run resumes from bit-exactly.
 
-Layout of a run folder::
-
-    RUN_DIR/checkpoints/step-<n>/model.safetensors   every tensor: networks, optimizer moments, torch RNGs
-                                 state.json          everything else: configs, counters, RNG states, shapes
-                                 buffer-<name>.npz   each replay buffer (with its sampling RNG)
-    RUN_DIR/checkpoints/latest                       "step-<n>": the newest complete checkpoint
-    RUN_DIR/best/model.safetensors, state.json       the agent of the best validation so far, and its meta
+The files are named in `flightrl.train.run_dir` (``checkpoints/step-<n>/``: model.safetensors,
+state.json, buffer-<name>.npz; ``checkpoints/latest``; ``best/``).
 
 Crash safety: a checkpoint is written into ``ckpt-<n>.tmp/``, renamed into place with
 ``os.replace`` once complete, and only then does ``latest`` move to it (itself replaced
@@ -40,14 +35,21 @@ from safetensors.torch import load_file, save_file
 from flightrl.agents.buffers import ReplayBuffer
 from flightrl.agents.ddpg import DDPGAgent, describe_mismatch
 from flightrl.errors import CheckpointError
+from flightrl.fileio import write_text_atomic
+from flightrl.train.run_dir import BEST_DIR as BEST
+from flightrl.train.run_dir import LATEST_FILE as LATEST
+from flightrl.train.run_dir import (
+    MODEL_FILE,
+    POLICY_CHOICES,
+    STATE_FILE,
+    best_dir,
+    buffer_file,
+    checkpoints_dir,
+)
 
-CHECKPOINTS = "checkpoints"
-LATEST = "latest"
-BEST = "best"
-POLICY_CHOICES = (BEST, LATEST)
-MODEL_FILE = "model.safetensors"
-STATE_FILE = "state.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""1: the loop's state as the loop kept it then; 2: the loop's state objects (`flightrl.train.loop`) and the
+split agent config. A format-1 policy (best/, or the agent of a checkpoint) still loads."""
 
 
 @dataclass
@@ -63,10 +65,6 @@ class Checkpoint:
     config: dict[str, Any] = field(default_factory=dict)  # the run's config, as a dict
 
 
-def checkpoint_dir(run_dir: str | os.PathLike) -> Path:
-    return Path(run_dir) / CHECKPOINTS
-
-
 def save_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent, buffers: dict[str, ReplayBuffer] | None = None,
                     rngs: dict[str, Any] | None = None, counters: dict[str, Any] | None = None,
                     config: Any = None, *, step: int | None = None, keep_last: int | None = 2) -> Path:
@@ -78,7 +76,7 @@ def save_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent, buffers: dict[
     """
     counters = dict(counters or {})
     step = int(step if step is not None else counters.get("step", agent.counters.updates))
-    root = checkpoint_dir(run_dir)
+    root = checkpoints_dir(run_dir)
     root.mkdir(parents=True, exist_ok=True)
     tmp, final = root / f"ckpt-{step}.tmp", root / f"step-{step}"
     shutil.rmtree(tmp, ignore_errors=True)  # left by an earlier crash
@@ -97,14 +95,14 @@ def save_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent, buffers: dict[
         save_file(tensors, tmp / MODEL_FILE)
         (tmp / STATE_FILE).write_text(json.dumps(state, indent=1))
         for name, buffer in (buffers or {}).items():
-            buffer.save(tmp / f"buffer-{name}.npz")
+            buffer.save(tmp / buffer_file(name))
         if final.exists():  # the same step saved again: the new one wins
             shutil.rmtree(final)
         os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    _write_atomically(root / LATEST, final.name)  # last: only now does the new checkpoint count
+    write_text_atomic(root / LATEST, final.name)  # last: only now does the new checkpoint count
     if keep_last is not None:
         for old in sorted(_steps(root))[:-keep_last]:
             if old != step:
@@ -118,11 +116,11 @@ def latest_checkpoint(run_dir: str | os.PathLike) -> Path:
     if not run_dir.is_dir():
         raise CheckpointError("run folder not found", where=run_dir,
                               fix="pass the --out folder of a `flightrl train` run")
-    pointer = checkpoint_dir(run_dir) / LATEST
+    pointer = checkpoints_dir(run_dir) / LATEST
     if not pointer.is_file():
         raise CheckpointError("no checkpoint in this run folder", where=run_dir,
                               fix="train first (`flightrl train ... --out RUN_DIR`), or pick another folder")
-    path = checkpoint_dir(run_dir) / pointer.read_text().strip()
+    path = checkpoints_dir(run_dir) / pointer.read_text().strip()
     if not (path / STATE_FILE).is_file() or not (path / MODEL_FILE).is_file():
         raise CheckpointError("the latest checkpoint is incomplete or was deleted", where=path,
                               fix="delete checkpoints/latest to start over, or restore the folder")
@@ -149,7 +147,7 @@ def load_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent | None = None, 
     if restore_torch_rng:
         torch.set_rng_state(torch_global)
     names = state["buffers"] if load_buffers else []
-    buffers = {name: ReplayBuffer.load(path / f"buffer-{name}.npz") for name in names}
+    buffers = {name: ReplayBuffer.load(path / buffer_file(name)) for name in names}
     return Checkpoint(path=path, step=state["step"], agent=agent, buffers=buffers, rngs=rngs,
                       counters=state["counters"], config=state["config"])
 
@@ -172,10 +170,6 @@ class Policy:
         if "total_error_m" in self.meta:
             text += f", validation total error {self.meta['total_error_m']:.1f} m per episode"
         return text + ")"
-
-
-def best_dir(run_dir: str | os.PathLike) -> Path:
-    return Path(run_dir) / BEST
 
 
 def save_policy(run_dir: str | os.PathLike, agent: DDPGAgent, meta: dict[str, Any], *, name: str = BEST) -> Path:
@@ -351,12 +345,6 @@ def _as_dict(config: Any) -> Any:
     if is_dataclass(config):
         return json.loads(json.dumps(asdict(config), default=str))
     raise TypeError(f"config must be a dataclass or a dict, not {type(config).__name__}")
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _steps(root: Path) -> list[int]:

@@ -1,9 +1,9 @@
 """Evaluation: controllers on identical seeds, paths and disturbance sequences (SPEC §10).
 
-Reading order: the controller interface (`PolicyController` wraps a trained DDPG actor so that it
-acts like `PIDController`), `rollout` (one vector env, one episode per env, the whole path),
-`summarize` (SPEC §10 metrics per episode, their mean and 95 % confidence interval), then
-`evaluate` and `format_table`, which ``flightrl eval`` prints.
+Reading order: `eval_env_config` (the training env set for testing), `rollout` (one vector env,
+one episode per env, the whole path), `summarize` (SPEC §10 metrics per episode, their mean and
+95 % confidence interval), then `evaluate`. The controllers are `flightrl.train.controllers`'; the
+table ``flightrl eval`` prints is `flightrl.train.report.format_table`.
 
 Why the comparison is fair: env i of a vector env reset with seed s replays exactly the world a
 single env reset with seed s + i would (target path, wind forces, detector draws are functions of
@@ -16,170 +16,18 @@ episode is the full path: ``terminate_on_engage=False``, ``terminate_on_out_of_f
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from flightrl.agents.pid import IBVSController, IBVSGains, PIDController, PIDGains
 from flightrl.env import metrics
 from flightrl.env.config import EnvConfig, make_config
-from flightrl.errors import CheckpointError, ConfigError
+from flightrl.train.controllers import Controller
 
-CONFIG_FILE = "config.json"
-PID_FILE = "pid.json"
 METRIC_KEYS = ("x_total_error_m", "y_total_error_m", "total_error_m", "mean_pixel_error", "engaged_fraction",
                "out_of_frame_events", "control_effort")
-
-
-class Controller(Protocol):
-    """What every controller offers: batched actions in [−1, 1]² and a per-env reset."""
-
-    def act(self, obs: np.ndarray) -> np.ndarray: ...
-
-    def reset(self, mask: np.ndarray | None = None) -> None: ...
-
-
-# ---- observation history: what the policy sees ------------------------------------------------------
-
-
-# The policy's extra inputs magnify what a tracking controller needs most and the 11 observations show
-# least: the image error near the centre (0.1 m on the ground is ~0.01 of the half-image) and its change
-# per step (the target's image velocity, ~0.005 per step at 0.5 m/s). Clipped to ±1 like the rest.
-FINE_ERROR_GAIN = 10.0
-ERROR_RATE_GAIN = 25.0
-EXTRA_INPUTS = 4
-
-
-def with_delta(obs: np.ndarray, prev_obs: np.ndarray) -> np.ndarray:
-    """The policy input with history (N, 15): the 11 observations, then the image error magnified
-    (``FINE_ERROR_GAIN``) and its change since the previous step (``ERROR_RATE_GAIN``).
-
-    The error's change is the target's image velocity, which a PID gets from its derivative term;
-    with it the actor can lead a moving target instead of lagging behind it.
-    """
-    err, prev_err = obs[..., :2], prev_obs[..., :2]
-    fine = np.clip(FINE_ERROR_GAIN * err, -1.0, 1.0)
-    rate = np.clip(ERROR_RATE_GAIN * (err - prev_err), -1.0, 1.0)
-    return np.concatenate([obs, fine, rate], axis=-1).astype(np.float32)
-
-
-class ObservationHistory:
-    """Keeps each env's previous observation to build `with_delta` inputs (or passes obs through)."""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled
-        self.prev: np.ndarray | None = None
-
-    def start(self, obs: np.ndarray) -> np.ndarray:
-        """The input at an episode start: no change yet."""
-        self.prev = np.array(obs, dtype=np.float32)
-        return self.peek(obs)
-
-    def peek(self, obs: np.ndarray) -> np.ndarray:
-        """The input for ``obs`` following the stored previous one, without storing it."""
-        return with_delta(obs, self.prev) if self.enabled else np.asarray(obs, dtype=np.float32)
-
-    def advance(self, obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
-        """The input for this step's ``obs``; envs in ``new_episode`` start afresh (obs is a reset one)."""
-        prev = np.where(np.asarray(new_episode, bool)[:, None], obs, self.prev)
-        out = with_delta(obs, prev) if self.enabled else np.asarray(obs, dtype=np.float32)
-        self.prev = np.array(obs, dtype=np.float32)
-        return out
-
-
-def policy_input_dim(obs_dim: int, obs_delta: bool) -> int:
-    return obs_dim + EXTRA_INPUTS if obs_delta else obs_dim
-
-
-class PolicyController:
-    """A trained DDPG actor as a controller: deterministic actions (no exploration noise).
-
-    ``source`` (e.g. ``{"checkpoint": "best", "checkpoint_step": 60000}``) says which saved policy it
-    is; `evaluate` copies it into each result, so ``eval --json`` and the table name it.
-    """
-
-    def __init__(self, agent, obs_delta: bool, source: dict[str, Any] | None = None):
-        self.agent = agent
-        self.history = ObservationHistory(obs_delta)
-        self.source = dict(source or {})
-        self._fresh: np.ndarray | None = None  # envs whose next observation starts an episode; None: all
-
-    def reset(self, mask: np.ndarray | None = None) -> None:
-        if mask is None or self._fresh is None:
-            self._fresh = None
-        else:
-            self._fresh |= np.asarray(mask, bool)
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.atleast_2d(obs)
-        x = self.history.start(obs) if self._fresh is None else self.history.advance(obs, self._fresh)
-        self._fresh = np.zeros(len(obs), bool)
-        return self.agent.act(x)
-
-
-# ---- loading what `flightrl train` wrote --------------------------------------------------------------
-
-
-def read_run_config(run_dir: str | Path) -> dict[str, Any]:
-    """RUN_DIR/config.json as a dict; CheckpointError when the folder or file is missing."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise CheckpointError("run folder not found", where=run_dir, fix="pass the --out folder of `flightrl train`")
-    path = run_dir / CONFIG_FILE
-    if not path.is_file():
-        raise CheckpointError("no config.json in this folder, so it is not a `flightrl train` run", where=run_dir,
-                              fix="pass the --out folder of `flightrl train`")
-    try:
-        return json.loads(path.read_text())
-    except ValueError as err:
-        raise CheckpointError(f"config.json is not valid JSON: {err}", where=path, fix="train the run again") from err
-
-
-def run_env_config(run_config: dict[str, Any]) -> EnvConfig:
-    return EnvConfig.from_dict(run_config["env"])
-
-
-def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfig, *,
-                        checkpoint: str = "best") -> Controller:
-    """The controller a run folder holds: a tuned PID (pid.json) or a DDPG actor.
-
-    For DDPG, ``checkpoint="best"`` takes ``RUN_DIR/best/`` (the best validation of the run), or the
-    latest checkpoint when the run has none yet; ``"latest"`` the latest checkpoint. The controller's
-    ``source`` says which was loaded and its env step.
-    """
-    run_dir = Path(run_dir)
-    cfg = read_run_config(run_dir)
-    kind = cfg.get("controller")
-    if kind == "pid":
-        path = run_dir / PID_FILE
-        if not path.is_file():
-            raise CheckpointError("the PID run has no pid.json", where=run_dir, fix="run `flightrl train --controller pid` again")
-        gains = PIDGains.from_dict(json.loads(path.read_text())["gains"])
-        return PIDController(gains, env_config.dt, num_envs)
-    if kind == "ddpg":
-        from flightrl.env.observation import OBS_NAMES
-        from flightrl.train.checkpoint import load_policy
-
-        obs_delta = bool(cfg.get("obs_delta", False))
-        policy = load_policy(run_dir, checkpoint, obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta))
-        return PolicyController(policy.agent, obs_delta, {"checkpoint": policy.which, "checkpoint_step": policy.step})
-    raise CheckpointError(f"config.json names controller {kind!r}", where=run_dir / CONFIG_FILE,
-                          fix="expected 'ddpg' or 'pid': pass a `flightrl train` run folder")
-
-
-def make_controller(kind: str, env_config: EnvConfig, num_envs: int, *, pid_gains: PIDGains | None = None) -> Controller:
-    """A baseline by name: 'pid' (needs ``pid_gains``) or 'ibvs'."""
-    if kind == "pid":
-        if pid_gains is None:
-            raise ConfigError("the PID baseline needs gains", where="--controller pid", fix="tune them first (tuning.py)")
-        return PIDController(pid_gains, env_config.dt, num_envs)
-    if kind == "ibvs":
-        return IBVSController(IBVSGains.for_env(env_config), num_envs)
-    raise ConfigError(f"unknown controller {kind!r}", where="--controller", fix="choose one of: pid, ibvs")
 
 
 # ---- running episodes ---------------------------------------------------------------------------------
@@ -292,25 +140,3 @@ def evaluate(flight, env_config: EnvConfig, controllers: dict[str, Controller], 
         source = getattr(controller, "source", {})  # which checkpoint a trained policy came from
         results.append(summarize(r, controller=name, wind=env_config.wind, path=env_config.path, seed=seed, **source))
     return results, rollouts
-
-
-def format_table(results: list[dict[str, Any]]) -> str:
-    """A table like the paper's Tables 6-8 (X, Y, total error in metres) plus the other SPEC §10 metrics,
-    each as mean ± 95 % CI over episodes."""
-    columns = (("X error (m)", "x_total_error_m", "{:.1f}"), ("Y error (m)", "y_total_error_m", "{:.1f}"),
-               ("total (m)", "total_error_m", "{:.1f}"), ("pixel err", "mean_pixel_error", "{:.1f}"),
-               ("engaged", "engaged_fraction", "{:.3f}"), ("out of frame", "out_of_frame_events", "{:.1f}"),
-               ("effort (deg)", "control_effort", "{:.0f}"))
-    name_width = max([len("controller")] + [len(r["controller"]) for r in results])
-    cells = [[(fmt + " ± " + fmt).format(r[key], r[f"{key}_ci95"]) for _, key, fmt in columns] for r in results]
-    widths = [max(len(title), *(len(row[i]) for row in cells)) for i, (title, _, _) in enumerate(columns)]
-    first = results[0]
-    lines = [f"wind {first['wind']}, path {first['path']}, {first['episodes']} episodes × {first['steps']} steps, "
-             f"seeds {first['seed']}…{first['seed'] + first['episodes'] - 1} (mean ± 95% CI per episode)",
-             "  ".join(["controller".ljust(name_width), *(t.rjust(w) for (t, _, _), w in zip(columns, widths, strict=True))])]
-    for r, row in zip(results, cells, strict=True):
-        lines.append("  ".join([r["controller"].ljust(name_width), *(c.rjust(w) for c, w in zip(row, widths, strict=True))]))
-    for r in results:
-        if "checkpoint" in r:
-            lines.append(f"{r['controller']}: {r['checkpoint']} policy, env step {r['checkpoint_step']}")
-    return "\n".join(lines)

@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from flightrl.fileio import atomic_open, atomic_path
+
 if TYPE_CHECKING:
     from flightrl.agents.ddpg import DDPGAgent
 
@@ -52,19 +54,19 @@ def export_onnx(run_dir_or_agent, path: str | os.PathLike, *, opset: int = ONNX_
     path.parent.mkdir(parents=True, exist_ok=True)
     actor = copy.deepcopy(agent.actor).cpu().eval()  # a copy: the agent keeps its device
     dummy = torch.zeros(1, agent.obs_dim)
-    tmp = path.with_name(path.name + ".tmp")
-    with warnings.catch_warnings():  # the TorchScript exporter is deprecated in favour of dynamo (needs onnxscript)
-        warnings.simplefilter("ignore")
-        torch.onnx.export(actor, (dummy,), str(tmp), dynamo=False, opset_version=opset,
-                          input_names=["obs"], output_names=["action"],
-                          dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}})
-    model = onnx.load(str(tmp))
-    onnx.helper.set_model_props(model, {"producer": "flightrl", "obs_dim": str(agent.obs_dim),
-                                        "act_dim": str(agent.act_dim),
-                                        "action_range": f"{agent.action_low},{agent.action_high}"})
-    onnx.checker.check_model(model)
-    onnx.save(model, str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        # the TorchScript exporter is deprecated in favour of dynamo (which needs onnxscript)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(actor, (dummy,), str(tmp), dynamo=False, opset_version=opset,
+                              input_names=["obs"], output_names=["action"],
+                              dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}})
+        model = onnx.load(str(tmp))
+        onnx.helper.set_model_props(model, {"producer": "flightrl", "obs_dim": str(agent.obs_dim),
+                                            "act_dim": str(agent.act_dim),
+                                            "action_range": f"{agent.action_low},{agent.action_high}"})
+        onnx.checker.check_model(model)
+        onnx.save(model, str(tmp))
     return path
 
 
@@ -83,10 +85,8 @@ def export_numpy(run_dir_or_agent, path: str | os.PathLike, *, checkpoint: str =
             "obs_dim": agent.obs_dim, "act_dim": agent.act_dim}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
+    with atomic_open(path, "wb") as f:
         np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
-    os.replace(tmp, path)
     return path
 
 

@@ -37,9 +37,10 @@ from typing import Any
 
 import numpy as np
 
+from flightrl.configs import with_overrides
 from flightrl.errors import ConfigError
+from flightrl.fileio import write_json_atomic, write_text_atomic
 from flightrl.train import paper
-from flightrl.train.tuning import TuningConfig
 
 TRIALS_DIR = "trials"
 DONE_FILE = "done.json"
@@ -70,29 +71,31 @@ class Budget:
     """episodes per test condition (env i gets TEST_SEED + i)"""
     test_episode_steps: int | None = None
     """steps per test episode; None: one lap of the path (the paper's test)"""
-    train_episode_steps: int | None = None
-    """training episode length; None: train's default"""
-    num_envs: int = 4
-    hidden: tuple[int, ...] = (128, 128)
-    batch_size: int = 256
-    learning_starts: int = 2_000
-    validation_episodes: int = 4
-    tuning: TuningConfig = field(default_factory=TuningConfig)
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """changes to every trial's `flightrl train` config, as dotted `TrainConfig` fields (``"agent.hidden"``)"""
 
 
 BUDGETS = {
     # CI: every part runs (tiny networks, a few hundred steps, 2 short test episodes); minutes on 2 cores.
     "smoke": Budget("smoke", train_steps=120, transfer_steps=60, test_episodes=2, test_episode_steps=40,
-                    train_episode_steps=40, num_envs=2, hidden=(16, 16), batch_size=32, learning_starts=40,
-                    validation_episodes=1,
-                    tuning=TuningConfig(episodes=2, episode_steps=40, random_samples=3, refine_rounds=0)),
+                    overrides={"env.episode_steps": 40, "num_envs": 2, "agent.hidden": (16, 16), "batch_size": 32,
+                               "learning_starts": 40, "eval_episodes": 1, "tuning.episodes": 2,
+                               "tuning.episode_steps": 40, "tuning.random_samples": 3, "tuning.refine_rounds": 0}),
     # Under an hour on 2 cores (20 min measured on 2 shared cores): policies that track, far from converged.
-    "small": Budget("small", train_steps=60_000, transfer_steps=30_000, test_episodes=4, hidden=(64, 64),
-                    batch_size=128, tuning=TuningConfig(episodes=8, random_samples=16, refine_rounds=2)),
+    "small": Budget("small", train_steps=60_000, transfer_steps=30_000, test_episodes=4,
+                    overrides={"agent.hidden": (64, 64), "batch_size": 128, "eval_episodes": 4, "tuning.episodes": 8,
+                               "tuning.random_samples": 16, "tuning.refine_rounds": 2}),
     # The paper's scale: 7.5 M iterations for the transfer models (§4.6, Figure 31). It gives no number
     # for RLc 1-8; its Figures 22-23 run well past 0.5 M steps, so 2.5 M each is our reading.
-    "paper": Budget("paper", train_steps=2_500_000, transfer_steps=7_500_000, test_episodes=20),
+    "paper": Budget("paper", train_steps=2_500_000, transfer_steps=7_500_000, test_episodes=20,
+                    overrides={"eval_episodes": 4}),
 }
+
+PAPER_TRAINING = {"env.path": "random", "agent.bc_weight": 0.0, "eval_every": 0, "torch_threads": 1}
+"""How every trial's training differs from ``flightrl train``'s: the paper trains on a randomly placed target
+(§4.5.1) and tests on the square, whatever `flightrl train`'s own default training path is; its DDPG does not
+imitate the recording (with the Q-filtered imitation, 7 of RLc 1-8 scored 3-6 m worse on the square here:
+random-path training, 60k steps, sample flight v2; README); one validation at the end, one core per trial."""
 
 
 # ---- the matrix ------------------------------------------------------------------------------------
@@ -181,33 +184,25 @@ def paper_bases() -> dict[int, int]:
 
 
 def train_config(spec: TrialSpec, budget: Budget, dataset: str, run_dir: Path, init_dir: Path | None):
-    """The `flightrl train` config of a trial (its defaults, scaled by the budget)."""
-    from flightrl.train.train import TrainConfig, default_ddpg, default_env
+    """The `flightrl train` config of a trial: its defaults, the paper's training, the budget's overrides."""
+    from flightrl.train.config import TrainConfig
 
-    # The paper trains on a randomly placed target (§4.5.1) and tests on the square: keep that here,
-    # whatever `flightrl train`'s own default training path is.
-    env = dataclasses.replace(default_env(), wind=spec.wind, reward_mode=spec.reward_mode, path="random",
-                              episode_steps=budget.train_episode_steps)
-    # No Q-filtered imitation: the paper's DDPG has none, and on this matrix (random-path training,
-    # 60k steps, sample flight v2) it left 7 of RLc 1-8 3-6 m worse on the square (README).
-    ddpg = dataclasses.replace(default_ddpg(), hidden=tuple(budget.hidden), batch_size=budget.batch_size,
-                               learning_starts=budget.learning_starts, bc_weight=0.0)
     steps = max(spec.steps, 1)
-    return TrainConfig(dataset=dataset, out=str(run_dir), controller=spec.controller, steps=steps, seed=spec.seed,
-                       num_envs=budget.num_envs, eval_every=0, eval_episodes=budget.validation_episodes,
-                       checkpoint_every=steps, init=str(init_dir) if init_dir else None, torch_threads=1, env=env,
-                       ddpg=ddpg, tuning=budget.tuning)
+    trial = {"dataset": dataset, "out": str(run_dir), "controller": spec.controller, "steps": steps,
+             "seed": spec.seed, "checkpoint_every": steps, "init": str(init_dir) if init_dir else None,
+             "env.wind": spec.wind, "env.reward_mode": spec.reward_mode}
+    return with_overrides(TrainConfig(), {**PAPER_TRAINING, **budget.overrides, **trial})
 
 
 def test_env_config(flight, budget: Budget, wind: str, path: str):
     """The env every controller is tested in for (wind, path): identical for all, so the comparison is fair."""
+    from flightrl.train.config import training_env
     from flightrl.train.evaluate import eval_env_config
-    from flightrl.train.train import default_env
 
     overrides: dict[str, Any] = {"wind": wind, "path": path}
     if budget.test_episode_steps is not None:
         overrides["episode_steps"] = budget.test_episode_steps
-    return eval_env_config(flight, default_env(), **overrides)
+    return eval_env_config(flight, training_env(), **overrides)
 
 
 def controller_label(spec: TrialSpec) -> str:
@@ -222,8 +217,9 @@ def run_trial(spec: dict[str, Any], out: str, dataset: str, budget_name: str) ->
     """
     import torch
 
-    from flightrl.env.gimbal_env import open_flight
-    from flightrl.train.evaluate import evaluate, load_run_controller
+    from flightrl.env.gimbal_env import open_flight  # MOVE-ME
+    from flightrl.train.controllers import load_run_controller
+    from flightrl.train.evaluate import evaluate
     from flightrl.train.train import train
 
     torch.set_num_threads(1)  # one core per trial: Ray runs as many trials as there are cores
@@ -597,14 +593,9 @@ def _bases_text(bases: dict[int, int]) -> str:
 
 def _write_json(path: Path, data: Any) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
-    return path
+    return write_json_atomic(path, data)
 
 
 def _write_text(path: Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
-    return path
-
+    return write_text_atomic(path, text)

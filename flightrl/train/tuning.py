@@ -29,6 +29,7 @@ import numpy as np
 
 from flightrl.agents.pid import PIDController, PIDGains
 from flightrl.env.config import EnvConfig
+from flightrl.fileio import write_json_atomic
 
 # Search ranges (log-uniform), per axis: action units per unit of normalised image error.
 KP_RANGE = (0.1, 10.0)
@@ -167,10 +168,7 @@ def save_tuning(path: str | os.PathLike, result: TuningResult, env_config: EnvCo
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     data = {**result.to_dict(), "env": env_config.to_dict(), "tuning": tuning.to_dict()}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
-    return path
+    return write_json_atomic(path, data)
 
 
 def load_tuning(path: str | os.PathLike) -> TuningResult:

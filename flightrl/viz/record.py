@@ -1,6 +1,8 @@
 """Whole recordings: a dataset episode, or evaluation episodes of several controllers side by side.
 
-What other parts call:
+Every function takes what it draws, already loaded (a ``FlightData``, traces, frames); none opens
+a dataset or flies a controller (``flightrl.train.episodes`` does that, ``flightrl.cli.view``
+loads the dataset). What other parts call:
 
 - ``log_episode(rec, prefix, frames, infos, config=env.unwrapped.config, rewards=...)``: one
   episode into an open recording stream (``new_recording``), under ``prefix``.
@@ -8,8 +10,9 @@ What other parts call:
   controllers (entities ``eval/pid/...``, ``eval/ddpg/...``) with the default layout. An
   episode is an ``EvalEpisode`` (``rollout`` makes one from an env and a policy) or a trace.
 - ``save_eval_episodes(run_dir, episodes, dataset=...)``: keep a run's evaluation episodes
-  (``RUN_DIR/eval/episodes/``) so ``flightrl view RUN_DIR`` shows them later (``record_run``).
-- ``record_dataset_episode(dataset_dir, path_rrd, episode)``: what ``flightrl view DATASET_DIR`` writes.
+  (``RUN_DIR/eval/episodes/``); ``load_eval_episodes(run_dir, flight=...)`` reads them back,
+  the camera view re-rendered from the flight, for ``flightrl view RUN_DIR``.
+- ``record_dataset_episode(flight, path_rrd, episode)``: what ``flightrl view DATASET_DIR`` writes.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from flightrl.errors import CheckpointError, DatasetError
+from flightrl.errors import CheckpointError, DatasetError, choice_error
 from flightrl.viz import log
 from flightrl.viz.blueprint import episode_blueprint
 from flightrl.viz.trace import EpisodeTrace, trace_from_flight, trace_from_infos
@@ -138,19 +141,16 @@ def record_eval_episodes(path_rrd: str | Path, episodes_by_controller: dict, *, 
 IMAGE_MODES = ("jpeg", "video")
 
 
-def record_dataset_episode(dataset, path_rrd: str | Path, episode: int = 0, *, jpeg_quality: int = 75,
+def record_dataset_episode(flight, path_rrd: str | Path, episode: int = 0, *, jpeg_quality: int = 75,
                            image_stride: int = 1, images: str = "jpeg") -> Path:
-    """Write a ``.rrd`` of one dataset episode: its real frames, boxes, gimbal, commands and derived ground paths.
+    """Write a ``.rrd`` of one episode of ``flight`` (a loaded ``FlightData``): its real frames, boxes,
+    gimbal, commands and derived ground paths.
 
     ``images``: ``jpeg`` (decoded and re-encoded frame by frame: every viewer shows them) or
     ``video`` (the dataset's MP4 referenced as is: smallest, needs an H.264 decoder in the viewer).
     """
-    from flightrl.dataset.load import load_flight
-    from flightrl.errors import choice_error
-
     if images not in IMAGE_MODES:
         raise choice_error("image mode", images, IMAGE_MODES)
-    flight = load_flight(dataset) if isinstance(dataset, (str, Path)) else dataset
     trace = trace_from_flight(flight, episode)
     rec = new_recording(f"{flight.root.name}/episode_{episode}")
     rec.save(path_rrd, default_blueprint=episode_blueprint([""], [trace]))
@@ -186,12 +186,26 @@ def save_eval_episodes(run_dir: str | Path, episodes_by_controller: dict, *, dat
     return folder
 
 
-def render_trace(trace: EpisodeTrace, dataset, env_config) -> list[np.ndarray]:
-    """The camera view of a saved env episode, re-synthesised from the dataset as the env renders it."""
-    from flightrl.dataset.load import load_flight
+def read_episodes_index(run_dir: str | Path) -> dict:
+    """``RUN_DIR/eval/episodes/index.json``: the controllers saved, the dataset and env config they flew in."""
+    folder = Path(run_dir) / EPISODES_DIR
+    index_path = folder / EPISODES_INDEX
+    if not index_path.is_file():
+        raise CheckpointError("no saved evaluation episodes", where=folder,
+                              fix="evaluate the run first (`flightrl eval --policy RUN_DIR ...` or "
+                                  "`flightrl train --rerun FILE.rrd`), or view a dataset folder")
+    return json.loads(index_path.read_text())
+
+
+def has_saved_episodes(run_dir: str | Path) -> bool:
+    return (Path(run_dir) / EPISODES_DIR / EPISODES_INDEX).is_file()
+
+
+def render_trace(trace: EpisodeTrace, flight, env_config: dict) -> list[np.ndarray]:
+    """The camera view of a saved env episode, re-synthesised from ``flight`` (a FlightData) as the env
+    renders it; ``env_config`` is the env's resolved config as a dict (``EnvConfig.to_dict``)."""
     from flightrl.env.render import RenderState, SceneRenderer
 
-    flight = load_flight(dataset) if isinstance(dataset, (str, Path)) else dataset
     c = env_config
     renderer = SceneRenderer(flight, trace.width, trace.height, c["hfov_deg"], altitude_m=c["altitude_m"],
                              episode=c.get("recorded_episode") or 0)
@@ -201,43 +215,21 @@ def render_trace(trace: EpisodeTrace, dataset, env_config) -> list[np.ndarray]:
             for i in range(trace.num_steps)]
 
 
-def load_eval_episodes(run_dir: str | Path, *, render: bool = True, dataset: str | Path | None = None) -> dict:
-    """A run folder's saved evaluation episodes (controller → EvalEpisode), frames re-rendered when possible."""
+def load_eval_episodes(run_dir: str | Path, *, flight=None) -> dict:
+    """A run folder's saved evaluation episodes (controller → EvalEpisode).
+
+    With ``flight`` (a FlightData: the dataset of ``read_episodes_index(run_dir)["dataset"]``, or
+    another) the camera frames are re-rendered from it; without, the episodes have no frames.
+    """
     folder = Path(run_dir) / EPISODES_DIR
-    index_path = folder / EPISODES_INDEX
-    if not index_path.is_file():
-        raise CheckpointError("no saved evaluation episodes", where=folder,
-                              fix="evaluate the run first (`flightrl eval --policy RUN_DIR ...` or "
-                                  "`flightrl train --rerun FILE.rrd`), or view a dataset folder")
-    index = json.loads(index_path.read_text())
-    dataset = dataset or index.get("dataset")
+    index = read_episodes_index(run_dir)
     config = index.get("env_config")
-    can_render = render and dataset is not None and config is not None and Path(dataset).is_dir()
     episodes = {}
     for key in index["controllers"]:
         trace = EpisodeTrace.load(folder / f"{key}.npz")
-        frames = render_trace(trace, dataset, config) if can_render and trace.drone_pos is not None else None
-        episodes[key] = EvalEpisode(trace, frames)
+        can_render = flight is not None and config is not None and trace.drone_pos is not None
+        episodes[key] = EvalEpisode(trace, render_trace(trace, flight, config) if can_render else None)
     return episodes
-
-
-def record_run(run_dir: str | Path, path_rrd: str | Path, *, dataset: str | Path | None = None,
-               jpeg_quality: int = 75, image_stride: int = 1) -> Path:
-    """What ``flightrl view RUN_DIR`` writes: the run's evaluation episodes, controllers side by side.
-
-    Episodes saved in ``RUN_DIR/eval/episodes/`` are shown as saved; a trained run without them
-    flies one now (``log_policy_episode``) on ``dataset`` or the dataset its config names.
-    """
-    run_dir = Path(run_dir)
-    if not (run_dir / EPISODES_DIR / EPISODES_INDEX).is_file() and (run_dir / "config.json").is_file():
-        dataset = dataset or json.loads((run_dir / "config.json").read_text()).get("dataset")
-        if dataset is None or not Path(dataset).is_dir():
-            raise DatasetError("the run's dataset is not there to fly an evaluation episode on", where=dataset,
-                               fix="pass --dataset DATASET_DIR")
-        return log_policy_episode(run_dir, dataset, path_rrd)
-    episodes = load_eval_episodes(run_dir, dataset=dataset)
-    return record_eval_episodes(path_rrd, episodes, jpeg_quality=jpeg_quality, image_stride=image_stride,
-                                name=run_dir.name)
 
 
 def is_dataset(path: str | Path) -> bool:
@@ -253,42 +245,3 @@ def check_viewable(path: str | Path) -> str:
         return "run"
     raise DatasetError("neither a dataset (meta/info.json) nor a run folder (checkpoints/, eval/episodes/)",
                        where=path, fix="pass a folder written by `flightrl ingest` or `flightrl train`")
-
-
-# -- what `flightrl train --rerun FILE.rrd` calls ------------------------------------------------------
-
-
-def log_policy_episode(run_dir: str | Path, dataset: str | Path, path_rrd: str | Path, *, seed: int = 0,
-                       path: str = "square", wind: str | None = None, baselines: tuple[str, ...] = ("ibvs",),
-                       max_steps: int | None = None) -> Path:
-    """One evaluation episode of a trained run beside baseline controllers, as a ``.rrd``, and kept in the run.
-
-    The run's controller (``RUN_DIR/config.json``: the DDPG actor of ``best/``, else of the latest
-    checkpoint, or the tuned PID) and each baseline
-    (``flightrl.train.evaluate.make_controller`` names; ``ibvs`` needs no tuning) fly the same
-    seed, path and wind with the camera rendered. The episodes go to ``path_rrd`` and to
-    ``RUN_DIR/eval/episodes/`` (so ``flightrl view RUN_DIR`` shows them again).
-    """
-    import gymnasium
-
-    from flightrl import ENV_ID
-    from flightrl.dataset.load import load_flight
-    from flightrl.train import evaluate
-
-    flight = load_flight(dataset)
-    run_config = evaluate.read_run_config(run_dir)
-    overrides = {"path": path} if wind is None else {"path": path, "wind": wind}
-    env_config = evaluate.eval_env_config(flight, evaluate.run_env_config(run_config), **overrides)
-    controllers = {run_config.get("controller", "policy"): evaluate.load_run_controller(run_dir, 1, env_config)}
-    for name in baselines:
-        if name not in controllers:
-            controllers[name] = evaluate.make_controller(name, env_config, 1)
-    env = gymnasium.make(ENV_ID, dataset=flight, config=env_config, render_mode="rgb_array")
-    episodes = {}
-    for name, controller in controllers.items():
-        controller.reset()
-        episodes[name] = rollout(env, lambda obs, c=controller: c.act(obs[None])[0], seed=seed, render=True,
-                                 max_steps=max_steps)
-    env.close()
-    save_eval_episodes(run_dir, episodes, dataset=dataset, env_config=env.unwrapped.config)
-    return record_eval_episodes(path_rrd, episodes, name=Path(run_dir).name)

@@ -1,0 +1,86 @@
+"""`AgentConfig`: what the DDPG agent itself reads (networks, optimisers, exploration, TD3 options, imitation).
+
+Torch-free, so that ``flightrl train --help`` can list these settings without importing torch.
+What the training loop reads (discount, replay, mixing, warm-up, n-step, UTD, evaluation) is
+`flightrl.train.config.TrainConfig`. The defaults are what ``flightrl train`` runs with no flags;
+why each differs from CleanRL's DDPG is said beside it and measured in the README.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from flightrl import configs
+from flightrl.errors import ConfigError
+
+NOISES = ("gaussian", "ou")
+
+# Keys a version-1 config (before the split) kept in the agent's config; the loop reads them now.
+LOOP_KEYS_OF_V1 = ("gamma", "batch_size", "buffer_size", "learning_starts", "n_step", "utd_ratio", "offline_ratio",
+                   "offline_ratio_decay_steps")
+
+
+@dataclass
+class AgentConfig:
+    """DDPG with the TD3 refinements as switches (twin critics, target smoothing, delay) and RLPD's LayerNorm."""
+
+    hidden: tuple[int, ...] = (128, 128)
+    """hidden layer widths of both actor and critic (CleanRL: 256 256; 128 128 learns as well here, faster)"""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor"""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critic"""
+    tau: float = 0.005
+    """target networks move this fraction towards the online ones per actor update"""
+    noise: str = "gaussian"
+    """exploration noise: gaussian (independent per step) or ou (Ornstein-Uhlenbeck, correlated)"""
+    noise_sigma: float = 0.05
+    """std of the exploration noise, in units of the action scale"""
+    ou_theta: float = 0.15
+    """OU mean reversion per step (only for noise ou)"""
+    policy_noise: float = 0.1
+    """TD3 target smoothing: std of the noise added to the target action (0 = plain DDPG)"""
+    noise_clip: float = 0.5
+    """TD3 target smoothing: the target noise is clipped to ±this"""
+    policy_delay: int = 2
+    """the actor and the targets update once every this many critic updates (CleanRL's policy_frequency)"""
+    twin_critics: bool = True
+    """TD3: two Q heads, the target takes their minimum (fights over-estimation)"""
+    critic_layernorm: bool = True
+    """LayerNorm in the critic's hidden layers (RLPD: stable with offline data and several updates per step)"""
+    bc_warmstart_steps: int = 0
+    """the first this many updates train the actor by plain behaviour cloning of the recorded actions"""
+    bc_weight: float = 1.0
+    """Q-filtered behaviour cloning (Nair et al. 2018): the actor also imitates each recorded row of its
+    batch whose action the critic values above its own, weighted by this times the batch's mean |Q| (TD3+BC's
+    scale: one weight fits every reward mode); 0 = off. Seeded medians to 110 m at weights 0 / 0.4 / 1 / 3:
+    15,000 / 10,000 / 7,500 / 12,500 env steps (README, sample efficiency)"""
+    seed: int = 0
+    """seeds network init, exploration noise and TD3 target noise (``flightrl train`` sets it from --seed)"""
+    device: str = "cpu"
+    """torch device"""
+
+    def __post_init__(self):
+        if self.noise not in NOISES:
+            raise ConfigError(f"unknown exploration noise {self.noise!r}", where="noise",
+                              fix=f"use one of: {', '.join(NOISES)}")
+        if self.policy_delay < 1:
+            raise ConfigError("policy_delay must be at least 1", where="agent config", fix="use 1 for plain DDPG")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (tuples become lists)."""
+        return configs.to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> AgentConfig:
+        """The config `to_dict` wrote (or a version-1 DDPG config: its loop keys are dropped)."""
+        return configs.from_dict(cls, data, where="agent config", ignore=LOOP_KEYS_OF_V1)
+
+
+def cleanrl_ddpg(**changes: Any) -> AgentConfig:
+    """CleanRL's ``ddpg_continuous_action.py`` as an `AgentConfig`: one critic, no target smoothing, no LayerNorm,
+    no imitation, 256×256, exploration σ 0.1 (the benchmarks' reference; ``changes`` replace fields)."""
+    base = {"hidden": (256, 256), "noise_sigma": 0.1, "policy_noise": 0.0, "twin_critics": False,
+            "critic_layernorm": False, "bc_weight": 0.0}
+    return AgentConfig(**{**base, **changes})

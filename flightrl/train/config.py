@@ -1,0 +1,162 @@
+"""`TrainConfig`: one training run, every setting once, saved as ``RUN_DIR/config.json``.
+
+The dataclass defaults are what ``flightrl train`` runs with no flags, and its command line is
+derived from these fields and their docstrings (`flightrl.cli.options`): a new setting is one
+field here (or in `AgentConfig`, `EnvConfig`, `TuningConfig`) and nothing else. ``flightrl
+reproduce`` budgets are dotted overrides of it (`flightrl.configs.with_overrides`).
+
+What reads what: the agent reads ``agent`` (`flightrl.agents.config.AgentConfig`); the loop
+(`flightrl.train.train`) reads the rest: the replay buffers (discount, n-step returns), the
+mixing of recorded and online transitions, the warm-up, the update-to-data ratio, validation
+and checkpoints; the env reads ``env``; the PID gain search reads ``tuning``.
+
+Torch-free: ``flightrl train --help`` imports it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from flightrl import configs
+from flightrl.agents.config import LOOP_KEYS_OF_V1, AgentConfig
+from flightrl.env.config import EnvConfig
+from flightrl.errors import ConfigError
+from flightrl.train.run_dir import CONFIG_FILE
+from flightrl.train.tuning import TuningConfig
+
+CONTROLLERS = ("ddpg", "pid")
+CONFIG_VERSION = 2
+"""1: the DDPG config held the loop's settings too (``"ddpg"``); 2: ``"agent"`` plus the loop's at the top."""
+
+
+def training_env() -> EnvConfig:
+    """The training conditions: `EnvConfig`'s defaults (square path, continuous wind, reward mode 4) with two
+    changes for learning.
+
+    Episodes end when the target leaves the frame or at the time limit, not at the first engage
+    (the paper's rule for modes 1-4, ``--paper-episodes``): the test is holding a moving target
+    for a whole path, and an episode that stops at the first engage never practises that. On the
+    sample flight the paper's rule left the training error per step 3× higher at 15k env steps.
+    The random path (``--path random``, the paper's §4.5.1 start) drifts at up to 0.6 m/s, not 0.3.
+
+    Why square and not the random start: trained on the random drift the actor did not beat the
+    tuned PID on the square (sample flight v1, 90k steps, γ 0.99: 104.6 m vs 103.0; a drifting
+    target never turns); trained on the square, seeds 0-2 beat it on the square and on the circle
+    they never saw (README).
+    """
+    return EnvConfig(terminate_on_engage=False, random_speed_max_mps=0.6)
+
+
+@dataclass
+class TrainConfig:
+    """One training run: what ``flightrl train`` flags set."""
+
+    dataset: str = field(default="", metadata={"required": True, "metavar": "DATASET_DIR"})
+    """the flightrl dataset (`flightrl ingest`) the replay env and the recorded transitions come from"""
+    out: str = field(default="", metadata={"required": True, "metavar": "RUN_DIR"})
+    """the run folder (must not exist unless --resume)"""
+    controller: str = field(default="ddpg", metadata={"choices": CONTROLLERS})
+    """ddpg: train a policy; pid: search PID gains on the same conditions"""
+    steps: int = 120_000
+    """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281-340 s CPU measured)"""
+    seed: int = 0
+    """seeds the envs, the networks, exploration and the replay sampling"""
+    num_envs: int = 4
+    """envs stepped together; each vector step makes utd_ratio updates"""
+    obs_delta: bool = True
+    """give the policy the magnified image error and its change per step too (15 inputs instead of 11)"""
+
+    # --- replay and the learning schedule (the loop) ---
+    gamma: float = 0.95
+    """discount factor: tracking pays for the next second, not the next minute (~20 steps at 30 fps). With
+    CleanRL's 0.99 the result hung on the seed; with 0.95 seeds 0-2 all learned steadily (README)"""
+    n_step: int = 3
+    """n-step returns in the replay buffers (they stop at episode ends)"""
+    batch_size: int = 256
+    """transitions per gradient step"""
+    buffer_size: int = 1_000_000
+    """capacity of the online replay buffer (transitions)"""
+    learning_starts: int = 2_000
+    """random actions and no updates until the buffers hold this many transitions, the recorded flight's
+    included (so seeded runs start sooner: `flightrl.train.train.learning_start`)"""
+    utd_ratio: int = 2
+    """gradient updates per vector step (update-to-data ratio)"""
+    offline_ratio: float = 0.5
+    """share of each batch drawn from the recorded flight (RLPD's symmetric sampling; 0 = online only)"""
+    offline_ratio_decay_steps: int = 5_000
+    """env steps over which offline_ratio decays linearly to 0 (0 = never). The recording helps while the online
+    buffer is small and holds learning back once the agent tracks better than the recorded tracker did"""
+
+    # --- validation and checkpoints ---
+    eval_every: int = 10_000
+    """env steps between validations of the deterministic policy (0 = at the end only); each new lowest
+    error rewrites RUN_DIR/best/ (one validation takes ~0.1 s)"""
+    eval_episodes: int = 8
+    """episodes per validation (validation seeds, the training conditions)"""
+    eval_seed: int = 1_000_000
+    """first validation seed (never a training or test seed)"""
+    checkpoint_every: int = 20_000
+    """env steps between checkpoints (the end of the run always writes one)"""
+    init: str | None = field(default=None, metadata={"metavar": "RUN_DIR"})
+    """start from this run's actor and critic: its best/ policy, else its latest checkpoint (transfer
+    learning, paper §4.6)"""
+    torch_threads: int = 1
+    """torch intra-op threads: small networks are fastest on one thread, and cores are shared"""
+
+    env: EnvConfig = field(default_factory=training_env)
+    """the replay env (wind, reward mode, path...), resolved against the dataset"""
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    """the DDPG agent (networks, optimisers, exploration, TD3 options, imitation)"""
+    tuning: TuningConfig = field(default_factory=TuningConfig)
+    """the PID gain search (controller pid)"""
+
+    # Settings that may differ between a run and its --resume (where the output goes, how long it runs).
+    RESUMABLE_CHANGES = ("out", "steps", "dataset")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"config_version": CONFIG_VERSION, **configs.to_dict(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """A saved config of this version or of version 1 (upgraded); a newer one is a ConfigError."""
+        return configs.from_dict(cls, upgrade(data), where=CONFIG_FILE, ignore=("config_version",))
+
+    def check(self) -> None:
+        """Refuse settings the loop cannot run, naming the flag."""
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(f"unknown controller {self.controller!r}", where="--controller",
+                              fix=f"choose one of: {', '.join(CONTROLLERS)}")
+        for name in ("steps", "num_envs", "eval_episodes", "checkpoint_every", "n_step", "utd_ratio", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}",
+                                  where=f"--{name.replace('_', '-')}", fix="give a positive integer")
+        if not 0.0 <= self.offline_ratio <= 1.0:
+            raise ConfigError(f"offline ratio {self.offline_ratio} is outside [0, 1]", where="--offline-ratio",
+                              fix="use 0 (online only) … 1 (offline only)")
+
+
+def upgrade(data: dict[str, Any]) -> dict[str, Any]:
+    """A saved config dict in this version's layout: version 1's ``"ddpg"`` is split into ``"agent"`` and the
+    loop's top-level settings."""
+    version = data.get("config_version", 1)
+    if version > CONFIG_VERSION:
+        raise ConfigError(f"config version {version} is newer than this flightrl reads ({CONFIG_VERSION})",
+                          where=CONFIG_FILE, fix="upgrade flightrl, or train the run again with this one")
+    if version == CONFIG_VERSION or "ddpg" not in data:
+        return data
+    data = dict(data)
+    ddpg = dict(data.pop("ddpg"))
+    for key in LOOP_KEYS_OF_V1:
+        if key in ddpg:
+            data[key] = ddpg.pop(key)
+    data["agent"] = ddpg
+    return data
+
+
+def resolve(cfg: TrainConfig, flight) -> TrainConfig:
+    """``cfg`` with its env config resolved against the dataset (fps, camera, limits...) and the agent seeded."""
+    from flightrl.env.config import make_config
+
+    return dataclasses.replace(cfg, env=make_config(flight, cfg.env), agent=dataclasses.replace(cfg.agent, seed=cfg.seed))

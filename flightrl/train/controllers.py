@@ -1,0 +1,106 @@
+"""Controllers as evaluation runs them: the `Controller` interface, a trained actor behind it, and the
+controller a run folder holds.
+
+Every controller offers batched actions in [−1, 1]² for (N, 11) observations and a per-env reset:
+`PIDController` and `IBVSController` (`flightrl.agents.pid`), and `PolicyController`, which
+wraps a trained DDPG actor with its policy input (`flightrl.env.policy_input`).
+`load_run_controller` reads whichever a ``flightrl train`` run folder holds; `make_controller`
+builds a baseline by name.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from flightrl.agents.pid import IBVSController, IBVSGains, PIDController, PIDGains
+from flightrl.env.config import EnvConfig
+from flightrl.env.policy_input import ObservationHistory, policy_input_dim
+from flightrl.errors import CheckpointError, ConfigError
+from flightrl.train import run_dir as names
+
+BASELINES = ("pid", "ibvs")
+
+
+class Controller(Protocol):
+    """What every controller offers: batched actions in [−1, 1]² and a per-env reset."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+    def reset(self, mask: np.ndarray | None = None) -> None: ...
+
+
+class PolicyController:
+    """A trained DDPG actor as a controller: deterministic actions (no exploration noise).
+
+    ``source`` (e.g. ``{"checkpoint": "best", "checkpoint_step": 60000}``) says which saved policy it
+    is; `evaluate` copies it into each result, so ``eval --json`` and the table name it.
+    """
+
+    def __init__(self, agent, obs_delta: bool, source: dict[str, Any] | None = None):
+        self.agent = agent
+        self.history = ObservationHistory(obs_delta)
+        self.source = dict(source or {})
+        self._fresh: np.ndarray | None = None  # envs whose next observation starts an episode; None: all
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        if mask is None or self._fresh is None:
+            self._fresh = None
+        else:
+            self._fresh |= np.asarray(mask, bool)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.atleast_2d(obs)
+        x = self.history.start(obs) if self._fresh is None else self.history.advance(obs, self._fresh)
+        self._fresh = np.zeros(len(obs), bool)
+        return self.agent.act(x)
+
+
+# ---- loading what `flightrl train` wrote --------------------------------------------------------------
+
+
+def run_env_config(run_config: dict[str, Any]) -> EnvConfig:
+    """The env config a run trained in (resolved against its dataset when it was saved)."""
+    return EnvConfig.from_dict(run_config["env"])
+
+
+def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfig, *,
+                        checkpoint: str = "best") -> Controller:
+    """The controller a run folder holds: a tuned PID (pid.json) or a DDPG actor.
+
+    For DDPG, ``checkpoint="best"`` takes ``RUN_DIR/best/`` (the best validation of the run), or the
+    latest checkpoint when the run has none yet; ``"latest"`` the latest checkpoint. The controller's
+    ``source`` says which was loaded and its env step.
+    """
+    run_dir = Path(run_dir)
+    cfg = names.read_config(run_dir)
+    kind = cfg.get("controller")
+    if kind == "pid":
+        path = names.pid_path(run_dir)
+        if not path.is_file():
+            raise CheckpointError("the PID run has no pid.json", where=run_dir, fix="run `flightrl train --controller pid` again")
+        gains = PIDGains.from_dict(json.loads(path.read_text())["gains"])
+        return PIDController(gains, env_config.dt, num_envs)
+    if kind == "ddpg":
+        from flightrl.env.observation import OBS_NAMES
+        from flightrl.train.checkpoint import load_policy
+
+        obs_delta = bool(cfg.get("obs_delta", False))
+        policy = load_policy(run_dir, checkpoint, obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta))
+        return PolicyController(policy.agent, obs_delta, {"checkpoint": policy.which, "checkpoint_step": policy.step})
+    raise CheckpointError(f"config.json names controller {kind!r}", where=names.config_path(run_dir),
+                          fix="expected 'ddpg' or 'pid': pass a `flightrl train` run folder")
+
+
+def make_controller(kind: str, env_config: EnvConfig, num_envs: int, *, pid_gains: PIDGains | None = None) -> Controller:
+    """A baseline by name: 'pid' (needs ``pid_gains``) or 'ibvs'."""
+    if kind == "pid":
+        if pid_gains is None:
+            raise ConfigError("the PID baseline needs gains", where="--controller pid", fix="tune them first (tuning.py)")
+        return PIDController(pid_gains, env_config.dt, num_envs)
+    if kind == "ibvs":
+        return IBVSController(IBVSGains.for_env(env_config), num_envs)
+    raise ConfigError(f"unknown controller {kind!r}", where="--controller", fix=f"choose one of: {', '.join(BASELINES)}")

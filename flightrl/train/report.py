@@ -1,0 +1,27 @@
+"""Tables of evaluation results: what ``flightrl eval`` prints (the paper's Tables 6-8 plus SPEC §10 metrics)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def format_table(results: list[dict[str, Any]]) -> str:
+    """A table like the paper's Tables 6-8 (X, Y, total error in metres) plus the other SPEC §10 metrics,
+    each as mean ± 95 % CI over episodes."""
+    columns = (("X error (m)", "x_total_error_m", "{:.1f}"), ("Y error (m)", "y_total_error_m", "{:.1f}"),
+               ("total (m)", "total_error_m", "{:.1f}"), ("pixel err", "mean_pixel_error", "{:.1f}"),
+               ("engaged", "engaged_fraction", "{:.3f}"), ("out of frame", "out_of_frame_events", "{:.1f}"),
+               ("effort (deg)", "control_effort", "{:.0f}"))
+    name_width = max([len("controller")] + [len(r["controller"]) for r in results])
+    cells = [[(fmt + " ± " + fmt).format(r[key], r[f"{key}_ci95"]) for _, key, fmt in columns] for r in results]
+    widths = [max(len(title), *(len(row[i]) for row in cells)) for i, (title, _, _) in enumerate(columns)]
+    first = results[0]
+    lines = [f"wind {first['wind']}, path {first['path']}, {first['episodes']} episodes × {first['steps']} steps, "
+             f"seeds {first['seed']}…{first['seed'] + first['episodes'] - 1} (mean ± 95% CI per episode)",
+             "  ".join(["controller".ljust(name_width), *(t.rjust(w) for (t, _, _), w in zip(columns, widths, strict=True))])]
+    for r, row in zip(results, cells, strict=True):
+        lines.append("  ".join([r["controller"].ljust(name_width), *(c.rjust(w) for c, w in zip(row, widths, strict=True))]))
+    for r in results:
+        if "checkpoint" in r:
+            lines.append(f"{r['controller']}: {r['checkpoint']} policy, env step {r['checkpoint_step']}")
+    return "\n".join(lines)
