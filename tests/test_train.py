@@ -260,3 +260,24 @@ def test_recorded_transitions_count_towards_learning_starts(dataset, tmp_path):
     online_only, seeded = first_update_step(0.0), first_update_step(0.5)
     assert online_only >= 100
     assert abs((online_only - seeded) - recorded) <= 2  # 2 envs: a vector step is 2 env steps
+
+
+def test_env_seed_offset_moves_the_training_episodes_off_the_test_seeds(dataset, tmp_path):
+    from flightrl.env.gimbal_env import open_flight
+    from flightrl.env.vector_env import GimbalTrackVectorEnv
+    from flightrl.train.config import resolve
+    from flightrl.train.loop import TrainingRun
+    from flightrl.train.train import prepare_run_dir
+
+    flight = open_flight(str(dataset))
+    keys = {}
+    for offset in (0, 10_000):
+        cfg = resolve(small_config(dataset, tmp_path / f"o{offset}", env_seed_offset=offset), flight)
+        prepare_run_dir(cfg, resume=False)
+        run = TrainingRun(cfg, flight, resume=False, progress=False)
+        keys[offset] = run.envs.state_dict()["keys"]
+        run.close()
+        test_envs = GimbalTrackVectorEnv(cfg.num_envs, flight, config=cfg.env)
+        test_envs.reset(seed=offset)  # eval's test seeds 0, 1, ... (and 10000, ... for the offset run)
+        assert (test_envs.state_dict()["keys"] == keys[offset]).all()
+    assert not (keys[0] == keys[10_000]).any()

@@ -63,6 +63,9 @@ class TrainConfig:
     """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281-340 s CPU measured)"""
     seed: int = 0
     """seeds the envs, the networks, exploration and the replay sampling"""
+    env_seed_offset: int = 0
+    """the training envs are reset with seed + this (env i: seed + this + i). flightrl eval's test seeds start at
+    0, so an offset of 10000 or more keeps training episodes off them (0: as the README's results were trained)"""
     num_envs: int = 4
     """envs stepped together; each vector step makes utd_ratio updates"""
     obs_delta: bool = True

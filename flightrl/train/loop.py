@@ -265,7 +265,7 @@ class TrainingRun:
                                    gamma=cfg.gamma, seed=cfg.seed)
         if cfg.init:  # the paper transfers its best models (§4.6): the initial run's best/, else its latest
             self.agent.init_from(load_policy(cfg.init, obs_dim=self.obs_dim).agent)
-        obs, _ = self.envs.reset(seed=cfg.seed)
+        obs, _ = self.envs.reset(seed=cfg.seed + cfg.env_seed_offset)
         self.x = self.history.start(obs)
         if self.offline is not None:  # behaviour cloning warm start on the recorded flight (0 updates by default)
             while self.agent.in_warmstart:
