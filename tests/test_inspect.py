@@ -73,3 +73,41 @@ def test_video_without_telemetry_says_fixed_angles(capsys):
     assert main(["inspect", str(shared_file("real/gopro_karma/karma.mp4"))]) == 0
     out = capsys.readouterr().out
     assert "video/h264" in out and "362" in out and "fixed angles" in out
+
+
+# -- start-up: the command line imports a sub-command's flags only when it runs ---------------------------
+
+
+def test_help_and_inspect_help_import_nothing_heavy():
+    """`flightrl --help` (and `inspect --help`) load no numpy, gymnasium, torch, lerobot or rerun (issue 19)."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+from flightrl.cli import main
+for argv in (["--help"], ["inspect", "--help"]):
+    try:
+        main(argv)
+    except SystemExit as done:
+        assert done.code == 0
+heavy = ("numpy", "gymnasium", "torch", "lerobot", "rerun", "pyarrow")
+print("HEAVY", sorted(m for m in heavy if m in sys.modules))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "HEAVY []" in done.stdout
+    assert "inspect" in done.stdout and "--gimbal-topic" in done.stdout  # both helps printed in full
+
+
+def test_every_sub_command_parses_its_own_flags(tmp_path):
+    """The flags are added when a sub-command is parsed; the parser is built once per call of main."""
+    from flightrl.cli import COMMANDS, build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["inspect", "x.bag", "--gimbal-topic", "/g", "--json"])
+    assert args.gimbal_topic == "/g" and args.json and args._module.__name__ == "flightrl.cli.inspect"
+    for name in COMMANDS:  # every module's add_arguments runs without error
+        with pytest.raises(SystemExit) as done:
+            build_parser().parse_args([name, "--help"])
+        assert done.value.code == 0

@@ -110,7 +110,7 @@ def test_paper_numbers_sit_beside_ours_unchanged(smoke):
 def test_a_table_row_is_reproduced_by_evaluating_the_saved_controller(smoke, trial, table, wind):
     import torch
 
-    from flightrl.env.gimbal_env import open_flight
+    from flightrl.dataset.load import open_flight
     from flightrl.train.controllers import load_run_controller
     from flightrl.train.evaluate import evaluate
 

@@ -263,7 +263,7 @@ def test_recorded_transitions_count_towards_learning_starts(dataset, tmp_path):
 
 
 def test_env_seed_offset_moves_the_training_episodes_off_the_test_seeds(dataset, tmp_path):
-    from flightrl.env.gimbal_env import open_flight
+    from flightrl.dataset.load import open_flight
     from flightrl.env.vector_env import GimbalTrackVectorEnv
     from flightrl.train.config import resolve
     from flightrl.train.loop import TrainingRun

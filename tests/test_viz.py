@@ -53,6 +53,16 @@ def rrd_contents(path: Path) -> dict[str, dict]:
     return dict(contents)
 
 
+def component_values(path: Path, entity: str, component: str) -> list:
+    """Per temporal row of ``entity``, the list of values of ``component`` (e.g. ``Boxes2D:centers``)."""
+    values = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path.lstrip("/") == entity and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            values += batch.column(batch.schema.names.index(component)).to_pylist()
+    return values
+
+
 def rrd_verify(path: Path) -> None:
     result = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True,
                             timeout=120, env={"RERUN_ANALYTICS": "0", "PATH": "/usr/bin:/bin"})
@@ -105,9 +115,13 @@ def test_dataset_recording_entities_timelines_counts(tmp_path, flight):
                    "error/pixel", "error/aim_x", "error/aim_y"):
         assert contents[series]["rows"] == n, series
         assert contents[series]["static_rows"] == 1, series  # its SeriesLines style
-    # One box per frame where the detector saw the target, a clear where it did not.
+    # One box per frame where the detector saw the target, none where it did not.
     assert contents["camera/image/target"]["rows"] == n
     assert 0 < visible < n
+    boxes = component_values(out, "camera/image/target", "Boxes2D:centers")
+    assert [len(b) for b in boxes] == (flight.target[flight.episode(1), 5] > 0).astype(int).tolist()
+    arrows = component_values(out, "camera/image/aim_error", "Arrows2D:vectors")
+    assert sum(len(a) for a in arrows) == visible
     for static in ("camera/image/centre", "camera/image/frame", "ground/target_path", "ground/aim_path"):
         assert contents[static]["static_rows"] >= 1 and contents[static]["rows"] == 0, static
     assert contents["ground/aim"]["rows"] == n
@@ -151,7 +165,7 @@ def test_video_mode_references_the_datasets_mp4(tmp_path, flight):
 def test_300_frame_episode_stays_small(tmp_path):
     """A 300-frame 320×160 episode (JPEG 75) stays under 6 MB: 20 kB a frame, everything included."""
     ds = make_dataset(tmp_path / "long", episodes=(300,), width=320, height=160, fps=30)
-    out = record_dataset_episode(ds, tmp_path / "long.rrd")
+    out = record_dataset_episode(load_flight(ds), tmp_path / "long.rrd")
     size_mb = out.stat().st_size / 1e6
     assert rrd_contents(out)["camera/image"]["rows"] == 300
     assert size_mb < 6.0, f"{size_mb:.2f} MB"
@@ -245,11 +259,12 @@ def test_blueprint_puts_each_controller_in_view():
     assert "ddpg: ground (north up, m)" in names
 
 
-def test_saved_run_episodes_view_again_with_frames(tmp_path, dataset, episodes):
+def test_saved_run_episodes_view_again_with_frames(tmp_path, dataset, flight, episodes):
     eps, env = episodes
     run = tmp_path / "run"
     save_eval_episodes(run, eps, dataset=dataset, env_config=env.unwrapped.config)
-    loaded = load_eval_episodes(run)
+    assert load_eval_episodes(run)["pid"].frames is None  # no flight given: nothing to render from
+    loaded = load_eval_episodes(run, flight=flight)
     assert set(loaded) == set(eps)
     for key in eps:
         np.testing.assert_allclose(loaded[key].trace.aim_xy, eps[key].trace.aim_xy)
@@ -324,7 +339,7 @@ def test_lerobot_dataset_viz_opens_flightrl_datasets(tmp_path, dataset):
 
 def test_log_policy_episode_on_a_trained_run(tmp_path, dataset):
     """A (tiny) DDPG run flies beside the IBVS baseline; `flightrl view RUN_DIR` shows what was saved."""
-    from flightrl.viz import log_policy_episode
+    from flightrl.train.episodes import log_policy_episode
 
     run = tmp_path / "run"
     assert cli_main(["train", "--dataset", str(dataset), "--out", str(run), "--steps", "200", "--num-envs", "2",
@@ -342,3 +357,36 @@ def test_log_policy_episode_on_a_trained_run(tmp_path, dataset):
     again = rrd_contents(tmp_path / "again.rrd")
     assert again["eval/ddpg/gimbal/yaw"]["rows"] == 26  # the episodes saved last, re-rendered
     assert again["eval/ddpg/camera/image"]["rows"] == 26
+
+
+# -- what viz depends on -------------------------------------------------------------------------------
+
+
+def test_viz_imports_neither_training_nor_dataset_loading():
+    """viz draws what it is given: it never flies a controller (flightrl.train) nor opens a dataset."""
+    import ast
+
+    import flightrl.viz
+
+    for path in Path(flightrl.viz.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            for name in names:
+                assert not name.startswith(("flightrl.train", "flightrl.dataset.load", "flightrl.cli")), (path, name)
+
+
+def test_cli_view_dataset_needs_neither_lerobot_nor_torch(tmp_path, dataset):
+    code = f"""
+import sys
+from flightrl.cli import main
+assert main(["view", {str(dataset)!r}, "--out", {str(tmp_path / "v.rrd")!r}]) == 0
+print("HEAVY", sorted(m for m in ("lerobot", "torch", "datasets", "gymnasium") if m in sys.modules))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "HEAVY []" in done.stdout

@@ -61,7 +61,7 @@ def sample_dataset(tmp: Path) -> Path:
 
 
 def row(name: str, median: float, best: float, target: float | None = None) -> str:
-    line = f"  {name:<58} {median:6.2f} s  (min {best:5.2f})"
+    line = f"  {name:<64} {median:6.2f} s  (min {best:5.2f})"
     if target is not None:
         verdict = "ok" if median <= target else "OVER"
         line += f"   target ≤ {target:.1f} s: {median / target:4.2f}× {verdict}"

@@ -40,7 +40,7 @@ def run(args) -> int:
     import json
     from pathlib import Path
 
-    from flightrl.env.gimbal_env import open_flight  # MOVE-ME
+    from flightrl.dataset.load import open_flight
     from flightrl.errors import ConfigError
     from flightrl.train import evaluate as ev
     from flightrl.train.report import format_table

@@ -67,7 +67,7 @@ def run(args) -> int:
 def _log_rerun(run_dir, cfg, path) -> None:
     """One square-path episode of the trained policy beside IBVS, to a rerun file (flightrl.viz)."""
     try:
-        from flightrl.viz.record import log_policy_episode
+        from flightrl.train.episodes import log_policy_episode
     except ImportError as err:  # rerun or the viz module missing: training itself is done
         print(f"note: --rerun {path} skipped ({err})")
         return

@@ -36,7 +36,7 @@ def run(args) -> int:
     import sys
 
     from flightrl.errors import ConfigError
-    from flightrl.viz.record import check_viewable, record_dataset_episode, record_run
+    from flightrl.viz.record import check_viewable
 
     if not 1 <= args.jpeg_quality <= 100:
         raise ConfigError(f"JPEG quality {args.jpeg_quality} out of range", where="--jpeg-quality",
@@ -45,17 +45,48 @@ def run(args) -> int:
         raise ConfigError(f"image stride {args.image_stride} must be at least 1", where="--image-stride",
                           fix="use 1 to log every frame")
     folder = Path(args.path)
-    kind = check_viewable(folder)
-    if kind == "dataset":
+    if check_viewable(folder) == "dataset":
         out = args.out or Path(f"{folder.resolve().name}-episode-{args.episode}.rrd")
-        record_dataset_episode(folder, out, args.episode, jpeg_quality=args.jpeg_quality,
-                               image_stride=args.image_stride, images=args.images)
+        view_dataset(folder, out, args)
     else:
         out = args.out or Path(f"{folder.resolve().name}.rrd")
-        record_run(folder, out, dataset=args.dataset, jpeg_quality=args.jpeg_quality, image_stride=args.image_stride)
+        view_run(folder, out, args)
     size_mb = out.stat().st_size / 1e6
     print(f"wrote {out} ({size_mb:.1f} MB); open it with: rerun {out}")
     if args.spawn:
         # The viewer binary ships inside rerun-sdk; `python -m rerun` finds it in this environment.
         subprocess.Popen([sys.executable, "-m", "rerun", str(out)])
     return 0
+
+
+def view_dataset(folder: Path, out: Path, args) -> Path:
+    """One dataset episode: the dataset read with pyarrow and PyAV (no lerobot import), then drawn."""
+    from flightrl.dataset.load import load_flight
+    from flightrl.viz.record import record_dataset_episode
+
+    flight = load_flight(folder)
+    return record_dataset_episode(flight, out, args.episode, jpeg_quality=args.jpeg_quality,
+                                  image_stride=args.image_stride, images=args.images)
+
+
+def view_run(folder: Path, out: Path, args) -> Path:
+    """A run's saved evaluation episodes, controllers side by side, the camera view re-rendered from the
+    dataset (--dataset, else the one saved with them) when it is there; a trained run without saved
+    episodes flies one now (``flightrl.train.episodes``) on --dataset or the dataset of its config."""
+    from flightrl.dataset.load import load_flight
+    from flightrl.viz.record import (
+        has_saved_episodes,
+        load_eval_episodes,
+        read_episodes_index,
+        record_eval_episodes,
+    )
+
+    if not has_saved_episodes(folder) and (folder / "config.json").is_file():
+        from flightrl.train.episodes import log_policy_episode, run_dataset
+
+        return log_policy_episode(folder, run_dataset(folder, args.dataset), out)
+    dataset = args.dataset or read_episodes_index(folder).get("dataset")
+    flight = load_flight(dataset) if dataset is not None and Path(dataset).is_dir() else None
+    episodes = load_eval_episodes(folder, flight=flight)
+    return record_eval_episodes(out, episodes, jpeg_quality=args.jpeg_quality, image_stride=args.image_stride,
+                                name=folder.name)

@@ -22,7 +22,7 @@ import numpy as np
 
 from flightrl.dataset import schema
 from flightrl.dataset.metadata import FlightMetadata
-from flightrl.errors import DatasetError
+from flightrl.errors import DatasetError, choice_error
 
 INFO_FILE = Path("meta") / "info.json"
 EPISODES_DIR = Path("meta") / "episodes"
@@ -98,6 +98,13 @@ class FlightData:
                             break
 
 
+def open_flight(dataset) -> FlightData:
+    """A FlightData from a dataset folder, or a FlightData passed through (what every env, loop and tool takes)."""
+    if isinstance(dataset, str | Path):
+        return load_flight(dataset)
+    return dataset
+
+
 def load_flight(root: str | Path, repo_id: str | None = None, *, via: str = "files") -> FlightData:
     """Open a flightrl dataset folder; raises DatasetError naming what is missing or different.
 
@@ -105,8 +112,6 @@ def load_flight(root: str | Path, repo_id: str | None = None, *, via: str = "fil
     folder with ``LeRobotDataset`` (slow to import; the same arrays).
     """
     if via not in VIA:
-        from flightrl.errors import choice_error
-
         raise choice_error("dataset reader", via, VIA)
     root = Path(root)
     info = read_info(root)

@@ -11,12 +11,11 @@ key, so a step costs no numpy call but building the observation.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from flightrl.dataset.load import open_flight
 from flightrl.env import noise
 from flightrl.env.config import EnvConfig, make_config
 from flightrl.env.mathops import SCALAR
@@ -26,15 +25,6 @@ from flightrl.env.sim import World, advance, initial_state, observe, sense
 
 _INPUT_CHUNK = 64
 """Steps of world inputs drawn at a time by the single env."""
-
-
-def open_flight(dataset):
-    """A FlightData from a dataset folder (or a FlightData passed through)."""
-    if isinstance(dataset, (str, Path)):
-        from flightrl.dataset.load import load_flight
-
-        return load_flight(dataset)
-    return dataset
 
 
 def resolve_config(flight, config: EnvConfig | None, reward_mode, wind, path, overrides: dict) -> EnvConfig:

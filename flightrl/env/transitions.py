@@ -16,11 +16,12 @@ from __future__ import annotations
 import numpy as np
 
 from flightrl.dataset import schema
+from flightrl.dataset.load import open_flight
 from flightrl.env import camera, rewards, target
 from flightrl.env.config import EnvConfig
 from flightrl.env.detection import target_in_image
 from flightrl.env.geometry import aim_point, gimbal_pose
-from flightrl.env.gimbal_env import open_flight, resolve_config
+from flightrl.env.gimbal_env import resolve_config
 from flightrl.env.mathops import SCALAR
 from flightrl.env.observation import hold_last_seen, observation
 from flightrl.errors import DatasetError

@@ -23,9 +23,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from flightrl.dataset.load import open_flight
 from flightrl.env import noise
 from flightrl.env.config import EnvConfig
-from flightrl.env.gimbal_env import open_flight, resolve_config
+from flightrl.env.gimbal_env import resolve_config
 from flightrl.env.mathops import ARRAY
 from flightrl.env.metrics import pixel_error
 from flightrl.env.observation import OBS_HIGH, OBS_LOW

@@ -64,7 +64,7 @@ def log_policy_episode(run_dir: str | Path, dataset, path_rrd: str | Path, *, se
     ``dataset``: a dataset folder or a loaded FlightData. The episodes (``fly_episodes``) go to
     ``path_rrd`` and to ``RUN_DIR/eval/episodes/`` (so ``flightrl view RUN_DIR`` shows them again).
     """
-    from flightrl.env.gimbal_env import open_flight
+    from flightrl.dataset.load import open_flight
     from flightrl.viz.record import record_eval_episodes, save_eval_episodes
 
     flight = open_flight(dataset)

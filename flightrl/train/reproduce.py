@@ -217,7 +217,7 @@ def run_trial(spec: dict[str, Any], out: str, dataset: str, budget_name: str) ->
     """
     import torch
 
-    from flightrl.env.gimbal_env import open_flight  # MOVE-ME
+    from flightrl.dataset.load import open_flight
     from flightrl.train.controllers import load_run_controller
     from flightrl.train.evaluate import evaluate
     from flightrl.train.train import train
@@ -363,7 +363,7 @@ def run_trials(specs: list[TrialSpec], cfg: ReproduceConfig, trial_fn: Callable,
 
 def reproduce(cfg: ReproduceConfig, *, trial_fn: Callable = run_trial, log: Callable = print) -> ReproduceResult:
     """The whole matrix (see the module docstring); ``trial_fn`` is `run_trial` or a wrapper of it (tests)."""
-    from flightrl.env.gimbal_env import open_flight
+    from flightrl.dataset.load import open_flight
 
     if cfg.budget not in BUDGETS:
         raise ConfigError(f"unknown budget {cfg.budget!r}", where="--budget", fix=f"choose one of: {', '.join(BUDGETS)}")

@@ -59,7 +59,7 @@ class TrainResult:
 def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, callback=None) -> TrainResult:
     """Run ``cfg`` (``flightrl train``); ``callback(locals-like dict)`` is called after every vector step
     (tests stop a run with it)."""
-    from flightrl.env.gimbal_env import open_flight  # MOVE-ME
+    from flightrl.dataset.load import open_flight
 
     cfg.check()
     if resume and not Path(cfg.out).is_dir():

@@ -112,7 +112,7 @@ def tune_pid(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, 
     ``flight``: a FlightData (or dataset folder); ``env_config``: a resolved EnvConfig (its wind and
     path are the conditions). ``progress``: optional callable(done, total, best_error).
     """
-    from flightrl.env.gimbal_env import open_flight
+    from flightrl.dataset.load import open_flight
 
     tuning = tuning or TuningConfig()
     flight = open_flight(flight)

@@ -18,7 +18,7 @@ tree of an episode reads::
     <prefix>/events                      engage / out-of-frame as text
 
 Two timelines: ``frame`` (sequence: the frame index) and ``time`` (duration: seconds).
-Series go in with ``send_columns`` (one call per series); images and overlays per frame.
+Series, boxes, arrows and ground points go in with ``send_columns`` (one call per entity); images per frame.
 """
 
 from __future__ import annotations
@@ -136,20 +136,27 @@ def jpeg_image(rgb: np.ndarray, quality: int = 75) -> rr.EncodedImage:
 
 
 def log_target_boxes(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, label: str = "target") -> None:
-    """The target's box and the aim-error arrow (centre → target) per frame; cleared while the target is unseen."""
-    box_path, arrow_path = entity(prefix, "camera/image/target"), entity(prefix, "camera/image/aim_error")
+    """The target's box and the aim-error arrow (centre → target) per frame; none while the target is unseen.
+
+    One ``send_columns`` call each: a step where the target is seen holds one box (one arrow), a
+    step where it is not holds none, so the viewer draws nothing there.
+    """
+    seen = np.asarray(trace.visible, dtype=bool)
+    if not seen.any():
+        return
+    box = trace.box_px[seen]
+    k = len(box)
     centre = np.array([trace.width / 2, trace.height / 2])
-    for step in range(trace.num_steps):
-        set_step_time(rec, trace, step)
-        if not trace.visible[step]:
-            rec.log(box_path, rr.Clear(recursive=False))
-            rec.log(arrow_path, rr.Clear(recursive=False))
-            continue
-        cx, cy, bw, bh = trace.box_px[step]
-        text = label if trace.confidence is None else f"{label} {trace.confidence[step]:.2f}"
-        rec.log(box_path, rr.Boxes2D(centers=[(cx, cy)], sizes=[(bw, bh)], labels=[text], colors=TARGET_COLOR))
-        rec.log(arrow_path, rr.Arrows2D(origins=[centre], vectors=[(cx - centre[0], cy - centre[1])],
-                                        colors=AIM_COLOR, labels=[f"{trace.pixel_error[step]:.0f} px"]))
+    texts = [label] * k if trace.confidence is None else [f"{label} {c:.2f}" for c in trace.confidence[seen]]
+    lengths = seen.astype(np.int32)
+    rec.send_columns(entity(prefix, "camera/image/target"), indexes=time_columns(trace),
+                     columns=rr.Boxes2D.columns(centers=box[:, :2], half_sizes=box[:, 2:] / 2, labels=texts,
+                                                colors=np.tile(TARGET_COLOR, (k, 1))).partition(lengths))
+    rec.send_columns(entity(prefix, "camera/image/aim_error"), indexes=time_columns(trace),
+                     columns=rr.Arrows2D.columns(origins=np.tile(centre, (k, 1)), vectors=box[:, :2] - centre,
+                                                 colors=np.tile(AIM_COLOR, (k, 1)),
+                                                 labels=[f"{e:.0f} px" for e in trace.pixel_error[seen]]
+                                                 ).partition(lengths))
 
 
 # -- time series ---------------------------------------------------------------------------------------
@@ -225,17 +232,24 @@ def log_ground(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace) -> Non
                                                                   labels="target path"), static=True)
     rec.log(entity(prefix, "ground/aim_path"), rr.LineStrips2D(_strips(trace.aim_xy), colors=AIM_COLOR,
                                                                labels="aim path"), static=True)
-    target, aim = ground_view(trace.target_xy), ground_view(trace.aim_xy)
-    drone = None if trace.drone_pos is None else ground_view(trace.drone_pos[:, :2])
-    wind = None if trace.wind_force is None else ground_view(trace.wind_force[:, :2]) * WIND_ARROW_M_PER_N
-    for step in range(trace.num_steps):
-        set_step_time(rec, trace, step)
-        if np.isfinite(target[step]).all():
-            rec.log(entity(prefix, "ground/target"), rr.Points2D([target[step]], colors=TARGET_COLOR, radii=0.15))
-        if np.isfinite(aim[step]).all():
-            rec.log(entity(prefix, "ground/aim"), rr.Points2D([aim[step]], colors=AIM_COLOR, radii=0.1))
-        if drone is not None:
-            rec.log(entity(prefix, "ground/drone"), rr.Points2D([drone[step]], colors=DRONE_COLOR, radii=0.2))
-            if wind is not None:
-                rec.log(entity(prefix, "ground/wind"), rr.Arrows2D(origins=[drone[step]], vectors=[wind[step]],
-                                                                   colors=WIND_COLOR))
+    _log_points(rec, entity(prefix, "ground/target"), trace, ground_view(trace.target_xy), TARGET_COLOR, 0.15)
+    _log_points(rec, entity(prefix, "ground/aim"), trace, ground_view(trace.aim_xy), AIM_COLOR, 0.1)
+    if trace.drone_pos is None:
+        return
+    drone = ground_view(trace.drone_pos[:, :2])
+    _log_points(rec, entity(prefix, "ground/drone"), trace, drone, DRONE_COLOR, 0.2)
+    if trace.wind_force is not None:
+        wind = ground_view(trace.wind_force[:, :2]) * WIND_ARROW_M_PER_N
+        rec.send_columns(entity(prefix, "ground/wind"), indexes=time_columns(trace),
+                         columns=rr.Arrows2D.columns(origins=drone, vectors=wind,
+                                                     colors=np.tile(WIND_COLOR, (len(drone), 1))))
+
+
+def _log_points(rec: rr.RecordingStream, path: str, trace: EpisodeTrace, xy: np.ndarray,
+                color: tuple[int, int, int], radius: float) -> None:
+    """One point per step where ``xy`` is known (one send_columns call); the viewer holds it over gaps."""
+    known = np.flatnonzero(np.isfinite(xy).all(-1))
+    if len(known):
+        rec.send_columns(path, indexes=time_columns(trace, known),
+                         columns=rr.Points2D.columns(positions=xy[known], colors=np.tile(color, (len(known), 1)),
+                                                     radii=np.full(len(known), radius, np.float32)))
