@@ -121,3 +121,32 @@ def field_docs(cls: type) -> dict[str, str]:
                     and isinstance(following.value.value, str)):
                 docs[node.target.id] = " ".join(following.value.value.split())
     return docs
+
+
+def check_ranges(cfg: Any, prefix: str = "") -> None:
+    """Refuse a field outside the ``range`` its metadata states (``"(0, 1]"``, ``"[1, inf)"``), naming its flag.
+
+    Nested configs are checked too; their flags carry no prefix except where the CLI gives one
+    (``tuning-``), which ``prefixes`` in `flightrl.cli.options` mirrors.
+    """
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            check_ranges(value, prefix=f.metadata.get("flag_prefix", ""))
+            continue
+        bounds = f.metadata.get("range")
+        if bounds is None or value is None:
+            continue
+        values = value if isinstance(value, tuple) else (value,)
+        if not all(_inside(v, bounds) for v in values):
+            raise ConfigError(f"{f.name} {value!r} is outside {bounds}", where=f"--{prefix}{f.name.replace('_', '-')}",
+                              fix=f"give a value in {bounds}")
+
+
+def _inside(value: float, bounds: str) -> bool:
+    """Is ``value`` in the interval written as ``"(lo, hi]"`` (``inf`` allowed; NaN never is)?"""
+    lo_text, hi_text = bounds[1:-1].split(",")
+    lo, hi = float(lo_text), float(hi_text)
+    above = value > lo if bounds[0] == "(" else value >= lo
+    below = value < hi if bounds[-1] == ")" else value <= hi
+    return bool(above and below)

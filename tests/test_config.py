@@ -109,3 +109,16 @@ def test_reproduce_budgets_are_small_overrides_of_the_train_defaults(tmp_path):
                                     agent=dataclasses.replace(cfg.agent, hidden=(128, 128), bc_weight=1.0),
                                     env=training_env(), tuning=TuningConfig())
     assert untouched == TrainConfig()
+
+
+@pytest.mark.parametrize("flags, named", [(("--gamma", "5"), "--gamma"), (("--offline-ratio", "1.5"), "--offline-ratio"),
+                                          (("--num-envs", "0"), "--num-envs"), (("--tau", "0"), "--tau"),
+                                          (("--hidden", "64", "0"), "--hidden"), (("--utd-ratio", "-1"), "--utd-ratio"),
+                                          (("--actor-lr", "nan"), "--actor-lr")])
+def test_nonsense_settings_are_refused_in_one_line_naming_the_flag(flags, named, tmp_path, capsys):
+    from flightrl.cli import main
+
+    code = main(["train", "--dataset", str(tmp_path / "ds"), "--out", str(tmp_path / "run"), *flags])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and named in err and "range" not in err.split(named)[0]
+    assert not (tmp_path / "run").exists()  # refused before anything is written

@@ -8,7 +8,7 @@ why each differs from CleanRL's DDPG is said beside it and measured in the READM
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from flightrl import configs
@@ -25,38 +25,38 @@ LOOP_KEYS_OF_V1 = ("gamma", "batch_size", "buffer_size", "learning_starts", "n_s
 class AgentConfig:
     """DDPG with the TD3 refinements as switches (twin critics, target smoothing, delay) and RLPD's LayerNorm."""
 
-    hidden: tuple[int, ...] = (128, 128)
+    hidden: tuple[int, ...] = field(default=(128, 128), metadata={"range": "[1, inf)"})
     """hidden layer widths of both actor and critic (CleanRL: 256 256; 128 128 learns as well here, faster)"""
-    actor_lr: float = 3e-4
+    actor_lr: float = field(default=3e-4, metadata={"range": "(0, inf)"})
     """Adam learning rate of the actor"""
-    critic_lr: float = 3e-4
+    critic_lr: float = field(default=3e-4, metadata={"range": "(0, inf)"})
     """Adam learning rate of the critic"""
-    tau: float = 0.005
+    tau: float = field(default=0.005, metadata={"range": "(0, 1]"})
     """target networks move this fraction towards the online ones per actor update"""
     noise: str = "gaussian"
     """exploration noise: gaussian (independent per step) or ou (Ornstein-Uhlenbeck, correlated)"""
-    noise_sigma: float = 0.05
+    noise_sigma: float = field(default=0.05, metadata={"range": "[0, inf)"})
     """std of the exploration noise, in units of the action scale"""
-    ou_theta: float = 0.15
+    ou_theta: float = field(default=0.15, metadata={"range": "[0, 1]"})
     """OU mean reversion per step (only for noise ou)"""
-    policy_noise: float = 0.1
+    policy_noise: float = field(default=0.1, metadata={"range": "[0, inf)"})
     """TD3 target smoothing: std of the noise added to the target action (0 = plain DDPG)"""
-    noise_clip: float = 0.5
+    noise_clip: float = field(default=0.5, metadata={"range": "[0, inf)"})
     """TD3 target smoothing: the target noise is clipped to ±this"""
-    policy_delay: int = 2
+    policy_delay: int = field(default=2, metadata={"range": "[1, inf)"})
     """the actor and the targets update once every this many critic updates (CleanRL's policy_frequency)"""
     twin_critics: bool = True
     """TD3: two Q heads, the target takes their minimum (fights over-estimation)"""
     critic_layernorm: bool = True
     """LayerNorm in the critic's hidden layers (RLPD: stable with offline data and several updates per step)"""
-    bc_warmstart_steps: int = 0
+    bc_warmstart_steps: int = field(default=0, metadata={"range": "[0, inf)"})
     """the first this many updates train the actor by plain behaviour cloning of the recorded actions"""
-    bc_weight: float = 1.0
+    bc_weight: float = field(default=1.0, metadata={"range": "[0, inf)"})
     """Q-filtered behaviour cloning (Nair et al. 2018): the actor also imitates each recorded row of its
     batch whose action the critic values above its own, weighted by this times the batch's mean |Q| (TD3+BC's
     scale: one weight fits every reward mode); 0 = off. Seeded medians to 110 m at weights 0 / 0.4 / 1 / 3:
     15,000 / 10,000 / 7,500 / 12,500 env steps (README, sample efficiency)"""
-    seed: int = 0
+    seed: int = field(default=0, metadata={"range": "[0, inf)"})
     """seeds network init, exploration noise and TD3 target noise (``flightrl train`` sets it from --seed)"""
     device: str = "cpu"
     """torch device"""
@@ -65,8 +65,7 @@ class AgentConfig:
         if self.noise not in NOISES:
             raise ConfigError(f"unknown exploration noise {self.noise!r}", where="noise",
                               fix=f"use one of: {', '.join(NOISES)}")
-        if self.policy_delay < 1:
-            raise ConfigError("policy_delay must be at least 1", where="agent config", fix="use 1 for plain DDPG")
+        configs.check_ranges(self)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (tuples become lists)."""

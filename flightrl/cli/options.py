@@ -57,7 +57,8 @@ def _add_fields(parser, cfg: Any, path: str, prefix: str, skip: tuple[str, ...])
         meta = dict(f.metadata)
         help_text = docs.get(f.name, "")
         if not meta.get("required"):
-            help_text += f" (default: {_show(default)})"
+            help_text += f" (default: {_show(default)}"
+            help_text += f"; range {meta['range']})" if "range" in meta else ")"
         options: dict[str, Any] = {"dest": DEST_PREFIX + path + f.name, "default": argparse.SUPPRESS,
                                    "help": help_text.replace("%", "%%"), **kind}
         if "action" not in options:

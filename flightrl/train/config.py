@@ -59,60 +59,60 @@ class TrainConfig:
     """the run folder (must not exist unless --resume)"""
     controller: str = field(default="ddpg", metadata={"choices": CONTROLLERS})
     """ddpg: train a policy; pid: search PID gains on the same conditions"""
-    steps: int = 120_000
+    steps: int = field(default=120_000, metadata={"range": "[1, inf)"})
     """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281-340 s CPU measured)"""
-    seed: int = 0
+    seed: int = field(default=0, metadata={"range": "[0, inf)"})
     """seeds the envs, the networks, exploration and the replay sampling"""
-    env_seed_offset: int = 0
+    env_seed_offset: int = field(default=0, metadata={"range": "[0, inf)"})
     """the training envs are reset with seed + this (env i: seed + this + i). flightrl eval's test seeds start at
     0, so an offset of 10000 or more keeps training episodes off them (0: as the README's results were trained)"""
-    num_envs: int = 4
+    num_envs: int = field(default=4, metadata={"range": "[1, inf)"})
     """envs stepped together; each vector step makes utd_ratio updates"""
     obs_delta: bool = True
     """give the policy the magnified image error and its change per step too (15 inputs instead of 11)"""
 
     # --- replay and the learning schedule (the loop) ---
-    gamma: float = 0.95
+    gamma: float = field(default=0.95, metadata={"range": "(0, 1]"})
     """discount factor: tracking pays for the next second, not the next minute (~20 steps at 30 fps). With
     CleanRL's 0.99 the result hung on the seed; with 0.95 seeds 0-2 all learned steadily (README)"""
-    n_step: int = 3
+    n_step: int = field(default=3, metadata={"range": "[1, inf)"})
     """n-step returns in the replay buffers (they stop at episode ends)"""
-    batch_size: int = 256
+    batch_size: int = field(default=256, metadata={"range": "[1, inf)"})
     """transitions per gradient step"""
-    buffer_size: int = 1_000_000
+    buffer_size: int = field(default=1_000_000, metadata={"range": "[1, inf)"})
     """capacity of the online replay buffer (transitions)"""
-    learning_starts: int = 2_000
+    learning_starts: int = field(default=2_000, metadata={"range": "[0, inf)"})
     """random actions and no updates until the buffers hold this many transitions, the recorded flight's
     included (so seeded runs start sooner: `flightrl.train.train.learning_start`)"""
-    utd_ratio: int = 2
+    utd_ratio: int = field(default=2, metadata={"range": "[1, inf)"})
     """gradient updates per vector step (update-to-data ratio)"""
-    offline_ratio: float = 0.5
+    offline_ratio: float = field(default=0.5, metadata={"range": "[0, 1]"})
     """share of each batch drawn from the recorded flight (RLPD's symmetric sampling; 0 = online only)"""
-    offline_ratio_decay_steps: int = 5_000
+    offline_ratio_decay_steps: int = field(default=5_000, metadata={"range": "[0, inf)"})
     """env steps over which offline_ratio decays linearly to 0 (0 = never). The recording helps while the online
     buffer is small and holds learning back once the agent tracks better than the recorded tracker did"""
 
     # --- validation and checkpoints ---
-    eval_every: int = 10_000
+    eval_every: int = field(default=10_000, metadata={"range": "[0, inf)"})
     """env steps between validations of the deterministic policy (0 = at the end only); each new lowest
     error rewrites RUN_DIR/best/ (one validation takes ~0.1 s)"""
-    eval_episodes: int = 8
+    eval_episodes: int = field(default=8, metadata={"range": "[1, inf)"})
     """episodes per validation (validation seeds, the training conditions)"""
-    eval_seed: int = 1_000_000
+    eval_seed: int = field(default=1_000_000, metadata={"range": "[0, inf)"})
     """first validation seed (never a training or test seed)"""
-    checkpoint_every: int = 20_000
+    checkpoint_every: int = field(default=20_000, metadata={"range": "[1, inf)"})
     """env steps between checkpoints (the end of the run always writes one)"""
     init: str | None = field(default=None, metadata={"metavar": "RUN_DIR"})
     """start from this run's actor and critic: its best/ policy, else its latest checkpoint (transfer
     learning, paper §4.6)"""
-    torch_threads: int = 1
+    torch_threads: int = field(default=1, metadata={"range": "[1, inf)"})
     """torch intra-op threads: small networks are fastest on one thread, and cores are shared"""
 
     env: EnvConfig = field(default_factory=training_env)
     """the replay env (wind, reward mode, path...), resolved against the dataset"""
     agent: AgentConfig = field(default_factory=AgentConfig)
     """the DDPG agent (networks, optimisers, exploration, TD3 options, imitation)"""
-    tuning: TuningConfig = field(default_factory=TuningConfig)
+    tuning: TuningConfig = field(default_factory=TuningConfig, metadata={"flag_prefix": "tuning-"})
     """the PID gain search (controller pid)"""
 
     # Settings that may differ between a run and its --resume (where the output goes, how long it runs).
@@ -131,13 +131,7 @@ class TrainConfig:
         if self.controller not in CONTROLLERS:
             raise ConfigError(f"unknown controller {self.controller!r}", where="--controller",
                               fix=f"choose one of: {', '.join(CONTROLLERS)}")
-        for name in ("steps", "num_envs", "eval_episodes", "checkpoint_every", "n_step", "utd_ratio", "batch_size"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}",
-                                  where=f"--{name.replace('_', '-')}", fix="give a positive integer")
-        if not 0.0 <= self.offline_ratio <= 1.0:
-            raise ConfigError(f"offline ratio {self.offline_ratio} is outside [0, 1]", where="--offline-ratio",
-                              fix="use 0 (online only) … 1 (offline only)")
+        configs.check_ranges(self)
 
 
 def upgrade(data: dict[str, Any]) -> dict[str, Any]:
