@@ -156,16 +156,16 @@ def test_writing_leaves_embed_images_as_it_was(both):
 
 
 def test_unknown_lerobot_version_selects_the_public_path_and_warns_once(monkeypatch, caplog, tmp_path):
-    force_unknown_lerobot(monkeypatch, "0.7.0")
+    force_unknown_lerobot(monkeypatch, "1.99.0")
     with caplog.at_level(logging.WARNING, logger=lerobot_compat.__name__):
         checked = lerobot_compat.fast_path()
         lerobot_compat.fast_path()
         with DatasetWriter(tmp_path / "ds", fps=FPS, height=HEIGHT, width=WIDTH) as writer:
             assert not lerobot_compat.uses_recording_encoder(writer.dataset)
-    assert checked.encoder_problem and "0.7.0" in checked.encoder_problem
+    assert checked.encoder_problem and "1.99.0" in checked.encoder_problem
     assert checked.embedding_problem == checked.encoder_problem
     lines = [r.getMessage() for r in caplog.records if r.name == lerobot_compat.__name__]
-    assert len(lines) == 1 and "0.7.0" in lines[0] and "slower" in lines[0] and "\n" not in lines[0]
+    assert len(lines) == 1 and "1.99.0" in lines[0] and "slower" in lines[0] and "\n" not in lines[0]
 
 
 def test_switch_selects_the_public_path(monkeypatch):
@@ -195,6 +195,9 @@ def _thread_with_other_init():
 def test_a_changed_private_name_turns_off_its_part_only(monkeypatch, module, name, replacement, part):
     import importlib
 
+    monkeypatch.setattr(lerobot_compat, "lerobot_version", lambda: f"{lerobot_compat.FAST_PATH_SERIES[0]}.0")
+    unchanged = lerobot_compat.fast_path()
+    lerobot_compat.reset_checks()
     owner = importlib.import_module(f"lerobot.datasets.{module}")
     if replacement is None:
         monkeypatch.delattr(owner, name)
@@ -203,8 +206,7 @@ def test_a_changed_private_name_turns_off_its_part_only(monkeypatch, module, nam
     checked = lerobot_compat.fast_path()
     other = "embedding_problem" if part == "encoder_problem" else "encoder_problem"
     assert name in getattr(checked, part)
-    if lerobot_compat._version_problem() is None:
-        assert getattr(checked, other) is None
+    assert getattr(checked, other) == getattr(unchanged, other)
 
 
 def test_a_failed_install_starts_again_on_the_public_path(monkeypatch, caplog, tmp_path):

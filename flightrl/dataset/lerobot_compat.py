@@ -38,8 +38,9 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-FAST_PATH_SERIES = ("0.6",)
-"""lerobot release lines (major.minor) the fast path was written for and tested on."""
+FAST_PATH_SERIES = ("0.6", "0.7")
+"""lerobot release lines (major.minor) the fast path is tested on: 0.6.1 (the venv) and 0.7.1
+(tests/test_lerobot_compat.py, test_validate.py, test_ingest.py and the other lerobot-touching tests)."""
 
 SWITCH = "FLIGHTRL_LEROBOT_FAST_PATH"
 """Environment variable: ``0`` always takes lerobot's public path."""
@@ -62,7 +63,12 @@ ENCODER_STATE = ("fps", "queue_maxsize", "_rgb_encoder", "_encoder_threads", "_f
 
 
 def lerobot_version() -> str:
-    return importlib.metadata.version("lerobot")
+    try:
+        return importlib.metadata.version("lerobot")
+    except importlib.metadata.PackageNotFoundError:  # imported from a source tree, say
+        import lerobot
+
+        return str(getattr(lerobot, "__version__", "unknown"))
 
 
 def _version_problem() -> str | None:
@@ -148,7 +154,7 @@ class FastPath:
 def fast_path() -> FastPath:
     """The checks, once per process; what is off is logged once, as one warning line."""
     version = _version_problem()
-    checked = FastPath(version or _encoder_api_problem(), version or _embedding_api_problem())
+    checked = FastPath(version or _checked(_encoder_api_problem), version or _checked(_embedding_api_problem))
     encoder, embedding = checked.encoder_problem, checked.embedding_problem
     if encoder and encoder == embedding:
         _warn_slower(f"{encoder}, so lerobot {ENCODER_FALLBACK} and {EMBEDDING_FALLBACK}")
@@ -156,6 +162,13 @@ def fast_path() -> FastPath:
         _warn_slower("; ".join(f"{reason}, so lerobot {fallback}" for reason, fallback in
                                ((encoder, ENCODER_FALLBACK), (embedding, EMBEDDING_FALLBACK)) if reason))
     return checked
+
+
+def _checked(check) -> str | None:
+    try:
+        return check()
+    except (ImportError, AttributeError, TypeError, ValueError) as err:  # a lerobot this code never saw
+        return f"checking lerobot's internals failed ({type(err).__name__}: {err})"
 
 
 def _warn_slower(why: str) -> None:
@@ -368,7 +381,7 @@ _embedding_original = None
 def skipping_empty_image_embedding():
     """While inside, lerobot's ``embed_images`` returns image-less tables untouched.
 
-    lerobot 0.6 runs ``datasets.map(embed_table_storage)`` row by row on every saved episode,
+    lerobot 0.6 and 0.7 run ``datasets.map(embed_table_storage)`` row by row on every saved episode,
     about 6 ms a frame whatever the frame holds: half of ingest's time budget. flightrl's tables
     never hold image bytes (frames live in the MP4 files), so datasets' own
     ``require_storage_embed`` says there is nothing to do; tables that do hold images go
