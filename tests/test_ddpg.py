@@ -100,6 +100,7 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
+@pytest.mark.slow
 def test_ddpg_learns_the_pointing_task_to_near_optimal(one_thread):
     agent = DDPGAgent(1, 1, POINTING_CONFIG)
     env = PointingTask(8, seed=0)
@@ -182,6 +183,7 @@ def test_td3_twin_critics_layernorm_and_smoothing_update():
     assert not all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
 
 
+@pytest.mark.slow
 def test_behaviour_cloning_warm_start_imitates_the_offline_actions():
     agent = DDPGAgent(1, 1, cleanrl_ddpg(hidden=(32, 32), bc_warmstart_steps=400, actor_lr=3e-3, policy_delay=4))
     rng = np.random.default_rng(0)

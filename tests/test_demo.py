@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from flightrl.cli import main
 from flightrl.cli.demo import MARKER, SUMMARY
@@ -15,6 +16,7 @@ from flightrl.dataset.validate import validate_dataset
 from flightrl.sample_flight import SampleTruth
 
 
+@pytest.mark.slow
 def test_quick_demo_runs_end_to_end_and_reruns_in_place(tmp_path, capsys):
     out, cache = tmp_path / "demo", tmp_path / "cache"
     argv = ["demo", "--out", str(out), "--quick", "--seconds", "2", "--cache", str(cache), "--no-progress"]

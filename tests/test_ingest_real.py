@@ -87,6 +87,7 @@ def test_karma_bag(tmp_path, relative):
     assert (meta.camera.width, meta.camera.height) == (428, 240)
 
 
+@pytest.mark.slow
 def test_karma_video_with_telemetry_csv(tmp_path):
     video = shared_file("real/gopro_karma/karma.mp4")
     csv = tmp_path / "karma_gimbal.csv"

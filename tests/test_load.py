@@ -49,6 +49,7 @@ def assert_same_flight(a, b) -> None:
 
 
 @pytest.mark.parametrize("name", ["sample_dataset", "two_episodes"])
+@pytest.mark.slow
 def test_files_and_lerobot_give_identical_arrays(request, name):
     root = request.getfixturevalue(name)
     files, lerobot = load_flight(root), load_flight(root, via="lerobot")

@@ -35,6 +35,7 @@ def outputs(nb, mime: str) -> list[str]:
             if o.output_type in ("display_data", "execute_result") and mime in o.get("data", {})]
 
 
+@pytest.mark.slow
 def test_the_notebook_shows_every_table_and_plot_of_a_reproduction(tmp_path_factory, tmp_path):
     out = smoke_output(tmp_path_factory)
     nb = execute(NOTEBOOK, out, tmp_path)

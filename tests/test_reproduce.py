@@ -74,6 +74,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_every_table_and_plot_is_written(smoke):
     for stem, _, _, numbers in rp.table_specs():
         rows = read_csv(smoke / "tables" / f"{stem}.csv")
@@ -95,6 +96,7 @@ def test_every_table_and_plot_is_written(smoke):
     assert set(summary["outcome"]) == set(rp.INTERFERENCES)
 
 
+@pytest.mark.slow
 def test_paper_numbers_sit_beside_ours_unchanged(smoke):
     rows = {r["controller"]: r for r in read_csv(smoke / "tables" / "table7_base_continuous.csv")}
     assert float(rows["PID"]["paper_total_error"]) == paper.TOTAL_ERROR["continuous"]["pid"][2]
@@ -107,6 +109,7 @@ def test_paper_numbers_sit_beside_ours_unchanged(smoke):
 @pytest.mark.parametrize("trial, table, wind", [("rlc02", "table7_base_continuous", "continuous"),
                                                 ("rlc11", "table13_transfer_mixed", "mixed"),
                                                 ("pid", "table6_base_single", "single")])
+@pytest.mark.slow
 def test_a_table_row_is_reproduced_by_evaluating_the_saved_controller(smoke, trial, table, wind):
     import torch
 
@@ -127,6 +130,7 @@ def test_a_table_row_is_reproduced_by_evaluating_the_saved_controller(smoke, tri
         assert float(row[key]) == ours[key], key
 
 
+@pytest.mark.slow
 def test_a_killed_worker_is_retried_and_the_run_completes(smoke):
     dead_pid = int((smoke / CRASH_MARKER).read_text())
     done = json.loads((smoke / rp.TRIALS_DIR / CRASHED_TRIAL / rp.DONE_FILE).read_text())
@@ -138,6 +142,7 @@ def test_a_killed_worker_is_retried_and_the_run_completes(smoke):
     assert "RLc 3" in [r["controller"] for r in rows]
 
 
+@pytest.mark.slow
 def test_transfer_models_start_from_the_bases_the_rule_chose(smoke):
     results = rp.read_results(smoke)
     bases = rp.choose_transfer_bases(rp.rlc_totals(results))
@@ -173,6 +178,7 @@ def test_outcome_names_the_winner_per_interference():
     assert all(outcome[w]["agrees"] for w in rp.INTERFERENCES)
 
 
+@pytest.mark.slow
 def test_a_rerun_skips_finished_trials_and_redoes_an_unfinished_one(smoke, capsys):
     redo = smoke / rp.TRIALS_DIR / "rlc12"
     (redo / rp.DONE_FILE).unlink()  # as if its worker died after training, before done.json
@@ -192,6 +198,7 @@ def always_fails_rlc05(spec, out, dataset, budget_name):
     return rp.run_trial(spec, out, dataset, budget_name)
 
 
+@pytest.mark.slow
 def test_a_trial_that_keeps_failing_is_reported_not_dropped(smoke, tmp_path):
     out = tmp_path / "copy"
     shutil.copytree(smoke, out)
@@ -208,6 +215,7 @@ def test_a_trial_that_keeps_failing_is_reported_not_dropped(smoke, tmp_path):
     assert [r["controller"] for r in rows] == ["PID", "RLc 1", "RLc 2", "RLc 3", "RLc 4", "RLc 6", "RLc 7", "RLc 8"]
 
 
+@pytest.mark.slow
 def test_a_rerun_with_another_budget_is_refused(smoke, tmp_path, capsys):
     spec = json.loads((smoke / rp.TRIALS_DIR / "pid" / rp.SPEC_FILE).read_text())
     assert main(["reproduce", "--dataset", spec["dataset"], "--out", str(smoke), "--budget", "small"]) == 2

@@ -36,6 +36,7 @@ def stamp_ns(msg) -> int:
     return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
 
+@pytest.mark.slow
 def test_same_arguments_give_byte_identical_bags(tmp_path, small_bag):
     bag, _ = small_bag
     again = tmp_path / "flight"  # same folder name: metadata.yaml names the .mcap after its folder

@@ -162,6 +162,7 @@ def test_video_mode_references_the_datasets_mp4(tmp_path, flight):
         record_dataset_episode(flight, tmp_path / "x.rrd", images="png")
 
 
+@pytest.mark.slow
 def test_300_frame_episode_stays_small(tmp_path):
     """A 300-frame 320×160 episode (JPEG 75) stays under 6 MB: 20 kB a frame, everything included."""
     ds = make_dataset(tmp_path / "long", episodes=(300,), width=320, height=160, fps=30)
@@ -314,6 +315,7 @@ def test_cli_view_not_a_folder_we_know(tmp_path, capsys):
 # -- lerobot's own viewer on a flightrl dataset --------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_lerobot_dataset_viz_opens_flightrl_datasets(tmp_path, dataset):
     """`lerobot-dataset-viz --save 1` writes an .rrd of a flightrl dataset, offline."""
     exe = Path(sys.executable).parent / "lerobot-dataset-viz"
@@ -337,6 +339,7 @@ def test_lerobot_dataset_viz_opens_flightrl_datasets(tmp_path, dataset):
 # -- what `flightrl train --rerun` calls ---------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_log_policy_episode_on_a_trained_run(tmp_path, dataset):
     """A (tiny) DDPG run flies beside the IBVS baseline; `flightrl view RUN_DIR` shows what was saved."""
     from flightrl.train.episodes import log_policy_episode
@@ -380,6 +383,7 @@ def test_viz_imports_neither_training_nor_dataset_loading():
                 assert not name.startswith(("flightrl.train", "flightrl.dataset.load", "flightrl.cli")), (path, name)
 
 
+@pytest.mark.slow
 def test_cli_view_dataset_needs_neither_lerobot_nor_torch(tmp_path, dataset):
     code = f"""
 import sys
