@@ -237,6 +237,7 @@ def sample_flight(tmp_path_factory):
     return load_flight(tmp / "dataset")
 
 
+@pytest.mark.slow
 def test_pad_detector_finds_the_rendered_pad_where_it_is_drawn(sample_flight):
     from flightrl.ingest.detect import make_detector
 
