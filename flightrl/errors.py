@@ -23,7 +23,8 @@ class FlightrlError(Exception):
 
     def one_line(self) -> str:
         text = f"{self.where}: {self.message}" if self.where else self.message
-        return f"{text} ({self.fix})" if self.fix else text
+        text = f"{text} ({self.fix})" if self.fix else text
+        return " ".join(text.splitlines())  # one line, whatever a library put in the message
 
 
 class SourceError(FlightrlError):
@@ -45,3 +46,23 @@ class CheckpointError(FlightrlError):
 def choice_error(kind: str, value: object, choices: list[str] | tuple[str, ...]) -> ConfigError:
     """The error for an unknown name (reward mode, wind, path...), listing what is allowed."""
     return ConfigError(f"unknown {kind} {value!r}", fix=f"choose one of: {', '.join(map(str, choices))}")
+
+
+def reason(err: BaseException, limit: int = 160) -> str:
+    """A library's exception as a phrase for a one-line error: its first line, whitespace collapsed, cut
+    to ``limit`` characters; its type name where it says nothing (``IndexError()``), so no message ends
+    in an empty ``: (...)``. A YAML error says what and where (line, column), not the quoted text, and
+    rosbags' "Could not parse" says so without the message definition it quotes."""
+    problem, mark = getattr(err, "problem", None), getattr(err, "problem_mark", None)
+    if problem and mark is not None:  # yaml.MarkedYAMLError: its str() quotes the offending lines
+        return f"{problem} (line {mark.line + 1}, column {mark.column + 1})"
+    lines = [line for line in str(err).splitlines() if line.strip()]
+    text = " ".join(lines[0].split()) if lines else ""
+    if text.startswith("Could not parse"):  # rosbags quotes the whole message definition, then where it broke
+        near = " ".join(lines[-1].split())[:40] if len(lines) > 2 else ""
+        text = "a message definition in it cannot be parsed" + (f" (near {near!r})" if near else "")
+    if not text or text in ("None", "''", '""'):
+        text = f"{type(err).__name__} (no description)"
+    elif not isinstance(err, OSError) and len(text) < 40:  # "'header'", "unpack requires 8 bytes": name the kind
+        text = f"{type(err).__name__}: {text}"
+    return text if len(text) <= limit else text[:limit - 1] + "…"

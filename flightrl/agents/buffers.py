@@ -200,15 +200,28 @@ class ReplayBuffer:
         path = Path(path)
         if not path.is_file():
             raise CheckpointError("replay buffer file not found", where=path, fix="check the run folder")
-        with np.load(path) as data:
-            meta = json.loads(str(data["meta"]))
-            buf = cls(meta["rows"] * meta["num_envs"], meta["obs_dim"], meta["act_dim"], num_envs=meta["num_envs"],
-                      n_step=meta["n_step"], gamma=meta["gamma"])
-            for name in _ARRAYS:
-                stored = data[name]
-                getattr(buf, name)[: len(stored)] = stored
-        buf.pos, buf.full = meta["pos"], meta["full"]
-        buf.rng.bit_generator.state = meta["rng"]
+        try:
+            with np.load(path) as data:
+                meta = json.loads(str(data["meta"]))
+                buf = cls(meta["rows"] * meta["num_envs"], meta["obs_dim"], meta["act_dim"],
+                          num_envs=meta["num_envs"], n_step=meta["n_step"], gamma=meta["gamma"])
+                for name in _ARRAYS:
+                    stored = data[name]
+                    if len(stored) > buf.rows:
+                        raise ValueError(f"{name} holds {len(stored)} rows, the buffer {buf.rows}")
+                    getattr(buf, name)[: len(stored)] = stored
+            buf.pos, buf.full = int(meta["pos"]), bool(meta["full"])
+            if not 0 <= buf.pos < max(buf.rows, 1):
+                raise ValueError(f"position {buf.pos} is outside its {buf.rows} rows")
+            buf.rng.bit_generator.state = meta["rng"]
+        except CheckpointError:
+            raise
+        except Exception as err:  # noqa: BLE001 - truncated zip, bad JSON, wrong shapes: all "damaged"
+            # (BadZipFile, EOFError, KeyError, ValueError, TypeError, MemoryError... np.load raises them all)
+            reason = str(err).strip().splitlines()[0] if str(err).strip() else "no details"
+            raise CheckpointError(f"the replay buffer file is damaged ({type(err).__name__}: {reason})", where=path,
+                                  fix="restore the file, or delete this checkpoint folder and checkpoints/latest "
+                                      "and train again") from err
         return buf
 
 

@@ -4,6 +4,9 @@
 writes into a hidden folder beside ``out`` and moves it into place only when ``commit`` has
 written the flight metadata, so a failure (an exception, Ctrl-C) never leaves a dataset at
 ``out`` that looks valid; an existing dataset is replaced only with ``overwrite=True``.
+One writer at a time: the writer holds ``out``'s `OutLock` from ``__enter__`` to ``__exit__``
+(or uses the caller's), so of two ingests to one ``--out`` exactly one writes and the other
+fails at once; hidden folders that killed writers left beside ``out`` are removed (and said).
 What it takes from lerobot's internals to write fast lives in ``lerobot_compat``, with a check
 and a fallback to lerobot's public path.
 """
@@ -11,9 +14,7 @@ and a fallback to lerobot's public path.
 from __future__ import annotations
 
 import logging
-import os
 import shutil
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ import numpy as np
 from flightrl.dataset import lerobot_compat, schema
 from flightrl.dataset.metadata import FlightMetadata
 from flightrl.errors import DatasetError
+from flightrl.fileio import OutLock, check_out_path, move_folder_into_place, partial_path, remove_stale
 
 VIDEO_BACKEND = "pyav"  # torchcodec needs system FFmpeg libraries; PyAV ships its own
 
@@ -38,6 +40,9 @@ def quiet_lerobot() -> None:
     datasets.logging.set_verbosity_error()
     for name in ("lerobot", "datasets", "huggingface_hub", "libav", "PIL"):
         logging.getLogger(name).setLevel(logging.WARNING)
+    # PyAV's exceptions carry libav's last error ("last error log: ..."), which flightrl's one-line error
+    # shows; its ERROR records would print the same words again, on a line of their own.
+    logging.getLogger("libav").setLevel(logging.CRITICAL)
     # lerobot logs through the root logger in places; leave WARNING and above visible.
     logging.getLogger().setLevel(logging.WARNING)
 
@@ -60,8 +65,11 @@ class DatasetWriter:
 
     def __init__(self, out: str | Path, *, fps: float, height: int, width: int, repo_id: str | None = None,
                  task: str = "track the target", overwrite: bool = False, encoder=None,
-                 streaming: bool = True, encoder_threads: int | None = None):
+                 streaming: bool = True, encoder_threads: int | None = None, lock: OutLock | None = None,
+                 aircraft: bool = False):
         self.out = Path(out).resolve()
+        self.aircraft = aircraft
+        """Write the optional ``observation.aircraft`` feature (every frame then passes one)."""
         self.fps = fps
         self.height, self.width = int(height), int(width)
         self.repo_id = repo_id or f"local/{self.out.name}"
@@ -70,38 +78,60 @@ class DatasetWriter:
         self.encoder = encoder
         self.streaming = streaming
         self.encoder_threads = encoder_threads
-        self.tmp = self.out.parent / f".{self.out.name}.partial-{uuid.uuid4().hex[:8]}"
+        self.tmp = partial_path(self.out)
+        self.lock = lock
+        """the caller's claim on ``out`` (`flightrl.ingest.pipeline.ingest` holds it from its first check)"""
+        self._own_lock: OutLock | None = None
         self.dataset = None
         self.frames_in_episode = 0
         self.episodes: list[int] = []
 
     def __enter__(self) -> DatasetWriter:
-        if self.out.exists() and not self.overwrite:
-            raise DatasetError("already exists", where=self.out,
-                               fix="choose another --out or pass --overwrite to replace it")
-        quiet_lerobot()
-        self.out.parent.mkdir(parents=True, exist_ok=True)
         fps = int(round(self.fps))
         if abs(fps - self.fps) > 1e-6:
             raise DatasetError(f"LeRobot datasets need an integer fps, got {self.fps}", where=self.out,
                                fix="pass --fps with an integer rate")
-        self.dataset = lerobot_compat.create_dataset(
-            repo_id=self.repo_id, fps=fps, features=schema.features(self.height, self.width), root=self.tmp,
-            robot_type="gimbal_camera", use_videos=True, video_backend=VIDEO_BACKEND,
-            rgb_encoder=self.encoder if self.encoder is not None else encoder_config(),
-            streaming=self.streaming, encoder_threads=self.encoder_threads,
-        )
+        check_out_path(self.out)
+        if self.lock is None:
+            self._own_lock = OutLock(self.out).acquire()
+        try:
+            self._check_out()
+            remove_stale(self.out)  # what killed ingests left beside it, said on stderr
+            quiet_lerobot()
+            self.dataset = lerobot_compat.create_dataset(
+                repo_id=self.repo_id, fps=fps, root=self.tmp,
+                features=schema.features(self.height, self.width, aircraft=self.aircraft),
+                robot_type="gimbal_camera", use_videos=True, video_backend=VIDEO_BACKEND,
+                rgb_encoder=self.encoder if self.encoder is not None else encoder_config(),
+                streaming=self.streaming, encoder_threads=self.encoder_threads,
+            )
+        except BaseException as err:
+            self.__exit__(type(err), err, None)
+            if isinstance(err, OSError):
+                raise DatasetError(f"cannot create the dataset beside it ({err.strerror or err})", where=self.out,
+                                   fix="choose an --out in a folder you can write to, with space free") from err
+            raise
         return self
 
-    def add_frame(self, image: np.ndarray, state, target, action) -> None:
-        """One dataset frame: an H×W×3 uint8 RGB image and the three numeric features."""
-        self.dataset.add_frame({
+    def _check_out(self) -> None:
+        """``out`` may be written (checked holding the lock, so no other writer can change the answer)."""
+        if self.out.exists() and not self.overwrite:
+            raise DatasetError("already exists", where=self.out,
+                               fix="choose another --out or pass --overwrite to replace it")
+
+    def add_frame(self, image: np.ndarray, state, target, action, aircraft=None) -> None:
+        """One dataset frame: an H×W×3 uint8 RGB image and the numeric features (``aircraft``: roll,
+        pitch, yaw when the writer was made with ``aircraft=True``)."""
+        frame = {
             schema.IMAGE: image,
             schema.STATE: np.asarray(state, dtype=np.float32),
             schema.TARGET: np.asarray(target, dtype=np.float32),
             schema.ACTION: np.asarray(action, dtype=np.float32),
             "task": self.task,
-        })
+        }
+        if self.aircraft:
+            frame[schema.AIRCRAFT] = np.asarray(aircraft, dtype=np.float32)
+        self.dataset.add_frame(frame)
         self.frames_in_episode += 1
 
     def end_episode(self) -> None:
@@ -119,13 +149,12 @@ class DatasetWriter:
             raise DatasetError("no frames to write", where=self.out, fix="check the recording's image topic")
         self.dataset.finalize()
         metadata.save(self.tmp)
-        if self.out.exists():
-            trash = self.out.parent / f".{self.out.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(self.out, trash)
-            os.replace(self.tmp, self.out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(self.tmp, self.out)
+        self._check_out()
+        try:
+            move_folder_into_place(self.tmp, self.out, replace=self.overwrite)
+        except OSError as err:
+            raise DatasetError(f"cannot move the finished dataset into place ({err.strerror or err})",
+                               where=self.out, fix="check the folder and the free space, then ingest again") from err
         self.dataset = None
         return self.out
 
@@ -139,3 +168,7 @@ class DatasetWriter:
                 pass
             self.dataset = None
         shutil.rmtree(self.tmp, ignore_errors=True)
+        if self._own_lock is not None:
+            self._own_lock.release()
+            self._own_lock = None
+

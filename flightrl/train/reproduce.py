@@ -39,7 +39,7 @@ import numpy as np
 
 from flightrl.configs import with_overrides
 from flightrl.errors import ConfigError
-from flightrl.fileio import write_json_atomic, write_text_atomic
+from flightrl.fileio import holding_out_lock, write_json_atomic, write_text_atomic
 from flightrl.train import paper
 
 TRIALS_DIR = "trials"
@@ -361,6 +361,7 @@ def run_trials(specs: list[TrialSpec], cfg: ReproduceConfig, trial_fn: Callable,
     return finished, failed
 
 
+@holding_out_lock  # one driver per OUT: a second `flightrl reproduce` of it fails at once
 def reproduce(cfg: ReproduceConfig, *, trial_fn: Callable = run_trial, log: Callable = print) -> ReproduceResult:
     """The whole matrix (see the module docstring); ``trial_fn`` is `run_trial` or a wrapper of it (tests)."""
     from flightrl.dataset.load import open_flight

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-from flightrl.errors import SourceError
+from flightrl.errors import SourceError, reason
 from flightrl.ingest.sources.base import MessageSource, rate_hz
 from flightrl.ingest.sources.select import Channel, normalise_msgtype
 
@@ -55,7 +55,7 @@ class McapSource(MessageSource):
             summary = self._reader.get_summary()
         except Exception as err:
             self._close()
-            raise SourceError(f"cannot read MCAP file: {err}", where=self.path, fix=FIX_DAMAGED) from err
+            raise SourceError(f"cannot read MCAP file: {reason(err)}", where=self.path, fix=FIX_DAMAGED) from err
         if summary is None or summary.statistics is None:
             self._close()
             raise SourceError("MCAP file has no summary section (it was not closed properly, or is truncated)",
@@ -64,7 +64,7 @@ class McapSource(MessageSource):
             self._store = _typestore_from_schemas(summary.schemas.values())
         except Exception as err:
             self._close()
-            raise SourceError(f"MCAP schemas are not valid ROS2 message definitions: {err}", where=self.path,
+            raise SourceError(f"MCAP schemas are not valid ROS2 message definitions: {reason(err)}", where=self.path,
                               fix="only ROS2 (CDR) MCAP files are supported") from err
         stats = summary.statistics
         counts: dict[str, int] = {}
@@ -94,4 +94,4 @@ class McapSource(MessageSource):
         except SourceError:
             raise
         except Exception as err:
-            raise SourceError(f"reading {topic} failed: {err}", where=self.path, fix=FIX_DAMAGED) from err
+            raise SourceError(f"reading {topic} failed: {reason(err)}", where=self.path, fix=FIX_DAMAGED) from err

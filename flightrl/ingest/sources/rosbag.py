@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-from flightrl.errors import SourceError
+from flightrl.errors import SourceError, reason
 from flightrl.ingest.sources.base import MessageSource, rate_hz
 from flightrl.ingest.sources.rostypes import make_typestore
 from flightrl.ingest.sources.select import Channel, normalise_msgtype
@@ -35,7 +35,7 @@ class RosbagSource(MessageSource):
             reader = AnyReader([Path(self.path)], default_typestore=make_typestore(ros1=self.ros1))
             reader.open()
         except Exception as err:  # rosbags raises several types; all mean "cannot read this file"
-            raise SourceError(f"cannot read {self.format} recording: {err}", where=self.path,
+            raise SourceError(f"cannot read {self.format} recording: {reason(err)}", where=self.path,
                               fix=FIX_DAMAGED[self.format]) from err
         self._reader = reader
         counts: dict[str, int] = {}
@@ -61,4 +61,5 @@ class RosbagSource(MessageSource):
         except SourceError:
             raise
         except Exception as err:
-            raise SourceError(f"reading {topic} failed: {err}", where=self.path, fix=FIX_DAMAGED[self.format]) from err
+            raise SourceError(f"reading {topic} failed: {reason(err)}", where=self.path,
+                              fix=FIX_DAMAGED[self.format]) from err

@@ -25,7 +25,7 @@ from pathlib import Path
 from flightrl.errors import SourceError
 from flightrl.ingest.records import GimbalRecord
 
-_TIME = re.compile(r"(\d+):(\d\d):(\d\d)[,.](\d{1,3})\s*-->\s*(\d+):(\d\d):(\d\d)[,.](\d{1,3})")
+_TIME = re.compile(r"(-?\d+):(\d\d):(\d\d)[,.](\d{1,3})\s*-->\s*(-?\d+):(\d\d):(\d\d)[,.](\d{1,3})")
 _NUMBER = r"[-+]?\d+(?:\.\d+)?"
 _TRIPLE = rf"\(\s*({_NUMBER})°?\s*,\s*({_NUMBER})°?\s*,\s*({_NUMBER})°?\s*m?\)"
 _GIMBAL_PRY = re.compile(rf"G\.PRY\s*{_TRIPLE}")
@@ -92,6 +92,10 @@ def parse_srt_entries(path: str | Path) -> list[SrtEntry]:
         for i, line in enumerate(lines):
             if times := _TIME.search(line):
                 index = int(lines[0]) if i > 0 and lines[0].strip().isdigit() else len(entries) + 1
+                if "-" in times[1] or "-" in times[5]:
+                    raise SourceError(f"entry {index} has a negative time ({times[0]})", where=path,
+                                      fix="subtitle times count from the video's start and cannot be negative; "
+                                          "fix or remove that entry")
                 entries.append(_parse_entry(index, times, "\n".join(lines[i + 1:])))
                 break
     if not entries:
