@@ -70,7 +70,8 @@ def test_karma_table_says_which_vector3_is_the_gimbal(capsys):
 
 @pytest.mark.shared_data
 def test_video_without_telemetry_says_fixed_angles(capsys):
-    assert main(["inspect", str(shared_file("real/gopro_karma/karma.mp4"))]) == 0
+    # --telemetry none: karma.mp4's own GPMF track would give angles (tests/test_flightlogs.py).
+    assert main(["inspect", str(shared_file("real/gopro_karma/karma.mp4")), "--telemetry", "none"]) == 0
     out = capsys.readouterr().out
     assert "video/h264" in out and "362" in out and "fixed angles" in out
 

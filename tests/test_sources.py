@@ -265,9 +265,11 @@ def test_real_video_with_a_telemetry_csv(tmp_path):
 
 
 @pytest.mark.shared_data
-def test_real_video_alone_and_with_the_dji_srt():
+def test_real_video_alone_with_gpmf_none_and_with_the_dji_srt():
     video = shared_file("real/gopro_karma/karma.mp4")
-    with open_source(video) as src:
+    with open_source(video) as src:  # a GoPro MP4: its own GPMF track (the Karma gimbal) without a flag
+        assert src.format == "gpmf" and src.selection()["gimbal"] == "CYTS" and len(src.gimbal()) == 48
+    with open_source(video, TopicOverrides(telemetry="none")) as src:
         assert src.selection()["gimbal"] is None and src.gimbal() == []
     srt = shared_file("real/dji_srt/mix_p4rtk_mavic2pro.srt")
     with open_source(video, TopicOverrides(telemetry=str(srt))) as src:

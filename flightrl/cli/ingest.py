@@ -10,9 +10,15 @@ if TYPE_CHECKING:
 
 HELP = "convert a flight recording into a LeRobot v3.0 dataset"
 DESCRIPTION = """\
-Convert a flight recording (ROS1 .bag, ROS2 bag folder, .mcap, or a video with a telemetry
-CSV / DJI .SRT) into a LeRobot v3.0 dataset: the gimbal camera as video, gimbal angles,
-the tracked target's box and the gimbal rate command, resampled onto one clock.
+Convert a flight recording (ROS1 .bag, ROS2 bag folder, .mcap, a video with a telemetry
+CSV / DJI .SRT, a GoPro MP4 with its own GPMF telemetry, or a flight log - PX4 .ulg, ArduPilot
+.bin, MAVLink .tlog - with --video) into a LeRobot v3.0 dataset: the gimbal camera as video,
+gimbal angles, the tracked target's box and the gimbal rate command (and the aircraft's
+attitude where the source has it), resampled onto one clock.
+
+A flight log's clock is not the video's: --video-offset SECONDS is the log's time at the
+video's first frame; --video-offset auto estimates it by matching the camera's motion in the
+video with the log's, and refuses (naming --video-offset) when the match is weak.
 
 Topics are found by message type; the flags or a --profile YAML name them instead. The dataset
 is written beside --out and moved into place only when complete; an existing dataset is
@@ -30,13 +36,14 @@ DETECTORS = ("log", "pad", "yolo", "none")
 def add_arguments(p) -> None:
     from flightrl.ingest.sources import add_override_arguments
 
-    p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder, an .mcap file, or a video file")
+    p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder, an .mcap file, a video file, or a flight log "
+                                  "(.ulg, .bin, .tlog) with --video")
     p.add_argument("--out", required=True, metavar="DATASET_DIR", help="dataset folder to create")
     p.add_argument("--repo-id", metavar="local/NAME", help="LeRobot repo id (default: local/<name of --out>)")
     p.add_argument("--fps", type=int, metavar="N",
                    help="dataset frame rate (default: the camera's median rate, rounded)")
     add_override_arguments(p)  # --image-topic --gimbal-topic --detections-topic --command-topic
-    #                            --telemetry --angle-units --profile
+    #                            --telemetry --video --video-offset --angle-units --profile
     p.add_argument("--detector", choices=DETECTORS, default=None,
                    help="where the target boxes come from: log (the recording's Detection2DArray), pad "
                         "(landing-pad finder), yolo (ONNX model, --weights), none (default: log if the "
@@ -100,11 +107,26 @@ def run(args) -> int:
     result = ingest(args.source, args.out, options_from_args(args))
     meta = result.metadata
     print(format_report(meta.sync.streams, meta.topics))
-    angles = "fixed angles" if meta.gimbal.angles_source == "fixed" else "recorded angles"
+    print_source_notes(meta)
+    angles = f"{meta.gimbal.angles_source} angles"
     visible = meta.detector.stats.visible_frames
     detector = meta.detector.name + (" int8" if meta.detector.settings.get("precision") == "int8" else "")
     print(f"wrote {result.out}: {result.frames} frames, {result.episodes} episode(s) at {int(meta.sync.fps)} fps, "
           f"{meta.camera.width}×{meta.camera.height}, {angles}, {meta.gimbal.action_source} actions, "
+          f"{'aircraft attitude (' + str(meta.aircraft.get('message')) + '), ' if meta.aircraft else ''}"
           f"target visible in {visible}/{result.frames} frames ({detector}), "
           f"{result.seconds:.1f} s", file=sys.stdout)
     return 0
+
+
+def print_source_notes(meta) -> None:
+    """The video offset used and what the source said about its choices (stdout, after the report)."""
+    offset = meta.sync.video_offset
+    if offset:
+        extra = ""
+        if offset.get("source") == "estimated":
+            low, high = offset["search_range_s"]
+            extra = f", correlation {offset['correlation']:.2f}, searched {low:+.1f}…{high:+.1f} s"
+        print(f"video offset {offset['offset_s']:+.3f} s ({offset['source']}{extra}): log time = video time + offset")
+    for note in meta.source.notes:
+        print(f"note: {note}")

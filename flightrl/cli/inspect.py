@@ -10,9 +10,10 @@ if TYPE_CHECKING:
 
 HELP = "list a recording's topics, types, counts and rates, and what ingest would use"
 DESCRIPTION = (
-    "List every topic of a recording (ROS1 .bag, ROS2 bag folder, .mcap, or a video with telemetry) "
-    "with its message type, count and mean rate (messages over the recording's span), and the "
-    "stream role ingest would give it (image, gimbal, detections, command) with the reason. The "
+    "List every topic of a recording (ROS1 .bag, ROS2 bag folder, .mcap, a video with telemetry or its "
+    "own GoPro GPMF track, or a flight log: PX4 .ulg, ArduPilot .bin, MAVLink .tlog, with or without "
+    "--video) with its message type, count and mean rate (messages over their span), and the stream "
+    "role ingest would give it (image, gimbal, detections, command, aircraft) with the reason. The "
     "override flags are the ones `flightrl ingest` takes, so you can try them here first."
 )
 
@@ -20,7 +21,8 @@ DESCRIPTION = (
 def add_arguments(p):
     from flightrl.ingest.sources import add_override_arguments
 
-    p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder or .mcap, or a video file")
+    p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder or .mcap, a video file, or a flight log "
+                                  "(.ulg, .bin, .tlog)")
     add_override_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
@@ -37,6 +39,8 @@ def inspect_source(path, overrides: TopicOverrides | None = None) -> dict:
             "selection": source.selection(),
             "topics": [{"name": t.name, "type": t.msgtype, "count": t.count, "rate_hz": round(t.rate_hz, 3),
                         "role": t.role, "why": t.why} for t in topics],
+            "notes": list(getattr(source, "notes", None) or []),
+            "warnings": list(getattr(source, "warnings", None) or []),
         }
 
 
@@ -51,9 +55,14 @@ def format_report(report: dict) -> str:
     lines.append("")
     for role, topic in report["selection"].items():
         lines.append(f"{role:>10}: {topic or '(none)'}")
+    if report["selection"].get("image") is None:
+        lines.append("no camera frames: a flight log is ingested with its video "
+                     "(`flightrl ingest LOG --video VIDEO --video-offset SECONDS|auto`)")
     if report["selection"].get("gimbal") is None:
         lines.append("no gimbal angles: ingest records fixed angles "
                      "(set them with `flightrl ingest --fixed-angles YAW PITCH`)")
+    lines += [f"note: {n}" for n in report.get("notes", [])]
+    lines += [f"warning: {w}" for w in report.get("warnings", [])]
     return "\n".join(lines)
 
 

@@ -7,14 +7,15 @@ the same arrays). ``load_flight(root, via="lerobot")`` reads the same arrays thr
 ``LeRobotDataset``; ``tests/test_load.py`` checks the two agree. Both refuse the same folders,
 with a DatasetError: no info.json, a codebase version other than v3.x, features other than the
 flightrl schema's (``schema.features``), missing data, episode or video files, or data rows
-missing for an episode. ``FlightData.frames`` decodes an episode's camera frames with PyAV on
+missing for an episode. The optional ``observation.aircraft`` (``schema.OPTIONAL_FEATURES``) is
+read where the dataset has it (``FlightData.aircraft``) and may be absent. ``FlightData.frames`` decodes an episode's camera frames with PyAV on
 demand, so opening a dataset costs no video decoding.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,6 +56,8 @@ class FlightData:
     """Per episode, (first row, one past last row) into the arrays above."""
     videos: list[tuple[Path, float]]
     """Per episode, the video file holding its frames and the episode's first timestamp in it."""
+    aircraft: np.ndarray | None = None
+    """(N, 3) float32 aircraft roll, pitch, yaw in degrees; None for a dataset without them."""
 
     @property
     def num_frames(self) -> int:
@@ -118,7 +121,9 @@ def load_flight(root: str | Path, repo_id: str | None = None, *, via: str = "fil
     check_info(info, root)
     metadata = FlightMetadata.load(root)
     repo_id = repo_id or f"local/{root.name}"
-    columns, episodes = _read_with_lerobot(root, repo_id) if via == "lerobot" else _read_files(root, info)
+    optional = [k for k in schema.OPTIONAL_FEATURES if k in info["features"]]
+    columns, episodes = _read_with_lerobot(root, repo_id, optional) if via == "lerobot" else \
+        _read_files(root, info, optional)
     h, w, _ = info["features"][schema.IMAGE]["shape"]
     video_path = info.get("video_path") or DEFAULT_VIDEO_PATH
     videos = [(root / video_path.format(video_key=schema.IMAGE, chunk_index=int(e[f"{_VIDEO}/chunk_index"]),
@@ -135,6 +140,7 @@ def load_flight(root: str | Path, repo_id: str | None = None, *, via: str = "fil
         frame_index=columns["frame_index"].astype(np.int64), timestamp=columns["timestamp"].astype(np.float64),
         episode_bounds=[(int(e["dataset_from_index"]), int(e["dataset_to_index"])) for e in episodes],
         videos=videos,
+        aircraft=columns[schema.AIRCRAFT].astype(np.float32) if schema.AIRCRAFT in columns else None,
     )
 
 
@@ -177,8 +183,12 @@ def check_info(info: dict, root: Path) -> None:
         raise DatasetError(f"feature {schema.IMAGE} is {image.get('dtype')!r} of shape {shape!r}, the flightrl "
                            "schema a video of (height, width, 3)", where=root / INFO_FILE,
                            fix="re-ingest the recording with `flightrl ingest`")
-    want = schema.features(int(shape[0]), int(shape[1]))
-    for key in schema.NUMERIC_FEATURES:
+    optional = [k for k in schema.OPTIONAL_FEATURES if k in features]
+    want = schema.features(int(shape[0]), int(shape[1]), aircraft=schema.AIRCRAFT in optional)
+    for key in (*schema.NUMERIC_FEATURES, *optional):
+        if not isinstance(features[key], dict):
+            raise DatasetError(f"feature {key} is not a feature description", where=root / INFO_FILE,
+                               fix="re-ingest the recording with `flightrl ingest`")
         for attr in ("dtype", "shape", "names"):
             got = features[key].get(attr)
             if list(np.atleast_1d(got if got is not None else [])) != list(np.atleast_1d(want[key][attr])):
@@ -186,7 +196,8 @@ def check_info(info: dict, root: Path) -> None:
                                    where=root / INFO_FILE, fix="re-ingest the recording with `flightrl ingest`")
 
 
-def _read_files(root: Path, info: dict) -> tuple[dict[str, np.ndarray], list[dict]]:
+def _read_files(root: Path, info: dict,
+                optional: Sequence[str] = ()) -> tuple[dict[str, np.ndarray], list[dict]]:
     """The data columns and the episode rows, read with pyarrow as lerobot reads them (files in sorted order)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -212,7 +223,7 @@ def _read_files(root: Path, info: dict) -> tuple[dict[str, np.ndarray], list[dic
 
     if int(info.get("total_tasks") or 0) > 0 and not (root / TASKS_FILE).is_file():
         raise DatasetError(f"{TASKS_FILE} is missing", where=root, fix="re-ingest the recording")
-    data = read(DATA_DIR, [*schema.NUMERIC_FEATURES, *INDEX_COLUMNS], "data")
+    data = read(DATA_DIR, [*schema.NUMERIC_FEATURES, *optional, *INDEX_COLUMNS], "data")
     table = read(EPISODES_DIR, None, "episode")
     episodes = table.select([n for n in table.schema.names if not n.startswith("stats/")]).to_pylist()
     columns = {name: _to_numpy(data.column(name), root / DATA_DIR, name) for name in data.schema.names}
@@ -250,7 +261,7 @@ def _check_rows(root: Path, info: dict, columns: dict[str, np.ndarray], episodes
     n = len(columns["episode_index"])
     if n == 0:
         raise DatasetError("the data files hold no frames", where=root / DATA_DIR, fix="re-ingest the recording")
-    for key in schema.NUMERIC_FEATURES:
+    for key in (*schema.NUMERIC_FEATURES, *(k for k in schema.OPTIONAL_FEATURES if k in columns)):
         if columns[key].ndim != 2:
             raise DatasetError(f"column {key} is not a fixed-size list of float32", where=root / DATA_DIR,
                                fix="re-ingest the recording with `flightrl ingest`")
@@ -272,7 +283,8 @@ def _check_rows(root: Path, info: dict, columns: dict[str, np.ndarray], episodes
                                fix="run `flightrl validate` on it, or re-ingest the recording")
 
 
-def _read_with_lerobot(root: Path, repo_id: str) -> tuple[dict[str, np.ndarray], list[dict]]:
+def _read_with_lerobot(root: Path, repo_id: str,
+                       optional: Sequence[str] = ()) -> tuple[dict[str, np.ndarray], list[dict]]:
     """The data columns and episode rows through ``LeRobotDataset`` (lerobot's own reading of the folder)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -285,5 +297,5 @@ def _read_with_lerobot(root: Path, repo_id: str) -> tuple[dict[str, np.ndarray],
         raise DatasetError(f"LeRobotDataset cannot open it: {err}", where=root,
                            fix="run `flightrl validate` on it, or re-ingest the recording") from err
     table = ds.hf_dataset.with_format("numpy")
-    columns = {k: np.asarray(table[k]) for k in (*schema.NUMERIC_FEATURES, *INDEX_COLUMNS)}
+    columns = {k: np.asarray(table[k]) for k in (*schema.NUMERIC_FEATURES, *optional, *INDEX_COLUMNS)}
     return columns, [dict(e) for e in ds.meta.episodes]

@@ -22,10 +22,17 @@ class SourceInfo:
     """The recording ingested (as given on the command line)."""
     sha256: str
     format: str
-    """rosbag1 | rosbag2 | mcap | video."""
+    """rosbag1 | rosbag2 | mcap | video | gpmf (a GoPro MP4's own telemetry) | ulog | dataflash | tlog."""
     telemetry: str | None = None
     """The telemetry CSV or DJI .SRT read beside a video, if any."""
     telemetry_sha256: str | None = None
+    video: str | None = None
+    """The camera's video paired with a flight log (``--video``)."""
+    video_sha256: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    """What the source warned about (a log cut short, junk skipped, a partial overlap...)."""
+    notes: list[str] = field(default_factory=list)
+    """What the source said about its choices (no gimbal topic, setpoints used, yaw frame...)."""
 
 
 @dataclass
@@ -51,7 +58,10 @@ class SyncInfo:
     gap_s: float
     """A camera gap longer than this starts a new episode."""
     streams: dict[str, StreamSync] = field(default_factory=dict)
-    """Keyed by stream role: image, gimbal, detections, command."""
+    """Keyed by stream role: image, gimbal, detections, command, aircraft."""
+    video_offset: dict[str, Any] | None = None
+    """A flight log with a video: ``offset_s`` (log time = video time + offset) and ``source``
+    (given | estimated); an estimate adds its ``correlation``, ``search_range_s`` and more."""
 
 
 @dataclass
@@ -69,7 +79,8 @@ class GimbalInfo:
     pitch_max_deg: float = schema.PITCH_LIMITS_DEG[1]
     max_rate_dps: float = 120.0
     angles_source: str = "recorded"
-    """recorded | fixed: fixed when the recording held no gimbal angles (SPEC §8)."""
+    """recorded | commanded (a log's setpoints, no measured angles) | fixed: fixed when the
+    recording held no gimbal angles (SPEC §8)."""
     fixed_angles_deg: tuple[float, float] | None = None
     """(yaw, pitch) used for every frame when angles_source is fixed."""
     angle_message: str | None = None
@@ -131,6 +142,8 @@ class FlightMetadata:
     episodes: list[EpisodeInfo] = field(default_factory=list)
     altitude_m: float = 10.0
     """Hover height above the target's ground plane (flag, telemetry or default)."""
+    aircraft: dict[str, Any] | None = None
+    """Where ``observation.aircraft`` came from (``message``, ``units``), when the dataset has it."""
     schema_version: str = schema.SCHEMA_VERSION
     flightrl_version: str = "0.1.0"
 

@@ -18,10 +18,15 @@ IMAGE = "observation.images.gimbal"
 STATE = "observation.state"
 TARGET = "observation.target"
 ACTION = "action"
+AIRCRAFT = "observation.aircraft"
+"""Optional: the aircraft's attitude, where the source has it (flight logs, GPMF). Datasets without
+it are as valid; every reader takes both."""
 
 STATE_NAMES = ("gimbal_yaw_deg", "gimbal_pitch_deg")
 TARGET_NAMES = ("center_x", "center_y", "width", "height", "confidence", "visible")
 ACTION_NAMES = ("yaw_rate_dps", "pitch_rate_dps")
+AIRCRAFT_NAMES = ("aircraft_roll_deg", "aircraft_pitch_deg", "aircraft_yaw_deg")
+"""Roll positive right wing down, pitch positive nose up, yaw a heading (clockwise, unwrapped), degrees."""
 
 # Column positions inside observation.target, so no code indexes it with bare numbers.
 TX, TY, TW, TH, TCONF, TVIS = range(6)
@@ -34,14 +39,24 @@ DEFAULT_HFOV_DEG = 80.0
 DEFAULT_FIXED_ANGLES_DEG = (0.0, -90.0)  # yaw, pitch: a camera looking straight down
 
 
-def features(height: int, width: int) -> dict[str, dict]:
-    """The LeRobot features dict for a flightrl dataset with frames of height × width."""
-    return {
+def features(height: int, width: int, *, aircraft: bool = False) -> dict[str, dict]:
+    """The LeRobot features dict for a flightrl dataset with frames of height × width (with the
+    optional ``observation.aircraft`` when ``aircraft``)."""
+    spec = {
         IMAGE: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]},
         STATE: {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": list(STATE_NAMES)},
         TARGET: {"dtype": "float32", "shape": (len(TARGET_NAMES),), "names": list(TARGET_NAMES)},
         ACTION: {"dtype": "float32", "shape": (len(ACTION_NAMES),), "names": list(ACTION_NAMES)},
     }
+    if aircraft:
+        spec[AIRCRAFT] = {**OPTIONAL_FEATURES[AIRCRAFT], "names": list(AIRCRAFT_NAMES)}
+    return spec
 
 
 NUMERIC_FEATURES = (STATE, TARGET, ACTION)
+"""The numeric features every flightrl dataset has."""
+OPTIONAL_FEATURES = {
+    AIRCRAFT: {"dtype": "float32", "shape": (len(AIRCRAFT_NAMES),), "names": list(AIRCRAFT_NAMES)},
+}
+"""Numeric features a dataset may have; a reader takes a dataset with or without each."""
+NUMERIC_NAMES = {STATE: STATE_NAMES, TARGET: TARGET_NAMES, ACTION: ACTION_NAMES, AIRCRAFT: AIRCRAFT_NAMES}

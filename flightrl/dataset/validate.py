@@ -264,7 +264,7 @@ def check_features(ds: _Dataset, report: ValidationReport) -> None:
     features = ds.features
     shape = ds.image_shape()
     height, width = shape if shape else (0, 0)
-    expected = schema.features(height, width)
+    expected = schema.features(height, width, aircraft=schema.AIRCRAFT in features)  # optional: either way
     for key, want in expected.items():
         got = features.get(key)
         if got is None:
@@ -458,7 +458,12 @@ def _numeric(ds: _Dataset, key: str, width: int) -> np.ndarray | None:
 
 
 _NUMERIC_NAMES = {schema.STATE: schema.STATE_NAMES, schema.TARGET: schema.TARGET_NAMES,
-                  schema.ACTION: schema.ACTION_NAMES}
+                  schema.ACTION: schema.ACTION_NAMES, schema.AIRCRAFT: schema.AIRCRAFT_NAMES}
+"""The optional ``observation.aircraft`` is checked where the dataset declares it (``_declared``)."""
+
+
+def _declared(ds: _Dataset, key: str) -> bool:
+    return key not in schema.OPTIONAL_FEATURES or key in ds.features
 
 
 def check_finite(ds: _Dataset, report: ValidationReport) -> None:
@@ -531,6 +536,8 @@ def check_stats(ds: _Dataset, report: ValidationReport) -> None:
         report.add("stats", STATS_FILE, f"not valid JSON ({err})")
         return
     for key, names in _NUMERIC_NAMES.items():
+        if not _declared(ds, key):
+            continue
         if key not in stats:
             report.add("stats", STATS_FILE, f"no stats for {key}")
             continue

@@ -120,6 +120,19 @@ def in_row_order(records: Iterator[ImageRecord], frame_index: np.ndarray) -> Ite
                           fix="the recording changed while it was read; copy it and ingest the copy")
 
 
+def image_source(src, source_path: Path, overrides) -> tuple[Path, object]:
+    """What pass 2 re-opens for the frames: the recording, or for a flight log its video alone."""
+    return Path(getattr(src, "image_path", source_path)), getattr(src, "image_overrides", overrides)
+
+
+def emit_warnings(src) -> list[str]:
+    """The source's warnings (a log cut short, junk skipped, a weak offset estimate), on stderr once."""
+    said = list(getattr(src, "warnings", None) or [])
+    for line in said:
+        print(f"warning: {line}", file=sys.stderr)
+    return said
+
+
 def read_images_again(source_path: Path, overrides) -> Iterator[ImageRecord]:
     """The image stream of a fresh opening of the recording, for pass 2: no reader has to
     support being read twice, and pass 1's reader holds nothing of the pixels."""
@@ -397,7 +410,11 @@ def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: Sy
     """
     from flightrl.ingest.detect import Int8Options
 
-    gimbal_records, commands, logged = src.gimbal(), src.commands(), src.detections()
+    try:
+        gimbal_records, commands, logged = src.gimbal(), src.commands(), src.detections()
+        aircraft = src.aircraft() if hasattr(src, "aircraft") else []
+    finally:
+        emit_warnings(src)
     int8_options = None
     if camera.calibration is not None:
         calibration = camera.calibration
@@ -406,8 +423,9 @@ def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: Sy
             cache_dir=options.int8_cache, progress=options.progress)
     run_detector, detector_name = resolve_detector(options.detector, bool(logged), weights=options.weights,
                                                    classes=options.classes, int8=int8_options)
-    sync = synchronize(camera.times, gimbal=gimbal_records, commands=commands,
+    sync = synchronize(camera.times, gimbal=gimbal_records, commands=commands, aircraft=aircraft,
                        detections=logged if run_detector is None else (), config=sync_config, where=where)
+    sync.video_offset = getattr(src, "offset_info", None)
     targets = TargetSource(run_detector, logged, sync.detection_index, options.target_class, camera.size,
                            options.classes)
     return sync, targets, detector_name
@@ -425,13 +443,15 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
     task = f"track the {options.target_class}" if options.target_class else "track the target"
     topics = options.topics
     with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=options.repo_id, task=task,
-                       overwrite=options.overwrite) as writer, _progress_bar(sync.num_frames, options.progress) as bar:
-        target_rows = write_frames(writer, read_images_again(source_path, topics), sync, state, action,
-                                   targets, camera.size, where, bar)
+                       overwrite=options.overwrite, aircraft=sync.aircraft is not None) as writer, \
+            _progress_bar(sync.num_frames, options.progress) as bar:
+        target_rows = write_frames(writer, read_images_again(*image_source(src, source_path, topics)), sync, state,
+                                   action, targets, camera.size, where, bar)
         selection = src.selection()
         metadata = FlightMetadata(
             source=_source_info(source_path, src, topics),
-            topics={role: selection.get(role) for role in ("image", "gimbal", "detections", "command")},
+            topics={role: selection.get(role) for role in ("image", "gimbal", "detections", "command", "aircraft")
+                    if role != "aircraft" or selection.get(role)},
             sync=sync.info(),
             camera=_camera_info(camera.size, options.hfov_deg),
             gimbal=_gimbal_info(options.gimbal, src, selection, topics, sync, options.fixed_angles, action_source),
@@ -441,6 +461,7 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
                                   start_time_s=float(sync.tick_time[s.start] - sync.tick_time[0]))
                       for i, s in enumerate(sync.episode_slices())],
             altitude_m=float(options.altitude_m) if options.altitude_m is not None else DEFAULT_ALTITUDE_M,
+            aircraft=_aircraft_info(src) if sync.aircraft is not None else None,
         )
         writer.commit(metadata)
     return metadata
@@ -462,7 +483,8 @@ def write_frames(writer, records: Iterator[ImageRecord], sync: SyncResult, state
         rows = [row for row, _ in pending]
         for (row, image), target in zip(pending, targets.targets(rows, [im for _, im in pending]), strict=True):
             target_rows[row] = target
-            writer.add_frame(image, state[row], target, action[row])
+            writer.add_frame(image, state[row], target, action[row],
+                             *(() if sync.aircraft is None else (sync.aircraft[row],)))
         bar.update(len(pending))
         pending.clear()
 
@@ -503,9 +525,20 @@ def _camera_info(size: tuple[int, int], hfov_deg: float | None) -> CameraInfo:
 def _source_info(path: Path, src, overrides) -> SourceInfo:
     # A video source may find its telemetry beside the video without a flag.
     telemetry = getattr(src, "telemetry", None) or getattr(overrides, "telemetry", None)
+    telemetry = None if telemetry == "none" else telemetry
+    video = getattr(src, "video", None)  # the camera's video beside a flight log
     return SourceInfo(path=str(path), sha256=sha256_of(path), format=getattr(src, "format", "?"),
                       telemetry=str(telemetry) if telemetry else None,
-                      telemetry_sha256=sha256_of(telemetry) if telemetry and Path(telemetry).is_file() else None)
+                      telemetry_sha256=sha256_of(telemetry) if telemetry and Path(telemetry).is_file() else None,
+                      video=str(video) if video else None, video_sha256=sha256_of(video) if video else None,
+                      warnings=list(getattr(src, "warnings", None) or []),
+                      notes=list(getattr(src, "notes", None) or []))
+
+
+def _aircraft_info(src) -> dict:
+    """Where ``observation.aircraft`` came from."""
+    return {"message": getattr(src, "aircraft_message", None), "units": "deg",
+            "convention": "roll right wing down, pitch nose up, yaw a clockwise heading (unwrapped)"}
 
 
 def _gimbal_info(base: GimbalInfo | None, src, selection, overrides, sync: SyncResult, fixed_angles,
@@ -516,10 +549,12 @@ def _gimbal_info(base: GimbalInfo | None, src, selection, overrides, sync: SyncR
         info.angles_source, info.fixed_angles_deg = "fixed", tuple(float(a) for a in fixed_angles)
         info.angle_message, info.angle_units = None, "deg"
         return info
-    info.angles_source, info.fixed_angles_deg = "recorded", None
+    # A flight log without measured angles gives its setpoints: "commanded" (flightlog.LogContent).
+    info.angles_source = "commanded" if getattr(src, "angles_kind", None) == "commanded" else "recorded"
+    info.fixed_angles_deg = None
     topic = selection.get("gimbal")
     msgtype = next((t.msgtype for t in src.topics() if t.name == topic), None) if topic else None
-    info.angle_message = msgtype.rsplit("/", 1)[-1] if msgtype else getattr(src, "angle_message", None)
+    info.angle_message = getattr(src, "angle_message", None) or (msgtype.rsplit("/", 1)[-1] if msgtype else None)
     # Units found in the source: the reader's finding where it reports one, else the override,
     # else what the message type fixes (telemetry files hold degrees; JointState and quaternions
     # radians by definition; Vector3Stamped radians unless told, SPEC §8).

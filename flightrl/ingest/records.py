@@ -33,6 +33,17 @@ class GimbalRecord:
 
 
 @dataclass(frozen=True)
+class AttitudeRecord:
+    """The aircraft's attitude (flightrl signs: roll right wing down positive, pitch nose up positive,
+    yaw a compass heading, clockwise positive), degrees."""
+
+    t: float
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
+
+
+@dataclass(frozen=True)
 class CommandRecord:
     t: float
     yaw_rate_dps: float
@@ -66,7 +77,7 @@ class TopicInfo:
     count: int
     rate_hz: float
     role: str | None = None
-    """image | gimbal | detections | command | None: what ingest would use it for."""
+    """image | gimbal | detections | command | aircraft | None: what ingest would use it for."""
     why: str = ""
 
 
@@ -74,7 +85,7 @@ class Source(Protocol):
     """A recording opened for reading. Used as a context manager; streams never load all in RAM."""
 
     path: str
-    format: str  # rosbag1 | rosbag2 | mcap | video
+    format: str  # rosbag1 | rosbag2 | mcap | video | gpmf | ulog | dataflash | tlog
 
     def __enter__(self) -> Source: ...
     def __exit__(self, *exc) -> None: ...
@@ -86,3 +97,5 @@ class Source(Protocol):
     def gimbal(self) -> list[GimbalRecord]: ...
     def commands(self) -> list[CommandRecord]: ...
     def detections(self) -> list[DetectionRecord]: ...
+    # Optional, where a source has them (flight logs, GPMF): ``aircraft() -> list[AttitudeRecord]``,
+    # ``warnings: list[str]`` (a cut log...), ``angles_kind`` ("measured" | "commanded").

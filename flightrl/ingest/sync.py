@@ -12,6 +12,8 @@ what the other streams said at that moment:
 - **episodes**: a camera gap longer than ``gap_s`` ends one episode and starts the next;
 - **gimbal**: angles interpolated linearly at the chosen frame's time, yaw unwrapped first so
   that 179° → −179° passes through 180°, not through 0°;
+- **aircraft** (where the source has the aircraft's attitude): roll, pitch, yaw interpolated the
+  same way (yaw unwrapped, like the gimbal's);
 - **command**: the latest command at or before the frame, if no older than its tolerance
   (a rate command is a set-point held until the next one);
 - **detections**: the detection of the same camera frame (stamps within 1 ms), else the nearest
@@ -31,7 +33,7 @@ import numpy as np
 
 from flightrl.dataset.metadata import StreamSync, SyncInfo
 from flightrl.errors import SourceError
-from flightrl.ingest.records import CommandRecord, DetectionRecord, GimbalRecord
+from flightrl.ingest.records import AttitudeRecord, CommandRecord, DetectionRecord, GimbalRecord
 
 SAME_FRAME_S = 1e-3
 """A detection stamped within this of a camera frame came from that frame."""
@@ -73,6 +75,10 @@ class SyncResult:
     detection_index: np.ndarray | None
     """(N,) int64 index into the detection records, −1 where none matched; None without detections."""
     streams: dict[str, StreamSync] = field(default_factory=dict)
+    aircraft: np.ndarray | None = None
+    """(N, 3) float64 aircraft roll, pitch, yaw (unwrapped) in degrees; None without an attitude stream."""
+    video_offset: dict | None = None
+    """The video–log offset used (given or estimated), for a flight log paired with a video."""
 
     @property
     def num_frames(self) -> int:
@@ -89,7 +95,8 @@ class SyncResult:
         return [slice(int(a), int(b)) for a, b in zip(starts, stops, strict=True)]
 
     def info(self) -> SyncInfo:
-        return SyncInfo(fps=float(self.fps), tolerance_s=self.tolerance_s, gap_s=self.gap_s, streams=self.streams)
+        return SyncInfo(fps=float(self.fps), tolerance_s=self.tolerance_s, gap_s=self.gap_s, streams=self.streams,
+                        video_offset=self.video_offset)
 
 
 # --- small pure functions --------------------------------------------------------------------
@@ -174,9 +181,24 @@ def build_clock(frame_times: np.ndarray, fps: int, tolerance_s: float, gap_s: fl
     return tick_time[keep], nearest[keep], episode.astype(np.int64), made
 
 
+def match_aircraft(aircraft: Sequence[AttitudeRecord], frame_time: np.ndarray, tolerance: float):
+    """(N, 3) roll, pitch, yaw (unwrapped) at the frames' times, and the stream's report."""
+    a = sorted(aircraft, key=lambda r: r.t)
+    at = np.array([r.t for r in a])
+    yaw = np.unwrap(np.array([r.yaw_deg for r in a]), period=360.0)
+    values = np.stack([np.interp(frame_time, at, np.array([r.roll_deg for r in a])),
+                       np.interp(frame_time, at, np.array([r.pitch_deg for r in a])),
+                       np.interp(frame_time, at, yaw)], axis=1)
+    dt = at[nearest_index(at, frame_time)] - frame_time
+    matched = np.abs(dt) <= tolerance + 1e-9
+    inside = (frame_time >= at[0]) & (frame_time <= at[-1])
+    return values, stream_report(len(a), dt, matched, stale=inside)
+
+
 def synchronize(image_times: Sequence[float] | np.ndarray, *, gimbal: Sequence[GimbalRecord] = (),
                 commands: Sequence[CommandRecord] = (), detections: Sequence[DetectionRecord] = (),
-                config: SyncConfig | None = None, where: str = "image topic") -> SyncResult:
+                aircraft: Sequence[AttitudeRecord] = (), config: SyncConfig | None = None,
+                where: str = "image topic") -> SyncResult:
     """Align gimbal, command and detection records to the camera frames on one dataset clock."""
     config = config or SyncConfig()
     raw_times = np.asarray(image_times, dtype=np.float64)
@@ -244,10 +266,14 @@ def synchronize(image_times: Sequence[float] | np.ndarray, *, gimbal: Sequence[G
         detection_index = np.where(matched, d_order[near], -1).astype(np.int64)
         streams["detections"] = stream_report(len(detections), np.where(matched, dt, np.nan), matched)
 
+    aircraft_values = None
+    if len(aircraft):
+        aircraft_values, streams["aircraft"] = match_aircraft(aircraft, frame_time, tolerance)
+
     return SyncResult(fps=fps, tolerance_s=float(tolerance), gap_s=float(gap_s), tick_time=tick_time,
                       frame_index=order[pos].astype(np.int64), frame_time=frame_time, episode=episode,
                       angles=angles, command=command, command_valid=command_valid,
-                      detection_index=detection_index, streams=streams)
+                      detection_index=detection_index, streams=streams, aircraft=aircraft_values)
 
 
 def finite_difference_rates(tick_time: np.ndarray, angles: np.ndarray, episode: np.ndarray) -> np.ndarray:

@@ -17,6 +17,10 @@ Which reader, by content first and suffix second:
 | ROS2 bag folder (``metadata.yaml``; sqlite3 or mcap storage) | ``rosbag.RosbagSource`` |
 | plain ``.mcap`` file (MCAP magic, no ``metadata.yaml``) | ``mcap_file.McapSource`` |
 | video (``.mp4 .mov .mkv .avi ...``) + telemetry CSV / DJI ``.SRT`` | ``video.VideoSource`` |
+| GoPro MP4 with a GPMF track (telemetry in the file itself) | ``video.VideoSource`` + ``gpmf`` |
+| PX4 ULog (``ULog`` magic; ``.ulg``) + ``--video`` | ``flightlog.LogVideoSource`` + ``ulog`` |
+| ArduPilot DataFlash (``A3 95 80`` FMT header; ``.bin``) + ``--video`` | ``LogVideoSource`` + ``dataflash`` |
+| MAVLink telemetry log (``.tlog``) + ``--video`` | ``LogVideoSource`` + ``tlog`` |
 
 Topics are found by message type (rules in ``select``); ``TopicOverrides`` (CLI flags or a YAML
 profile) name them instead, and an override naming a topic that is not there is an error
@@ -33,6 +37,9 @@ from flightrl.errors import ConfigError, SourceError
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 MCAP_MAGIC = b"\x89MCAP"
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+DATAFLASH_MAGIC = b"\xa3\x95\x80"
+LOG_SUFFIXES = {".ulg": "ulog", ".bin": "dataflash", ".tlog": "tlog"}
 VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".avi", ".m4v", ".webm", ".ts", ".mts")
 ANGLE_UNITS = ("rad", "deg")
 
@@ -55,12 +62,23 @@ class TopicOverrides:
     angle_units: str | None = None
     """'rad' | 'deg' for Vector3Stamped angles and rate commands; None: degrees if any |value| > 2π."""
     telemetry: str | None = None
-    """CSV or DJI .SRT beside a video."""
+    """CSV or DJI .SRT beside a video; 'none': the frames alone (no GPMF or telemetry file read)."""
+    video: str | None = None
+    """The camera's video for a flight log (PX4 .ulg, ArduPilot .bin, MAVLink .tlog)."""
+    video_offset: str | None = None
+    """Seconds (log time = video time + offset) or 'auto' (estimated from the camera's motion)."""
 
     def __post_init__(self):
         if self.angle_units is not None and self.angle_units not in ANGLE_UNITS:
             raise ConfigError(f"unknown angle units {self.angle_units!r}", where="--angle-units",
                               fix=f"choose one of: {', '.join(ANGLE_UNITS)}")
+        if self.video_offset is not None:
+            from flightrl.ingest.sources.flightlog import parse_video_offset
+
+            if parse_video_offset(self.video_offset) is None:
+                raise ConfigError(f"--video-offset {self.video_offset!r} is neither seconds nor auto",
+                                  where="--video-offset", fix="pass e.g. --video-offset 12.5, or --video-offset auto")
+            self.video_offset = str(self.video_offset)
 
     @classmethod
     def from_profile(cls, path: str | Path) -> TopicOverrides:
@@ -86,8 +104,9 @@ class TopicOverrides:
                 raise ConfigError(f"unknown profile key {key!r}", where=path,
                                   fix=f"use keys: {', '.join(sorted(allowed))}")
             values[name] = None if value is None else str(value)
-        if values.get("telemetry") and not Path(values["telemetry"]).is_absolute():
-            values["telemetry"] = str(path.parent / values["telemetry"])  # relative to the profile
+        for key in ("telemetry", "video"):  # relative to the profile
+            if values.get(key) and values[key] != "none" and not Path(values[key]).is_absolute():
+                values[key] = str(path.parent / values[key])
         return cls(**values)
 
     def merged(self, other: TopicOverrides) -> TopicOverrides:
@@ -101,7 +120,8 @@ class TopicOverrides:
         flags = cls(image=getattr(args, "image_topic", None), gimbal=getattr(args, "gimbal_topic", None),
                     detections=getattr(args, "detections_topic", None),
                     command=getattr(args, "command_topic", None), angle_units=getattr(args, "angle_units", None),
-                    telemetry=getattr(args, "telemetry", None))
+                    telemetry=getattr(args, "telemetry", None), video=getattr(args, "video", None),
+                    video_offset=getattr(args, "video_offset", None))
         profile = getattr(args, "profile", None)
         return cls.from_profile(profile).merged(flags) if profile else flags
 
@@ -113,7 +133,13 @@ def add_override_arguments(parser: argparse.ArgumentParser) -> None:
                                                            "QuaternionStamped)")
     parser.add_argument("--detections-topic", metavar="T", help="vision_msgs/Detection2DArray topic")
     parser.add_argument("--command-topic", metavar="T", help="gimbal rate command topic")
-    parser.add_argument("--telemetry", metavar="FILE", help="telemetry CSV or DJI .SRT for a video source")
+    parser.add_argument("--telemetry", metavar="FILE", help="telemetry CSV or DJI .SRT for a video source; 'none': "
+                        "the frames alone (a GoPro MP4's own GPMF telemetry is read without this flag)")
+    parser.add_argument("--video", metavar="VIDEO", help="the camera's video, for a flight log SOURCE (PX4 .ulg, "
+                                                         "ArduPilot .bin, MAVLink .tlog)")
+    parser.add_argument("--video-offset", metavar="SECONDS|auto",
+                        help="log time of the video's first frame (log time = video time + offset), or auto: "
+                             "estimated by matching the camera's motion in the video and in the log")
     parser.add_argument("--angle-units", choices=ANGLE_UNITS, help="units of Vector3Stamped angles and "
                         "rate commands; unset: degrees if any |value| > 2π, else radians")
     parser.add_argument("--profile", metavar="FILE.yaml", help="YAML with the same keys (image, gimbal, "
@@ -123,6 +149,20 @@ def add_override_arguments(parser: argparse.ArgumentParser) -> None:
 def _magic(path: Path) -> bytes:
     with path.open("rb") as f:
         return f.read(16)
+
+
+def _log_source(kind: str, path: Path, overrides: TopicOverrides):
+    from flightrl.ingest.sources.flightlog import LogVideoSource
+
+    if kind == "ulog":
+        from flightrl.ingest.sources.ulog import read_ulog as reader
+    elif kind == "dataflash":
+        from flightrl.ingest.sources.dataflash import read_dataflash as reader
+    else:
+        from flightrl.ingest.sources.tlog import read_tlog as reader
+    if overrides.video and not Path(overrides.video).exists():
+        raise SourceError("video not found", where=overrides.video, fix="check the --video path")
+    return LogVideoSource(path, overrides, reader)
 
 
 def open_source(path: str | Path, overrides: TopicOverrides | None = None):
@@ -159,6 +199,13 @@ def open_source(path: str | Path, overrides: TopicOverrides | None = None):
         from flightrl.ingest.sources.mcap_file import McapSource
 
         return McapSource(path, overrides)
+    kind = "ulog" if magic.startswith(ULOG_MAGIC) else "dataflash" if magic.startswith(DATAFLASH_MAGIC) else \
+        LOG_SUFFIXES.get(suffix)
+    if kind is not None:
+        return _log_source(kind, path, overrides)
+    if overrides.video:
+        raise SourceError("--video pairs a flight log with its video; this is not a flight log", where=path,
+                          fix="pass a PX4 .ulg, an ArduPilot .bin or a MAVLink .tlog as SOURCE")
     if suffix in VIDEO_SUFFIXES:
         from flightrl.ingest.sources.video import VideoSource
 
@@ -173,8 +220,8 @@ def open_source(path: str | Path, overrides: TopicOverrides | None = None):
         raise SourceError("telemetry is not a recording on its own", where=path,
                           fix="pass the video file and this file with --telemetry")
     raise SourceError(f"unknown recording type {suffix or '(no suffix)'!r}", where=path,
-                      fix="pass a ROS1 .bag, a ROS2 bag folder, an .mcap file or a video file "
-                          f"({', '.join(VIDEO_SUFFIXES)})")
+                      fix="pass a ROS1 .bag, a ROS2 bag folder, an .mcap file, a flight log (.ulg, .bin, .tlog) "
+                          f"with --video, or a video file ({', '.join(VIDEO_SUFFIXES)})")
 
 
 __all__ = ["TopicOverrides", "add_override_arguments", "open_source"]

@@ -17,19 +17,31 @@ Telemetry, found with ``--telemetry FILE`` or beside the video with the same ste
   ``timestamp``, ``t_s`` for the time; ``yaw``, ``yaw_deg``, ``gimbal_yaw`` and ``pitch``,
   ``pitch_deg``, ``gimbal_pitch`` (likewise roll) for the angles.
 - **DJI SRT**: see ``flightrl.ingest.sources.srt``.
+- **GoPro GPMF**, read from the video file itself when no ``--telemetry`` is given (see
+  ``flightrl.ingest.sources.gpmf``): the Karma gimbal's status (or HERO8+ camera orientation)
+  and the aircraft's attitude; ``format`` is then ``gpmf``.
 
-Without telemetry the video still ingests: ``selection()["gimbal"]`` is None.
+``--telemetry none`` ingests the frames alone. Without telemetry the video still ingests:
+``selection()["gimbal"]`` is None (a GoPro file whose GPMF track was lost is refused instead).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 from collections.abc import Iterator
 from pathlib import Path
 
 from flightrl.errors import SourceError
-from flightrl.ingest.records import CommandRecord, DetectionRecord, GimbalRecord, ImageRecord, TopicInfo
+from flightrl.ingest.records import (
+    AttitudeRecord,
+    CommandRecord,
+    DetectionRecord,
+    GimbalRecord,
+    ImageRecord,
+    TopicInfo,
+)
 from flightrl.ingest.sources.srt import parse_srt
 
 VIDEO_TOPIC = "video"
@@ -93,6 +105,10 @@ def find_telemetry(video: Path) -> Path | None:
     return None
 
 
+NO_TELEMETRY = "none"
+"""``--telemetry none``: the frames alone (fixed angles), no GPMF or file beside the video read."""
+
+
 class VideoSource:
     format = "video"
 
@@ -100,11 +116,14 @@ class VideoSource:
         self.path = str(path)
         self.overrides = overrides
         telemetry = getattr(overrides, "telemetry", None)
-        if telemetry and not Path(telemetry).exists():
+        self.no_telemetry = telemetry == NO_TELEMETRY
+        if telemetry and not self.no_telemetry and not Path(telemetry).exists():
             raise SourceError("telemetry file not found", where=telemetry, fix="check the --telemetry path")
-        self.telemetry = Path(telemetry) if telemetry else find_telemetry(Path(path))
+        self.telemetry = Path(telemetry) if telemetry and not self.no_telemetry else None
         self._container = None
         self._gimbal: list[GimbalRecord] | None = None
+        self.gpmf = None
+        """The GPMF content (``flightlog.LogContent``) when the telemetry came from the file itself."""
 
     def __enter__(self) -> VideoSource:
         import av
@@ -122,10 +141,29 @@ class VideoSource:
                 self.close()
                 raise SourceError(f"--{role}-topic does not apply to a video file", where=self.path,
                                   fix="a video's gimbal angles come from --telemetry FILE.csv|FILE.SRT")
+        try:
+            self._read_telemetry()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _read_telemetry(self) -> None:
+        """--telemetry FILE, else the file's own GPMF track, else a CSV / SRT beside the video."""
+        if self.no_telemetry:
+            return
+        if self.telemetry is None:
+            from flightrl.ingest.sources.gpmf import read_gpmf
+
+            self.gpmf = read_gpmf(self.path, self._container)
+            if self.gpmf is not None:
+                self.format = "gpmf"
+                self._gimbal = list(self.gpmf.gimbal)
+                return
+            self.telemetry = find_telemetry(Path(self.path))
         if self.telemetry is not None:
             suffix = self.telemetry.suffix.lower()
             self._gimbal = parse_srt(self.telemetry) if suffix == ".srt" else read_telemetry_csv(self.telemetry)
-        return self
 
     def close(self) -> None:
         if self._container is not None:
@@ -158,6 +196,8 @@ class VideoSource:
         topics = [TopicInfo(name=VIDEO_TOPIC, msgtype=f"video/{stream.codec_context.name}",
                             count=self.frame_count(), rate_hz=self.fps, role="image",
                             why=f"the video's frames ({stream.codec_context.width}×{stream.codec_context.height})")]
+        if self.gpmf is not None:
+            return topics + list(self.gpmf.messages)
         if self._gimbal is not None:
             span = self._gimbal[-1].t - self._gimbal[0].t if len(self._gimbal) > 1 else 0.0
             rate = (len(self._gimbal) - 1) / span if span > 0 else 0.0
@@ -168,12 +208,39 @@ class VideoSource:
         return topics
 
     def selection(self) -> dict[str, str | None]:
+        if self.gpmf is not None:
+            return {**self.gpmf.selection(), "image": VIDEO_TOPIC}
         return {"image": VIDEO_TOPIC, "gimbal": TELEMETRY_TOPIC if self._gimbal else None,
                 "detections": None, "command": None}
 
+    @property
+    def notes(self) -> list[str]:
+        return list(self.gpmf.notes) if self.gpmf is not None else []
+
+    @property
+    def angle_message(self) -> str | None:
+        return self.gpmf.gimbal_message if self.gpmf is not None and self._gimbal else None
+
+    @property
+    def angle_units(self) -> str | None:
+        return self.gpmf.angle_units if self.gpmf is not None and self._gimbal else None
+
+    @property
+    def aircraft_message(self) -> str | None:
+        return self.gpmf.aircraft_message if self.gpmf is not None and self.gpmf.aircraft else None
+
+    @property
+    def angles_kind(self) -> str | None:
+        return self.gpmf.angles_kind if self.gpmf is not None and self._gimbal else None
+
+    def aircraft(self) -> list[AttitudeRecord]:
+        return list(self.gpmf.aircraft) if self.gpmf is not None else []
+
     def images(self) -> Iterator[ImageRecord]:
         stream = self._stream
-        stream.thread_type = "AUTO"
+        if stream.thread_type != "AUTO":
+            with contextlib.suppress(RuntimeError):  # read before (a log's offset estimate): codec open
+                stream.thread_type = "AUTO"
         self._container.seek(0)
         start = stream.start_time or 0  # PTS of the first frame: the telemetry's t = 0
         try:
