@@ -460,3 +460,18 @@ def test_karma_mp4_ingests_its_gpmf_without_a_flag(tmp_path):
                                atol=1e-3)
     np.testing.assert_allclose(flight.state[:, 1], np.interp(shown, bag[:, 0], np.degrees(bag[:, 1])), atol=1e-3)
     assert flight.aircraft is not None and flight.aircraft.shape == (flight.num_frames, 3)
+
+
+def test_a_cut_log_that_no_longer_reaches_the_video_exits_2_after_the_warning(tmp_path, capsys):
+    """A battery pulled mid-flight: the log keeps its first half; a video of the second half has nothing."""
+    gimbal, aircraft = gimbal_motion(rate=10.0), aircraft_motion(rate=20.0)
+    full = lf.write_ulog(tmp_path / "full.ulg", [lf.gimbal_status_topic(gimbal), lf.attitude_topic(aircraft)])
+    cut = tmp_path / "cut.ulg"
+    cut.write_bytes(full.read_bytes()[:int(full.stat().st_size * 0.55)])
+    video = lf.write_video(tmp_path / "v.mp4", None, fps=10, duration_s=0.8, size=(64, 48))
+    out = tmp_path / "ds"
+    assert main(["ingest", str(cut), "--video", str(video), "--video-offset", str(T_LOG + 3.0), "--out", str(out),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("warning:") and "ends mid-message" in err[0] and "read up to t = " in err[0]
+    assert err[-1].startswith("error:") and "do not overlap" in err[-1] and not out.exists()
