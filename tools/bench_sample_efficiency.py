@@ -52,12 +52,13 @@ def sample_dataset() -> Path:
 
 
 def steps_to_thresholds(dataset: Path, seed: int, offline_ratio: float, thresholds: list[float], max_steps: int,
-                        eval_every: int, work: Path) -> tuple[dict[float, float], float, float]:
+                        eval_every: int, work: Path, label: str = "", **changes) -> tuple[dict[float, float], float, float]:
     """({threshold: env steps until the validation total error first fell below it (inf if never)},
-    best error seen, wall s). The run stops once the lowest threshold is reached."""
-    cfg = TrainConfig(dataset=str(dataset), out=str(work / f"seed{seed}_offline{offline_ratio}"), steps=max_steps,
+    best error seen, wall s). The run stops once the lowest threshold is reached. ``changes``: other
+    `TrainConfig` fields (``algo``, ``finetune``, ``init``: tools/bench_finetune.py), ``label`` names the run."""
+    cfg = TrainConfig(dataset=str(dataset), out=str(work / f"seed{seed}_offline{offline_ratio}{label}"), steps=max_steps,
                       seed=seed, eval_every=eval_every, checkpoint_every=max_steps, offline_ratio=offline_ratio,
-                      env=training_env())
+                      env=training_env(), **changes)
     best = math.inf
     reached = dict.fromkeys(thresholds, math.inf)
 

@@ -1,4 +1,5 @@
-"""`AgentConfig`: what the DDPG agent itself reads (networks, optimisers, exploration, TD3 options, imitation).
+"""`AgentConfig`: what the agent itself reads (networks, optimisers, exploration, TD3 options, imitation, and the
+offline algorithms' own weights: TD3+BC's α, IQL's expectile and temperature).
 
 Torch-free, so that ``flightrl train --help`` can list these settings without importing torch.
 What the training loop reads (discount, replay, mixing, warm-up, n-step, UTD, evaluation) is
@@ -15,6 +16,9 @@ from flightrl import configs
 from flightrl.errors import ConfigError
 
 NOISES = ("gaussian", "ou")
+ALGOS = ("ddpg", "td3bc", "iql")
+"""the learning algorithms (``flightrl train --algo``): DDPG/TD3 (`flightrl.agents.ddpg`), TD3+BC
+(`flightrl.agents.td3bc`) and IQL (`flightrl.agents.iql`)"""
 
 # Keys a version-1 config (before the split) kept in the agent's config; the loop reads them now.
 LOOP_KEYS_OF_V1 = ("gamma", "batch_size", "buffer_size", "learning_starts", "n_step", "utd_ratio", "offline_ratio",
@@ -56,6 +60,15 @@ class AgentConfig:
     batch whose action the critic values above its own, weighted by this times the batch's mean |Q| (TD3+BC's
     scale: one weight fits every reward mode); 0 = off. Seeded medians to 110 m at weights 0 / 0.4 / 1 / 3:
     15,000 / 10,000 / 7,500 / 12,500 env steps (README, sample efficiency)"""
+    td3bc_alpha: float = field(default=2.5, metadata={"range": "[0, inf)"})
+    """TD3+BC (--algo td3bc): the actor minimises −α·Q/mean|Q| + mean (π(s) − a)² over the recorded rows
+    (Fujimoto & Gu 2021: 2.5; 0 = plain behaviour cloning)"""
+    iql_expectile: float = field(default=0.7, metadata={"range": "(0, 1)"})
+    """IQL (--algo iql): the expectile τ V(s) regresses min Q(s, a) to (Kostrikov et al. 2021: 0.7; 0.5 = the mean)"""
+    iql_beta: float = field(default=3.0, metadata={"range": "[0, inf)"})
+    """IQL: inverse temperature of the advantage weights exp(β·(Q − V)) on the actor's imitation (0 = plain cloning)"""
+    iql_max_weight: float = field(default=100.0, metadata={"range": "(0, inf)"})
+    """IQL: the advantage weights are clipped at this"""
     seed: int = field(default=0, metadata={"range": "[0, inf)"})
     """seeds network init, exploration noise and TD3 target noise (``flightrl train`` sets it from --seed)"""
     device: str = "cpu"

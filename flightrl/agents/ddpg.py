@@ -115,8 +115,15 @@ class _Counters:
 class DDPGAgent:
     """Actor, critic, their targets and optimizers, exploration noise and counters.
 
-    Actions live in [action_low, action_high] (the env's Box; flightrl's is [−1, 1]²).
+    Actions live in [action_low, action_high] (the env's Box; flightrl's is [−1, 1]²). TD3+BC and IQL
+    (`flightrl.agents.td3bc`, `flightrl.agents.iql`) are subclasses: the same acting, saving and ``--init``
+    over their own `NETWORKS`, with their own update; ``kind`` in the saved state names the class.
     """
+
+    KIND = "ddpg"
+    NETWORKS = ("actor", "critic", "actor_target", "critic_target")
+    """the modules saved, restored and transferred by ``--init``"""
+    OPTIMIZERS = ("actor_optimizer", "critic_optimizer")
 
     def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig | None = None, *,
                  action_low: float = -1.0, action_high: float = 1.0):
@@ -183,6 +190,11 @@ class DDPGAgent:
         """True while updates train the actor by behaviour cloning (feed them offline batches)."""
         return self.counters.updates < self.config.bc_warmstart_steps
 
+    def tensors(self, batch: Batch) -> tuple[torch.Tensor, ...]:
+        """``obs``, ``action``, ``reward``, ``next_obs``, ``discount`` of a batch as float32 tensors on the device."""
+        return tuple(torch.from_numpy(np.ascontiguousarray(getattr(batch, name), dtype=np.float32)).to(self.device)
+                     for name in Batch.ARRAYS)
+
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One critic step, and every ``policy_delay``-th call an actor step plus soft target update.
 
@@ -193,9 +205,7 @@ class DDPGAgent:
         """
         check_finite(batch)
         cfg = self.config
-        obs, action, reward, next_obs, discount = (
-            torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).to(self.device)
-            for a in (batch.obs, batch.action, batch.reward, batch.next_obs, batch.discount))
+        obs, action, reward, next_obs, discount = self.tensors(batch)
 
         # ---- critic: regress Q(s, a) on r + discount · min_i Q_target_i(s', π_target(s')) ----
         with torch.no_grad():
@@ -223,13 +233,7 @@ class DDPGAgent:
                 actor_loss = F.mse_loss(pi, action)
                 metrics["bc_loss"] = actor_loss.detach()
             else:
-                q_pi = self.critic(obs, pi, heads=1)[0]  # Q1 only, as in TD3: (B,)
-                actor_loss = -q_pi.mean()
-                metrics["actor_loss"] = actor_loss.detach()
-                if cfg.bc_weight > 0 and batch.n_offline:  # imitate the recorded actions the critic prefers
-                    imitation, metrics["bc_loss"], metrics["bc_accepted"] = imitation_term(
-                        self.critic, obs, action, pi, q_pi, batch.n_offline, cfg.bc_weight)
-                    actor_loss = actor_loss + imitation
+                actor_loss = self.actor_objective(obs, action, pi, batch.n_offline, metrics)
             torch_ops.zero_grad(self.actor_optimizer)
             # Gradients for the actor only: the critic's weight gradients are never computed.
             actor_loss.backward(inputs=self._actor_params)
@@ -237,6 +241,19 @@ class DDPGAgent:
             self.counters.actor_updates += 1
             self.soft_update_targets()
         return metrics
+
+    def actor_objective(self, obs: torch.Tensor, action: torch.Tensor, pi: torch.Tensor, n_offline: int,
+                        metrics: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The actor's loss after the warm start: −Q1(s, π(s)), plus the Q-filtered imitation of the batch's
+        first ``n_offline`` (recorded) rows with ``bc_weight``. TD3+BC (`flightrl.agents.td3bc`) replaces it."""
+        q_pi = self.critic(obs, pi, heads=1)[0]  # Q1 only, as in TD3: (B,)
+        actor_loss = -q_pi.mean()
+        metrics["actor_loss"] = actor_loss.detach()
+        if self.config.bc_weight > 0 and n_offline:  # imitate the recorded actions the critic prefers
+            imitation, metrics["bc_loss"], metrics["bc_accepted"] = imitation_term(
+                self.critic, obs, action, pi, q_pi, n_offline, self.config.bc_weight)
+            actor_loss = actor_loss + imitation
+        return actor_loss
 
     def soft_update_targets(self) -> None:
         """θ_target ← θ_target + τ (θ − θ_target) for every parameter, in one call."""
@@ -250,15 +267,11 @@ class DDPGAgent:
         Tensors stay tensors; everything else is JSON-ready (see `flightrl.train.checkpoint`).
         """
         return {
+            "kind": self.KIND,
             "dims": {"obs_dim": self.obs_dim, "act_dim": self.act_dim,
                      "action_low": self.action_low, "action_high": self.action_high},
             "config": self.config.to_dict(),
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "actor_target": self.actor_target.state_dict(),
-            "critic_target": self.critic_target.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
+            **{name: getattr(self, name).state_dict() for name in (*self.NETWORKS, *self.OPTIMIZERS)},
             "noise": self.noise.state_dict(),
             "rng": self.rng.bit_generator.state,
             "torch_rng": self.torch_rng.get_state(),
@@ -271,25 +284,33 @@ class DDPGAgent:
         if problems:
             raise CheckpointError(f"agent state does not fit this agent: {'; '.join(problems)}",
                                 where="DDPGAgent.load_state_dict", fix="build the agent with the saved config")
-        for name in ("actor", "critic", "actor_target", "critic_target"):
+        for name in self.NETWORKS:
             getattr(self, name).load_state_dict(state[name])
         # Optimizers keep the tensors they are given: copy them, or two agents would share moments.
-        self.actor_optimizer.load_state_dict(copy.deepcopy(state["actor_optimizer"]))
-        self.critic_optimizer.load_state_dict(copy.deepcopy(state["critic_optimizer"]))
+        for name in self.OPTIMIZERS:
+            getattr(self, name).load_state_dict(copy.deepcopy(state[name]))
         self.noise.load_state_dict(state["noise"])
         self.rng.bit_generator.state = state["rng"]
         self.torch_rng.set_state(state["torch_rng"])
         self.counters = _Counters(**state["counters"])
 
     def init_from(self, other: DDPGAgent) -> None:
-        """Transfer learning (``flightrl train --init RUN_DIR``): start from ``other``'s networks and
-        targets, keeping this agent's fresh optimizers, noise, RNGs and counters."""
-        problems = describe_mismatch(self.state_dict(), other.state_dict())
+        """Transfer learning (``flightrl train --init RUN_DIR``, and ``--finetune``): start from ``other``'s
+        networks and targets, keeping this agent's fresh optimizers, noise, RNGs and counters.
+
+        ``other`` may be of another kind with the same network sizes (a TD3+BC or IQL policy continued by
+        TD3): a target network it does not have starts as a copy of its online network; any other network
+        it lacks (IQL's value network, from a DDPG run) is a CheckpointError."""
+        problems = describe_mismatch(self.state_dict(), other.state_dict(), same_kind=False)
+        missing = [name for name in self.NETWORKS if name not in other.NETWORKS and not name.endswith("_target")]
+        if missing:
+            problems.append(f"a {other.KIND} policy has no {' or '.join(missing)} network")
         if problems:
             raise CheckpointError(f"the initial policy does not fit this agent: {'; '.join(problems)}",
                                   where="--init", fix="start from a run with the same observation and network sizes")
-        for name in ("actor", "critic", "actor_target", "critic_target"):
-            getattr(self, name).load_state_dict(getattr(other, name).state_dict())
+        for name in self.NETWORKS:
+            source = name if name in other.NETWORKS else name.removesuffix("_target")
+            getattr(self, name).load_state_dict(getattr(other, source).state_dict())
 
     @classmethod
     def from_state_dict(cls, state: dict[str, Any]) -> DDPGAgent:
@@ -326,9 +347,13 @@ def imitation_term(critic, obs: torch.Tensor, action: torch.Tensor, pi: torch.Te
     return weight * q_pi.detach().abs().mean() * bc, bc.detach(), accepted
 
 
-def describe_mismatch(expected: dict[str, Any], saved: dict[str, Any]) -> list[str]:
-    """What differs between two agents' structure (dims, hidden sizes, critic heads, LayerNorm)."""
+def describe_mismatch(expected: dict[str, Any], saved: dict[str, Any], *, same_kind: bool = True) -> list[str]:
+    """What differs between two agents' structure (algorithm, dims, hidden sizes, critic heads, LayerNorm);
+    ``same_kind=False`` allows another algorithm's agent (``--init``). A state without ``kind`` is DDPG's
+    (saved before the offline algorithms)."""
     problems = []
+    if same_kind and expected.get("kind", "ddpg") != saved.get("kind", "ddpg"):
+        problems.append(f"algorithm {saved.get('kind', 'ddpg')} saved, {expected.get('kind', 'ddpg')} here")
     for key in ("obs_dim", "act_dim"):
         if expected["dims"][key] != saved["dims"][key]:
             problems.append(f"{key} {saved['dims'][key]} saved, {expected['dims'][key]} here")

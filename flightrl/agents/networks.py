@@ -1,4 +1,4 @@
-"""The two networks of DDPG/TD3: a deterministic actor and a (twin) Q critic.
+"""The networks of DDPG/TD3: a deterministic actor and a (twin) Q critic; and IQL's state value.
 
 The actor is a plain MLP so that it exports to ONNX and to numpy weights unchanged
 (`flightrl.train.export`). The critic is an *ensemble*: its Q heads (one for DDPG, two for TD3's
@@ -115,3 +115,19 @@ class Critic(nn.Module):
             # on CPU, and the matmul's (or LayerNorm's) backward needs only its inputs.
             x = F.relu(x, inplace=True)
         return self.q(x, heads).view(heads, batch)
+
+
+class Value(nn.Module):
+    """obs → V(s) of shape (B,): IQL's state-value network (an MLP with ReLU, LayerNorm after each hidden layer
+    with ``layernorm``, as the critic's)."""
+
+    def __init__(self, obs_dim: int, hidden: Sequence[int] = (256, 256), layernorm: bool = False):
+        super().__init__()
+        sizes = [obs_dim, *hidden]
+        layers: list[nn.Module] = []
+        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+            layers += [nn.Linear(a, b), *([nn.LayerNorm(b)] if layernorm else []), nn.ReLU()]
+        self.net = nn.Sequential(*layers, nn.Linear(sizes[-1], 1))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs).squeeze(-1)

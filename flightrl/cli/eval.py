@@ -103,7 +103,9 @@ def _controllers(args, flight, base, env_config) -> dict:
 
     controllers = {}
     for run_dir in args.policy:
-        kind = read_config(run_dir).get("controller", "?")
+        saved = read_config(run_dir)
+        kind = saved.get("controller", "?")
+        kind = saved.get("algo", kind) if kind == "ddpg" else kind  # a learned policy is named by its algorithm
         name = f"{kind}:{Path(run_dir).name}"
         while name in controllers:
             name += "'"

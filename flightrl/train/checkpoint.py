@@ -12,7 +12,8 @@ evaluation and export need. ``best/`` is one, rewritten by the training loop whe
 improves (SB3's EvalCallback keeps the same). `load_policy(run_dir, "best")` falls back to the
 latest checkpoint for a run that has no ``best/`` yet.
 
-What "everything" means: the agent (`DDPGAgent.state_dict`), the replay buffers, the torch
+What "everything" means: the agent (`DDPGAgent.state_dict`, or a TD3+BC or IQL agent's: its ``kind`` picks the
+class on load), the replay buffers, the torch
 global RNG, any RNGs of the caller (numpy Generators, torch Generators, or an env's RNG state as
 a JSON-ready dict) and the caller's counters (env steps, episodes...). Restoring them all and
 running on gives the same weights as a run that was never interrupted (tests/test_checkpoint.py).
@@ -34,6 +35,7 @@ from safetensors.torch import load_file, save_file
 
 from flightrl.agents.buffers import ReplayBuffer
 from flightrl.agents.ddpg import DDPGAgent, describe_mismatch
+from flightrl.agents.registry import agent_from_state
 from flightrl.errors import CheckpointError
 from flightrl.fileio import write_text_atomic
 from flightrl.train.run_dir import BEST_DIR as BEST
@@ -268,7 +270,7 @@ def _restore_agent(path: Path, state: dict[str, Any], tensors: dict[str, torch.T
         raise CheckpointError(f"checkpoint is from another config: {'; '.join(problems)}", where=path,
                               fix="use the same observation/action sizes and network sizes, or train a new run")
     if agent is None:
-        return DDPGAgent.from_state_dict(agent_state)
+        return agent_from_state(agent_state)  # DDPG, TD3+BC or IQL: the state's kind says
     agent.load_state_dict(agent_state)
     return agent
 

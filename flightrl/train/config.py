@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from flightrl import configs
-from flightrl.agents.config import LOOP_KEYS_OF_V1, AgentConfig
+from flightrl.agents.config import ALGOS, LOOP_KEYS_OF_V1, AgentConfig
 from flightrl.env.config import EnvConfig
 from flightrl.errors import ConfigError
 from flightrl.train.run_dir import CONFIG_FILE
@@ -59,8 +59,19 @@ class TrainConfig:
     """the run folder (must not exist unless --resume)"""
     controller: str = field(default="ddpg", metadata={"choices": CONTROLLERS})
     """ddpg: train a policy; pid: search PID gains on the same conditions"""
+    algo: str = field(default="ddpg", metadata={"choices": ALGOS})
+    """how the policy learns: ddpg (DDPG with the TD3 options, the README's results), td3bc (TD3+BC) or iql
+    (Implicit Q-Learning): offline RL algorithms, for --offline-only and --finetune"""
+    offline_only: bool = False
+    """learn from the dataset's recorded transitions alone: no env step is taken (the replay env only validates),
+    and --steps, --eval-every and --checkpoint-every count gradient updates"""
+    finetune: bool = False
+    """continue online from the offline run named by --init, with its algorithm (--algo) and all its networks
+    (IQL's value network too); the warm-up (--learning-starts) acts with that policy instead of at random (WSRL).
+    The recorded data stays in the mix at --offline-ratio (0: drop it, as WSRL does)"""
     steps: int = field(default=120_000, metadata={"range": "[1, inf)"})
-    """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281-340 s CPU measured)"""
+    """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281-340 s CPU measured).
+    With --offline-only: gradient updates"""
     seed: int = field(default=0, metadata={"range": "[0, inf)"})
     """seeds the envs, the networks, exploration and the replay sampling"""
     env_seed_offset: int = field(default=0, metadata={"range": "[0, inf)"})
@@ -94,14 +105,14 @@ class TrainConfig:
 
     # --- validation and checkpoints ---
     eval_every: int = field(default=10_000, metadata={"range": "[0, inf)"})
-    """env steps between validations of the deterministic policy (0 = at the end only); each new lowest
-    error rewrites RUN_DIR/best/ (one validation takes ~0.1 s)"""
+    """env steps between validations of the deterministic policy (0 = at the end only; updates with --offline-only);
+    each new lowest error rewrites RUN_DIR/best/ (one validation takes ~0.1 s)"""
     eval_episodes: int = field(default=8, metadata={"range": "[1, inf)"})
     """episodes per validation (validation seeds, the training conditions)"""
     eval_seed: int = field(default=1_000_000, metadata={"range": "[0, inf)"})
     """first validation seed (never a training or test seed)"""
     checkpoint_every: int = field(default=20_000, metadata={"range": "[1, inf)"})
-    """env steps between checkpoints (the end of the run always writes one)"""
+    """env steps between checkpoints (updates with --offline-only; the end of the run always writes one)"""
     init: str | None = field(default=None, metadata={"metavar": "RUN_DIR"})
     """start from this run's actor and critic: its best/ policy, else its latest checkpoint (transfer
     learning, paper §4.6)"""
@@ -131,6 +142,14 @@ class TrainConfig:
         if self.controller not in CONTROLLERS:
             raise ConfigError(f"unknown controller {self.controller!r}", where="--controller",
                               fix=f"choose one of: {', '.join(CONTROLLERS)}")
+        if self.algo not in ALGOS:
+            raise ConfigError(f"unknown algorithm {self.algo!r}", where="--algo", fix=f"choose one of: {', '.join(ALGOS)}")
+        if self.offline_only and self.finetune:
+            raise ConfigError("--offline-only and --finetune exclude each other", where="--finetune",
+                              fix="train offline first (--offline-only), then finetune that run: --finetune --init RUN")
+        if self.finetune and not self.init:
+            raise ConfigError("--finetune continues an offline run, but none was named", where="--finetune",
+                              fix="pass --init OFFLINE_RUN (a run trained with --offline-only)")
         configs.check_ranges(self)
 
 

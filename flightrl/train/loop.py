@@ -1,12 +1,13 @@
 """What the training loop needs beside the algorithm: its set-up, bookkeeping and saved state.
 
-`flightrl.train.train._train_ddpg` reads as the algorithm (act, step, store, update); everything
-else lives here, in small objects that each save and restore their own state, so a resumed run
-continues bit for bit:
+`flightrl.train.train._train_ddpg` reads as the algorithm (act, step, store, update), and
+``_train_offline`` (update on recorded batches) likewise; everything else lives here, in small
+objects that each save and restore their own state, so a resumed run continues bit for bit:
 
 - `TrainingRun`: the agent, envs, buffers and sampler of a run, built fresh or from the latest
-  checkpoint; ``after_step`` does the bookkeeping of one vector step (episode statistics,
-  validation and ``best/``, metric rows, checkpoints);
+  checkpoint; ``after_step`` does the bookkeeping of one vector step (episode statistics, then
+  ``tick``: validation and ``best/``, metric rows, checkpoints). An offline-only run has no training
+  envs (validation makes its own) and calls ``tick`` after every update;
 - `EpisodeStats`: returns and lengths of finished episodes (the last 20 shown);
 - `Window`: throughput and tracking error since the last metrics row;
 - `MetricsLog`: ``RUN_DIR/metrics.csv`` (and TensorBoard when installed).
@@ -32,19 +33,24 @@ RECENT = 20
 
 
 class MetricsLog:
-    """RUN_DIR/metrics.csv (one row per log point), and TensorBoard when it is installed."""
+    """RUN_DIR/metrics.csv (one row per log point), and TensorBoard when it is installed.
+
+    A resumed run drops the rows logged after its checkpoint: those whose ``step_column`` (env steps;
+    ``updates`` in an offline-only run) is past ``resume_step``.
+    """
 
     COLUMNS = ("env_step", "updates", "episodes", "return_mean", "episode_length", "tracking_error_m",
-               "critic_loss", "actor_loss", "q_mean", "bc_loss", "bc_accepted", "updates_per_s", "env_steps_per_s",
+               "critic_loss", "actor_loss", "q_mean", "bc_loss", "bc_accepted", "value_loss", "updates_per_s",
+               "env_steps_per_s",
                "eval_total_error_m", "eval_mean_pixel_error", "eval_engaged_fraction", "best_total_error_m", "wall_s",
                "cpu_s")
 
-    def __init__(self, run_dir: Path, resume_step: int | None):
+    def __init__(self, run_dir: Path, resume_step: int | None, step_column: str = "env_step"):
         self.path = names.metrics_path(run_dir)
         rows = []
         if resume_step is not None and self.path.is_file():  # drop rows logged after the checkpoint
             with open(self.path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["env_step"]) <= resume_step]
+                rows = [r for r in csv.DictReader(f) if int(r[step_column]) <= resume_step]
         with open(self.path, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self.COLUMNS)
             writer.writeheader()
@@ -120,7 +126,7 @@ class Window:
         """The window's figures; the next window starts now."""
         now = time.perf_counter()
         elapsed = max(now - self.start, 1e-9)
-        row = {"tracking_error_m": self.error_sum / max(self.error_count, 1),
+        row = {"tracking_error_m": self.error_sum / self.error_count if self.error_count else float("nan"),
                "updates_per_s": (updates - self.updates) / elapsed, "env_steps_per_s": self.steps / elapsed}
         self.__init__(updates)
         return row
@@ -211,26 +217,34 @@ def progress_bar(enabled: bool, total: int, desc: str, initial: int = 0):
 
 
 class TrainingRun:
-    """The agent, envs, buffers and sampler of one DDPG run, and its bookkeeping between vector steps.
+    """The agent, envs, buffers and sampler of one run, and its bookkeeping between vector steps.
 
     Built fresh (envs reset with the run's seed, an optional ``init`` policy and behaviour-cloning warm
     start) or, with ``resume``, restored from the run's latest checkpoint. ``x`` is the policy input of
     the envs' current observations (`flightrl.env.policy_input`).
+
+    Offline only (``cfg.offline_only``) there are no training envs (``envs`` is None and ``x`` too) and no
+    online transitions (``online`` is an empty stand-in); the sampler draws every row from the recording,
+    and a step of the run (``vstep``, ``step``, the checkpoint names) is one update: ``--steps``,
+    ``--eval-every`` and ``--checkpoint-every`` count updates. Validation, ``best/``, metrics and resume
+    work as online.
     """
 
     def __init__(self, cfg: TrainConfig, flight, *, resume: bool, progress: bool, callback=None):
         from flightrl.agents.buffers import MixedSampler
-        from flightrl.agents.ddpg import DDPGAgent
+        from flightrl.agents.registry import make_agent
         from flightrl.env.observation import OBS_NAMES
         from flightrl.env.policy_input import ObservationHistory, policy_input_dim
         from flightrl.env.vector_env import GimbalTrackVectorEnv
         from flightrl.train.evaluate import eval_env_config
 
         self.cfg, self.flight, self.callback = cfg, flight, callback
-        self.run_dir, self.n = Path(cfg.out), cfg.num_envs
+        self.offline_only = cfg.offline_only
+        # An online run steps num_envs envs per vector step; an offline-only run makes one update per step.
+        self.run_dir, self.n = Path(cfg.out), 1 if self.offline_only else cfg.num_envs
         self.obs_dim = policy_input_dim(len(OBS_NAMES), cfg.obs_delta)
-        self.agent = DDPGAgent(self.obs_dim, 2, cfg.agent)
-        self.envs = GimbalTrackVectorEnv(self.n, flight, config=cfg.env)
+        self.agent = make_agent(cfg.algo, self.obs_dim, 2, cfg.agent)
+        self.envs = None if self.offline_only else GimbalTrackVectorEnv(self.n, flight, config=cfg.env)
         self.history = ObservationHistory(cfg.obs_delta)
         self.val_config = eval_env_config(flight, cfg.env)
         self.total_vsteps = math.ceil(cfg.steps / self.n)
@@ -238,7 +252,8 @@ class TrainingRun:
         self.eval_vsteps = max(1, cfg.eval_every // self.n) if cfg.eval_every > 0 else self.total_vsteps
         # A row every ~1,000 env steps, and one at every validation (its figures go nowhere else).
         self.log_vsteps = max(1, min(self.eval_vsteps, self.ckpt_vsteps, 1000 // self.n or 1))
-        self.offline = offline_buffer(flight, cfg, self.obs_dim) if cfg.offline_ratio > 0 else None
+        recorded = cfg.offline_ratio > 0 or self.offline_only
+        self.offline = offline_buffer(flight, cfg, self.obs_dim) if recorded else None
         self.learn_from = learning_start(cfg.learning_starts, len(self.offline) if self.offline is not None else 0)
         self.stats = EpisodeStats(self.n)
         self.vstep, self.last_eval = 0, None
@@ -250,10 +265,15 @@ class TrainingRun:
             self._restore()
         else:
             self._start()
-        self.sampler = MixedSampler(self.offline, self.online, cfg.offline_ratio, cfg.offline_ratio_decay_steps)
-        self.log = MetricsLog(self.run_dir, self.vstep * self.n if resume else None)
+        ratio, decay = (1.0, 0) if self.offline_only else (cfg.offline_ratio, cfg.offline_ratio_decay_steps)
+        self.sampler = MixedSampler(self.offline, self.online, ratio, decay)
+        if self.offline_only:  # its rows' env_step is 0: a resume keeps the rows up to the checkpoint's update
+            self.log = MetricsLog(self.run_dir, self.agent.counters.updates if resume else None, "updates")
+        else:
+            self.log = MetricsLog(self.run_dir, self.vstep * self.n if resume else None)
         self.window = Window(self.agent.counters.updates)
-        self.bar = progress_bar(progress, self.total_vsteps * self.n, "train DDPG", initial=self.vstep * self.n)
+        desc = f"train {cfg.algo.upper()}" + (" offline" if self.offline_only else "")
+        self.bar = progress_bar(progress, self.total_vsteps * self.n, desc, initial=self.vstep * self.n)
         self.t0, self.cpu0 = time.perf_counter(), time.process_time()
 
     def _start(self) -> None:
@@ -261,12 +281,17 @@ class TrainingRun:
         from flightrl.train.checkpoint import load_policy
 
         cfg = self.cfg
-        self.online = ReplayBuffer(cfg.buffer_size, self.obs_dim, 2, num_envs=self.n, n_step=cfg.n_step,
-                                   gamma=cfg.gamma, seed=cfg.seed)
+        if self.offline_only:  # nothing is ever stored online: an empty stand-in for the sampler and checkpoints
+            self.online = ReplayBuffer(1, self.obs_dim, 2, seed=cfg.seed)
+        else:
+            self.online = ReplayBuffer(cfg.buffer_size, self.obs_dim, 2, num_envs=self.n, n_step=cfg.n_step,
+                                       gamma=cfg.gamma, seed=cfg.seed)
         if cfg.init:  # the paper transfers its best models (§4.6): the initial run's best/, else its latest
             self.agent.init_from(load_policy(cfg.init, obs_dim=self.obs_dim).agent)
-        obs, _ = self.envs.reset(seed=cfg.seed + cfg.env_seed_offset)
-        self.x = self.history.start(obs)
+        self.x = None
+        if self.envs is not None:
+            obs, _ = self.envs.reset(seed=cfg.seed + cfg.env_seed_offset)
+            self.x = self.history.start(obs)
         if self.offline is not None:  # behaviour cloning warm start on the recorded flight (0 updates by default)
             while self.agent.in_warmstart:
                 self.agent.update(self.offline.sample(cfg.batch_size))
@@ -284,18 +309,35 @@ class TrainingRun:
         self.offline = ckpt.buffers.get("offline", self.offline)
         self.vstep = int(ckpt.counters["vstep"])
         self.best_score, self.best_eval = ckpt.counters["best_total_error_m"], ckpt.counters["best_eval"]
-        self.envs.load_state_dict(decode(loop["env"]))
-        self.history.prev = np.array(loop["prev_obs"], dtype=np.float32)
-        self.x = np.array(loop["x"], dtype=np.float32)
+        self.x = None
+        if self.envs is not None:
+            self.envs.load_state_dict(decode(loop["env"]))
+            self.history.prev = np.array(loop["prev_obs"], dtype=np.float32)
+            self.x = np.array(loop["x"], dtype=np.float32)
         self.stats.load_state_dict(loop["episodes"])
 
     # ---- after every vector step ----
 
+    @property
+    def env_step(self) -> int:
+        """Env steps taken for training so far (0 in an offline-only run)."""
+        return 0 if self.offline_only else self.vstep * self.n
+
+    @property
+    def step(self) -> int:
+        """The run's progress: env steps, or updates in an offline-only run (checkpoint names, --steps)."""
+        return self.vstep * self.n
+
     def after_step(self, reward: np.ndarray, done: np.ndarray, info: dict[str, Any], loss: dict[str, Any]) -> None:
-        """Episode statistics, then (when due) validation and best/, a metrics row, a checkpoint."""
-        self.vstep += 1
+        """Episode statistics, then `tick`."""
         self.stats.record(reward, done)
         self.window.record(info["aim_error_m"])
+        self.tick(loss)
+
+    def tick(self, loss: dict[str, Any]) -> None:
+        """A step of the run done (a vector step; an update offline): when due, validation and best/, a metrics
+        row, a checkpoint; then the callback."""
+        self.vstep += 1
         self.bar.update(self.n)
         finished = self.vstep == self.total_vsteps
         evaluated = self.vstep % self.eval_vsteps == 0 or finished
@@ -307,7 +349,7 @@ class TrainingRun:
         if self.vstep % self.ckpt_vsteps == 0 or finished:
             self.save()
         if self.callback is not None:
-            self.callback({"vstep": self.vstep, "env_step": self.vstep * self.n, "agent": self.agent,
+            self.callback({"vstep": self.vstep, "env_step": self.env_step, "step": self.step, "agent": self.agent,
                            "last_eval": self.last_eval, "evaluated": evaluated, "best_eval": self.best_eval})
 
     def validate(self) -> dict[str, Any]:
@@ -326,12 +368,12 @@ class TrainingRun:
         score = result["total_error_m"]
         if not math.isfinite(score) or (self.best_score is not None and score >= self.best_score):
             return
-        meta = best_meta(result, self.vstep * self.n, self.agent.counters.updates, self.cfg, self.val_config)
+        meta = best_meta(result, self.env_step, self.agent.counters.updates, self.cfg, self.val_config)
         save_policy(self.run_dir, self.agent, meta)
         self.best_score, self.best_eval = score, meta
 
     def write_row(self, loss: dict[str, Any], evaluated: bool) -> None:
-        row = {"env_step": self.vstep * self.n, "updates": self.agent.counters.updates, **self.stats.row(),
+        row = {"env_step": self.env_step, "updates": self.agent.counters.updates, **self.stats.row(),
                **self.window.row(self.agent.counters.updates),
                **{k: float(v) for k, v in loss.items() if k in MetricsLog.COLUMNS},
                "wall_s": time.perf_counter() - self.t0, "cpu_s": time.process_time() - self.cpu0}
@@ -351,12 +393,13 @@ class TrainingRun:
         """A checkpoint of everything above: `--resume` continues from it exactly."""
         from flightrl.train.checkpoint import save_checkpoint
 
-        loop = {"env": encode(self.envs.state_dict()), "prev_obs": self.history.prev.tolist(), "x": self.x.tolist(),
-                "episodes": self.stats.state_dict()}
+        loop = {} if self.envs is None else {"env": encode(self.envs.state_dict()), "prev_obs": self.history.prev.tolist(),
+                                             "x": self.x.tolist()}
+        loop["episodes"] = self.stats.state_dict()
         buffers = {"online": self.online} | ({"offline": self.offline} if self.offline is not None else {})
         counters = {"vstep": self.vstep, "best_total_error_m": self.best_score, "best_eval": self.best_eval}
         save_checkpoint(self.run_dir, self.agent, buffers, rngs={"loop": loop}, counters=counters, config=self.cfg,
-                        step=self.vstep * self.n)
+                        step=self.step)
 
     def close(self) -> None:
         self.bar.close()

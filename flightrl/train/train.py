@@ -1,4 +1,5 @@
-"""``flightrl train``: DDPG in the replay environment, seeded with the recorded flight (or a PID gain search).
+"""``flightrl train``: DDPG in the replay environment, seeded with the recorded flight (or a PID gain search,
+or offline RL from the recording alone).
 
 Reading order: `flightrl.train.config.TrainConfig` (every setting of a run, one line each; saved
 as ``RUN_DIR/config.json``), then `train` and `_train_ddpg`, the loop, top to bottom:
@@ -15,6 +16,11 @@ as ``RUN_DIR/config.json``), then `train` and `_train_ddpg`, the loop, top to bo
    training conditions; a new lowest total error rewrites ``RUN_DIR/best/`` (the policy ``flightrl
    eval`` and ``export`` take by default: DDPG's learning curve is not monotone); every
    ``checkpoint_every``: a checkpoint `--resume` continues exactly from.
+
+``--algo td3bc|iql`` swaps the agent (`flightrl.agents.td3bc`, `flightrl.agents.iql`; the same loop).
+``--offline-only`` runs `_train_offline` instead: updates on recorded batches alone, no env step (the
+replay env only validates, on the same seeds, into the same ``best/``). ``--finetune --init RUN`` then
+continues that run online in `_train_ddpg`, its warm-up acting with the offline policy (WSRL).
 
 Set-up and bookkeeping (buffers, resume, validation, metric rows, checkpoints) are
 `flightrl.train.loop.TrainingRun`'s, so that the loop below reads as the algorithm.
@@ -75,7 +81,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, call
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.torch_threads)
     try:
-        return _train_ddpg(cfg, flight, resume, progress, callback)
+        loop = _train_offline if cfg.offline_only else _train_ddpg
+        return loop(cfg, flight, resume, progress, callback)
     finally:
         torch.set_num_threads(threads)  # the caller's setting (tests, notebooks) comes back
 
@@ -88,8 +95,10 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     loss: dict[str, Any] = {}
     for vstep in range(run.vstep, run.total_vsteps):
         env_step = vstep * n
-        # act: uniform random during the warm-up, then the actor plus exploration noise
-        action = agent.random_action(n) if env_step < run.learn_from else agent.act(run.x, explore=True)
+        # act: uniform random during the warm-up (a finetuned policy collects its own: WSRL), then the actor plus
+        # exploration noise
+        at_random = env_step < run.learn_from and not cfg.finetune
+        action = agent.random_action(n) if at_random else agent.act(run.x, explore=True)
         obs, reward, terminated, truncated, info = envs.step(action)
         done = terminated | truncated
         # store: the env autoresets in the same step, so an ended episode's last observation is in final_obs
@@ -101,9 +110,26 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
             for _ in range(cfg.utd_ratio):
                 loss = agent.update(run.sampler.sample(cfg.batch_size, env_step))
         run.after_step(reward, done, info, loss)  # statistics, validation and best/, metrics, checkpoints
+    return _finish(run, env_steps=run.total_vsteps * n)
+
+
+def _train_offline(cfg: TrainConfig, flight, resume: bool, progress: bool, callback) -> TrainResult:
+    """``--offline-only``: ``cfg.steps`` updates on batches of the recorded flight alone. No env is stepped
+    for training; `TrainingRun.tick` validates (its own envs), keeps best/, logs and checkpoints as online."""
+    from flightrl.train.loop import TrainingRun
+
+    run = TrainingRun(cfg, flight, resume=resume, progress=progress, callback=callback)
+    loss: dict[str, Any] = {}
+    for _ in range(run.vstep, run.total_vsteps):
+        loss = run.agent.update(run.sampler.sample(cfg.batch_size))  # every row recorded (n_offline = batch)
+        run.tick(loss)  # validation and best/, metrics, checkpoints
+    return _finish(run, env_steps=0)
+
+
+def _finish(run, env_steps: int) -> TrainResult:
     run.close()
     best_eval = run.best_eval and {**run.best_eval, "folder": str(names.best_dir(run.run_dir))}
-    return TrainResult(run.run_dir, run.total_vsteps * n, agent.counters.updates, time.perf_counter() - run.t0,
+    return TrainResult(run.run_dir, env_steps, run.agent.counters.updates, time.perf_counter() - run.t0,
                        run.last_eval, best_eval)
 
 
@@ -139,7 +165,8 @@ def prepare_run_dir(cfg: TrainConfig, resume: bool) -> None:
         write_json_atomic(names.config_path(out), cfg.to_dict())
         return
     saved = names.read_config(out)
-    problems = config_differences(saved, cfg.to_dict())
+    # A setting added since the run was made (--algo...) takes its default, which trains as the run did.
+    problems = config_differences(TrainConfig.from_dict(saved).to_dict(), cfg.to_dict())
     if problems:
         raise CheckpointError(f"--resume with another config: {'; '.join(problems[:6])}", where=names.config_path(out),
                               fix="resume with the same flags as the run (only --steps may change), or train a new run")

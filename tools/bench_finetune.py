@@ -1,0 +1,107 @@
+"""Offline-to-online: env steps to a validation error when an offline run is finetuned, against online-only training.
+
+For each seed: an offline run on the recording alone (``flightrl train --algo OFFLINE_ALGO --offline-only``,
+``--offline-updates`` updates, validated every 1,000 with its best/ kept), then
+
+- **finetune**: ``flightrl train --algo FINETUNE_ALGO --finetune --init OFFLINE_RUN`` (the warm-up acts with the
+  offline policy; the recording stays in the mix at ``--offline-ratio`` 0.5, decaying over 5k env steps, as in
+  ``flightrl train``'s defaults), and
+- **online only**: ``flightrl train`` with ``--offline-ratio 0`` (the README's online-only arm),
+
+each until the validation total error (8 episodes, every ``--eval-every`` env steps) first drops below the
+threshold (the same watcher as tools/bench_sample_efficiency.py). The offline updates take no env step; their
+count, wall time and best validation are printed apart.
+
+    .venv/bin/python tools/bench_finetune.py --jobs 2                                 # seeds 0-2, IQL -> TD3
+    .venv/bin/python tools/bench_finetune.py --jobs 2 --offline-algo td3bc --finetune-algo td3bc
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import math
+import multiprocessing
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tools.bench_sample_efficiency import sample_dataset, shown, steps_to_thresholds  # noqa: E402
+
+
+def offline_run(dataset: Path, seed: int, algo: str, updates: int, work: Path) -> tuple[Path, float, float]:
+    """Train ``algo`` on the recording alone: (run folder, best validation error, wall s)."""
+    from flightrl.agents.config import AgentConfig
+    from flightrl.train.config import TrainConfig, training_env
+    from flightrl.train.train import train
+
+    out = work / f"offline_{algo}_seed{seed}"
+    cfg = TrainConfig(dataset=str(dataset), out=str(out), algo=algo, offline_only=True, steps=updates, seed=seed,
+                      eval_every=1000, checkpoint_every=updates, env=training_env(), agent=AgentConfig())
+    start = time.perf_counter()
+    result = train(cfg, progress=False)
+    return out, result.best_eval["total_error_m"], time.perf_counter() - start
+
+
+def finetune_arm(dataset: Path, seed: int, args: argparse.Namespace, thresholds: list[float], work: Path):
+    """The offline run, then its finetuning: (offline (best, wall), (reached, best, wall))."""
+    source, offline_best, offline_wall = offline_run(dataset, seed, args.offline_algo, args.offline_updates, work)
+    online = steps_to_thresholds(dataset, seed, args.offline_ratio, thresholds, args.max_steps, args.eval_every, work,
+                                 label="_finetune", algo=args.finetune_algo, finetune=True, init=str(source))
+    return (offline_best, offline_wall), online
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", type=Path, default=None, help="a flightrl dataset (default: the sample flight)")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--threshold", type=float, default=110.0, help="validation total error per episode (m) to reach")
+    p.add_argument("--also", type=float, nargs="*", default=[150.0], help="looser thresholds, from the same runs")
+    p.add_argument("--offline-algo", default="iql", choices=("ddpg", "td3bc", "iql"))
+    p.add_argument("--offline-updates", type=int, default=5000)
+    p.add_argument("--finetune-algo", default="ddpg", choices=("ddpg", "td3bc", "iql"))
+    p.add_argument("--offline-ratio", type=float, default=0.5, help="the recording's share while finetuning")
+    p.add_argument("--max-steps", type=int, default=40_000)
+    p.add_argument("--eval-every", type=int, default=2_500)
+    p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each (one torch thread each)")
+    args = p.parse_args()
+    dataset = args.dataset or sample_dataset()
+    thresholds = sorted({args.threshold, *(t for t in args.also if t > args.threshold)}, reverse=True)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    results: dict[str, list[dict[float, float]]] = {"finetune": [], "online only": []}
+    with tempfile.TemporaryDirectory(prefix="bench_finetune_") as tmp, \
+            concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        work = Path(tmp)
+        futures = {}
+        for seed in seeds:
+            futures[pool.submit(finetune_arm, dataset, seed, args, thresholds, work)] = (seed, "finetune")
+            futures[pool.submit(steps_to_thresholds, dataset, seed, 0.0, thresholds, args.max_steps, args.eval_every,
+                                work)] = (seed, "online only")
+        for future in concurrent.futures.as_completed(futures):
+            seed, label = futures[future]
+            outcome = future.result()
+            prefix = ""
+            if label == "finetune":
+                (offline_best, offline_wall), outcome = outcome
+                prefix = (f"offline {args.offline_algo} {args.offline_updates} updates: best validation "
+                          f"{offline_best:.1f} m ({offline_wall:.0f} s); then ")
+            reached, best, wall = outcome
+            results[label].append(reached)
+            steps = ", ".join(f"< {t:g} m: {shown(reached[t], args.max_steps)}" for t in thresholds)
+            print(f"seed {seed} {label:11s} {prefix}env steps to {steps} (best {best:.1f} m, {wall:.0f} s)", flush=True)
+    print(f"over seeds {seeds.start}-{seeds.stop - 1} ({args.offline_algo} offline, {args.finetune_algo} finetune):")
+    for t in thresholds:
+        medians = {label: statistics.median(sorted(r[t] for r in runs)) for label, runs in results.items() if runs}
+        ratio = medians["finetune"] / medians["online only"] if math.isfinite(medians["online only"]) else math.nan
+        print(f"  < {t:g} m median env steps: finetune {medians['finetune']:.0f}, online only "
+              f"{medians['online only']:.0f}, ratio {ratio:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
