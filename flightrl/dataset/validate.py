@@ -34,6 +34,12 @@ PITCH_TOLERANCE_DEG = 0.5
 """Slack on the gimbal's pitch limits: encoders and filters overshoot a little at the stops."""
 STATS_RTOL, STATS_ATOL = 1e-3, 1e-4
 """stats.json against recomputed values: lerobot aggregates per-episode stats, so not bit-exact."""
+RATE_SLACK = 2.0
+"""How far past the gimbal's maximum rate (``gimbal.max_rate_dps``) the angles may move between two
+frames, and an action may command: encoders jitter and finite differences of noisy angles overshoot,
+but a yaw jump of hundreds of degrees in one frame, or 60,000 °/s, is no gimbal."""
+YAW_LIMIT_DEG = 36_000.0
+"""|yaw| beyond 100 turns: not a gimbal's unwrapped yaw (and float32 holds it to only ~0.004°)."""
 
 # Columns lerobot adds to every dataset, besides the features a dataset declares.
 LEROBOT_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
@@ -158,7 +164,7 @@ def validate_dataset(root: str | Path, *, decode_video: bool = True, load_with_l
     ds = _Dataset(root=root, info=info)
 
     steps = [check_features, read_data, read_episodes, check_totals, check_episode_bounds, check_indices,
-             check_timestamps, check_finite, check_boxes, check_metadata, check_pitch, check_stats,
+             check_timestamps, check_finite, check_boxes, check_metadata, check_pitch, check_motion, check_stats,
              lambda ds, report: check_videos(ds, report, decode=decode_video)]
     if load_with_lerobot:
         steps.append(lambda ds, report: check_lerobot_load(ds, report, repo_id or f"local/{root.name}"))
@@ -522,6 +528,59 @@ def check_pitch(ds: _Dataset, report: ValidationReport) -> None:
         row = int(rows[0])
         report.add("pitch_range", ds.where(row), f"{_frames(len(rows))} with gimbal pitch outside the limits "
                                                  f"{lo}..{hi}° (here {pitch[row]:.2f}°)")
+
+
+def motion_problems(state: np.ndarray, action: np.ndarray, bounds: list[tuple[int, int]], fps: float,
+                    max_rate_dps: float) -> list[tuple[str, int, str]]:
+    """What no gimbal does, as (check, row, message): yaw beyond ``YAW_LIMIT_DEG``, angles that move
+    between two frames of an episode faster than ``RATE_SLACK`` × the maximum rate, actions beyond it.
+
+    Shared by `check_motion` and ``flightrl ingest`` (which refuses such values before writing), so
+    that ingest never writes what the validator rejects. Arrays (N, 2) in degrees and deg/s.
+    """
+    found: list[tuple[str, int, str]] = []
+    limit = RATE_SLACK * max_rate_dps
+    with np.errstate(invalid="ignore", over="ignore"):
+        yaw = state[:, 0]
+        rows = np.flatnonzero(np.abs(yaw) > YAW_LIMIT_DEG)
+        if len(rows):
+            found.append(("yaw_range", int(rows[0]), f"{_frames(len(rows))} with |yaw| above {YAW_LIMIT_DEG:g}° "
+                                                     f"(here {yaw[rows[0]]:.6g}°)"))
+        if fps > 0:
+            step = np.zeros(len(state), bool)
+            rate = np.zeros(state.shape)
+            rate[1:] = np.abs(np.diff(state, axis=0)) * fps
+            for start, stop in bounds:
+                step[start + 1:stop] = True  # rows whose previous row is in the same episode
+            rows = np.flatnonzero(step & np.any(rate > limit, axis=1))
+            if len(rows):
+                row = int(rows[0])
+                axis = 0 if rate[row, 0] > limit else 1
+                found.append(("angle_rate", row, f"{_frames(len(rows))} where the gimbal {schema.STATE_NAMES[axis]} "
+                                                 f"moves faster than {limit:g}°/s ({RATE_SLACK:g} × its maximum rate "
+                                                 f"{max_rate_dps:g}°/s): here {state[row - 1, axis]:.6g}° → "
+                                                 f"{state[row, axis]:.6g}° in one frame ({rate[row, axis]:.6g}°/s)"))
+        rows, cols = np.nonzero(np.abs(action) > limit)
+        if len(rows):
+            row, col = int(rows[0]), int(cols[0])
+            found.append(("action_range", row, f"{_frames(len(np.unique(rows)))} with an action beyond {limit:g}°/s "
+                                               f"({RATE_SLACK:g} × the maximum rate {max_rate_dps:g}°/s; here "
+                                               f"{schema.ACTION_NAMES[col]} = {action[row, col]:.6g}°/s)"))
+    return found
+
+
+def check_motion(ds: _Dataset, report: ValidationReport) -> None:
+    """Angles and actions a gimbal can reach: yaw range, angle continuity and action magnitude
+    against ``gimbal.max_rate_dps`` (`motion_problems`); stats.json rewritten to match hides none."""
+    state = _numeric(ds, schema.STATE, len(schema.STATE_NAMES))
+    action = _numeric(ds, schema.ACTION, len(schema.ACTION_NAMES))
+    if state is None or action is None or not ds.bounds:
+        return
+    from flightrl.dataset.metadata import GimbalInfo
+
+    max_rate = (ds.metadata.gimbal if ds.metadata is not None else GimbalInfo()).max_rate_dps
+    for check, row, message in motion_problems(state, action, ds.bounds, ds.fps, max_rate):
+        report.add(check, ds.where(row), message)
 
 
 def check_stats(ds: _Dataset, report: ValidationReport) -> None:

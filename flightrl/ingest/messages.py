@@ -16,7 +16,10 @@ Sign conventions of the sources, and why:
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import tempfile
 
 import cv2
 import numpy as np
@@ -83,10 +86,52 @@ def compressed_format(msg) -> str:
     return "png" if head.startswith(b"\x89PNG") else "jpeg"
 
 
+class DecoderNotes:
+    """What libjpeg prints on stderr (fd 2) while a frame decodes ("Corrupt JPEG data: premature end of
+    data segment"), caught instead of shown between flightrl's own lines: the frames it spoke of are
+    counted, with its first words, for ingest to say once (`imdecode`)."""
+
+    def __init__(self):
+        self.frames = 0
+        self.first: str | None = None
+        self._file = None
+
+    def reset(self) -> None:
+        self.frames, self.first = 0, None
+
+    @contextlib.contextmanager
+    def catching(self):
+        if self._file is None:
+            self._file = tempfile.TemporaryFile()  # noqa: SIM115 - kept for the process: one per decode is slow
+        saved = os.dup(2)
+        os.dup2(self._file.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            self._file.seek(0)
+            text = self._file.read().decode(errors="replace").strip()
+            self._file.seek(0)
+            self._file.truncate()
+            if text:
+                self.frames += 1
+                self.first = self.first or text.splitlines()[0]
+
+
+DECODER_NOTES = DecoderNotes()
+
+
+def imdecode(buffer: np.ndarray, flags: int) -> np.ndarray | None:
+    """``cv2.imdecode`` with libjpeg's complaints caught in `DECODER_NOTES` instead of printed."""
+    with DECODER_NOTES.catching():
+        return cv2.imdecode(buffer, flags)
+
+
 def decode_compressed(data: bytes | np.ndarray, *, where: str | None = None) -> np.ndarray:
     """JPEG or PNG bytes as an H×W×3 uint8 RGB array."""
     buffer = np.frombuffer(data, dtype=np.uint8) if isinstance(data, bytes | bytearray | memoryview) else data
-    bgr = cv2.imdecode(np.asarray(buffer, dtype=np.uint8), cv2.IMREAD_COLOR)
+    bgr = imdecode(np.asarray(buffer, dtype=np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise SourceError("a compressed image could not be decoded (not JPEG or PNG, or damaged)", where=where,
                           fix="check the image topic's format, or pick another image topic with --image-topic")

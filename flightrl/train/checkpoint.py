@@ -21,6 +21,7 @@ running on gives the same weights as a run that was never interrupted (tests/tes
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -36,7 +37,7 @@ from safetensors.torch import load_file, save_file
 from flightrl.agents.buffers import ReplayBuffer
 from flightrl.agents.ddpg import DDPGAgent, describe_mismatch
 from flightrl.agents.registry import agent_from_state
-from flightrl.errors import CheckpointError
+from flightrl.errors import CheckpointError, reason
 from flightrl.fileio import write_text_atomic
 from flightrl.train.run_dir import BEST_DIR as BEST
 from flightrl.train.run_dir import LATEST_FILE as LATEST
@@ -129,6 +130,22 @@ def latest_checkpoint(run_dir: str | os.PathLike) -> Path:
     return path
 
 
+def _damaged_is_a_checkpoint_error(load):
+    """``load`` with what a damaged (but parseable) state.json or tensor file makes the restore raise, a key
+    or value or shape that is not the saver's, turned into a one-line CheckpointError (issue 17)."""
+
+    @functools.wraps(load)
+    def wrapper(run_dir, *args, **kwargs):
+        try:
+            return load(run_dir, *args, **kwargs)
+        except (KeyError, ValueError, TypeError, IndexError, AttributeError, RuntimeError, OverflowError) as err:
+            raise CheckpointError(f"the checkpoint's files are damaged ({reason(err)})",
+                                  where=run_dir, fix="restore the run folder, or train again") from err
+
+    return wrapper
+
+
+@_damaged_is_a_checkpoint_error
 def load_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent | None = None, *,
                     obs_dim: int | None = None, act_dim: int | None = None,
                     restore_torch_rng: bool = True, load_buffers: bool = True) -> Checkpoint:
@@ -202,6 +219,7 @@ def save_policy(run_dir: str | os.PathLike, agent: DDPGAgent, meta: dict[str, An
     return final
 
 
+@_damaged_is_a_checkpoint_error
 def load_policy(run_dir: str | os.PathLike, which: str = BEST, *, obs_dim: int | None = None,
                 act_dim: int | None = None) -> Policy:
     """The agent of ``RUN_DIR/best/`` (``which="best"``) or of the latest checkpoint (``"latest"``).

@@ -33,7 +33,7 @@ import argparse
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from flightrl.errors import ConfigError, SourceError
+from flightrl.errors import ConfigError, SourceError, reason
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 MCAP_MAGIC = b"\x89MCAP"
@@ -91,7 +91,7 @@ class TopicOverrides:
         except FileNotFoundError as err:
             raise ConfigError("profile not found", where=path, fix="check the --profile path") from err
         except yaml.YAMLError as err:
-            raise ConfigError(f"profile is not valid YAML: {err}", where=path,
+            raise ConfigError(f"profile is not valid YAML: {reason(err)}", where=path,
                               fix="write it as `key: value` lines") from err
         if not isinstance(data, dict):
             raise ConfigError("profile must be a mapping of keys to values", where=path,

@@ -33,7 +33,7 @@ import math
 from collections.abc import Iterator
 from pathlib import Path
 
-from flightrl.errors import SourceError
+from flightrl.errors import SourceError, reason
 from flightrl.ingest.records import (
     AttitudeRecord,
     CommandRecord,
@@ -46,6 +46,7 @@ from flightrl.ingest.sources.srt import parse_srt
 
 VIDEO_TOPIC = "video"
 TELEMETRY_TOPIC = "telemetry"
+FLOAT32_MAX = 3.4028234663852886e38
 CSV_FORMAT = "time_s,gimbal_yaw_deg,gimbal_pitch_deg[,gimbal_roll_deg] (seconds from the video start, degrees)"
 CSV_ALIASES = {
     "time_s": ("time_s", "time", "t", "t_s", "timestamp", "timestamp_s", "seconds"),
@@ -90,8 +91,15 @@ def read_telemetry_csv(path: str | Path) -> list[GimbalRecord]:
                               fix=f"each row must hold numbers for {CSV_FORMAT}") from err
         if not all(math.isfinite(v) for v in values.values()):
             continue  # a gap in the log; sync interpolates across it
+        if any(abs(v) > FLOAT32_MAX for v in values.values()):
+            raise SourceError(f"line {line} holds a value beyond what a dataset can store (float32, "
+                              f"±{FLOAT32_MAX:.3g}): {','.join(row)}", where=path,
+                              fix=f"each row must hold seconds and degrees: {CSV_FORMAT}")
         records.append(GimbalRecord(t=values["time_s"], yaw_deg=values["yaw"], pitch_deg=values["pitch"],
                                     roll_deg=values.get("roll", 0.0)))
+    if not records:
+        raise SourceError("telemetry CSV holds no rows of finite angles under its header", where=path,
+                          fix=f"write one row per sample under the header: {CSV_FORMAT}")
     records.sort(key=lambda r: r.t)
     return records
 
@@ -131,11 +139,15 @@ class VideoSource:
         try:
             self._container = av.open(self.path)
         except Exception as err:  # PyAV raises InvalidDataError, FileNotFoundError, ...
-            raise SourceError(f"cannot open video: {err}", where=self.path,
+            raise SourceError(f"cannot open video: {reason(err, 240)}", where=self.path,
                               fix="the file is damaged or not a video; check it plays") from err
         if not self._container.streams.video:
             self._container.close()
             raise SourceError("the file has no video stream", where=self.path, fix="pass a video file")
+        if self._container.streams.video[0].codec_context is None:  # a damaged header: no codec to decode with
+            self._container.close()
+            raise SourceError("the video stream names no codec that can decode it", where=self.path,
+                              fix="the file is damaged; re-copy it or re-encode it with ffmpeg")
         for role in ("image", "gimbal", "detections", "command"):
             if getattr(self.overrides, role, None):
                 self.close()
@@ -241,7 +253,11 @@ class VideoSource:
         if stream.thread_type != "AUTO":
             with contextlib.suppress(RuntimeError):  # read before (a log's offset estimate): codec open
                 stream.thread_type = "AUTO"
-        self._container.seek(0)
+        try:
+            self._container.seek(0)
+        except Exception as err:  # a damaged index: PyAV raises its own OSError subclasses
+            raise SourceError(f"the video cannot be read from its start: {reason(err)}", where=self.path,
+                              fix="the file is damaged; re-copy it or re-encode it with ffmpeg") from err
         start = stream.start_time or 0  # PTS of the first frame: the telemetry's t = 0
         try:
             for index, frame in enumerate(self._container.decode(stream)):
@@ -252,7 +268,7 @@ class VideoSource:
         except Exception as err:
             if isinstance(err, SourceError | GeneratorExit):
                 raise
-            raise SourceError(f"decoding the video failed: {err}", where=self.path,
+            raise SourceError(f"decoding the video failed: {reason(err)}", where=self.path,
                               fix="the file is damaged; re-copy it or re-encode it with ffmpeg") from err
 
     def image_size(self) -> tuple[int, int]:
