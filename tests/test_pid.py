@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -103,6 +105,72 @@ def test_gains_round_trip_through_dict_and_vector():
     g = PIDGains(kp=(1.5, 2.5), ki=(0.1, 0.2), kd=(0.01, 0.02), derivative_tau_s=0.03)
     assert PIDGains.from_dict(g.to_dict()) == g
     assert PIDGains.from_vector(g.to_vector(), derivative_tau_s=0.03) == g
+
+
+def test_feedforward_gains_round_trip_through_json():
+    ff = PIDGains(kp=(1.5, 2.5), k_rate=(-1.0, -0.5), k_command=(0.9, 0.4), servo_tau_s=0.05)
+    assert PIDGains.from_dict(json.loads(json.dumps(ff.to_dict()))) == ff
+
+
+def random_observations(steps, n, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-1.0, 1.0, (steps, n, 11)).astype(np.float32)
+    obs[..., 4] = rng.uniform(size=(steps, n)) > 0.2  # visible most of the time
+    return obs
+
+
+def test_zero_feedforward_gains_ignore_the_rate_and_command_inputs():
+    """With k_rate = k_command = 0 the controller is the plain PID: the measured rates and the previous command
+    (obs[7:11]) change nothing, whatever the servo model."""
+    obs = random_observations(60, 4)
+    blind = obs.copy()
+    blind[..., 7:11] = 0.0
+    a = PIDController(PIDGains(ki=(0.5, 0.5)), DT, 4)
+    b = PIDController(PIDGains(ki=(0.5, 0.5), servo_tau_s=0.05), DT, 4)
+    for o, o_blind in zip(obs, blind, strict=True):
+        assert np.array_equal(a.act(o), b.act(o_blind))
+    assert not PIDGains().has_feedforward and PIDGains(k_rate=(0.0, -1.0)).has_feedforward
+
+
+def test_feedforward_turns_against_a_rate_disturbance():
+    """The gimbal turning though it was not told to (measured rate > commanded) is opposed at once; a gimbal
+    turning as commanded gets no feed-forward."""
+    ff = PIDGains(kp=(0.0, 0.0), kd=(0.0, 0.0), k_rate=(-1.0, -1.0), k_command=(1.0, 1.0))
+    disturbed = obs_with_error(0.0, 0.0)
+    disturbed[0, 7:9] = (0.2, -0.1)  # measured yaw rate +0.2, pitch −0.1 (of the max rate); no command given
+    yaw, pitch = PIDController(ff, DT).act(disturbed)[0]
+    assert yaw == pytest.approx(-0.2) and pitch == pytest.approx(0.1)
+    as_told = obs_with_error(0.0, 0.0)
+    as_told[0, 7:11] = (0.3, -0.4, 0.3, -0.4)  # turning at the previous command
+    assert np.allclose(PIDController(ff, DT).act(as_told), 0.0, atol=1e-7)
+    # With the servo model the commanded rate lags the command as the gimbal does: a step of command with the
+    # gimbal's first-order response measured is no disturbance either.
+    tau = 0.05
+    lagged = PIDController(PIDGains(kp=(0.0, 0.0), kd=(0.0, 0.0), k_rate=(-1.0, -1.0), k_command=(1.0, 1.0),
+                                    servo_tau_s=tau), DT)
+    alpha, rate = 1.0 - np.exp(-DT / tau), 0.0
+    for _ in range(5):
+        rate += alpha * (0.5 - rate)
+        o = obs_with_error(0.0, 0.0)
+        o[0, 7:11] = (rate, 0.0, 0.5, 0.0)
+        assert lagged.act(o)[0, 0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_per_env_gains_equal_separate_controllers():
+    """One controller with a gain set per env (a population) acts exactly as one controller per env."""
+    gains = [PIDGains(), PIDGains(kp=(3.0, 0.5), ki=(1.0, 0.2), kd=(0.0, 0.1), derivative_tau_s=0.2, output_limit=0.6),
+             PIDGains(kp=(5.0, 2.0), ki=(4.0, 1.5), k_rate=(-1.3, -1.0), k_command=(1.2, 0.7), servo_tau_s=0.05)]
+    obs = random_observations(80, 3, seed=1)
+    together = PIDController(gains, DT, 3)
+    alone = [PIDController(g, DT) for g in gains]
+    for t, o in enumerate(obs):
+        if t == 40:  # a per-env reset in the middle
+            together.reset(np.array([False, True, False]))
+            alone[1].reset()
+        expected = np.concatenate([c.act(o[i:i + 1]) for i, c in enumerate(alone)])
+        assert np.array_equal(together.act(o), expected)
+    with pytest.raises(ValueError, match="gain sets"):
+        PIDController(gains, DT, 4)
 
 
 @pytest.fixture(scope="module")
