@@ -43,11 +43,11 @@ from flightrl.train.run_dir import BEST_DIR as BEST
 from flightrl.train.run_dir import LATEST_FILE as LATEST
 from flightrl.train.run_dir import (
     MODEL_FILE,
-    POLICY_CHOICES,
     STATE_FILE,
-    best_dir,
     buffer_file,
     checkpoints_dir,
+    latest_checkpoint,
+    policy_folder,
 )
 
 FORMAT_VERSION = 2
@@ -111,23 +111,6 @@ def save_checkpoint(run_dir: str | os.PathLike, agent: DDPGAgent, buffers: dict[
             if old != step:
                 shutil.rmtree(root / f"step-{old}", ignore_errors=True)
     return final
-
-
-def latest_checkpoint(run_dir: str | os.PathLike) -> Path:
-    """The folder ``latest`` names; CheckpointError when the run folder or checkpoint is missing."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise CheckpointError("run folder not found", where=run_dir,
-                              fix="pass the --out folder of a `flightrl train` run")
-    pointer = checkpoints_dir(run_dir) / LATEST
-    if not pointer.is_file():
-        raise CheckpointError("no checkpoint in this run folder", where=run_dir,
-                              fix="train first (`flightrl train ... --out RUN_DIR`), or pick another folder")
-    path = checkpoints_dir(run_dir) / pointer.read_text().strip()
-    if not (path / STATE_FILE).is_file() or not (path / MODEL_FILE).is_file():
-        raise CheckpointError("the latest checkpoint is incomplete or was deleted", where=path,
-                              fix="delete checkpoints/latest to start over, or restore the folder")
-    return path
 
 
 def _damaged_is_a_checkpoint_error(load):
@@ -229,12 +212,8 @@ def load_policy(run_dir: str | os.PathLike, which: str = BEST, *, obs_dim: int |
     loaded. A ``best/`` that cannot be read is a CheckpointError, never a silent fallback. The torch
     global RNG is left alone (loading a policy must not change a caller's random sequence).
     """
-    if which not in POLICY_CHOICES:
-        raise CheckpointError(f"unknown checkpoint {which!r}", where="--checkpoint",
-                              fix=f"choose one of: {', '.join(POLICY_CHOICES)}")
-    run_dir = Path(run_dir)
-    path = _complete_best(run_dir) if which == BEST else None
-    if path is None:
+    path, which = policy_folder(run_dir, which)
+    if which == LATEST:
         ckpt = load_checkpoint(run_dir, obs_dim=obs_dim, act_dim=act_dim, restore_torch_rng=False,
                                load_buffers=False)
         return Policy(agent=ckpt.agent, which=LATEST, step=ckpt.step, path=ckpt.path)
@@ -245,14 +224,6 @@ def load_policy(run_dir: str | os.PathLike, which: str = BEST, *, obs_dim: int |
         raise CheckpointError("best/ does not hold a flightrl policy", where=path, fix=fix)
     agent = _restore_agent(path, state, tensors, None, obs_dim, act_dim)
     return Policy(agent=agent, which=BEST, step=state["step"], path=path, meta=state["meta"])
-
-
-def _complete_best(run_dir: Path) -> Path | None:
-    """best/, or best.old/ when a crash came between `save_policy`'s two renames; None when neither exists."""
-    for path in (best_dir(run_dir), run_dir / f"{BEST}.old"):
-        if path.exists():
-            return path
-    return None
 
 
 # ---- plumbing: tensors apart from JSON, RNG states, atomic files -----------------------------

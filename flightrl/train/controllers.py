@@ -21,8 +21,10 @@ from flightrl.env.config import EnvConfig
 from flightrl.env.policy_input import ObservationHistory, policy_input_dim
 from flightrl.errors import CheckpointError, ConfigError
 from flightrl.train import run_dir as names
+from flightrl.train.tuning import PID_BASELINES
 
-BASELINES = ("pid", "ibvs")
+BASELINES = (*PID_BASELINES, "ibvs")
+"""Baselines by name: the tuned PIDs (`flightrl.train.tuning.PID_BASELINES`: pid, pid-ff, pid-legacy) and IBVS."""
 
 
 class Controller(Protocol):
@@ -69,7 +71,7 @@ def run_env_config(run_config: dict[str, Any]) -> EnvConfig:
 
 def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfig, *,
                         checkpoint: str = "best") -> Controller:
-    """The controller a run folder holds: a tuned PID (pid.json) or a DDPG actor.
+    """The controller a run folder holds: a tuned PID, with or without feed-forward (pid.json), or a DDPG actor.
 
     For DDPG, ``checkpoint="best"`` takes ``RUN_DIR/best/`` (the best validation of the run), or the
     latest checkpoint when the run has none yet; ``"latest"`` the latest checkpoint. The controller's
@@ -78,28 +80,30 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
     run_dir = Path(run_dir)
     cfg = names.read_config(run_dir)
     kind = cfg.get("controller")
-    if kind == "pid":
+    if kind in ("pid", "pid-ff"):
         path = names.pid_path(run_dir)
         if not path.is_file():
-            raise CheckpointError("the PID run has no pid.json", where=run_dir, fix="run `flightrl train --controller pid` again")
+            raise CheckpointError("the PID run has no pid.json", where=run_dir,
+                                  fix=f"run `flightrl train --controller {kind}` again")
         gains = PIDGains.from_dict(json.loads(path.read_text())["gains"])
         return PIDController(gains, env_config.dt, num_envs)
-    if kind == "ddpg":
+    if kind == "ddpg":  # the actor runs in numpy (`load_saved_actor`): evaluating a run needs no torch
         from flightrl.env.observation import OBS_NAMES
-        from flightrl.train.checkpoint import load_policy
+        from flightrl.train.export import load_saved_actor
 
         obs_delta = bool(cfg.get("obs_delta", False))
-        policy = load_policy(run_dir, checkpoint, obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta))
-        return PolicyController(policy.agent, obs_delta, {"checkpoint": policy.which, "checkpoint_step": policy.step})
+        actor, which, step = load_saved_actor(run_dir, checkpoint, obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta))
+        return PolicyController(actor, obs_delta, {"checkpoint": which, "checkpoint_step": step})
     raise CheckpointError(f"config.json names controller {kind!r}", where=names.config_path(run_dir),
-                          fix="expected 'ddpg' or 'pid': pass a `flightrl train` run folder")
+                          fix="expected 'ddpg', 'pid' or 'pid-ff': pass a `flightrl train` run folder")
 
 
 def make_controller(kind: str, env_config: EnvConfig, num_envs: int, *, pid_gains: PIDGains | None = None) -> Controller:
-    """A baseline by name: 'pid' (needs ``pid_gains``) or 'ibvs'."""
-    if kind == "pid":
+    """A baseline by name: a tuned PID of `PID_BASELINES` (needs ``pid_gains``) or 'ibvs'."""
+    if kind in PID_BASELINES:
         if pid_gains is None:
-            raise ConfigError("the PID baseline needs gains", where="--controller pid", fix="tune them first (tuning.py)")
+            raise ConfigError("the PID baseline needs gains", where=f"--controller {kind}",
+                              fix="tune them first (flightrl.train.tuning.tuned_gains)")
         return PIDController(pid_gains, env_config.dt, num_envs)
     if kind == "ibvs":
         return IBVSController(IBVSGains.for_env(env_config), num_envs)

@@ -73,15 +73,11 @@ def export_onnx(run_dir_or_agent, path: str | os.PathLike, *, opset: int = ONNX_
 def export_numpy(run_dir_or_agent, path: str | os.PathLike, *, checkpoint: str = "best") -> Path:
     """Write the actor's layers as ``w<i>`` (in, out) and ``b<i>`` arrays plus the action scale."""
     agent = _agent(run_dir_or_agent, checkpoint)
-    actor = agent.actor
-    layers = [*actor.hidden, actor.mu]
-    arrays = {}
-    for i, layer in enumerate(layers):
-        arrays[f"w{i}"] = layer.weight.detach().cpu().numpy().T.copy()  # x @ w, as numpy writes it
-        arrays[f"b{i}"] = layer.bias.detach().cpu().numpy().copy()
-    arrays["action_scale"] = actor.action_scale.cpu().numpy()
-    arrays["action_bias"] = actor.action_bias.cpu().numpy()
-    meta = {"format": NUMPY_FORMAT, "layers": len(layers), "hidden_activation": "relu", "output": "tanh",
+    policy = NumpyPolicy.from_actor_arrays({k: v.detach().cpu().numpy() for k, v in agent.actor.state_dict().items()})
+    arrays = {"action_scale": policy.action_scale, "action_bias": policy.action_bias}
+    for i, (w, b) in enumerate(zip(policy.weights, policy.biases, strict=True)):
+        arrays[f"w{i}"], arrays[f"b{i}"] = w, b
+    meta = {"format": NUMPY_FORMAT, "layers": len(policy.weights), "hidden_activation": "relu", "output": "tanh",
             "obs_dim": agent.obs_dim, "act_dim": agent.act_dim}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -115,6 +111,16 @@ class NumpyPolicy:
             return cls([data[f"w{i}"] for i in range(n)], [data[f"b{i}"] for i in range(n)],
                        data["action_scale"], data["action_bias"])
 
+    @classmethod
+    def from_actor_arrays(cls, arrays: dict[str, np.ndarray], prefix: str = "") -> NumpyPolicy:
+        """The actor from its state-dict arrays (`flightrl.agents.networks.Actor`: ``hidden.<i>.weight``,
+        ``hidden.<i>.bias``, ``mu.*``, ``action_scale``, ``action_bias``), keys after ``prefix``."""
+        names = [f"{prefix}hidden.{i}" for i in range(sum(k.startswith(f"{prefix}hidden.") for k in arrays) // 2)]
+        names.append(f"{prefix}mu")
+        weights = [np.ascontiguousarray(arrays[f"{n}.weight"].T) for n in names]  # x @ w, as numpy writes it
+        biases = [np.array(arrays[f"{n}.bias"]) for n in names]
+        return cls(weights, biases, np.array(arrays[f"{prefix}action_scale"]), np.array(arrays[f"{prefix}action_bias"]))
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions for (N, obs_dim) → (N, act_dim), or (obs_dim,) → (act_dim,); float32."""
         x = np.asarray(obs, dtype=np.float32)
@@ -134,3 +140,32 @@ def onnx_max_error(run_dir_or_agent, path: str | os.PathLike, *, samples: int = 
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     (onnx_action,) = session.run(["action"], {"obs": obs})
     return float(np.abs(onnx_action - agent.act(obs)).max())
+
+
+def load_saved_actor(run_dir: str | os.PathLike, which: str = "best", *, obs_dim: int | None = None
+                     ) -> tuple[NumpyPolicy, str, int]:
+    """A run's saved actor as a `NumpyPolicy`, read without torch: (policy, "best" | "latest", env step).
+
+    What ``flightrl eval`` and the viewer fly: the same numpy forward pass `export_numpy` ships for
+    onboard use, so evaluating a run never pays for importing torch. Its actions equal the torch
+    actor's to float32 rounding (~1e-7), so a rollout's errors agree to ~1e-6 m.
+    """
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    from flightrl.errors import CheckpointError, reason
+    from flightrl.train import run_dir as names
+
+    folder, which = names.policy_folder(run_dir, which)
+    fix = ("delete it to use the latest checkpoint (or pass --checkpoint latest)" if which == "best"
+           else "the files are damaged; train again or restore the folder")
+    try:
+        state = json.loads((folder / names.STATE_FILE).read_text())
+        policy = NumpyPolicy.from_actor_arrays(load_file(folder / names.MODEL_FILE), prefix="agent.actor.")
+        step = int(state["step"])
+    except (OSError, ValueError, KeyError, TypeError, SafetensorError) as err:
+        raise CheckpointError(f"cannot read the policy in {folder.name}/: {reason(err)}", where=folder, fix=fix) from err
+    if obs_dim is not None and policy.obs_dim != obs_dim:
+        raise CheckpointError(f"the saved actor takes {policy.obs_dim} inputs, {obs_dim} expected", where=folder,
+                              fix="evaluate it with the run's own config (obs_delta), or train a new run")
+    return policy, which, step

@@ -95,3 +95,39 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
     except ValueError as err:
         raise CheckpointError(f"config.json is not valid JSON: {err}", where=path, fix="train the run again") from err
     return upgrade(data)
+
+
+def latest_checkpoint(run_dir: str | Path) -> Path:
+    """The folder ``checkpoints/latest`` names; CheckpointError when the run folder or checkpoint is missing."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CheckpointError("run folder not found", where=run_dir,
+                              fix="pass the --out folder of a `flightrl train` run")
+    pointer = checkpoints_dir(run_dir) / LATEST_FILE
+    if not pointer.is_file():
+        raise CheckpointError("no checkpoint in this run folder", where=run_dir,
+                              fix="train first (`flightrl train ... --out RUN_DIR`), or pick another folder")
+    path = checkpoints_dir(run_dir) / pointer.read_text().strip()
+    if not (path / STATE_FILE).is_file() or not (path / MODEL_FILE).is_file():
+        raise CheckpointError("the latest checkpoint is incomplete or was deleted", where=path,
+                              fix="delete checkpoints/latest to start over, or restore the folder")
+    return path
+
+
+def complete_best(run_dir: str | Path) -> Path | None:
+    """best/, or best.old/ when a crash came between its two renames (`save_policy`); None when neither exists."""
+    for path in (best_dir(run_dir), Path(run_dir) / f"{BEST_DIR}.old"):
+        if path.exists():
+            return path
+    return None
+
+
+def policy_folder(run_dir: str | Path, which: str = BEST_DIR) -> tuple[Path, str]:
+    """The folder of the saved policy ``which`` names and what it is: best/ ("best"), or the latest checkpoint
+    ("latest"), which ``best`` falls back to for a run without best/ (older runs, one killed before its first
+    validation)."""
+    if which not in POLICY_CHOICES:
+        raise CheckpointError(f"unknown checkpoint {which!r}", where="--checkpoint",
+                              fix=f"choose one of: {', '.join(POLICY_CHOICES)}")
+    path = complete_best(run_dir) if which == BEST_DIR else None
+    return (path, BEST_DIR) if path is not None else (latest_checkpoint(run_dir), LATEST_FILE)
