@@ -62,7 +62,8 @@ def reason(err: BaseException, limit: int = 160) -> str:
         near = " ".join(lines[-1].split())[:40] if len(lines) > 2 else ""
         text = "a message definition in it cannot be parsed" + (f" (near {near!r})" if near else "")
     if not text or text in ("None", "''", '""'):
-        text = f"{type(err).__name__} (no description)"
+        kind = "a consistency check of the reader failed: " if isinstance(err, AssertionError) else ""
+        text = f"{kind}{type(err).__name__} (no description)"
     elif not isinstance(err, OSError) and len(text) < 40:  # "'header'", "unpack requires 8 bytes": name the kind
         text = f"{type(err).__name__}: {text}"
     return text if len(text) <= limit else text[:limit - 1] + "…"
