@@ -5,7 +5,11 @@
   weights, since no weights are downloaded) exported to ONNX with output [1, 84, 8400], run
   through ``YoloDetector`` on 960×480 frames: letterbox + inference + decode + NMS.
   Target: ≥ 15 frames/s on 2 cores.
-* Pad: ``PadDetector`` on 960×480 frames of synthetic H pads. Target: ≥ 200 frames/s.
+* Pad: ``PadDetector`` on 960×480 frames of synthetic H pads (the pad tests' scenes), and on
+  960×480 crops of real aerial frames (AU-AIR, karma.mp4; busier: more candidate marks).
+  Target: ≥ 200 frames/s.
+* Track: ``BoxTracker`` (``--detector track``) following a box through 960×480 views of a real
+  AU-AIR frame panned, zoomed and rolled (the tracker tests' flights), forward from frame 0.
 
     .venv/bin/python tools/bench_detect.py [--frames 64] [--threads N] [--skip-yolo]
 """
@@ -181,6 +185,33 @@ def pad_frames(n: int, width: int = 960, height: int = 480) -> list[np.ndarray]:
     return [draw_pad_scene(rng, width, height)[0] for _ in range(n)]
 
 
+def real_frames() -> list[np.ndarray]:
+    """960×480 crops of the pad-free real frames under ../shared/data (none where it is absent)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import pad_testset
+
+    if not (pad_testset.shared_data() / "real").is_dir():
+        return []
+    data = pad_testset.shared_data()
+    return [pad_testset.fit(f) for f in pad_testset.karma_frames(data, 6)] + [
+        pad_testset.fit(f) for f in pad_testset.auair_frames(data)]
+
+
+def time_track() -> tuple[float, float]:
+    """(frames/s, frames per CPU-second) of the tracker over an 80-frame warped AU-AIR flight."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from flightrl.ingest.detect.track import BoxTracker
+    from tests.test_detect_track import auair_target, true_boxes, warped_flight
+
+    source, (x, y, w, h) = auair_target(25)
+    frames, maps = warped_flight(source, (x, y, w, h))
+    cx, cy, bw, bh = true_boxes(maps[:1], np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]]))[0]
+    tracker = BoxTracker((cx - bw / 2, cy - bh / 2, bw, bh))
+    wall, cpu = time.perf_counter(), time.process_time()
+    tracker.follow(enumerate(frames), np.arange(len(frames)) / 10)
+    return len(frames) / (time.perf_counter() - wall), len(frames) / (time.process_time() - cpu)
+
+
 def time_fps(fn, frames: list[np.ndarray], batch: int, repeats: int = 2) -> tuple[float, float]:
     """(frames per wall-clock second, frames per CPU-second of this process), best of repeats.
 
@@ -241,6 +272,12 @@ def main() -> None:
         f"pad 960x480: {fps:6.1f} frames/s (target 200, ratio {fps / 200:.2f}); {cpu_fps:5.1f} frames per CPU-second"
         " (all threads summed)"
     )
+    real = real_frames()
+    if real:
+        fps, cpu_fps = time_fps(detector.detect, real, 8, repeats=2)
+        print(f"pad 960x480 real aerial frames ({len(real)}): {fps:6.1f} frames/s; {cpu_fps:5.1f} frames per CPU-second")
+        fps, cpu_fps = time_track()
+        print(f"track 960x480 (work width 640): {fps:6.1f} frames/s; {cpu_fps:5.1f} frames per CPU-second")
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ first ingest with given weights calibrates the copy on 16 frames spread over its
 seconds) and caches it under --int8-cache; later ingests with the same weights and any flight
 reuse it (delete the cached file to recalibrate). The log says which happened."""
 
-DETECTORS = ("log", "pad", "yolo", "none")
+DETECTORS = ("log", "pad", "yolo", "track", "none")
 
 
 def add_arguments(p) -> None:
@@ -46,8 +46,14 @@ def add_arguments(p) -> None:
     #                            --telemetry --video --video-offset --angle-units --profile
     p.add_argument("--detector", choices=DETECTORS, default=None,
                    help="where the target boxes come from: log (the recording's Detection2DArray), pad "
-                        "(landing-pad finder), yolo (ONNX model, --weights), none (default: log if the "
-                        "recording has detections, else none)")
+                        "(landing pads of the common styles), yolo (ONNX model, --weights), track (any target: "
+                        "follows --init-box), none (default: log if the recording has detections, else none)")
+    p.add_argument("--init-box", nargs=4, type=float, metavar=("X", "Y", "W", "H"), default=None,
+                   help="for --detector track: the target's box on one frame, in pixels (top-left corner, width, "
+                        "height); it is followed forward and backward through the flight")
+    p.add_argument("--init-time", type=float, metavar="S", default=0.0,
+                   help="for --detector track: seconds from the flight's first frame to the frame --init-box is "
+                        "drawn on (default 0)")
     p.add_argument("--weights", metavar="FILE.onnx", help="YOLO model exported to ONNX, for --detector yolo")
     p.add_argument("--int8", action="store_true",
                    help="run --detector yolo as a static INT8 copy of --weights: ~1.5x faster on the CPU, "
@@ -76,10 +82,29 @@ def options_from_args(args) -> IngestOptions:
     return IngestOptions(
         topics=TopicOverrides.from_args(args), fps=args.fps, detector=args.detector, weights=args.weights,
         classes=args.classes, target_class=args.target_class, int8=args.int8, int8_cache=args.int8_cache,
+        init_box=tuple(args.init_box) if args.init_box else None, init_time=args.init_time,
         fixed_angles=tuple(args.fixed_angles) if args.fixed_angles else schema.DEFAULT_FIXED_ANGLES_DEG,
         hfov_deg=args.hfov, altitude_m=args.altitude, repo_id=args.repo_id, overwrite=args.overwrite,
         progress=not args.no_progress,
     )
+
+
+def check_track(detector: str | None, init_box, init_time: float) -> None:
+    """--init-box belongs to --detector track, which cannot do without it."""
+    from flightrl.errors import ConfigError
+
+    if detector == "track" and not init_box:
+        raise ConfigError("--detector track needs the target's box on one frame", where="--init-box",
+                          fix="pass --init-box X Y W H (pixels, top-left corner) and --init-time S for its frame")
+    if init_box and detector != "track":
+        raise ConfigError("--init-box starts the tracker, but --detector track was not given", where="--init-box",
+                          fix="add --detector track, or leave out --init-box")
+    if init_box and not (init_box[2] > 0 and init_box[3] > 0):
+        raise ConfigError(f"--init-box {' '.join(f'{v:g}' for v in init_box)} has no area", where="--init-box",
+                          fix="pass X Y W H with a width and a height above 0")
+    if init_time < 0:
+        raise ConfigError(f"--init-time {init_time:g} is before the flight", where="--init-time",
+                          fix="pass seconds from the first frame, 0 or more")
 
 
 def run(args) -> int:
@@ -100,6 +125,7 @@ def run(args) -> int:
         from flightrl.ingest.detect import check_int8
 
         check_int8(args.detector)
+    check_track(args.detector, args.init_box, args.init_time)
     if args.detector == "yolo" and not args.weights:
         raise ConfigError("--detector yolo needs a model", where="--weights",
                           fix="pass --weights FILE.onnx (a YOLO model exported to ONNX)")

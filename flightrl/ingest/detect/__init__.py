@@ -5,10 +5,15 @@ Detectors (``--detector``):
 * ``log``: the recording's own ``vision_msgs/Detection2DArray`` boxes. The pipeline already
   has them from the source, so ``make_detector("log")`` returns ``None``: "no detector to run,
   use the logged boxes".
-* ``pad``: landing pads (an H on a disc or square), OpenCV only, no weights (``pad.py``).
+* ``pad``: landing pads of the common styles (an H of either polarity on a disc or square, a
+  painted helipad circle, ArUco / AprilTag marked pads, plain platforms with a centre mark),
+  OpenCV only, no weights (``pad.py``).
 * ``yolo``: any YOLOv5/YOLOv8/YOLO11 model exported to ONNX, run with onnxruntime on the CPU
   (``yolo.py``; ``--weights FILE.onnx``). With ``int8=Int8Options(...)`` (``--int8``) it runs a
   static INT8 copy of the model, calibrated on frames of the flight once and cached.
+* ``track``: any target, no weights: the user's one box (``init_box`` at ``init_time``)
+  followed forward and backward through the flight by optical flow, scored and re-found by
+  template matching (``track.py``; ``--init-box X Y W H --init-time S``).
 * ``none``: no boxes at all; every frame has the target invisible.
 
 Whatever the source of boxes, ``TargetTracker`` turns them into one target per episode, and
@@ -29,7 +34,7 @@ from flightrl.ingest.detect.stats import detection_stats
 from flightrl.ingest.detect.tracker import TargetTracker
 from flightrl.ingest.records import Box
 
-DETECTORS = ("log", "pad", "yolo", "none")
+DETECTORS = ("log", "pad", "yolo", "track", "none")
 CALIBRATION_FRAMES = 16
 """``--int8`` calibrates on this many frames spread over the flight: enough for stable activation
 ranges, few enough to take tens of seconds."""
@@ -85,13 +90,18 @@ def make_detector(
     *,
     weights: str | Path | None = None,
     classes: list[int | str] | None = None,
-    conf: float = 0.25,
+    conf: float | None = None,
     iou: float = 0.45,
     imgsz: int = 640,
     batch: int = 8,
     int8: Int8Options | None = None,
+    init_box: Sequence[float] | None = None,
+    init_time: float = 0.0,
 ) -> Detector | None:
-    """The detector named by ``--detector``; ``None`` for ``log`` (use the recording's boxes)."""
+    """The detector named by ``--detector``; ``None`` for ``log`` (use the recording's boxes).
+
+    ``conf``: the detector's own default when None (YOLO 0.25). ``init_box`` (x, y, w, h pixels)
+    and ``init_time`` (seconds from the first frame): the target for ``track``."""
     if name not in DETECTORS:
         raise choice_error("detector", name, DETECTORS)
     if int8 is not None:
@@ -103,7 +113,12 @@ def make_detector(
     if name == "pad":
         from flightrl.ingest.detect.pad import PadDetector
 
-        return PadDetector(conf=conf)
+        return PadDetector() if conf is None else PadDetector(conf=conf)
+    if name == "track":
+        from flightrl.ingest.detect.track import BoxTracker
+
+        return BoxTracker(init_box, init_time)
+    conf = 0.25 if conf is None else conf
     if weights is None:
         raise ConfigError(
             "the yolo detector needs a model",

@@ -1,40 +1,29 @@
-"""Landing-pad detector: a white H on a dark (or coloured) disc or square, OpenCV only, no weights.
+"""Landing-pad detector for the common pad styles, OpenCV only, no weights (``--detector pad``).
 
-How it works, per frame:
+A pad is found by its central mark, then measured by its outline:
 
 1. **Coarse search** on a copy reduced to about ``work_width`` pixels wide (integer factor,
-   area-averaged, lightly blurred): pixels ``contrast`` grey levels above their neighbourhood
-   mean (adaptive threshold) form bright blobs; their outlines (every one, nested ones too: the
-   H sits inside a white rim) are filtered by size, elongation and fill ratio, cheap tests that
-   end almost all of them.
-2. **H test** (``h_score``) on the rest: about 12 corners, exactly two deep notches facing
-   away from each other, of similar depth, reaching ~0.38 across, solidity ~0.58: rotation-
-   and scale-invariant, tolerant of perspective. A blob that fails is opened (3×3) and tried
-   again, since at low resolution an H often touches the white ring around it.
-3. **Refinement** at full resolution in a window around the H: the largest roughly convex
-   outline (a disc or square, possibly as the hole of a white surface), centred on the H and
-   1.2–``max_pad_to_h`` times its size, is the pad; its bounds are the box. Without one (an H
-   on a plain dark disc on grass) the box is the H's own moment ellipse scaled by ``pad_to_h``
-   (pad diameter / H width), which is rotation-invariant and follows the perspective.
-4. **Confidence** = 0.6 × H score, + 0.4 when a pad outline was found. Boxes below ``conf``
-   are dropped; overlapping ones merged (the most confident kept). Class ``landing_pad``.
+   area-averaged, lightly blurred), in both polarities: pixels ``contrast`` grey levels above
+   (a white H) or below (a dark or red H, a marker's black border) their neighbourhood mean
+   form blobs; cheap tests on each outline's size, elongation and fill end almost all of them.
+2. **Marks**. An **H** (``h_score``): about 12 corners, exactly two deep notches facing away
+   from each other, of similar depth, reaching ~0.38 across, solidity ~0.58; rotation- and
+   scale-invariant, tolerant of perspective. Blobs too small to judge in the reduced copy are
+   cut out again at full resolution and judged there. A **fiducial** (``fiducial.py``): a dark
+   quadrilateral decoded as an ArUco or AprilTag marker of OpenCV's dictionaries. A **centre
+   mark** (``platform.py``): a cross, an X or a ring, for plain platforms.
+3. **Outline** (``pad_outline.py``) at full resolution: the uniform region around the mark,
+   grown over the pad's colour, convex, centred, 1.3–3.6 times the mark's size, plus a rim of
+   the mark's colour. Its bounds are the box. An H without such an outline (an H on a disc of
+   the ground's colour) gets a disc ``pad_to_h`` times its height, through the H's own
+   perspective; a fiducial without one, the marker plus a one-cell margin.
+4. **Confidence**: H 0.55 + 0.45 × H score with an outline, 0.6 × score without; a decoded
+   marker 0.9; a platform 0.5 + 0.4 × mark score. Boxes below ``conf`` are dropped, overlapping
+   ones merged (the most confident kept). Class ``landing_pad``.
 
-Limits, as measured on flightrl's drawn pads (tests/test_detect_pad.py) and the sample flight:
-
-* **Scale**: the H must be ≳ 10 pixels across in the reduced image, ≳ 2 % of the frame width at
-  the default ``work_width=480`` (a pad of ≳ 45 px in a 960-px frame); raise ``work_width`` for
-  smaller pads (slower). A pad may fill at most about half the frame height.
-* **Perspective**: views down to about 45° off the pad's normal (the H foreshortened to ~0.7)
-  and mild keystone. Grazing views squash the notches until the H no longer passes.
-* **Lighting**: the H must be clearly brighter than the disc around it (≥ ``contrast`` levels,
-  default 40 of 255). Hard shadows across the H, glare or an over-exposed pad break it up. A
-  dark H on a light pad is not looked for.
-* **Clutter**: white letters, road markings, foam or roof fittings that happen to be H-shaped
-  can pass; without an enclosing outline their confidence stays ≤ 0.6. Only H pads are found:
-  plain circles or squares, "X" or numbered pads are not.
-* **Motion blur** wider than about a third of the H's bar merges the notches: missed frames.
+The measured limits are in the README (recall against size and tilt on the labelled set of
+``tools/pad_testset.py``).
 """
-
 from __future__ import annotations
 
 import math
@@ -44,6 +33,8 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
+from flightrl.ingest.detect.pad_outline import ellipse_box
+from flightrl.ingest.detect.platform import cross_score, ring_score
 from flightrl.ingest.detect.yolo import cpu_threads
 from flightrl.ingest.records import Box
 
@@ -70,30 +61,57 @@ _KERNEL_3X3 = np.ones((3, 3), np.uint8)
 
 @dataclass
 class PadDetectorConfig:
-    conf: float = 0.25
+    conf: float = 0.5
     """Minimum confidence of a reported pad."""
     work_width: int = 480
     """Width (about) of the reduced image of the coarse search; integer reduction factors only."""
-    contrast: float = 40.0
-    """Grey levels the H must stand above its neighbourhood."""
-    min_blob_px: int = 30
-    """Smallest H area in the reduced image (pixels)."""
-    pad_to_h: float = 2.0
-    """Pad diameter / H width assumed when no pad outline encloses the H."""
-    max_pad_to_h: float = 3.5
-    """Largest pad outline / H size accepted as the pad around an H."""
+    contrast: float = 22.0
+    """Grey levels a mark must stand above (or below) its neighbourhood."""
+    min_blob_px: int = 8
+    """Smallest mark area in the reduced image (pixels)."""
+    pad_to_h: float = 1.9
+    """Pad diameter / H height assumed when no pad outline encloses the H."""
+    max_pad_to_h: float = 3.6
+    """Largest pad outline / mark size accepted as the pad around a mark."""
     max_pads: int = 4
     """Most pads reported per frame (most confident first)."""
+    fiducials: bool = True
+    """Look for ArUco / AprilTag marked pads."""
+    platforms: bool = True
+    """Look for plain platforms with a centre cross or ring."""
     threads: int | None = None
     """Frames detected in parallel by ``detect``; None = the cores this process may use."""
 
 
+@dataclass(frozen=True)
+class Mark:
+    """A pad's central mark: its outline in full-resolution pixel indices, kind and score."""
+
+    kind: str
+    """``h``, ``fiducial``, ``cross`` or ``ring``."""
+    contour: np.ndarray
+    """(K, 1, 2) float32."""
+    score: float
+    axis: tuple[float, float] = (0.0, 1.0)
+    """Unit vector along an H's posts (image axes)."""
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        m = cv2.moments(cv2.convexHull(self.contour))
+        return m["m10"] / m["m00"], m["m01"] / m["m00"]
+
+    @property
+    def size(self) -> float:
+        _, _, w, h = cv2.boundingRect(self.contour)
+        return float(max(w, h))
+
+
 class PadDetector:
-    """Finds H landing pads; ``detect(frames) -> boxes per frame`` (pixels, class landing_pad)."""
+    """Finds landing pads; ``detect(frames) -> boxes per frame`` (pixels, class landing_pad)."""
 
     name = "pad"
 
-    def __init__(self, conf: float = 0.25, **options):
+    def __init__(self, conf: float = 0.5, **options):
         self.config = PadDetectorConfig(conf=conf, **options)
         self.settings = asdict(self.config)
         self._pool: ThreadPoolExecutor | None = None
@@ -113,135 +131,231 @@ class PadDetector:
         small = image
         if factor > 1:  # reduce first: the grey conversion then costs a factor² less
             small = cv2.resize(image, None, fx=1 / factor, fy=1 / factor, interpolation=cv2.INTER_AREA)
-        found = []
-        for h in self._h_candidates(_gray(small)):
-            box = self._pad_around(image, h.scaled(factor))
-            if box.confidence >= cfg.conf:
-                found.append(box)
-        return _suppress_overlaps(found, cfg.max_pads)
-
-    # --- 1 + 2: coarse search for H-shaped bright blobs ---------------------------------------------
-
-    def _h_candidates(self, small: np.ndarray) -> list[_H]:
-        cfg = self.config
-        block = _odd(max(15, small.shape[1] // 16))  # neighbourhood ≈ a pad's size at the largest
         # A light blur first: sensor noise, JPEG ringing and glints would otherwise each make
         # a blob, and the contour search costs per blob.
-        smooth = cv2.GaussianBlur(small, (3, 3), 0)
-        bright = cv2.adaptiveThreshold(
-            smooth, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, block, -cfg.contrast
-        )
-        # RETR_LIST, not EXTERNAL: the H lies inside a white rim, i.e. inside another blob.
-        contours, _ = cv2.findContours(bright, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
-        max_side = small.shape[0] // 2
-        candidates = []
-        for contour in contours:
-            if len(contour) < 6:  # specks and straight-edged slivers: most contours end here
+        smooth = cv2.GaussianBlur(_gray(small), (3, 3), 0)
+        block = _odd(max(15, smooth.shape[1] // 16))  # neighbourhood ≈ a mid-sized pad
+        marks: list[Mark] = []
+        quads: list[np.ndarray] = []
+        # Two levels: the reduced copy, and one half its size for marks too wide for the
+        # neighbourhood there (the mean inside a wide post is the post's own brightness).
+        coarse = cv2.resize(smooth, (smooth.shape[1] // 2, smooth.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        for level, scale, min_side in ((smooth, factor, 3), (coarse, 2 * factor, 10)):
+            for polarity in (1, -1):
+                mask = cv2.adaptiveThreshold(level, 255, cv2.ADAPTIVE_THRESH_MEAN_C,
+                                             cv2.THRESH_BINARY if polarity > 0 else cv2.THRESH_BINARY_INV, block,
+                                             -polarity * cfg.contrast)
+                # Every outline, holes too (CCOMP): the H lies inside a white rim, i.e. in a hole
+                # of another blob, and a ring is a blob with one hole.
+                contours, tree = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+                marks.extend(self._marks(contours, tree, mask, image, scale, polarity,
+                                         quads if polarity < 0 else None, min_side))
+        if cfg.fiducials and quads:
+            from flightrl.ingest.detect.fiducial import fiducial_marks
+
+            marks.extend(fiducial_marks(image, quads))
+        found = [self._pad_box(image, mark) for mark in _distinct(marks)]
+        return _suppress_overlaps([b for b in found if b is not None and b.confidence >= cfg.conf], cfg.max_pads)
+
+    # --- 1 + 2: coarse search for marks ---------------------------------------------------------
+
+    def _marks(self, contours, tree, mask: np.ndarray, image: np.ndarray, factor: int, polarity: int,
+               quads: list | None, min_side: int) -> list[Mark]:
+        cfg = self.config
+        max_side = mask.shape[0] // 2
+        counts = cv2.integral(mask // 255)
+        holes = _largest_holes(contours, tree)
+        marks, small = [], []
+        for i, contour in enumerate(contours):
+            if len(contour) < 4:  # specks and straight-edged slivers: most contours end here
                 continue
             x, y, w, h = cv2.boundingRect(contour)
-            if min(w, h) < 5 or max(w, h) > max_side or max(w, h) > 2.5 * min(w, h):
+            if max(w, h) < min_side or min(w, h) < 3 or max(w, h) > max_side or max(w, h) > 3 * min(w, h):
                 continue
             area = cv2.contourArea(contour)
-            if area < cfg.min_blob_px or not 0.12 < area / (w * h) < 0.8:
+            if area < cfg.min_blob_px or not 0.12 < area / (w * h) < 0.9:
                 continue
-            score = h_score(contour)
-            if score > 0:
-                candidates.append(_H.of(contour, score))
-            elif min(w, h) >= 12:
-                candidates.extend(self._h_in_opened(bright, (x, y, w, h)))
-        return _distinct(candidates)
+            if quads is not None and area / (w * h) > 0.4 and _is_quad(contour):
+                quads.append(_to_full(contour, factor))
+            if max(w, h) >= 12 or factor == 1:
+                mark = self._judge(_to_full(contour, factor), holes.get(i), factor)
+                if mark is None and min(w, h) >= 12:
+                    mark = self._h_in_opened(mask, (x, y, w, h), factor)
+                if mark is None and factor > 1 and max(w, h) < 24:
+                    small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # thin strokes: look closer
+            elif _notched(contour, area, i in holes):
+                small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # too small to judge here
+                mark = None
+            else:
+                mark = None
+            if mark is not None:
+                marks.append(mark)
+        # The small ones are judged again at full resolution, the most isolated first (a mark
+        # sits on a plain pad; texture has more blobs all round), a bounded number per frame.
+        small = sorted(c for c in small if c[0] <= MAX_SURROUND_FILL)[:MAX_SMALL]
+        marks.extend(m for _, rect in small if (m := self._at_full(image, rect, factor, polarity)) is not None)
+        return marks
 
-    def _h_in_opened(self, bright: np.ndarray, rect: tuple[int, int, int, int]) -> list[_H]:
-        """The H inside a blob that is not one itself (an empty list if none).
+    def _judge(self, contour: np.ndarray, hole: np.ndarray | None, factor: int) -> Mark | None:
+        """The outline as an H, or (for platforms) a cross or a ring; None if none of them."""
+        mark = _h_mark(contour)
+        if mark is not None or not self.config.platforms:
+            return mark
+        score = cross_score(contour)
+        if score > 0.3:
+            return Mark("cross", contour, score)
+        score = ring_score(contour, None if hole is None else _to_full(hole, factor))
+        return Mark("ring", contour, score) if score > 0.3 else None
+
+    def _at_full(self, image: np.ndarray, rect, factor: int, polarity: int) -> Mark | None:
+        """A small blob of the reduced image, outlined again at full resolution (Otsu in a window
+        around it, twice upsampled when tiny) and judged there."""
+        x, y, w, h = (v * factor for v in rect)
+        pad = max(w, h) // 2 + 2
+        x0, y0 = max(x - pad, 0), max(y - pad, 0)
+        window = _gray(image[y0 : y + h + pad, x0 : x + w + pad])
+        up = 2 if max(w, h) < 16 else 1
+        if up > 1:
+            window = cv2.resize(window, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC)
+        kind = cv2.THRESH_BINARY if polarity > 0 else cv2.THRESH_BINARY_INV
+        _, binary = cv2.threshold(window, 0, 255, kind | cv2.THRESH_OTSU)
+        contours, tree = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        holes = _largest_holes(contours, tree)
+        centre = ((x + w / 2 - x0) * up, (y + h / 2 - y0) * up)
+        # The blob itself: the largest outline of the window around its centre.
+        around = [i for i, c in enumerate(contours) if cv2.contourArea(c) >= 0.25 * w * h * up * up
+                  and cv2.pointPolygonTest(cv2.convexHull(c), centre, False) >= 0]
+        if not around:
+            return None
+        i = max(around, key=lambda k: cv2.contourArea(contours[k]))
+        to_image = np.float32([x0, y0])
+        hole = holes.get(i)
+        return self._judge((contours[i].astype(np.float32) + 0.5) / up - 0.5 + to_image,
+                           None if hole is None else ((hole.astype(np.float32) + 0.5) / up - 0.5 + to_image), 1)
+
+    def _h_in_opened(self, mask: np.ndarray, rect: tuple[int, int, int, int], factor: int) -> Mark | None:
+        """The H inside a blob that is not one itself (None if none).
 
         Pads often put the H close to a white ring; at low resolution the two touch and form one
         blob. A morphological opening cuts such thin bridges (and the ring, thinner than the
         H's strokes), so the blob is tried again once opened.
         """
         x, y, w, h = rect
-        window = cv2.morphologyEx(bright[y : y + h, x : x + w], cv2.MORPH_OPEN, _KERNEL_3X3)
+        window = cv2.morphologyEx(mask[y : y + h, x : x + w], cv2.MORPH_OPEN, _KERNEL_3X3)
         contours, _ = cv2.findContours(window, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE, offset=(x, y))
-        scored = [(h_score(c), c) for c in contours if cv2.contourArea(c) >= self.config.min_blob_px]
-        scored = [(score, c) for score, c in scored if score > 0]
-        if not scored:
-            return []
-        score, contour = max(scored, key=lambda sc: sc[0])
-        return [_H.of(contour, score)]
+        marks = [_h_mark(_to_full(c, factor)) for c in contours if cv2.contourArea(c) >= self.config.min_blob_px]
+        marks = [m for m in marks if m is not None]
+        return max(marks, key=lambda m: m.score) if marks else None
 
-    # --- 3: the pad around the H, at full resolution ------------------------------------------------
+    # --- 3 + 4: the pad around the mark, at full resolution --------------------------------------
 
-    def _pad_around(self, image: np.ndarray, h: _H) -> Box:
-        cfg = self.config
-        half = h.size * cfg.max_pad_to_h / 2 + 4
-        x0, y0 = max(int(h.cx - half), 0), max(int(h.cy - half), 0)
-        x1, y1 = min(int(h.cx + half) + 1, image.shape[1]), min(int(h.cy + half) + 1, image.shape[0])
-        window = cv2.GaussianBlur(_gray(image[y0:y1, x0:x1]), (3, 3), 0)
-        bright = cv2.adaptiveThreshold(
-            window,
-            255,
-            cv2.ADAPTIVE_THRESH_MEAN_C,
-            cv2.THRESH_BINARY,
-            _odd(max(15, h.size)),
-            -cfg.contrast,
-        )
-        # Every outline, inner ones (holes) included: a dark disc on a white surface shows up as
-        # the hole of the surface, a white-rimmed pad as the rim's outer edge.
-        contours, _ = cv2.findContours(bright, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
-        centre = (h.cx - x0, h.cy - y0)
-        pad, pad_side = None, 0
-        for contour in contours:
-            if len(contour) < 6:
-                continue
-            bx, by, bw, bh = cv2.boundingRect(contour)
-            side = max(bw, bh)
-            if not 1.2 * h.size <= side <= cfg.max_pad_to_h * h.size or side <= pad_side:
-                continue
-            if bx <= 0 or by <= 0 or bx + bw >= window.shape[1] or by + bh >= window.shape[0]:
-                continue  # cut by the window: something larger than a pad
-            if math.hypot(bx + bw / 2 - centre[0], by + bh / 2 - centre[1]) > 0.2 * side:
-                continue  # not centred on the H
-            if cv2.contourArea(contour) < 0.85 * cv2.contourArea(cv2.convexHull(contour)):
-                continue  # a pad's outline is convex (a disc or a square, seen in perspective)
-            pad, pad_side = (bx, by, bw, bh), side
-        if pad is not None:
-            bx, by, bw, bh = pad
-            return Box(
-                x0 + bx + bw / 2, y0 + by + bh / 2, float(bw), float(bh), 0.6 * h.score + 0.4, PAD_CLASS
-            )
-        # No outline: a disc pad_to_h times the H's width. The H's hull has the second moments
-        # of a w × h rectangle (std w/√12 along its width); a disc of diameter D seen through
-        # the same perspective spans ±D/2 = ±pad_to_h · √3 · std on each image axis.
-        half_w, half_h = cfg.pad_to_h * math.sqrt(3) * h.std_x, cfg.pad_to_h * math.sqrt(3) * h.std_y
-        return Box(h.cx, h.cy, 2 * half_w, 2 * half_h, 0.6 * h.score, PAD_CLASS)
+    def _pad_box(self, image: np.ndarray, mark: Mark) -> Box | None:
+        from flightrl.ingest.detect.pad_outline import pad_outline
+
+        platform = mark.kind in ("cross", "ring")
+        found = pad_outline(image, mark.contour, min_ratio=1.8 if platform else 1.15,
+                            max_ratio=5.5 if platform else self.config.max_pad_to_h)
+        if found is not None:
+            (x0, y0, x1, y1), _ = found
+            h = 0.55 + 0.45 * mark.score if mark.score >= MIN_H_SCORE else FALLBACK_CONFIDENCE * mark.score
+            confidence = {"h": h, "fiducial": 0.95}.get(mark.kind, 0.5 + 0.4 * mark.score)
+            return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, confidence, PAD_CLASS)
+        if mark.kind == "fiducial":
+            return _fiducial_box(mark)
+        if mark.kind != "h":
+            return None
+        return self._h_fallback(mark)
+
+    def _h_fallback(self, mark: Mark) -> Box:
+        """No outline: a disc ``pad_to_h`` times the H's height, seen through the H's perspective.
+
+        The H's minimum-area rectangle gives its height along the posts and its width across;
+        the disc spans ``pad_to_h`` heights along the posts and as many (typical) widths across.
+        """
+        (cx, cy), (rw, rh), degrees = cv2.minAreaRect(cv2.convexHull(mark.contour))
+        angle = math.radians(degrees)
+        along = abs(math.cos(angle) * mark.axis[0] + math.sin(angle) * mark.axis[1])  # rect width ∥ posts?
+        height, width = (rw, rh) if along > 0.707 else (rh, rw)
+        a = self.config.pad_to_h * height / 2
+        b = self.config.pad_to_h * width / H_WIDTH / 2
+        post_angle = math.atan2(mark.axis[1], mark.axis[0])
+        x0, y0, x1, y1 = ellipse_box(cx + 0.5, cy + 0.5, a, b, post_angle)
+        return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, FALLBACK_CONFIDENCE * mark.score, PAD_CLASS)
 
 
-@dataclass(frozen=True)
-class _H:
-    """An H found in an image: centre (continuous pixels: the image spans 0…W), size and spread
-    of its convex hull (pixels), score."""
+MIN_H_SCORE = 0.15
+"""An H scoring less is not reported even inside a pad outline (on karma.mp4 such outlines were
+rocks and surf)."""
+FALLBACK_CONFIDENCE = 0.45
+"""An H without a pad outline scores at most this: below the default ``conf``, so such boxes are
+reported only when asked for (on the labelled set they were mostly texture, not pads)."""
+H_WIDTH = 0.82
+"""A typical H's width / height (the fallback's assumption across the posts)."""
 
-    cx: float
-    cy: float
-    size: float
-    """Longest side of its bounding box."""
-    std_x: float
-    std_y: float
-    """Standard deviation of the hull's area along x and y."""
-    score: float
 
-    @classmethod
-    def of(cls, contour: np.ndarray, score: float) -> _H:
-        m = cv2.moments(cv2.convexHull(contour))
-        _, _, w, h = cv2.boundingRect(contour)
-        return cls(
-            m["m10"] / m["m00"] + 0.5, m["m01"] / m["m00"] + 0.5, float(max(w, h)),  # index → continuous
-            math.sqrt(m["mu20"] / m["m00"]), math.sqrt(m["mu02"] / m["m00"]), score,
-        )  # fmt: skip
+def _to_full(contour: np.ndarray, factor: int) -> np.ndarray:
+    """A reduced image's contour (pixel indices) in full-resolution pixel indices, float32."""
+    points = contour.astype(np.float32)
+    return points if factor == 1 else (points + 0.5) * factor - 0.5
 
-    def scaled(self, factor: int) -> _H:
-        """The same H in an image ``factor`` times larger."""
-        f = factor
-        return _H(self.cx * f, self.cy * f, self.size * f, self.std_x * f, self.std_y * f, self.score)
+
+SURROUND = 0.2
+"""The band checked around a candidate mark, as a fraction of its size on each side."""
+MAX_SURROUND_FILL = 0.25
+"""Most of that band the mask may cover: a mark's pad around it is plain."""
+MAX_SMALL = 8
+"""Most small blobs per level and polarity judged again at full resolution."""
+
+
+def _notched(contour: np.ndarray, area: float, has_hole: bool) -> bool:
+    """Whether a small blob could be a mark: an H or a cross has notches (solidity < 0.9), a ring
+    a hole; a plain blob has neither."""
+    return has_hole or area < 0.9 * cv2.contourArea(cv2.convexHull(contour))
+
+
+def _surround_fill(counts: np.ndarray, x: int, y: int, w: int, h: int) -> float:
+    """The fraction of the band around a blob's box the mask covers (``counts``: the mask's
+    integral image, 0/1 values); a mark on a plain pad has little there."""
+    g = max(1, int(SURROUND * max(w, h)))
+    x0, y0 = max(x - g, 0), max(y - g, 0)
+    x1, y1 = min(x + w + g, counts.shape[1] - 1), min(y + h + g, counts.shape[0] - 1)
+    outer = counts[y1, x1] - counts[y0, x1] - counts[y1, x0] + counts[y0, x0]
+    inner = counts[y + h, x + w] - counts[y, x + w] - counts[y + h, x] + counts[y, x]
+    band = (x1 - x0) * (y1 - y0) - w * h
+    return float(outer - inner) / band if band > 0 else 1.0
+
+
+def _is_quad(contour: np.ndarray) -> bool:
+    hull = cv2.convexHull(contour)
+    return len(cv2.approxPolyDP(hull, 0.08 * cv2.arcLength(hull, True), True)) == 4
+
+
+def _h_mark(contour: np.ndarray) -> Mark | None:
+    score, axis = h_fit(contour)
+    return Mark("h", contour, score, axis) if score > 0 else None
+
+
+def _largest_holes(contours, tree) -> dict[int, np.ndarray]:
+    """{outer contour index: its largest hole} from a RETR_CCOMP hierarchy."""
+    holes: dict[int, np.ndarray] = {}
+    if tree is None:
+        return holes
+    parents = tree[0][:, 3]
+    for i in np.flatnonzero(parents >= 0).tolist():
+        parent = int(parents[i])
+        if parent not in holes or len(contours[i]) > len(holes[parent]):
+            holes[parent] = contours[i]
+    return holes
+
+
+def _fiducial_box(mark: Mark) -> Box:
+    """A marker without a found outline: its corners and a margin of one cell (``mark.axis[0]``
+    cells across the marker) all round."""
+    points = mark.contour.reshape(-1, 2).astype(np.float64) + 0.5
+    centre = points.mean(0)
+    grown = centre + (points - centre) * (mark.axis[0] + 2) / mark.axis[0]
+    (x0, y0), (x1, y1) = grown.min(0), grown.max(0)
+    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, 0.9, PAD_CLASS)
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -253,61 +367,104 @@ def _odd(n: int) -> int:
 
 
 def h_score(contour: np.ndarray) -> float:
-    """How much an outline looks like an H: 1 for a perfect block H, 0 for anything else.
+    """How much an outline looks like an H: 1 for a perfect block H, 0 for anything else (``h_fit``)."""
+    return h_fit(contour)[0]
+
+
+def h_fit(contour: np.ndarray) -> tuple[float, tuple[float, float]]:
+    """(H score, unit vector along the posts) of an outline.
 
     An H is its convex hull (a quadrilateral) minus two rectangular notches, the gaps between
     the posts above and below the bar. So: a polygon of about 12 corners, exactly two deep
-    convexity defects, on opposite
-    sides of the centroid, of similar depth (the bar near the middle), each reaching ~0.38 of
-    the way across (to the bar), and a solidity near 0.58 (posts ~0.22 of the width). Each of
-    the last three, scored in [0, 1], multiplies the result. Rotation and scale do not matter;
-    perspective moves the bar off-centre and costs some score.
+    convexity defects, on opposite sides of the centroid, of similar depth (the bar near the
+    middle), each reaching ~0.38 of the way across (to the bar), and a solidity near 0.58
+    (posts ~0.22 of the width). Each of the last three, scored in [0, 1], multiplies the result.
+    Rotation and scale do not matter; perspective moves the bar off-centre and costs some score.
     """
+    none = 0.0, (0.0, 1.0)
     if len(contour) < 8:
-        return 0.0
+        return none
+    contour = contour.astype(np.float32) if contour.dtype != np.int32 else contour
     area = cv2.contourArea(contour)
     hull_area = cv2.contourArea(cv2.convexHull(contour))
     if area <= 0 or hull_area <= 0:
-        return 0.0
+        return none
     solidity = area / hull_area
     if not 0.35 <= solidity <= 0.85:
-        return 0.0
+        return none
     # 12 corners (8 at the least once pixelated): this rejects hourglass and bow-tie shapes,
     # whose two triangular notches would pass every test below.
     if len(cv2.approxPolyDP(contour, 0.02 * cv2.arcLength(contour, True), True)) < 8:
-        return 0.0
+        return none
+    # Its hull is a quadrilateral (a rectangle in perspective): an arrow's is a pentagon, a
+    # cross's an octagon.
+    hull = cv2.convexHull(contour)
+    if len(cv2.approxPolyDP(hull, 0.05 * cv2.arcLength(hull, True), True)) != 4:
+        return none
+    as_int = np.round(contour).astype(np.int32) if contour.dtype != np.int32 else contour
     try:
-        defects = cv2.convexityDefects(contour, cv2.convexHull(contour, returnPoints=False))
+        defects = cv2.convexityDefects(as_int, cv2.convexHull(as_int, returnPoints=False))
     except cv2.error:  # self-intersecting outline of a noisy blob
-        return 0.0
+        return none
     if defects is None:
-        return 0.0
+        return none
     depth = defects[:, 0, 3] / 256.0  # fixed point, 8 fractional bits
     deep = defects[depth > 0.15 * math.sqrt(hull_area), 0]
     if len(deep) != 2:
-        return 0.0
-    points = contour.reshape(-1, 2).astype(np.float64)
-    m = cv2.moments(contour)
+        return none
+    points = as_int.reshape(-1, 2).astype(np.float64)
+    m = cv2.moments(as_int)
     centroid = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
     mouths = [(points[s] + points[e]) / 2 for s, e, _, _ in deep]  # middle of each hull edge
     to_a, to_b = mouths[0] - centroid, mouths[1] - centroid
     cosine = float(np.dot(to_a, to_b)) / max(math.hypot(*to_a) * math.hypot(*to_b), 1e-9)
     if cosine > -0.8:  # the two notches must face away from each other
-        return 0.0
-    height = math.hypot(*(mouths[0] - mouths[1]))  # across the bar
+        return none
+    across = mouths[0] - mouths[1]
+    height = math.hypot(*across)  # across the bar
+    # The bar lies across the middle: the notches' mouths sit either side of the centroid, at
+    # similar distances (an arrow's or a flag's notches both sit near one end).
+    if abs(math.hypot(*to_a) - math.hypot(*to_b)) > 0.25 * height:
+        return none
     d = deep[:, 3] / 256.0
     symmetry = float(d.min() / d.max())
     depth_term = max(0.0, 1.0 - abs(d.mean() / max(height, 1e-9) - H_NOTCH_DEPTH) / 0.2)
     solidity_term = max(0.0, 1.0 - abs(solidity - H_SOLIDITY) / 0.3)
-    return symmetry * depth_term * solidity_term
+    score = symmetry * depth_term * solidity_term
+    if score > 0:
+        score *= max(0.0, min(1.0, (point_symmetry(as_int) - 0.6) / 0.25))
+    return score, (float(across[0] / height), float(across[1] / height))
 
 
-def _distinct(candidates: list[_H]) -> list[_H]:
-    """One candidate per H: the same H is often found both alone and inside its opened rim."""
-    kept: list[_H] = []
-    for h in sorted(candidates, key=lambda c: -c.score):
-        if all(math.hypot(h.cx - k.cx, h.cy - k.cy) > 0.3 * max(h.size, k.size) for k in kept):
-            kept.append(h)
+def point_symmetry(contour: np.ndarray, side: int = 32) -> float:
+    """IoU of a shape with itself turned half a turn about its centroid: an H (or a cross, a
+    ring) is ~1 and stays near it in perspective; an arrow or a flag is not."""
+    points = contour.reshape(-1, 2).astype(np.float64)
+    m = cv2.moments(contour)
+    centroid = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+    reach = np.abs(points - centroid).max() + 1
+    scaled = (points - centroid) * (side / 2 - 1) / reach + (side - 1) / 2
+    shape = np.zeros((side, side), np.uint8)
+    cv2.fillPoly(shape, [np.round(scaled * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
+    turned = np.zeros_like(shape)
+    cv2.fillPoly(turned, [np.round((side - 1 - scaled) * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
+    union = np.count_nonzero(shape | turned)
+    return np.count_nonzero(shape & turned) / union if union else 0.0
+
+
+def _distinct(marks: list[Mark]) -> list[Mark]:
+    """One mark per pad: the same H is often found alone, inside its opened rim and in both
+    polarities' masks; a decoded fiducial outranks any H-like blob in its code."""
+    kept: list[Mark] = []
+    rank = {"fiducial": 2.0, "h": 1.0}
+
+    def order(m: Mark) -> float:  # a decoded marker first, then a fair H, then the rest by score
+        return m.score + (rank.get(m.kind, 0.0) if m.kind != "h" or m.score >= 0.3 else 0.0)
+
+    for mark in sorted(marks, key=lambda m: -order(m)):
+        c, s = mark.centre, mark.size
+        if all(math.hypot(c[0] - k.centre[0], c[1] - k.centre[1]) > 0.3 * max(s, k.size) for k in kept):
+            kept.append(mark)
     return kept
 
 

@@ -1,0 +1,101 @@
+"""Fiducial-marked pads: ArUco and AprilTag markers of OpenCV's dictionaries (``cv2.aruco``).
+
+The pad detector's coarse search hands over the dark quadrilaterals it met (a marker's black
+border and the black cells joined to it form one); each is cut out at full resolution with a
+margin, enlarged to about ``DECODE_PX`` pixels when small, and decoded there with
+``cv2.aruco.ArucoDetector.detectMarkersMultiDict`` against ``DICTIONARIES``. Decoding a few
+windows costs far less than running the marker detector over whole frames, and a decoded code
+is a near-certain pad: random texture does not carry a valid codeword of these families.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import cv2
+import numpy as np
+
+from flightrl.ingest.detect.pad_styles import FIDUCIAL_DICTIONARIES
+
+DICTIONARIES = FIDUCIAL_DICTIONARIES
+"""4×4, 5×5 and 6×6 ArUco and AprilTag 36h11: the common families on printed landing pads."""
+DECODE_PX = 96
+"""Markers smaller than this (pixels across) are enlarged to it before decoding."""
+MAX_WINDOWS = 24
+"""Most candidate windows decoded per frame (largest first)."""
+
+_local = threading.local()
+
+
+def _detector() -> tuple[cv2.aruco.ArucoDetector, list[int]]:
+    """One detector per thread (OpenCV's detector objects are not thread-safe), and each
+    dictionary's marker side in cells (code and black border)."""
+    if not hasattr(_local, "detector"):
+        dictionaries = [cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)) for name in DICTIONARIES]
+        params = cv2.aruco.DetectorParameters()
+        params.minMarkerPerimeterRate = 0.2
+        params.maxMarkerPerimeterRate = 4.0
+        params.adaptiveThreshWinSizeMin, params.adaptiveThreshWinSizeMax = 7, 37
+        params.adaptiveThreshWinSizeStep = 10
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.errorCorrectionRate = 0.6
+        detector = cv2.aruco.ArucoDetector(dictionaries[0], params)
+        detector.setDictionaries(dictionaries)
+        _local.detector = detector
+        _local.cells = [d.markerSize + 2 for d in dictionaries]
+    return _local.detector, _local.cells
+
+
+def _marker_like(gray: np.ndarray, quad: np.ndarray) -> bool:
+    """A cheap look before decoding: a marker is a dark square with light cells inside it and a
+    light margin around it."""
+    x, y, w, h = cv2.boundingRect(np.round(quad).astype(np.int32))
+    g = max(2, max(w, h) // 6)
+    x0, y0 = max(x - g, 0), max(y - g, 0)
+    window = gray[y0 : y + h + g, x0 : x + w + g]
+    inside = np.zeros(window.shape, np.uint8)
+    cv2.fillPoly(inside, [np.round(quad.reshape(-1, 2) - [x0, y0]).astype(np.int32)], 1)
+    margin = cv2.dilate(inside, np.ones((2 * g + 1, 2 * g + 1), np.uint8)) - inside
+    core = cv2.erode(inside, np.ones((3, 3), np.uint8))
+    core_px = cv2.countNonZero(core)
+    if not cv2.countNonZero(margin) or not core_px:
+        return False
+    light = cv2.mean(window, margin)[0]
+    dark = cv2.minMaxLoc(window, core)[0]
+    if light - dark < 40:
+        return False
+    cells = cv2.countNonZero(((window > (light + dark) / 2) & (core > 0)).astype(np.uint8)) / core_px
+    return 0.1 < cells < 0.8
+
+
+def fiducial_marks(image: np.ndarray, quads: list[np.ndarray]):
+    """Marks (``pad.Mark``, kind ``fiducial``) of the markers decoded in the windows of ``quads``
+    ((K, 1, 2) full-resolution outlines) of ``image`` (RGB or grey). ``axis[0]`` of each mark holds the
+    marker's side in cells."""
+    from flightrl.ingest.detect.pad import Mark
+
+    detector, cells = _detector()
+    marks: list[Mark] = []
+    tried: list[tuple[float, float, float]] = []
+    for quad in sorted(quads, key=cv2.contourArea, reverse=True)[:MAX_WINDOWS]:
+        x, y, w, h = cv2.boundingRect(np.round(quad).astype(np.int32))
+        cx, cy, side = x + w / 2, y + h / 2, max(w, h)
+        if any(abs(cx - tx) < 0.2 * ts and abs(cy - ty) < 0.2 * ts and 0.7 < side / ts < 1.4 for tx, ty, ts in tried):
+            continue  # the same quadrilateral, found again at the other level
+        tried.append((cx, cy, side))
+        if any(cv2.pointPolygonTest(m.contour, (cx, cy), False) >= 0 for m in marks):
+            continue  # a window inside a marker already decoded
+        margin = side // 3 + 4
+        x0, y0 = max(x - margin, 0), max(y - margin, 0)
+        window = image[y0 : y + h + margin, x0 : x + w + margin]
+        window = cv2.cvtColor(window, cv2.COLOR_RGB2GRAY) if window.ndim == 3 else window
+        if not _marker_like(window, quad - np.float32([x0, y0])):
+            continue
+        scale = max(1.0, DECODE_PX / max(side, 1))
+        if scale > 1:
+            window = cv2.resize(window, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+        corners, ids, _, which = detector.detectMarkersMultiDict(window)
+        for corner, index in zip(corners, np.asarray(which).reshape(-1), strict=False):
+            points = (corner.reshape(-1, 1, 2) + 0.5) / scale - 0.5 + np.float32([x0, y0])
+            marks.append(Mark("fiducial", points.astype(np.float32), 1.0, (float(cells[int(index)]), 0.0)))
+    return marks

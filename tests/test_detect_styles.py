@@ -1,0 +1,82 @@
+"""The pad detector on pads of every common style, rendered onto real aerial frames with exact
+boxes (``flightrl.ingest.detect.pad_styles``; the full labelled set is ``tools/pad_testset.py``),
+and on pad-free real frames (false detections counted)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+
+import numpy as np
+import pytest
+
+from flightrl.ingest.detect import make_detector
+from flightrl.ingest.detect.pad_styles import (
+    PAD_STYLES,
+    SceneParams,
+    pad_homography,
+    pad_texture,
+    place_pad,
+    render_scene,
+)
+from tests.conftest import REPO, SHARED_DATA, shared_file
+
+
+def load_testset_tool():
+    spec = importlib.util.spec_from_file_location("pad_testset", REPO / "tools" / "pad_testset.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["pad_testset"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("style", PAD_STYLES)
+def test_a_placed_pad_covers_exactly_its_box(style):
+    rng = np.random.default_rng(1)
+    pad = pad_texture(style, rng)
+    pad.rgba[..., :3] = 255
+    if style in ("h_dark_square", "h_light_square", "fiducial", "platform_square"):
+        pad.rgba[..., 3] = 255  # square pads: the whole texture is the pad
+    else:  # round pads: the disc (a plain round platform's alpha)
+        pad.rgba[..., 3] = pad_texture("platform_disc", np.random.default_rng(1)).rgba[..., 3]
+    for yaw, tilt in ((0, 0), (30, 25), (75, 50)):
+        frame = np.zeros((300, 400, 3), np.uint8)
+        box = place_pad(frame, pad, pad_homography(256, 90, yaw, tilt, (200.3, 150.6)))
+        ys, xs = np.nonzero(frame[..., 0] > 127)
+        painted = [(xs.min() + xs.max() + 1) / 2, (ys.min() + ys.max() + 1) / 2, np.ptp(xs) + 1, np.ptp(ys) + 1]
+        np.testing.assert_allclose(box, painted, atol=1.5)
+
+
+def test_scenes_are_jpeg_frames_of_the_asked_size():
+    params = SceneParams("fiducial", 80.0, 10.0, 20.0, 8.0, (300.0, 200.0), 1.0, 1.0, 0.6, 0.8, 4.0, 30.0, 2.0, 70)
+    frame, box = render_scene(np.full((480, 960, 3), 120, np.uint8), params, np.random.default_rng(0))
+    assert frame.shape == (480, 960, 3) and frame.dtype == np.uint8
+    assert 70 <= max(box[2], box[3]) <= 81 and abs(box[0] - 300) < 5 and abs(box[1] - 200) < 5
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_every_style_is_found_on_real_aerial_frames(tmp_path):
+    shared_file("real/auair_subset")
+    tool = load_testset_tool()
+    frames = tool.build(tmp_path / "set", per_style=16, seed=11)
+    results = tool.score(make_detector("pad"), tmp_path / "set", frames)
+    print(tool.report(results, None))
+    scoped = [r for r in results if tool.in_scope(r)]
+    by_style = {s: np.mean([r["hit"] for r in scoped if r["style"] == s]) for s in PAD_STYLES}
+    # Floors a little under what this set measured; the README has the full set's figures.
+    assert np.mean([r["hit"] for r in scoped]) >= 0.4
+    assert by_style["fiducial"] >= 0.7 and by_style["h_dark_disc"] >= 0.4 and by_style["h_dark_square"] >= 0.4
+    hits, false = sum(r["hit"] for r in results), sum(r["false"] for r in results)
+    assert hits / (hits + false) >= 0.9  # precision
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_no_pads_on_the_real_aerial_frames_without_any():
+    shared_file("real/auair_subset")
+    tool = load_testset_tool()
+    counts = tool.false_on_real(make_detector("pad"), SHARED_DATA)
+    print(counts)
+    assert counts["AU-AIR"] == (0, 80)
+    assert counts["karma.mp4"][1] == 362 and counts["karma.mp4"][0] <= 2
