@@ -262,14 +262,18 @@ class TargetSource:
     def targets(self, rows: list[int], images: list[np.ndarray]) -> list[np.ndarray]:
         rows_out = []
         for boxes, size in self.boxes(rows, images):
+            if getattr(self.detector, "one_target", False):  # --detector track: its box is the target
+                rows_out.append(normalised_target(boxes[0] if boxes else None, size))
+                continue
             rows_out.append(normalised_target(self.tracker.update(boxes, size), size))
         return rows_out
 
 
-def resolve_detector(name: str | None, has_logged: bool, *, weights, classes, int8=None):
+def resolve_detector(name: str | None, has_logged: bool, *, weights, classes, int8=None, **target):
     """(detector to run or None, name recorded); fails before any frame is written.
 
     ``int8``: ``detect.Int8Options`` to run YOLO as its cached INT8 copy (quantised here if absent).
+    ``target``: ``init_box`` and ``init_time`` for the ``track`` detector.
     """
     if name is None:  # auto: the recording's own boxes when it has them
         name = "log" if has_logged else "none"
@@ -279,7 +283,7 @@ def resolve_detector(name: str | None, has_logged: bool, *, weights, classes, in
     from flightrl.ingest.detect import make_detector
 
     try:
-        return make_detector(name, weights=weights, classes=classes, int8=int8), name
+        return make_detector(name, weights=weights, classes=classes, int8=int8, **target), name
     except ImportError as err:  # a detector whose module (or its dependency) is not installed
         raise ConfigError(f"the {name} detector is not available ({err})", where="--detector",
                           fix="use --detector log or none") from err
@@ -314,6 +318,10 @@ class IngestOptions:
     """Run YOLO as a static INT8 copy of ``weights``, calibrated on frames sampled during pass 1."""
     int8_cache: str | Path | None = None
     """Folder of cached INT8 models; None: ``~/.cache/flightrl/int8``."""
+    init_box: tuple[float, float, float, float] | None = None
+    """For detector track: the target's box (x, y of its top-left corner, width, height; pixels)."""
+    init_time: float = 0.0
+    """For detector track: seconds from the flight's first frame to the frame ``init_box`` is on."""
     fixed_angles: tuple[float, float] = schema.DEFAULT_FIXED_ANGLES_DEG
     """(yaw, pitch) in degrees for every frame of a recording without gimbal angles."""
     hfov_deg: float | None = None
@@ -422,7 +430,8 @@ def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: Sy
             calibration_frames=lambda: [decode_frame(r, where) for r in calibration.items()],
             cache_dir=options.int8_cache, progress=options.progress)
     run_detector, detector_name = resolve_detector(options.detector, bool(logged), weights=options.weights,
-                                                   classes=options.classes, int8=int8_options)
+                                                   classes=options.classes, int8=int8_options,
+                                                   init_box=options.init_box, init_time=options.init_time)
     sync = synchronize(camera.times, gimbal=gimbal_records, commands=commands, aircraft=aircraft,
                        detections=logged if run_detector is None else (), config=sync_config, where=where)
     sync.video_offset = getattr(src, "offset_info", None)
@@ -445,6 +454,10 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
     with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=options.repo_id, task=task,
                        overwrite=options.overwrite, aircraft=sync.aircraft is not None) as writer, \
             _progress_bar(sync.num_frames, options.progress) as bar:
+        if getattr(targets.detector, "one_target", False):  # --detector track: a pass over the flight first
+            frames = in_row_order(read_images_again(*image_source(src, source_path, topics)), sync.frame_index)
+            targets.detector.follow(((row, decode_frame(r, where)) for row, r in frames),
+                                    sync.tick_time - sync.tick_time[0])
         target_rows = write_frames(writer, read_images_again(*image_source(src, source_path, topics)), sync, state,
                                    action, targets, camera.size, where, bar)
         selection = src.selection()
