@@ -25,9 +25,11 @@ class EnvConfig:
     reward_mode: str = "4"
     """Reward table row: table2 | 1 … 7 (SPEC §3)."""
     wind: str = "continuous"
-    """Disturbance: none | single | continuous | mixed (SPEC §4)."""
+    """Disturbance: none | single | continuous | mixed (SPEC §4) | recorded | fitted (the dataset's measured
+    camera shake replayed, or drawn from its fitted model; `flightrl fidelity DATASET --update` measures it)."""
     path: str = "square"
-    """Target motion: square | random | recorded | circle | figure8 (SPEC §5)."""
+    """Target motion: square | random | recorded | circle | figure8 (SPEC §5) | fitted (new tracks with the recorded
+    target's motion spectrum)."""
     episode_steps: int | None = None
     """Truncation (steps); None → one lap of the square path at target_speed_mps."""
     terminate_on_engage: bool | None = None
@@ -77,7 +79,7 @@ class EnvConfig:
     hold_steps: int = 500
     """Modes 5-7: consecutive held steps that earn the +10 bonus."""
     recorded_episode: int | None = None
-    """Path ``recorded``: the dataset episode to replay; None → a random one each reset."""
+    """Path ``recorded`` (and wind recorded | fitted): the dataset episode to replay; None → a random one each reset."""
 
     # --- wind (SPEC §4) ---
     wind_force_n: float = 5.0
@@ -94,6 +96,8 @@ class EnvConfig:
     """Position-hold damping ratio (1 = critical: recovers in ~1.5 s without overshoot)."""
     gimbal_jitter_dps_per_n: float = 1.0
     """Gimbal jitter rate per newton of wind (deg/s per N): the stabiliser's residual."""
+    disturbance_scale: float = 1.0
+    """Wind recorded | fitted: the measured camera disturbance times this (1 = as recorded)."""
 
     # --- detector ---
     detection_noise: bool = True
@@ -195,7 +199,7 @@ def _check_numbers(cfg: EnvConfig) -> None:
         if not getattr(cfg, name) > 0:
             raise bad(name, "must be positive", "give a number > 0")
     for name in ("response_tau_s", "target_speed_mps", "random_speed_max_mps", "wind_force_n", "gust_force_n",
-                 "hold_radius_m", "hold_damping_ratio", "gimbal_jitter_dps_per_n"):
+                 "hold_radius_m", "hold_damping_ratio", "gimbal_jitter_dps_per_n", "disturbance_scale"):
         if not getattr(cfg, name) >= 0:
             raise bad(name, "must not be negative", "give a number >= 0")
     if cfg.target_speed_mps == 0 and cfg.path in ("square", "circle", "figure8"):

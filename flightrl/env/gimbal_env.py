@@ -75,7 +75,7 @@ class GimbalTrackEnv(gymnasium.Env):
         self._inputs = []
         self._draw_inputs(0)
         s = initial_state(float(plan.yaw0), float(plan.pitch0), int(plan.horizon), SCALAR)
-        tx, ty, _, _, _, miss, ju, jv = self._inputs[0]
+        tx, ty, _, _, _, miss, ju, jv, _, _ = self._inputs[0]
         sense(s, tx, ty, miss, ju, jv, self.params, SCALAR)
         self._state = s
         return observe(s, self.params), self._info()

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from flightrl.env import camera, noise, rewards, target, wind
+from flightrl.env import camera, disturbance, noise, rewards, target, wind
 from flightrl.env.config import EnvConfig
 from flightrl.env.detection import DetectorNoise, detector_missing, jitter, target_in_image
 from flightrl.env.geometry import aim_point, gimbal_pose
@@ -58,6 +58,8 @@ class SimParams:
     weights: rewards.RewardWeights
     terminate_on_engage: bool
     terminate_on_out_of_frame: bool
+    camera_disturbance: bool = False
+    """wind recorded | fitted: the gimbal's jitter is the step's disturbance input, not the wind force's."""
 
     @classmethod
     def from_config(cfg: type, config: EnvConfig, detector_noise: DetectorNoise) -> SimParams:
@@ -71,7 +73,8 @@ class SimParams:
                    half_pad=c.pad_size_m / 2.0, engage_radius=c.engage_radius_m, hold_radius=c.hold_radius_m,
                    hold_steps=c.hold_steps, noise=detector_noise, mode=c.reward_mode,
                    weights=rewards.REWARD_TABLE[c.reward_mode], terminate_on_engage=bool(c.terminate_on_engage),
-                   terminate_on_out_of_frame=bool(c.terminate_on_out_of_frame))
+                   terminate_on_out_of_frame=bool(c.terminate_on_out_of_frame),
+                   camera_disturbance=disturbance.is_disturbance(c.wind))
 
 
 _NO_MOTION = np.zeros(2)
@@ -127,6 +130,9 @@ class StepInputs(NamedTuple):
     miss_draw: np.ndarray
     jitter_u: np.ndarray
     jitter_v: np.ndarray
+    dist_yaw: np.ndarray
+    """wind recorded | fitted: the camera's disturbance rate (deg/s) about the yaw axis (else 0)."""
+    dist_pitch: np.ndarray
 
 
 class World:
@@ -143,15 +149,14 @@ class World:
         self.center = (float(nominal_aim[0]), float(nominal_aim[1]))
         self.gust_steps = max(1, round(c.gust_duration_s * c.fps))
         self.tracks: list[target.RecordedTrack] = []
+        self.fitted_path = None
+        if c.path in ("recorded", "fitted"):
+            tracks = self._recorded_tracks(flight, where)
+            if c.path == "fitted":
+                self.fitted_path = target.FittedPath.from_tracks(tracks, c.fps)
+            else:
+                self.tracks = tracks
         if c.path == "recorded":
-            if flight is None:
-                raise DatasetError("path 'recorded' needs a dataset", where=where, fix="pass dataset=DIR")
-            meta = flight.metadata
-            self.tracks = target.recorded_tracks(flight, altitude_m=meta.altitude_m, hfov_deg=meta.camera.hfov_deg)
-            if not self.tracks:
-                raise DatasetError("path 'recorded' needs an episode with at least 2 frames where the target is boxed; "
-                                   "this dataset has none", where=where,
-                                   fix="ingest with a detector (--detector log|pad|yolo), or choose another path")
             if c.recorded_episode is not None and c.recorded_episode not in [t.episode for t in self.tracks]:
                 raise DatasetError(f"episode {c.recorded_episode} has no usable target boxes",
                                    where="recorded_episode",
@@ -163,8 +168,12 @@ class World:
             self.track_horizon = np.minimum(self.track_len - 1, c.episode_steps)
             self.track_yaw0 = np.array([t.start_yaw_deg for t in self.tracks])
             self.track_pitch0 = np.clip([t.start_pitch_deg for t in self.tracks], *c.pitch_limits_deg)
+            self.track_episode = np.array([t.episode for t in self.tracks], dtype=np.int64)
         self.gusts = wind.has_gusts(c.wind)
         self.continuous = wind.has_continuous(c.wind)
+        self.recorded_rates = self.fitted_bank = None
+        if disturbance.is_disturbance(c.wind):
+            self._load_disturbance(flight, where)
         # Gust moments are fixed by the path and horizon; only their directions are drawn.
         self.gust_schedule = self._gust_schedule(c.episode_steps)
         # Square, circle and figure-eight are the same every episode: computed once, looked up per step.
@@ -173,6 +182,41 @@ class World:
             self.fixed_path = self.target_xy(None, np.arange(c.episode_steps + 1))
         if self.tracks:
             self.track_gusts = np.stack([self._gust_schedule(h) for h in self.track_horizon])
+
+    def _recorded_tracks(self, flight, where: str) -> list[target.RecordedTrack]:
+        path = self.config.path
+        if flight is None:
+            raise DatasetError(f"path {path!r} needs a dataset", where=where, fix="pass dataset=DIR")
+        meta = flight.metadata
+        tracks = target.recorded_tracks(flight, altitude_m=meta.altitude_m, hfov_deg=meta.camera.hfov_deg)
+        if not tracks:
+            raise DatasetError(f"path {path!r} needs an episode with at least 2 frames where the target is boxed; "
+                               "this dataset has none", where=where,
+                               fix="ingest with a detector (--detector log|pad|yolo), or choose another path")
+        return tracks
+
+    def _load_disturbance(self, flight, where: str) -> None:
+        """wind recorded | fitted: the dataset's measured series or fitted models, and which row each track uses."""
+        from flightrl.dataset.disturbance import require_disturbance
+
+        c = self.config
+        if flight is None:
+            raise DatasetError(f"wind {c.wind!r} needs a dataset", where=where, fix="pass dataset=DIR")
+        found = require_disturbance(flight, f"wind {c.wind!r}")
+        if c.wind == "recorded":
+            self.recorded_rates = disturbance.RecordedTable.from_disturbance(found, c.dt)
+        else:
+            self.fitted_bank = disturbance.FittedBank.from_models(found.episodes)
+        self.disturbance_rows = len(found.bounds)
+        if c.recorded_episode is not None and not 0 <= c.recorded_episode < self.disturbance_rows:
+            raise DatasetError(f"episode {c.recorded_episode} is not in the dataset", where="recorded_episode",
+                               fix=f"choose one of 0 … {self.disturbance_rows - 1}")
+
+    def disturbance_row(self, plan: Plan):
+        """The dataset episode whose disturbance an episode replays (path recorded: its track's episode)."""
+        if self.config.path == "recorded":
+            return self.track_episode[plan.episode]
+        return plan.episode
 
     def _gust_schedule(self, horizon: int) -> np.ndarray:
         c = self.config
@@ -185,7 +229,8 @@ class World:
         key = np.asarray(key, dtype=np.uint64)
         shape = key.shape
         gusts = self.gust_schedule.shape[-1] if self.gusts else 0
-        needs_draws = gusts or c.path in ("random", "recorded")
+        picks_disturbance = disturbance.is_disturbance(c.wind) and c.path != "recorded"
+        needs_draws = gusts or c.path in ("random", "recorded") or picks_disturbance
         u = noise.reset_uniforms(key, gusts) if needs_draws else None
         if c.path == "random":
             start, velocity = target.random_start(u[..., noise.START_X], u[..., noise.START_Y],
@@ -209,6 +254,10 @@ class World:
         else:  # one env (the single env's reset: cheap constants)
             episode, horizon, yaw0, pitch0 = 0, c.episode_steps, c.nominal_yaw_deg, c.nominal_pitch_deg
             starts = self.gust_schedule
+        if picks_disturbance:  # the recorded episode whose disturbance this episode replays or draws from
+            episode = np.full(shape, c.recorded_episode) if c.recorded_episode is not None else \
+                np.minimum((u[..., noise.EPISODE_PICK] * self.disturbance_rows).astype(np.int64),
+                           self.disturbance_rows - 1)
         if gusts:
             heading = 2.0 * np.pi * u[..., noise.RESET_CHANNELS:]
             gust_cos, gust_sin = np.cos(heading), np.sin(heading)
@@ -216,8 +265,8 @@ class World:
             gust_cos = gust_sin = np.zeros(np.shape(starts))
         return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, gust_cos, gust_sin)
 
-    def target_xy(self, plan: Plan, t):
-        """The target's ground position at step(s) t, from the path's pure function."""
+    def target_xy(self, plan: Plan, t, key=None):
+        """The target's ground position at step(s) t, from the path's pure function (``fitted``: of the key too)."""
         c = self.config
         t_s = np.asarray(t) * c.dt
         if c.path == "square":
@@ -230,6 +279,8 @@ class World:
                                         speed_mps=c.target_speed_mps)
         elif c.path == "figure8":
             tx, ty = target.figure8_path(t_s, center=self.center, side_m=self.side_m, speed_mps=c.target_speed_mps)
+        elif c.path == "fitted":
+            tx, ty = self.fitted_path.xy(key, t_s, center=self.center)
         else:  # recorded
             frame = np.minimum(t, self.track_len[plan.episode] - 1)
             xy = self.track_xy[plan.episode, frame]
@@ -243,7 +294,7 @@ class World:
         if self.fixed_path is not None and np.max(t) < len(self.fixed_path[0]):
             tx, ty = self.fixed_path[0][t], self.fixed_path[1][t]
         else:
-            tx, ty = self.target_xy(plan, t)
+            tx, ty = self.target_xy(plan, t, key)
         u = noise.step_uniforms(key, t)
         zeros = np.zeros(t.shape)
         if self.continuous:
@@ -255,8 +306,21 @@ class World:
             gx, gy = wind.gust_force(t, plan.gust_starts, self.gust_steps, plan.gust_cos, plan.gust_sin,
                                      c.gust_force_n)
             fx, fy = fx + gx, fy + gy
+        dist_yaw, dist_pitch = self._disturbance(key, plan, t)
         return StepInputs(tx, ty, fx, fy, fz, u[..., noise.MISS], u[..., noise.JITTER_U],
-                          u[..., noise.JITTER_V])
+                          u[..., noise.JITTER_V], dist_yaw, dist_pitch)
+
+    def _disturbance(self, key, plan: Plan, t):
+        """(yaw, pitch) camera disturbance rates at step(s) t: zeros but for wind recorded | fitted."""
+        if self.recorded_rates is None and self.fitted_bank is None:
+            return np.zeros(t.shape), np.zeros(t.shape)
+        row = self.disturbance_row(plan)
+        if self.recorded_rates is not None:
+            rates = self.recorded_rates.rates(row, t)
+        else:
+            rates = disturbance.fitted_rates(self.fitted_bank, row, key, t * self.config.dt)
+        rates = rates * self.config.disturbance_scale
+        return rates[..., 0], rates[..., 1]
 
 
 def initial_state(yaw0, pitch0, horizon, xp=ARRAY) -> SimState:
@@ -302,7 +366,7 @@ def sense(s: SimState, tx, ty, miss_draw, jitter_u, jitter_v, p: SimParams, xp=A
 
 def advance(s: SimState, action_yaw, action_pitch, inputs, p: SimParams, xp=ARRAY):
     """Apply one action (in [−1, 1]) for one control period; returns (reward, terminated, truncated)."""
-    tx, ty, fx, fy, fz, miss_draw, jitter_u, jitter_v = inputs
+    tx, ty, fx, fy, fz, miss_draw, jitter_u, jitter_v, dist_yaw, dist_pitch = inputs
     action_yaw, action_pitch = xp.clip(action_yaw, -1.0, 1.0), xp.clip(action_pitch, -1.0, 1.0)
     prev_dist = s.dist
     # The airframe drifts in the wind around its hover point; the same wind shakes the gimbal.
@@ -313,7 +377,10 @@ def advance(s: SimState, action_yaw, action_pitch, inputs, p: SimParams, xp=ARRA
                                      damping=p.damping)
         s.dz, s.vz = wind.hover_step(s.dz, s.vz, fz, dt=p.hover_dt, mass=p.mass, stiffness=p.stiffness,
                                      damping=p.damping)
-    s.jitter_yaw_dps, s.jitter_pitch_dps = wind.jitter_rates(fx, fy, p.jitter_gain)
+    if p.camera_disturbance:  # the recording's own disturbance: no force, the camera's measured shake
+        s.jitter_yaw_dps, s.jitter_pitch_dps = dist_yaw, dist_pitch
+    else:
+        s.jitter_yaw_dps, s.jitter_pitch_dps = wind.jitter_rates(fx, fy, p.jitter_gain)
     s.cmd_yaw_dps, s.cmd_pitch_dps = action_yaw * p.max_rate, action_pitch * p.max_rate
     yaw0, pitch0 = s.yaw, s.pitch
     s.yaw, s.pitch, s.yaw_rate, s.pitch_rate = gimbal_step(

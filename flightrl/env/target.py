@@ -12,6 +12,11 @@ Every path is centred on the nominal aim point (DESIGN.md) and sized by the trai
 - ``figure8``: a lemniscate of Gerono spanning the square's width, at the given mean speed.
 - ``recorded``: the real flight's target, reconstructed on the ground from its boxes, gimbal angles
   and altitude (``recorded_tracks``); frames where the detector lost it are interpolated.
+- ``fitted``: new trajectories with the recorded target's motion statistics (``FittedPath``): the
+  recorded ground tracks' velocity spectrum below ``FITTED_CUTOFF_HZ`` (so the detector's jitter
+  stays out), drawn as random-phase sinusoids around
+  the nominal aim point: the speed's mean square is the recorded one, acceleration follows from the
+  spectrum's shape, turn rate from both; `flightrl fidelity` reports them recorded against drawn.
 
 Circle and figure-eight are never trained on: they test generalisation.
 """
@@ -24,9 +29,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightrl.dataset import schema
-from flightrl.env import camera
+from flightrl.env import camera, noise, spectral
 
-PATHS = ("square", "random", "recorded", "circle", "figure8")
+PATHS = ("square", "random", "recorded", "circle", "figure8", "fitted")
+FITTED_CUTOFF_HZ = 1.0
+FITTED_COMPONENTS = 48
+_FITTED_PHASES = noise.RESET_COUNTER + 3
 
 
 def square_path(t_s, *, center, side_m: float, speed_mps: float):
@@ -125,3 +133,58 @@ def recorded_tracks(flight, *, altitude_m: float, hfov_deg: float) -> list[Recor
             yaw, pitch = (float(a) for a in flight.state[rows][0])
             tracks.append(RecordedTrack(ep, xy, yaw, pitch))
     return tracks
+
+
+def lowpass(xy: np.ndarray, fps: float, cutoff_hz: float = FITTED_CUTOFF_HZ) -> np.ndarray:
+    """(n, 2) with everything above ``cutoff_hz`` taken out (FFT of the track mirrored at both ends)."""
+    n = len(xy)
+    padded = np.concatenate([xy[::-1], xy, xy[::-1]])
+    spec = np.fft.rfft(padded, axis=0)
+    spec[np.fft.rfftfreq(len(padded), 1.0 / fps) > cutoff_hz] = 0.0
+    return np.fft.irfft(spec, len(padded), axis=0)[n:2 * n]
+
+
+@dataclass(frozen=True)
+class FittedPath:
+    """Path ``fitted``: x and y around the centre as sums of sinusoids with the recorded tracks' velocity spectrum."""
+
+    hz: np.ndarray
+    """(2, K) component centre frequencies (x, y)."""
+    amp: np.ndarray
+    """(2, K) amplitudes (m); a band's power is amp² / 2."""
+    width_hz: np.ndarray
+    """(2, K) each component's band: its frequency is drawn inside it."""
+
+    @classmethod
+    def from_tracks(cls, tracks: list[RecordedTrack], fps: float) -> FittedPath:
+        """The recorded tracks' velocity spectrum (pooled, weighted by length) below FITTED_CUTOFF_HZ, as positions.
+
+        Each track's spectrum is the periodogram of its whole low-passed velocity (Hann window), scaled so
+        that its power is the velocity's mean square (its mean included: a track shorter than its
+        own slow wander keeps its speed, in its lowest bins). A velocity component of amplitude a at
+        f is a position component of amplitude a / (2π f).
+        """
+        longest = max(len(t.xy) for t in tracks) - 1
+        grid = np.fft.rfftfreq(max(longest, 2), 1.0 / fps)
+        total, weight = np.zeros((2, len(grid))), 0
+        for t in tracks:
+            velocity = np.diff(lowpass(t.xy, fps), axis=0) * fps
+            if len(velocity) < 2:
+                continue
+            freq, psd = spectral.welch(velocity.T, fps, len(velocity))
+            psd = np.where(freq <= FITTED_CUTOFF_HZ, psd, 0.0)
+            psd[:, 0] = 0.0
+            kept = psd.sum(-1) * (freq[1] - freq[0])
+            psd = psd * (np.mean(velocity ** 2, 0) / np.maximum(kept, 1e-300))[:, None]
+            total += np.stack([np.interp(grid, freq, psd[j]) for j in range(2)]) * len(velocity)
+            weight += len(velocity)
+        parts = [spectral.components(grid, total[j] / max(weight, 1), FITTED_COMPONENTS) for j in range(2)]
+        keep = max(1, int(np.sum(parts[0][0] - parts[0][2] / 2 <= FITTED_CUTOFF_HZ)))
+        hz = np.stack([p[0][:keep] for p in parts])
+        return cls(hz=hz, amp=np.stack([p[1][:keep] for p in parts]) / (2.0 * np.pi * hz),
+                   width_hz=np.stack([p[2][:keep] for p in parts]))
+
+    def xy(self, key, t_s, *, center):
+        """(x, y) at times ``t_s`` of the episode(s) keyed ``key`` (one key, or one per env)."""
+        offset = spectral.sinusoid_sum(self.amp, self.hz, self.width_hz, key, _FITTED_PHASES, t_s)
+        return center[0] + offset[..., 0], center[1] + offset[..., 1]

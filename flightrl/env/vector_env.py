@@ -77,7 +77,7 @@ class GimbalTrackVectorEnv(VectorEnv):
     def _start(self, keys: np.ndarray, plan: Plan):
         """A fresh state for envs with these keys and plans, sensed at step 0, and its observation."""
         s = initial_state(plan.yaw0.astype(np.float64), plan.pitch0.astype(np.float64), plan.horizon, ARRAY)
-        tx, ty, _, _, _, miss, ju, jv = self.world.step_inputs(keys, plan, np.zeros(len(keys), dtype=np.int64))
+        tx, ty, _, _, _, miss, ju, jv, _, _ = self.world.step_inputs(keys, plan, np.zeros(len(keys), dtype=np.int64))
         sense(s, tx, ty, miss, ju, jv, self.params, ARRAY)
         return s, observe(s, self.params)
 

@@ -2,7 +2,9 @@
 
 Modes (SPEC §4): ``none``; ``single``, one gust (a short force pulse) in the middle of each side
 of the square path, or at 4 evenly spaced times for other paths; ``continuous``, a force drawn
-uniformly in [−F, F] N on X, Y and Z every step (paper: F = 5 N); ``mixed``, both.
+uniformly in [−F, F] N on X, Y and Z every step (paper: F = 5 N); ``mixed``, both. Two more come
+from the recording itself (``flightrl.env.disturbance``): ``recorded`` and ``fitted``, the camera's
+measured shake as a gimbal jitter rate, no force.
 
 The drone's position hold is a damped spring around the hover point:
 ``m ẍ = F_wind − k x − c ẋ``. With m = 1.5 kg and k = 15 N/m a steady 5 N gust drifts
@@ -20,7 +22,7 @@ import math
 
 import numpy as np
 
-WIND_MODES = ("none", "single", "continuous", "mixed")
+WIND_MODES = ("none", "single", "continuous", "mixed", "recorded", "fitted")
 GUSTS_PER_EPISODE = 4
 """Gusts of ``single`` wind for paths without sides (circle, figure8, random, recorded)."""
 
