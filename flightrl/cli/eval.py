@@ -26,9 +26,10 @@ def add_arguments(p):
                    help="a baseline without a run folder; repeat for both")
     p.add_argument("--dataset", required=True, metavar="DATASET_DIR")
     p.add_argument("--wind", action="append", default=None,
-                   help="none | single | continuous | mixed (default continuous); repeat for several")
+                   help="none | single | continuous | mixed | recorded | fitted (the last two: the dataset's measured "
+                        "disturbance, `flightrl fidelity --update`; default continuous); repeat for several")
     p.add_argument("--path", action="append", default=None,
-                   help="square | circle | figure8 | random | recorded (default square); repeat for several")
+                   help="square | circle | figure8 | random | recorded | fitted (default square); repeat for several")
     p.add_argument("--episodes", type=int, default=5, help="episodes per controller (env i gets seed + i)")
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--episode-steps", type=int, default=None, help="steps per episode (default: one lap of the path)")

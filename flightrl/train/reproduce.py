@@ -7,7 +7,8 @@ Reading order:
    wind / continuous wind × reward modes 1-4 (paper Table 5); ``rlc09`` … ``rlc12`` continue from
    the best of those (transfer learning, paper Table 10) with modes 5-7;
 3. `run_trial`: one trial, in a Ray worker: train (or tune), then evaluate the result on every test
-   condition (`TESTS`, `GENERALISATION`) on identical seeds, and write ``done.json`` last;
+   condition (`TESTS`, `GENERALISATION`, and `FIDELITY_TESTS` where the dataset holds its measured
+   disturbance) on identical seeds, and write ``done.json`` last;
 4. `reproduce`: the driver. Stage 1 runs ``pid`` and RLc 1-8 in parallel, `choose_transfer_bases`
    picks the models to transfer from, stage 2 runs RLc 9-12, then `write_tables` and `write_plots`
    turn the trials' ``results.json`` into the paper's Tables 6-8 and 11-13 (markdown, CSV, PNG) with
@@ -54,6 +55,16 @@ RUN_DIR = "run"
 INTERFERENCES = ("single", "continuous", "mixed")
 TESTS = tuple((wind, "square") for wind in INTERFERENCES)
 GENERALISATION = (("continuous", "circle"), ("continuous", "recorded"))
+FIDELITY_TESTS = (("recorded", "recorded"), ("fitted", "square"))
+"""Also tested where the dataset holds its measured disturbance (`flightrl fidelity --update`): the flight's own
+shake with its own target, and shake drawn from its fitted model on the square."""
+
+
+def generalisation_tests(root) -> tuple[tuple[str, str], ...]:
+    """GENERALISATION, and FIDELITY_TESTS when the dataset at ``root`` has a measured disturbance."""
+    from flightrl.dataset.disturbance import MODEL_FILE
+
+    return GENERALISATION + (FIDELITY_TESTS if (Path(root) / MODEL_FILE).is_file() else ())
 TEST_SEED = 50_000
 """First test seed (env i gets TEST_SEED + i): never a training (0…), tuning (2024…) or validation (10⁶) seed."""
 
@@ -243,7 +254,7 @@ def run_trial(spec: dict[str, Any], out: str, dataset: str, budget_name: str) ->
 
     flight = open_flight(dataset)
     rows = []
-    for wind, path in TESTS + GENERALISATION:
+    for wind, path in TESTS + generalisation_tests(dataset):
         env_config = test_env_config(flight, budget, wind, path)
         controller = load_run_controller(run_dir, budget.test_episodes, env_config)
         found, rollouts = evaluate(flight, env_config, {controller_label(trial): controller},
@@ -438,7 +449,7 @@ def table_rows(results, wind: str, path: str, numbers) -> list[dict[str, Any]]:
         found = find_row(results.get(name, []), wind, path)
         if found is None:
             continue
-        theirs = paper.paper_row(wind, key) if path == "square" else None
+        theirs = paper.paper_row(wind, key) if path == "square" and wind in INTERFERENCES else None
         trained_wind, mode = ("continuous", "-") if key == "pid" else paper.MODELS[int(key)]
         rows.append({"controller": found["controller"], "trained_wind": trained_wind, "reward_mode": mode,
                      **{k: found[k] for k in TABLE_COLUMNS[3:11]},
@@ -502,7 +513,8 @@ def write_tables(results, folder: Path, budget: Budget) -> list[Path]:
         sections.append(markdown_table(title, rows, note))
         files.append(write_csv(folder / f"{stem}.csv", rows))
         files.append(_write_text(folder / f"{stem}.md", sections[-1]))
-    for wind, path in GENERALISATION:
+    tested = {(r["wind"], r["path"]) for rows in results.values() for r in rows}
+    for wind, path in GENERALISATION + tuple(c for c in FIDELITY_TESTS if c in tested):
         rows = table_rows(results, wind, path, range(1, 13))
         title = f"Generalisation: {wind} wind, {path} path (no controller trained on it; no paper numbers)"
         sections.append(markdown_table(title, rows, note))
