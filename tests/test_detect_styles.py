@@ -79,4 +79,4 @@ def test_no_pads_on_the_real_aerial_frames_without_any():
     counts = tool.false_on_real(make_detector("pad"), SHARED_DATA)
     print(counts)
     assert counts["AU-AIR"] == (0, 80)
-    assert counts["karma.mp4"][1] == 362 and counts["karma.mp4"][0] <= 2
+    assert counts["karma.mp4"] == (0, 362)  # measured: 0 of 362, and 0 of the 80 AU-AIR frames
