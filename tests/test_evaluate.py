@@ -182,3 +182,31 @@ def test_cli_bad_input_is_exit_2(dataset, tmp_path, capsys):
     assert "config.json" in capsys.readouterr().err
     assert main(["eval", "--controller", "ibvs", "--dataset", str(dataset), "--path", "spiral"]) == 2
     assert "unknown path" in capsys.readouterr().err
+
+
+def test_cli_tuned_pid_baselines_are_tuned_once_then_cached(dataset, tmp_path, monkeypatch, capsys):
+    """`--controller pid --controller pid-ff --controller pid-legacy`: each tuned on the training conditions (a tiny
+    search here), cached, and evaluated on the same seeds; pid-ff's gains carry feed-forward."""
+    from flightrl.train import tuning
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    real = tuning.baseline_search
+
+    def tiny(kind):
+        search, feedforward = real(kind)
+        small = {"episodes": 2, "episode_steps": 30, "budget": 16, "population": 8, "random_samples": 2,
+                 "refine_rounds": 0}
+        return tuning.TuningConfig(**{**search.to_dict(), **small}), feedforward
+
+    monkeypatch.setattr(tuning, "baseline_search", tiny)
+    args = ["eval", "--controller", "pid", "--controller", "pid-ff", "--controller", "pid-legacy", "--dataset",
+            str(dataset), "--episodes", "2", "--episode-steps", "20", "--json", str(tmp_path / "eval.json")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.count("gains tuned") == 3 and "cma with feed-forward: 33 candidates" in out
+    assert "random-refine" in out
+    rows = json.loads((tmp_path / "eval.json").read_text())
+    assert [r["controller"] for r in rows] == ["pid", "pid-ff", "pid-legacy"]
+    assert main(args) == 0
+    assert capsys.readouterr().out.count("gains from the cache") == 3
+    assert json.loads((tmp_path / "eval.json").read_text()) == rows

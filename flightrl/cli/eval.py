@@ -6,7 +6,9 @@ DESCRIPTION = (
     "target path and wind sequence, one whole path per episode (nothing ends an episode early), and "
     "print X, Y and total error (m, the paper's Tables 6-8) with mean pixel error, engaged fraction, "
     "out-of-frame events and control effort, each as mean ± 95% CI over episodes. `--controller pid` "
-    "without a run folder tunes PID gains on the training conditions (cached in ~/.cache/flightrl/pid). "
+    "without a run folder tunes PID gains by CMA-ES on the training conditions (tuning seeds 2024…, cached in "
+    "~/.cache/flightrl/pid); `pid-ff` adds feed-forward of the measured gimbal rate and the commanded rate; "
+    "`pid-legacy` is the older random-refine search (the README's first tuned-PID rows). "
     "A DDPG run is evaluated with its best policy (RUN_DIR/best/, chosen on validation seeds during "
     "training) unless --checkpoint latest; the table and JSON say which was used."
 )
@@ -23,7 +25,8 @@ def add_arguments(p):
                         "in training (the latest checkpoint if the run has none yet); latest = the last "
                         "checkpoint, where training stopped")
     p.add_argument("--controller", action="append", default=[], choices=BASELINES,
-                   help="a baseline without a run folder; repeat for both")
+                   help="a baseline without a run folder (pid, pid-ff, pid-legacy: tuned on the training conditions "
+                        "and cached; ibvs); repeat for several")
     p.add_argument("--dataset", required=True, metavar="DATASET_DIR")
     p.add_argument("--wind", action="append", default=None,
                    help="none | single | continuous | mixed | recorded | fitted (the last two: the dataset's measured "
@@ -47,7 +50,8 @@ def run(args) -> int:
     from flightrl.train.report import format_table
 
     if not args.policy and not args.controller:
-        raise ConfigError("nothing to evaluate", where="flightrl eval", fix="pass --policy RUN_DIR and/or --controller pid|ibvs")
+        raise ConfigError("nothing to evaluate", where="flightrl eval",
+                          fix="pass --policy RUN_DIR and/or --controller pid|pid-ff|pid-legacy|ibvs")
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {args.episodes}", where="--episodes", fix="give a positive number")
     flight = open_flight(args.dataset)
@@ -100,7 +104,7 @@ def _controllers(args, flight, base, env_config) -> dict:
 
     from flightrl.train import controllers as ctl
     from flightrl.train.run_dir import read_config
-    from flightrl.train.tuning import tuned_gains
+    from flightrl.train.tuning import PID_BASELINES
 
     controllers = {}
     for run_dir in args.policy:
@@ -112,15 +116,16 @@ def _controllers(args, flight, base, env_config) -> dict:
             name += "'"
         controllers[name] = ctl.load_run_controller(run_dir, args.episodes, env_config, checkpoint=args.checkpoint)
     for kind in dict.fromkeys(args.controller):
-        gains = None
-        if kind == "pid":
-            result, cache, cached = tuned_gains(flight, base)
-            print(f"PID gains {'from the cache' if cached else 'tuned'} ({cache}): kp {_fmt(result.gains.kp)} "
-                  f"ki {_fmt(result.gains.ki)} kd {_fmt(result.gains.kd)}")
-            gains = result.gains
+        gains = _tuned_baseline(kind, flight, base) if kind in PID_BASELINES else None
         controllers[kind] = ctl.make_controller(kind, env_config, args.episodes, pid_gains=gains)
     return controllers
 
 
-def _fmt(pair) -> str:
-    return "(" + ", ".join(f"{v:.3g}" for v in pair) + ")"
+def _tuned_baseline(kind: str, flight, base):
+    """A PID baseline's gains, tuned on the training conditions ``base`` (or read from the cache)."""
+    from flightrl.train.tuning import baseline_search, tuned_gains
+
+    tuning, feedforward = baseline_search(kind)
+    result, cache, cached = tuned_gains(flight, base, tuning, feedforward=feedforward)
+    print(f"{kind} gains {'from the cache' if cached else 'tuned'} ({cache}): {result.summary()}")
+    return result.gains

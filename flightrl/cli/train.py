@@ -23,7 +23,7 @@ DESCRIPTION = (
 SECTIONS = (
     Section("env", "replay environment (defaults from the dataset where none)", skip=("extra",)),
     Section("agent", "agent (DDPG/TD3; TD3+BC and IQL with --algo)", skip=("seed",)),  # the run's --seed seeds the agent too
-    Section("tuning", "PID gain search (--controller pid)", prefix="tuning-"),
+    Section("tuning", "PID gain search (--controller pid | pid-ff)", prefix="tuning-"),
 )
 
 
@@ -47,11 +47,8 @@ def run(args) -> int:
 
     cfg = config_from_args(args, TrainConfig())
     result = train(cfg, resume=args.resume, progress=not args.no_progress)
-    if cfg.controller == "pid":
-        r = result.last_eval
-        print(f"tuned PID gains {r['gains']}: total error {r['total_error_m']:.1f} m per scoring episode "
-              f"(untuned {r['untuned_error_m']:.1f} m, {result.updates} candidates, {result.wall_s:.0f} s); "
-              f"wrote {result.run_dir}")
+    if cfg.controller in ("pid", "pid-ff"):
+        print(f"tuned {cfg.controller.upper()} gains, {result.last_eval['summary']}; wrote {result.run_dir}")
         return 0
     line = f"trained {result.env_steps} env steps, {result.updates} updates in {result.wall_s:.0f} s; wrote {result.run_dir}"
     if result.last_eval:

@@ -26,7 +26,7 @@ from flightrl.errors import ConfigError
 from flightrl.train.run_dir import CONFIG_FILE
 from flightrl.train.tuning import TuningConfig
 
-CONTROLLERS = ("ddpg", "pid")
+CONTROLLERS = ("ddpg", "pid", "pid-ff")
 CONFIG_VERSION = 2
 """1: the DDPG config held the loop's settings too (``"ddpg"``); 2: ``"agent"`` plus the loop's at the top."""
 
@@ -58,7 +58,8 @@ class TrainConfig:
     out: str = field(default="", metadata={"required": True, "metavar": "RUN_DIR"})
     """the run folder (must not exist unless --resume)"""
     controller: str = field(default="ddpg", metadata={"choices": CONTROLLERS})
-    """ddpg: train a policy; pid: search PID gains on the same conditions"""
+    """ddpg: train a policy; pid: search PID gains on the same conditions (CMA-ES, --tuning-*); pid-ff: the same
+    PID plus feed-forward of the measured gimbal rate and the commanded rate (disturbance rejection)"""
     algo: str = field(default="ddpg", metadata={"choices": ALGOS})
     """how the policy learns: ddpg (DDPG with the TD3 options, the README's results), td3bc (TD3+BC) or iql
     (Implicit Q-Learning): offline RL algorithms, for --offline-only and --finetune"""
@@ -66,9 +67,9 @@ class TrainConfig:
     """learn from the dataset's recorded transitions alone: no env step is taken (the replay env only validates),
     and --steps, --eval-every and --checkpoint-every count gradient updates"""
     finetune: bool = False
-    """continue online from the offline run named by --init, with its algorithm (--algo) and all its networks
-    (IQL's value network too); the warm-up (--learning-starts) acts with that policy instead of at random (WSRL).
-    The recorded data stays in the mix at --offline-ratio (0: drop it, as WSRL does)"""
+    """continue online from the run named by --init (an --offline-only run): its networks, IQL's value network
+    too, start this run's --algo agent, and the warm-up (--learning-starts) acts with that policy instead of at
+    random (WSRL). The recording stays in the mix at --offline-ratio (0: drop it, as WSRL does)"""
     steps: int = field(default=120_000, metadata={"range": "[1, inf)"})
     """env steps in all (all envs together); ~5 minutes of one core on the sample flight (281-340 s CPU measured).
     With --offline-only: gradient updates"""

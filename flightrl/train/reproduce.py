@@ -3,7 +3,8 @@
 Reading order:
 
 1. `Budget` and `BUDGETS`: how long each trial trains and how many test episodes it runs;
-2. `matrix`: the trials. ``pid`` tunes the PID baseline; ``rlc01`` … ``rlc08`` train DDPG under no
+2. `matrix`: the trials. ``pid`` tunes the PID baseline (`flightrl train --controller pid`'s CMA-ES search;
+   tables made before it ran the older random-refine search); ``rlc01`` … ``rlc08`` train DDPG under no
    wind / continuous wind × reward modes 1-4 (paper Table 5); ``rlc09`` … ``rlc12`` continue from
    the best of those (transfer learning, paper Table 10) with modes 5-7;
 3. `run_trial`: one trial, in a Ray worker: train (or tune), then evaluate the result on every test
@@ -39,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from flightrl.configs import with_overrides
-from flightrl.errors import ConfigError
+from flightrl.errors import ConfigError, reason
 from flightrl.fileio import holding_out_lock, write_json_atomic, write_text_atomic
 from flightrl.train import paper
 
@@ -91,11 +92,11 @@ BUDGETS = {
     "smoke": Budget("smoke", train_steps=120, transfer_steps=60, test_episodes=2, test_episode_steps=40,
                     overrides={"env.episode_steps": 40, "num_envs": 2, "agent.hidden": (16, 16), "batch_size": 32,
                                "learning_starts": 40, "eval_episodes": 1, "tuning.episodes": 2,
-                               "tuning.episode_steps": 40, "tuning.random_samples": 3, "tuning.refine_rounds": 0}),
+                               "tuning.episode_steps": 40, "tuning.budget": 16, "tuning.population": 8,
+                               "tuning.random_samples": 3, "tuning.refine_rounds": 0}),
     # Under an hour on 2 cores (20 min measured on 2 shared cores): policies that track, far from converged.
     "small": Budget("small", train_steps=60_000, transfer_steps=30_000, test_episodes=4,
-                    overrides={"agent.hidden": (64, 64), "batch_size": 128, "eval_episodes": 4, "tuning.episodes": 8,
-                               "tuning.random_samples": 16, "tuning.refine_rounds": 2}),
+                    overrides={"agent.hidden": (64, 64), "batch_size": 128, "eval_episodes": 4, "tuning.episodes": 8}),
     # The paper's scale: 7.5 M iterations for the transfer models (§4.6, Figure 31). It gives no number
     # for RLc 1-8; its Figures 22-23 run well past 0.5 M steps, so 2.5 M each is our reading.
     "paper": Budget("paper", train_steps=2_500_000, transfer_steps=7_500_000, test_episodes=20,
@@ -343,10 +344,16 @@ def start_ray(address: str | None, num_cpus: int | None) -> bool:
 
     if ray.is_initialized():
         return False
-    if address:
-        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
-    else:
-        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    try:
+        if address:
+            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    except Exception as err:  # noqa: BLE001 - Ray raises a bare Exception for a startup timeout
+        # e.g. "The current node timed out during startup" (Ray waits 30 s for its raylet) on an overloaded machine
+        raise ConfigError(f"Ray did not start ({reason(err)})", where=address or "local Ray",
+                          fix="run again when the machine is less loaded, or pass --address of a running Ray "
+                              "cluster; finished trials are kept") from err
     return True
 
 

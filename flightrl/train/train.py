@@ -35,14 +35,23 @@ conditions instead and writes ``RUN_DIR/pid.json``; ``flightrl eval --policy RUN
 
 from __future__ import annotations
 
+import os
+import re
 import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from flightrl.errors import CheckpointError
-from flightrl.fileio import write_json_atomic
+from flightrl.fileio import (
+    holding_out_lock,
+    move_folder_into_place,
+    partial_path,
+    remove_stale,
+    write_json_atomic,
+)
 from flightrl.train import run_dir as names
 from flightrl.train.config import TrainConfig, resolve
 from flightrl.train.loop import learning_start, progress_bar
@@ -62,6 +71,7 @@ class TrainResult:
     """the meta of RUN_DIR/best/ (env step, validation summary and seeds) plus its "folder"; None for PID runs"""
 
 
+@holding_out_lock  # one process per run folder, from its first check to its last file
 def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, callback=None) -> TrainResult:
     """Run ``cfg`` (``flightrl train``); ``callback(locals-like dict)`` is called after every vector step
     (tests stop a run with it)."""
@@ -73,8 +83,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, call
                               fix="drop --resume to start a new run there")
     flight = open_flight(cfg.dataset)
     cfg = resolve(cfg, flight)
-    prepare_run_dir(cfg, resume)
-    if cfg.controller == "pid":
+    resume = prepare_run_dir(cfg, resume)  # False for a run killed before its first checkpoint: it starts afresh
+    if cfg.controller in ("pid", "pid-ff"):
         return _tune(cfg, flight, progress)
     import torch
 
@@ -134,36 +144,50 @@ def _finish(run, env_steps: int) -> TrainResult:
 
 
 def _tune(cfg: TrainConfig, flight, progress: bool) -> TrainResult:
+    """``--controller pid|pid-ff``: the gain search of `flightrl.train.tuning` on the training conditions, its
+    result and budget in ``RUN_DIR/pid.json``."""
     from flightrl.train.tuning import save_tuning, tune_pid
 
+    feedforward = cfg.controller == "pid-ff"
     start = time.perf_counter()
-    bar = progress_bar(progress, cfg.tuning.random_samples + 1 + cfg.tuning.refine_rounds * 12, "tune PID")
+    bar = progress_bar(progress, cfg.tuning.planned_evaluations(feedforward), f"tune {cfg.controller.upper()}")
 
     def report(done, total, best):
         bar.update(done - bar.n)
         bar.set_postfix(best_total_error_m=f"{best:.1f}")
 
-    result = tune_pid(flight, cfg.env, cfg.tuning, progress=report)
+    result = tune_pid(flight, cfg.env, cfg.tuning, feedforward=feedforward, progress=report)
     bar.close()
     save_tuning(names.pid_path(cfg.out), result, cfg.env, cfg.tuning)
     return TrainResult(Path(cfg.out), 0, result.evaluations, time.perf_counter() - start,
                        {"total_error_m": result.total_error_m, "untuned_error_m": result.untuned_error_m,
-                        "gains": result.gains.to_dict()})
+                        "gains": result.gains.to_dict(), "summary": result.summary()})
 
 
 # ---- the run folder ----------------------------------------------------------------------------------
 
 
-def prepare_run_dir(cfg: TrainConfig, resume: bool) -> None:
-    """Create the run folder, or check that a resumed one was made with the same config."""
+def prepare_run_dir(cfg: TrainConfig, resume: bool) -> bool:
+    """Create the run folder, or check that a resumed one was made with the same config; call it
+    holding the folder's `OutLock`. Returns whether there is a checkpoint to resume from.
+
+    A new run folder appears with its config.json in it (built beside it, moved in), so a run killed
+    at any point can be resumed; what killed writers left beside it and inside it is cleared.
+    """
     out = Path(cfg.out)
+    remove_stale(out)
     if not resume:
         if out.exists() and any(out.iterdir()):
             raise CheckpointError("the run folder exists already", where=out,
                                   fix="pass --resume to continue it, or choose another --out")
-        out.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(names.config_path(out), cfg.to_dict())
-        return
+        tmp = partial_path(out)
+        tmp.mkdir(parents=True)
+        try:
+            write_json_atomic(names.config_path(tmp), cfg.to_dict())
+            move_folder_into_place(tmp, out, replace=out.is_dir())  # an empty folder is taken over
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return False
     saved = names.read_config(out)
     # A setting added since the run was made (--algo...) takes its default, which trains as the run did.
     problems = config_differences(TrainConfig.from_dict(saved).to_dict(), cfg.to_dict())
@@ -172,6 +196,40 @@ def prepare_run_dir(cfg: TrainConfig, resume: bool) -> None:
                               fix="resume with the same flags as the run (only --steps may change), or train a new run")
     if saved.get("steps") != cfg.steps or saved.get("config_version") != cfg.to_dict()["config_version"]:
         write_json_atomic(names.config_path(out), cfg.to_dict())
+    clear_run_litter(out)
+    return (names.checkpoints_dir(out) / names.LATEST_FILE).is_file()
+
+
+_ATOMIC_TMP = re.compile(r"\..+\.[0-9a-f]{12}\.tmp")  # `flightrl.fileio.atomic_path`'s temporary files
+
+
+def clear_run_litter(run_dir: Path) -> list[str]:
+    """What a killed run left inside its folder, cleared before it resumes (and said on stderr).
+
+    Half-written checkpoint folders (``checkpoints/ckpt-<n>.tmp``) and ``best.tmp/``, temporary files of
+    atomic writes, and ``best.old/``: removed when ``best/`` is there, moved back to ``best/`` when a crash
+    came between `save_policy`'s two renames. Complete checkpoints are left alone.
+    """
+    done = []
+    ckpts = names.checkpoints_dir(run_dir)
+    best, best_old = names.best_dir(run_dir), run_dir / f"{names.BEST_DIR}.old"
+    if best_old.is_dir() and not best.exists():
+        os.rename(best_old, best)
+        done.append(f"restored {best.name}/ from {best_old.name}/")
+    litter = [run_dir / f"{names.BEST_DIR}.tmp", best_old, *ckpts.glob("ckpt-*.tmp")]
+    for folder in (run_dir, ckpts):
+        litter += [p for p in folder.glob(".*.tmp") if _ATOMIC_TMP.fullmatch(p.name)] if folder.is_dir() else []
+    for path in litter:
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        elif path.exists():
+            path.unlink(missing_ok=True)
+        else:
+            continue
+        done.append(f"removed {path.relative_to(run_dir)}")
+    if done:
+        print(f"note: {run_dir}: {'; '.join(done)} (left by a run that was killed)", file=sys.stderr)
+    return done
 
 
 def config_differences(saved: dict[str, Any], now: dict[str, Any], prefix: str = "") -> list[str]:
