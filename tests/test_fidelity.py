@@ -182,3 +182,16 @@ def test_the_sample_flights_drift_is_its_measured_disturbance(tmp_path):
     rms = np.sqrt(np.mean(truth ** 2, 0))
     np.testing.assert_allclose(np.sqrt(np.mean(measured ** 2, 0)), rms, rtol=0.15)
     assert all(np.corrcoef(measured[:, j], truth[:, j])[0, 1] > 0.9 for j in range(2))
+
+
+def test_reproduce_tests_the_recorded_and_fitted_winds_where_the_dataset_has_them(tmp_path):
+    from flightrl.dataset.disturbance import MODEL_FILE
+    from flightrl.train import reproduce as rp
+
+    assert rp.generalisation_tests(tmp_path) == rp.GENERALISATION  # no measured disturbance
+    (tmp_path / MODEL_FILE).parent.mkdir()
+    (tmp_path / MODEL_FILE).write_text("{}")
+    assert rp.generalisation_tests(tmp_path) == rp.GENERALISATION + rp.FIDELITY_TESTS
+    row = {"wind": "fitted", "path": "square", "controller": "PID", **{k: 1.0 for k in rp.TABLE_COLUMNS[3:11]}}
+    rows = {"pid": [row]}  # no paper numbers for a wind the paper never had
+    assert rp.table_rows(rows, "fitted", "square", range(1, 13))[0]["paper_total_error"] is None

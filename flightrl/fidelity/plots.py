@@ -5,7 +5,8 @@
 - ``gimbal_ep<N>.png``: the recorded angles against the recorded commands replayed open loop through
   the env's default gimbal model and through the fitted one;
 - ``detection_ep<N>.png``: miss-run lengths, recorded against emulated;
-- ``path_ep<N>.png``: the recorded target's ground track beside three ``path="fitted"`` draws.
+- ``path_ep<N>.png``: the recorded target's ground track (as rebuilt from the boxes, and below the cut
+  path ``fitted`` is fitted to) beside three ``path="fitted"`` draws.
 """
 
 from __future__ import annotations
@@ -100,12 +101,16 @@ def plot_detection(section: dict, path: Path, title: str) -> Path:
     return _save(fig, path, plt)
 
 
-def plot_path(fig_data: dict, section: dict, path: Path, title: str) -> Path:
+def plot_path(fig_data: dict, section: dict, fps: float, path: Path, title: str) -> Path:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 6))
-    rec = fig_data["recorded"] - fig_data["recorded"].mean(0)
+    from flightrl.env.target import FITTED_CUTOFF_HZ, lowpass
+
+    raw = fig_data["recorded"] - fig_data["recorded"].mean(0)
+    rec = lowpass(raw, fps)
+    ax.plot(raw[:, 0], raw[:, 1], color="grey", linewidth=0.6, alpha=0.5, label="recorded (from the boxes)")
     ax.plot(rec[:, 0], rec[:, 1], color="black", linewidth=1.6,
-            label=f"recorded: {section['recorded']['speed_mean_mps']:.2f} m/s mean")
+            label=f"recorded below {FITTED_CUTOFF_HZ:g} Hz: {section['recorded']['speed_mean_mps']:.2f} m/s mean")
     for i, draw in enumerate(fig_data["draws"]):
         ax.plot(draw[:, 0], draw[:, 1], linewidth=0.9, alpha=0.8, label=f'path="fitted", seed {i}' if i == 0 else None)
     ax.set_title(f"fitted (mean of draws): {section['fitted']['speed_mean_mps']:.2f} m/s, "
@@ -136,5 +141,6 @@ def write_plots(report: dict, figures: list[dict], out: str | Path, name: str) -
         if fig["detection"]:
             written.append(plot_detection(fig["detection"], out / f"detection_ep{ep}.png", f"detector: {label}"))
         if fig["path"]:
-            written.append(plot_path(fig["path"], r["path"], out / f"path_ep{ep}.png", f"target on the ground: {label}"))
+            written.append(plot_path(fig["path"], r["path"], fps, out / f"path_ep{ep}.png",
+                                     f"target on the ground: {label}"))
     return written
