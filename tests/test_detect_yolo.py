@@ -162,7 +162,7 @@ def test_detector_names():
     assert none.name == "none" and none.detect([frame(), frame()]) == [[], []]
     with pytest.raises(ConfigError) as info:
         make_detector("ssd")
-    assert "log, pad, yolo, none" in info.value.fix
+    assert "log, pad, yolo, track, none" in info.value.fix
 
 
 def test_without_names_class_ids_are_labels(models):
