@@ -67,10 +67,7 @@ class FittedBank:
     gust_count: np.ndarray
     """(E, 2) recorded gusts per axis (at least 1, so that a pick is defined)."""
     lookback: int
-
-    @property
-    def has_gusts(self) -> bool:
-        return bool(np.any(self.gust_peak))
+    has_gusts: bool
 
     @classmethod
     def from_models(cls, episodes) -> FittedBank:
@@ -93,7 +90,7 @@ class FittedBank:
                    noise_hz=stack("noise_hz"), noise_amp=stack("noise_amp_dps"), noise_width=stack("noise_width_hz"),
                    gust_period=period, gust_peak=stack("gust_peak_dps") * (rate > 0)[..., None],
                    gust_duration=durations, gust_count=np.maximum(scalar("gust_count"), 1).astype(np.int64),
-                   lookback=lookback)
+                   lookback=lookback, has_gusts=bool(np.any(rate > 0)))
 
 
 def fitted_rates(bank: FittedBank, row, key, t_s) -> np.ndarray:
@@ -115,21 +112,35 @@ def gust_rates(bank: FittedBank, row, key, t) -> np.ndarray:
         return np.zeros(np.broadcast_shapes(t.shape, period.shape))
     peaks, durations, count = bank.gust_peak[row], bank.gust_duration[row], bank.gust_count[row]
     slot_now = np.floor(t / period).astype(np.int64)
-    channels = np.arange(4, dtype=np.uint64).reshape(2, 2)
+    which = np.arange(peaks.shape[-1])
     total = np.zeros(np.broadcast_shapes(t.shape, period.shape))
     for back in range(bank.lookback):
         slot = slot_now - back
-        counter = (np.int64(_GUST_SLOTS) + slot).astype(np.uint64)
-        u = noise.uniform(key[..., None, None], counter[..., None], channels)  # (..., 2, 2)
-        pick = np.minimum((u[..., 1] * count).astype(np.int64), count - 1)[..., None]
-        peak = np.take_along_axis(np.broadcast_to(peaks, pick.shape[:-1] + peaks.shape[-1:]), pick, -1)[..., 0]
-        duration = np.take_along_axis(np.broadcast_to(durations, pick.shape[:-1] + durations.shape[-1:]), pick,
-                                      -1)[..., 0]
+        u = _slot_draws(key, slot)  # (..., 2, 2): start in the slot, which recorded gust
+        picked = which == np.minimum((u[..., 1] * count).astype(np.int64), count - 1)[..., None]
+        peak, duration = np.sum(peaks * picked, -1), np.sum(durations * picked, -1)
         duration = np.maximum(np.minimum(duration, (bank.lookback - 1) * period), 1e-9)  # what the lookback sees
         since = t - (slot + u[..., 0]) * period
         active = (since >= 0.0) & (since < duration)
         total = total + np.where(active, peak * np.sin(np.pi * np.clip(since / duration, 0.0, 1.0)), 0.0)
     return total
+
+
+_SLOT_DRAWS: dict = {}
+_SLOT_CHANNELS = np.arange(4, dtype=np.uint64).reshape(2, 2)
+
+
+def _slot_draws(key: np.ndarray, slot: np.ndarray) -> np.ndarray:
+    """The two uniforms per axis of gust slot(s) ``slot`` (…, 2) of episode(s) ``key``, remembered while the slots last."""
+    tag = (key.shape, key.tobytes(), slot.tobytes())
+    found = _SLOT_DRAWS.get(tag)
+    if found is None:
+        counter = (np.int64(_GUST_SLOTS) + slot).astype(np.uint64)
+        found = noise.uniform(key[..., None, None], counter[..., None], _SLOT_CHANNELS)
+        if len(_SLOT_DRAWS) >= 4 * MAX_GUST_LOOKBACK:
+            _SLOT_DRAWS.pop(next(iter(_SLOT_DRAWS)))
+        _SLOT_DRAWS[tag] = found
+    return found
 
 
 @dataclass(frozen=True)

@@ -89,8 +89,24 @@ def sinusoid_sum(amp: np.ndarray, hz: np.ndarray, width, key, counter: int, t_s)
     """
     key = np.asarray(key, dtype=np.uint64)
     n_axes, n = amp.shape[-2], amp.shape[-1]
-    u = noise.uniform(key[..., None], counter, np.arange(2 * n_axes * n, dtype=np.uint64))
-    u = u.reshape(*key.shape, n_axes, n, 2)
+    u = _draws(key, counter, 2 * n_axes * n).reshape(*key.shape, n_axes, n, 2)
     hz = hz + (u[..., 1] - 0.5) * np.asarray(width)
     t = np.asarray(t_s, dtype=np.float64)[..., None, None]
     return np.sum(amp * np.cos(2.0 * np.pi * (hz * t + u[..., 0])), -1)
+
+
+_DRAWS: dict = {}
+_DRAWS_KEPT = 16
+
+
+def _draws(key: np.ndarray, counter: int, size: int) -> np.ndarray:
+    """``noise.uniform(key, counter, 0 … size − 1)``, remembered for the last few keys: an episode's phases are
+    the same at every step, and hashing them again each step of a wide vector env costs more than the rest."""
+    tag = (counter, size, key.shape, key.tobytes())
+    found = _DRAWS.get(tag)
+    if found is None:
+        found = noise.uniform(key[..., None], counter, np.arange(size, dtype=np.uint64))
+        if len(_DRAWS) >= _DRAWS_KEPT:
+            _DRAWS.pop(next(iter(_DRAWS)))
+        _DRAWS[tag] = found
+    return found
