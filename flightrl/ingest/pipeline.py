@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -33,7 +34,9 @@ from flightrl.dataset.metadata import (
     GimbalInfo,
     SourceInfo,
 )
-from flightrl.errors import ConfigError, DatasetError, SourceError
+from flightrl.errors import ConfigError, DatasetError, SourceError, reason
+from flightrl.fileio import OutLock, check_out_path
+from flightrl.ingest.messages import DECODER_NOTES
 from flightrl.ingest.records import Box, DetectionRecord, ImageRecord
 from flightrl.ingest.sources import TopicOverrides
 from flightrl.ingest.sync import SyncConfig, SyncResult, finite_difference_rates, synchronize
@@ -86,10 +89,11 @@ def decode_frame(record: ImageRecord, where: str) -> np.ndarray:
         return record.data
     import cv2
 
-    rgb = cv2.imdecode(np.frombuffer(record.data, np.uint8), cv2.IMREAD_COLOR_RGB)
+    from flightrl.ingest.messages import decode_compressed, imdecode
+
+    rgb = imdecode(np.frombuffer(record.data, np.uint8), cv2.IMREAD_COLOR_RGB)  # libjpeg's words kept, not printed
     if rgb is not None:
         return rgb
-    from flightrl.ingest.messages import decode_compressed
 
     return decode_compressed(record.data, where=where)
 
@@ -189,14 +193,30 @@ def calibration_copy(record: ImageRecord) -> ImageRecord:
     return dataclasses.replace(record, data=small)
 
 
+def plausible_box(box: Box, image_size: tuple[int, int]) -> bool:
+    """A logged box that can be tracked: finite, of positive size, and reaching into the image."""
+    width, height = image_size
+    if not all(math.isfinite(v) for v in (box.cx, box.cy, box.w, box.h, box.confidence)) or box.w <= 0 or box.h <= 0:
+        return False
+    return box.cx + box.w / 2 > 0 and box.cx - box.w / 2 < width and box.cy + box.h / 2 > 0 \
+        and box.cy - box.h / 2 < height
+
+
 def normalised_target(box: Box | None, image_size: tuple[int, int]) -> np.ndarray:
-    """One ``observation.target`` row: the box normalised by the image size, confidence, visible."""
+    """One ``observation.target`` row: the box normalised by the image size, confidence, visible.
+
+    A box reaching past the image edge is cut to the part inside it (the dataset holds boxes within
+    the image, as the validator checks), its confidence to [0, 1]; one with nothing inside is unseen."""
     row = np.zeros(len(schema.TARGET_NAMES), np.float32)  # unseen: all zeros (DESIGN.md)
-    if box is not None:
-        width, height = image_size
-        row[[schema.TX, schema.TY, schema.TW, schema.TH]] = box.cx / width, box.cy / height, box.w / width, \
-            box.h / height
-        row[schema.TCONF], row[schema.TVIS] = box.confidence, 1.0
+    if box is None:
+        return row
+    width, height = image_size
+    x0, x1 = max(box.cx - box.w / 2, 0.0) / width, min(box.cx + box.w / 2, width) / width
+    y0, y1 = max(box.cy - box.h / 2, 0.0) / height, min(box.cy + box.h / 2, height) / height
+    if not (x1 > x0 and y1 > y0) or not math.isfinite(box.confidence):
+        return row
+    row[[schema.TX, schema.TY, schema.TW, schema.TH]] = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
+    row[schema.TCONF], row[schema.TVIS] = min(max(box.confidence, 0.0), 1.0), 1.0
     return row
 
 
@@ -210,14 +230,20 @@ def actions_for(sync: SyncResult) -> tuple[np.ndarray, str]:
 
 
 def check_paths(source: Path, out: Path, overwrite: bool) -> None:
-    """Refuse an --out that exists (without --overwrite) or that would swallow the recording."""
+    """Refuse an --out that exists (without --overwrite), that would swallow the recording, or that
+    lies inside the recording's own folder (a ROS2 bag is a folder: a dataset there changes the bag)."""
+    if out == source or out in source.parents:
+        raise ConfigError("--out would replace the recording itself", where=out,
+                          fix="write the dataset to a folder outside the recording")
+    bag = source if source.is_dir() else source.parent if source.name == "metadata.yaml" or source.suffix == ".db3" \
+        else None
+    if bag is not None and bag in out.parents:
+        raise ConfigError(f"--out is inside the recording's folder {bag}", where=out,
+                          fix="write the dataset to a folder outside the bag")
     if out.exists() and not overwrite:
         raise DatasetError("already exists", where=out, fix="choose another --out or pass --overwrite to replace it")
     if out.exists() and not out.is_dir():
         raise DatasetError("exists and is not a folder", where=out, fix="choose another --out")
-    if out == source or out in source.parents:
-        raise ConfigError("--out would replace the recording itself", where=out,
-                          fix="write the dataset to a folder outside the recording")
     if out.exists() and any(out.iterdir()) and not (out / "meta" / "info.json").exists():
         raise DatasetError("exists and is not a dataset; --overwrite replaces only datasets", where=out,
                            fix="choose another --out, or empty the folder yourself")
@@ -253,7 +279,7 @@ class TargetSource:
             index = -1 if self.detection_index is None else int(self.detection_index[row])
             record = self.logged[index] if index >= 0 else None
             size = record.image_size if record is not None and record.image_size else self.image_size
-            boxes = list(record.boxes) if record is not None else []
+            boxes = [b for b in record.boxes if plausible_box(b, size)] if record is not None else []
             if self.classes is not None:
                 boxes = [b for b in boxes if b.class_id in self.classes]
             out.append((boxes, size))
@@ -364,18 +390,34 @@ def ingest(source_path: str | Path, out: str | Path, options: IngestOptions | No
     if options.int8:
         check_int8(options.detector)  # before anything is read or written
     started = time.perf_counter()
-    source_path, out = Path(source_path), Path(out).resolve()
-    check_paths(source_path.resolve(), out, options.overwrite)
+    DECODER_NOTES.reset()
+    source_path, out = Path(source_path), check_out_path(out)
     sync_config = options.sync_config()
 
-    with open_source(source_path, options.topics) as src:
-        where = f"{source_path} topic {src.selection().get('image')}"
-        camera = read_camera(src, where, options.int8)
-        sync, targets, detector_name = synchronise(src, camera, options, sync_config, where)
-        metadata = write_dataset(src, source_path, out, camera, sync, targets, detector_name, options, where)
-
+    # The claim on --out comes first and lasts to the commit: of two ingests to one --out, one writes.
+    with OutLock(out) as lock:
+        check_paths(source_path.resolve(), out, options.overwrite)
+        with open_source(source_path, options.topics) as src:
+            where = f"{source_path} topic {src.selection().get('image')}"
+            camera = read_camera(src, where, options.int8)
+            sync, targets, detector_name = synchronise(src, camera, options, sync_config, where)
+            numeric_rows(sync, options, where)  # refused before pass 2, not after it
+            try:
+                metadata = write_dataset(src, source_path, out, camera, sync, targets, detector_name, options,
+                                         where, lock)
+            except OSError as err:  # a full disk, a folder changed under us: one line, nothing left at --out
+                raise DatasetError(f"writing the dataset failed ({reason(err)})", where=out,
+                                   fix="check the free space and the permissions of its folder") from err
+    say_decoder_notes(source_path)
     return IngestResult(out=out, metadata=metadata, frames=sync.num_frames, episodes=sync.num_episodes,
                         seconds=time.perf_counter() - started, sync=sync)
+
+
+def say_decoder_notes(source_path: Path) -> None:
+    """Once, on stderr: how many frames libjpeg called damaged (they were decoded as far as they go)."""
+    if DECODER_NOTES.frames:
+        print(f"note: {source_path}: {DECODER_NOTES.frames} JPEG frame read(s) were damaged (libjpeg: "
+              f"{DECODER_NOTES.first}); decoded as far as they go", file=sys.stderr)
 
 
 @dataclass
@@ -423,6 +465,7 @@ def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: Sy
         aircraft = src.aircraft() if hasattr(src, "aircraft") else []
     finally:
         emit_warnings(src)
+    gimbal_records, commands = plausible_records(gimbal_records, commands, src.selection(), where)
     int8_options = None
     if camera.calibration is not None:
         calibration = camera.calibration
@@ -435,24 +478,111 @@ def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: Sy
     sync = synchronize(camera.times, gimbal=gimbal_records, commands=commands, aircraft=aircraft,
                        detections=logged if run_detector is None else (), config=sync_config, where=where)
     sync.video_offset = getattr(src, "offset_info", None)
+    telemetry = getattr(src, "telemetry", None)
+    check_gimbal_coverage(gimbal_records, sync, str(telemetry) if telemetry else None, where)
     targets = TargetSource(run_detector, logged, sync.detection_index, options.target_class, camera.size,
                            options.classes)
     return sync, targets, detector_name
 
 
+def plausible_records(gimbal_records, commands, selection: dict, where: str) -> tuple[list, list]:
+    """The gimbal and command records sync can work with: a NaN or infinite sample is a gap in the log
+    (dropped, as a telemetry CSV's empty cell is), and an angle beyond ``YAW_LIMIT_DEG`` or a rate beyond
+    float32 is no gimbal's: refused here, naming the first, before any arithmetic overflows on it."""
+    from flightrl.dataset.validate import YAW_LIMIT_DEG
+
+    source = where.split(" topic ")[0]
+    gimbal_records = [r for r in gimbal_records if math.isfinite(r.yaw_deg) and math.isfinite(r.pitch_deg)]
+    commands = [c for c in commands if math.isfinite(c.yaw_rate_dps) and math.isfinite(c.pitch_rate_dps)]
+    for r in gimbal_records:
+        if max(abs(r.yaw_deg), abs(r.pitch_deg)) > YAW_LIMIT_DEG:
+            raise SourceError(f"gimbal angles ({r.yaw_deg:.6g}°, {r.pitch_deg:.6g}°) at t = {r.t:.3f} s are no "
+                              f"gimbal's (beyond ±{YAW_LIMIT_DEG:g}°)", where=f"{source} topic {selection.get('gimbal')}",
+                              fix="check the gimbal stream and --angle-units")
+    for c in commands:
+        if max(abs(c.yaw_rate_dps), abs(c.pitch_rate_dps)) > 3.4e38:
+            raise SourceError(f"a gimbal rate command at t = {c.t:.3f} s is beyond float32 "
+                              f"({c.yaw_rate_dps:.6g}, {c.pitch_rate_dps:.6g} °/s)",
+                              where=f"{source} topic {selection.get('command')}", fix="check the command stream")
+    return gimbal_records, commands
+
+
+MIN_TELEMETRY_COVERAGE = 0.9
+"""Share of the dataset's frames a video's telemetry must cover (from its first sample to its last, give
+or take one of its periods): below it most angles would be one held value labelled "recorded"."""
+MIN_TOPIC_COVERAGE = 0.5
+"""The same for a message log's gimbal topic, which may start a little late or stop a little early
+(a lone frame after a camera gap), but not miss most of the flight."""
+
+
+def check_gimbal_coverage(gimbal_records, sync: SyncResult, telemetry: str | None, where: str) -> None:
+    """Refuse angles that do not cover the camera's frames: telemetry timed off the video, or a gimbal
+    topic that covers too little of the flight (the sync would hold its end values over the rest)."""
+    if sync.angles is None or not len(gimbal_records):
+        return
+    times = np.sort(np.array([r.t for r in gimbal_records], dtype=np.float64))
+    period = float(np.median(np.diff(times))) if len(times) > 1 else 0.0
+    frames = sync.frame_time
+    covered = float(np.mean((frames >= times[0] - period - 1e-9) & (frames <= times[-1] + period + 1e-9)))
+    needed = MIN_TELEMETRY_COVERAGE if telemetry else MIN_TOPIC_COVERAGE
+    if covered < needed:
+        fix = ("its times are seconds from the video's first frame: shift them to match the video, or pass this "
+               "video's own telemetry") if telemetry else \
+            "pick the gimbal topic of this flight with --gimbal-topic"
+        raise SourceError(f"the gimbal angles cover {covered:.0%} of the camera frames (at least {needed:.0%} "
+                          f"needed): angles span {times[0]:.3f}–{times[-1]:.3f} s, frames "
+                          f"{frames[0]:.3f}–{frames[-1]:.3f} s", where=telemetry or where, fix=fix)
+
+
+def numeric_rows(sync: SyncResult, options: IngestOptions, where: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """(state, action, where the actions came from): the rows the dataset will hold, refused here when
+    they hold what no gimbal does (values beyond float32, pitch outside the limits, jumps and rates
+    beyond the maximum rate: `flightrl.dataset.validate.motion_problems`), before anything is written."""
+    from flightrl.dataset.validate import PITCH_TOLERANCE_DEG, motion_problems
+
+    state = sync.angles if sync.angles is not None else np.tile(np.asarray(options.fixed_angles, float),
+                                                                (sync.num_frames, 1))
+    with np.errstate(all="ignore"):  # what overflows is refused below, in words
+        action, action_source = actions_for(sync)
+    gimbal = options.gimbal or GimbalInfo()
+    what = "gimbal angles" if sync.angles is not None else "--fixed-angles"
+    fix = "check the recording's gimbal stream and --angle-units" if sync.angles is not None else \
+        "pass --fixed-angles YAW PITCH within the gimbal's limits"
+    with np.errstate(over="ignore", invalid="ignore"):
+        state32, action32 = state.astype(np.float32), action.astype(np.float32)
+    for name, values in ((what, state32), ("gimbal rates", action32)):
+        bad = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
+        if len(bad):
+            raise SourceError(f"{name} at dataset frame {bad[0]} are not finite float32 numbers "
+                              f"({', '.join(f'{v:.6g}' for v in (state if values is state32 else action)[bad[0]])})",
+                              where=where, fix=fix)
+    pitch = state32[:, 1].astype(np.float64)
+    lo, hi = gimbal.pitch_min_deg, gimbal.pitch_max_deg
+    bad = np.flatnonzero((pitch < lo - PITCH_TOLERANCE_DEG) | (pitch > hi + PITCH_TOLERANCE_DEG))
+    if len(bad):
+        raise SourceError(f"{what}: pitch {pitch[bad[0]]:.6g}° at dataset frame {bad[0]} is outside the gimbal's "
+                          f"limits {lo:g}..{hi:g}° ({len(bad)} frames)", where=where, fix=fix)
+    bounds = [(s.start, s.stop) for s in sync.episode_slices()]
+    problems = motion_problems(state32.astype(np.float64), action32.astype(np.float64), bounds, sync.fps,
+                               gimbal.max_rate_dps)
+    if problems:
+        check, row, message = problems[0]
+        raise SourceError(f"{what if check != 'action_range' else 'gimbal rates'}: {message} "
+                          f"(from dataset frame {row})", where=where, fix=fix)
+    return state, action, action_source
+
+
 def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: SyncResult, targets: TargetSource,
-                  detector_name: str, options: IngestOptions, where: str) -> FlightMetadata:
+                  detector_name: str, options: IngestOptions, where: str, lock=None) -> FlightMetadata:
     """Pass 2 (decode, detect, write, frame by frame), then the metadata; commit moves it into place."""
     from flightrl.dataset.writer import DatasetWriter
 
     width, height = camera.size
-    state = sync.angles if sync.angles is not None else np.tile(np.asarray(options.fixed_angles, float),
-                                                                (sync.num_frames, 1))
-    action, action_source = actions_for(sync)
+    state, action, action_source = numeric_rows(sync, options, where)
     task = f"track the {options.target_class}" if options.target_class else "track the target"
     topics = options.topics
     with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=options.repo_id, task=task,
-                       overwrite=options.overwrite, aircraft=sync.aircraft is not None) as writer, \
+                       overwrite=options.overwrite, lock=lock, aircraft=sync.aircraft is not None) as writer, \
             _progress_bar(sync.num_frames, options.progress) as bar:
         if getattr(targets.detector, "one_target", False):  # --detector track: a pass over the flight first
             frames = in_row_order(read_images_again(*image_source(src, source_path, topics)), sync.frame_index)
