@@ -340,6 +340,7 @@ def _reproduce_trials(work: Path, trials: int, rng: random.Random, chain: int, a
                             "state": "absent" if not out.exists() else
                             f"{len(list(out.glob('trials/*/done.json')))} trials done",
                             "litter_after_kill": hidden_beside(out), "problems": problems})
+            trial_done("reproduce", results)
         rc, err, _ = run([*flags, "--out", str(out)])
         closing = results[-1]["problems"]
         if rc != 0:
