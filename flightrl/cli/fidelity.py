@@ -92,19 +92,21 @@ def format_summary(report: dict) -> str:
                      f"{f['model']['tau_s']:.3f} s: RMS {f['rms_deg'][0]:.2f}/{f['rms_deg'][1]:.2f} deg"
                      + ("" if g["default_fits"] else "  -> the default does not fit: "
                         f"--response-tau-s {f['model']['tau_s']:.3g} --max-accel-dps2 {f['model']['max_accel_dps2']:.0f}"))
-    det = report.get("detection")
-    if det:
-        lines.append(_versus("detection (recorded vs emulated)", det["recorded"], det["emulated"],
-                             (("miss rate", "miss_rate", 100.0, ".1f", "%"),
-                              ("mean miss run", "miss_run_mean", 1.0, ".2f", " frames"),
-                              ("jitter", "jitter", 1.0, ".4f", ""))))
-    path = report.get("path")
-    if path:
-        lines.append(_versus("target (recorded vs path fitted)", path["recorded"], path["fitted"],
-                             (("speed", "speed_mean_mps", 1.0, ".2f", " m/s"),
-                              ("accel RMS", "accel_rms_mps2", 1.0, ".2f", " m/s²"),
-                              ("turn rate RMS", "turn_rate_rms_dps", 1.0, ".0f", " deg/s"))))
+    for key, title, sides, items in _VERSUS:
+        if report.get(key):
+            lines.append(_versus(title, report[key][sides[0]], report[key][sides[1]], items))
     return "\n".join(lines)
+
+
+_VERSUS = (
+    ("detection", "detection (recorded vs emulated)", ("recorded", "emulated"),
+     (("miss rate", "miss_rate", 100.0, ".1f", "%"), ("mean miss run", "miss_run_mean", 1.0, ".2f", " frames"),
+      ("jitter", "jitter", 1.0, ".4f", ""))),
+    ("path", "target (recorded vs path fitted)", ("recorded", "fitted"),
+     (("speed", "speed_mean_mps", 1.0, ".2f", " m/s"), ("accel RMS", "accel_rms_mps2", 1.0, ".2f", " m/s²"),
+      ("turn rate RMS", "turn_rate_rms_dps", 1.0, ".0f", " deg/s"))),
+)
+"""The summary's comparison lines: report section, title, the two sides, (name, key, scale, format, unit)."""
 
 
 def _versus(title: str, a: dict, b: dict, items) -> str:
