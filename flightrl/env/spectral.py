@@ -96,7 +96,8 @@ def sinusoid_sum(amp: np.ndarray, hz: np.ndarray, width, key, counter: int, t_s)
 
 
 _DRAWS: dict = {}
-_DRAWS_KEPT = 16
+_DRAWS_KEPT = 4
+"""Two counters (tones, noise) of the current keys, and the keys before: a few MB for thousands of envs."""
 
 
 def _draws(key: np.ndarray, counter: int, size: int) -> np.ndarray:
