@@ -324,13 +324,16 @@ def _reproduce_trials(work: Path, trials: int, rng: random.Random, chain: int, a
     reference = work / "repro_reference"
     rc, err, duration = run([*flags, "--out", str(reference)])
     assert rc == 0, err
+    rc, err, duration = run([*flags, "--out", str(work / "repro_timing")])  # timed warm, as the others
+    assert rc == 0, err
     DURATIONS["reproduce"] = duration
     results = []
     for first in range(0, trials, chain):
         out = work / f"repro{first}" / "out"
         out.parent.mkdir()
         for trial in range(first, min(first + chain, trials)):
-            at = rng.uniform(0, 1.1 * duration / 2)  # a restart skips the trials already done
+            # A restart skips the trials already done: the k-th kill of a chain is drawn over what is left.
+            at = rng.uniform(0, 1.1 * duration * (1 - (trial - first) / (chain + 1)))
             killed = killed_run([*flags, "--out", str(out)], at)
             killed["workers_ended_after_s"] = wait_for_trial_workers(raylet)
             problems = finished_trials_readable(out) if out.exists() else []
