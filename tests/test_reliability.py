@@ -179,15 +179,17 @@ def test_stale_partial_folders_are_removed_and_said(bags, tmp_path, capfd):
 
 @pytest.mark.slow
 def test_kill_9_during_an_ingest_leaves_nothing_the_next_one_keeps(tmp_path, capfd):
-    flight = bagfactory.make_flight(100, width=160, height=120, commands=False)
+    # Big enough that the write outlasts the poll on a fast machine: the kill must land while the
+    # partial folder is being filled (a 100-frame flight finished within 0.5 s on CI).
+    flight = bagfactory.make_flight(400, width=160, height=120, commands=False)
     big = bagfactory.WRITERS["ros1"](tmp_path / "big.bag", flight).path
     out = tmp_path / "ds"
     proc = flightrl_process("ingest", str(big), "--out", str(out), "--no-progress")
     deadline = time.monotonic() + 300
     while not any(n.startswith(".ds.partial-") for n in os.listdir(tmp_path)) and time.monotonic() < deadline:
         assert proc.poll() is None, proc.stderr.read()
-        time.sleep(0.05)
-    time.sleep(0.5)
+        time.sleep(0.01)
+    assert proc.poll() is None, "the ingest finished before it could be killed: make the flight bigger"
     proc.kill()
     proc.wait()
     left = beside(out)
