@@ -47,6 +47,7 @@ def everything(agent: DDPGAgent) -> list[torch.Tensor]:
     return tensors
 
 
+@pytest.mark.slow
 def test_killed_and_resumed_run_ends_with_the_same_weights(tmp_path):
     agent, env, buffer = fresh_run()
     train_steps(agent, env, buffer, 0, 2 * HALF, RESUME_LOOP)
@@ -70,6 +71,7 @@ def test_killed_and_resumed_run_ends_with_the_same_weights(tmp_path):
         assert torch.equal(uninterrupted, resumed)
 
 
+@pytest.mark.slow
 def test_torch_global_rng_is_restored(tmp_path):
     torch.manual_seed(0)
     save_checkpoint(tmp_path, DDPGAgent(2, 1, cleanrl_ddpg(hidden=(8, 8))), step=1)

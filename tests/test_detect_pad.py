@@ -186,6 +186,7 @@ def test_h_score_accepts_an_h_at_any_angle_and_rejects_other_shapes():
 # --- drawn pads ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("style", PAD_STYLES)
 def test_finds_drawn_pads_of_every_style(style):
     rng = np.random.default_rng(sum(map(ord, style)))
@@ -199,6 +200,7 @@ def test_finds_drawn_pads_of_every_style(style):
     assert all(b.class_id == PAD_CLASS and 0 < b.confidence <= 1 for boxes in detections for b in boxes)
 
 
+@pytest.mark.slow
 def test_no_pad_no_box():
     rng = np.random.default_rng(7)
     frames = [background(rng, 960, 480) for _ in range(20)]
@@ -228,6 +230,7 @@ def sample_frames(folder, topic):
     return frames
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("width", "height"), [(640, 320), (960, 480)])
 def test_finds_the_pad_of_the_sample_flight(tmp_path, width, height):
     sample_flight = pytest.importorskip("flightrl.sample_flight")
@@ -258,6 +261,7 @@ def test_finds_the_pad_of_the_sample_flight(tmp_path, width, height):
 # --- a real flight without a pad -----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.shared_data
 def test_few_false_pads_on_a_real_coastline_flight():
     import av

@@ -143,6 +143,7 @@ def test_track_needs_a_box():
     assert tracker.settings["init_time"] == 1.5
 
 
+@pytest.mark.slow
 def test_follows_a_drawn_target_on_synthetic_ground():
     rng = np.random.default_rng(0)
     ground = cv2.resize(rng.integers(0, 255, (120, 240, 3), np.uint8), (1920, 1080), interpolation=cv2.INTER_CUBIC)
@@ -153,6 +154,7 @@ def test_follows_a_drawn_target_on_synthetic_ground():
     assert rate >= 0.9 and boxes[20] is not None and boxes[0] is not None
 
 
+@pytest.mark.slow
 def test_ingest_with_the_tracker_writes_the_followed_box(tmp_path, capsys):
     from flightrl.cli import main
     from flightrl.dataset import schema

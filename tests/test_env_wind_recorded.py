@@ -128,6 +128,7 @@ def test_vector_env_equals_single_envs(flight, wind, path):
             assert reward[i] == r and term[i] == te and trunc[i] == tr
 
 
+@pytest.mark.slow
 def test_fitted_wind_holds_the_fitted_spectrum_in_every_band_over_10_seeds(flight):
     steps = 1200
     env = GimbalTrackEnv(flight, wind="fitted", path="square", episode_steps=steps, terminate_on_out_of_frame=False)

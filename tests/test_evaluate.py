@@ -75,6 +75,7 @@ def test_summary_is_the_mean_of_episodes_with_a_t_interval(flight):
     assert ev.ci95_half_width(np.array([1.0])) == 0.0
 
 
+@pytest.mark.slow
 def test_policy_history_restarts_with_each_episode(ddpg_run, flight):
     cfg = square_config(flight)
     ctrl = ctl.load_run_controller(ddpg_run, 2, cfg)
@@ -90,6 +91,7 @@ def test_policy_history_restarts_with_each_episode(ddpg_run, flight):
     assert x[0, -2] == 0.0 and x[1, -2] == pytest.approx(ERROR_RATE_GAIN * 0.01)
 
 
+@pytest.mark.slow
 def test_cli_json_has_the_spec_keys_and_reproduces_exactly(dataset, ddpg_run, tmp_path, capsys):
     args = ["eval", "--policy", str(ddpg_run), "--controller", "ibvs", "--dataset", str(dataset), "--episodes", "2",
             "--episode-steps", "30", "--wind", "continuous", "--path", "square", "--path", "circle", "--seed", "3"]
@@ -164,6 +166,7 @@ def test_cli_eval_with_a_damaged_best_names_the_folder_and_the_fix(run_with_an_e
     assert main([*args, "--checkpoint", "latest"]) == 0
 
 
+@pytest.mark.slow
 def test_cli_plots_are_png_files(tmp_path, dataset, ddpg_run):
     assert main(["eval", "--policy", str(ddpg_run), "--controller", "ibvs", "--dataset", str(dataset),
                  "--episodes", "1", "--episode-steps", "20", "--plots", str(tmp_path)]) == 0

@@ -69,6 +69,7 @@ def two_episodes(tmp_path_factory):
     return make_dataset(tmp_path_factory.mktemp("fidelity") / "ds", episodes=(40, 30), width=128, height=96)
 
 
+@pytest.mark.slow
 def test_fidelity_update_writes_the_side_file_and_the_spec_report(two_episodes, tmp_path):
     out, plots = tmp_path / "report.json", tmp_path / "plots"
     assert main(["fidelity", str(two_episodes), "--update", "--json", str(out), "--plots", str(plots),

@@ -32,6 +32,7 @@ def run_cases(family: str, indices: range, bases) -> None:
     assert not failures, "\n\n".join(failures)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("family", fuzzing.FAMILIES)
 def test_quick_fuzz(family, bases):
     """The first half of each family's cases: about a minute in all on 2 cores."""

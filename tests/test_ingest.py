@@ -67,6 +67,7 @@ def flight():
     return bagfactory.make_flight(N_FRAMES, width=48, height=32, fps=10.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_ingest_each_bag_format_round_trips(tmp_path, flight, fmt):
     name = "flight.bag" if fmt == "ros1" else "flight"  # ROS2 bags are folders
@@ -96,6 +97,7 @@ def test_ingest_each_bag_format_round_trips(tmp_path, flight, fmt):
     assert [e.frames for e in meta.episodes] == [N_FRAMES]
 
 
+@pytest.mark.slow
 def test_fps_flag_resamples_and_overrides_pick_topics(tmp_path, flight):
     # The aircraft attitude is a second Vector3Stamped: auto-detection must not take it, and
     # naming it with --gimbal-topic must.
@@ -153,6 +155,7 @@ def test_flags_map_to_ingest_options(tmp_path):
         ingest(tmp_path / "f.bag", tmp_path / "ds", detectr="pad")
 
 
+@pytest.mark.slow
 def test_no_gimbal_stream_records_fixed_angles(tmp_path):
     flight = bagfactory.make_flight(8, width=32, height=24, gimbal=False, commands=False, detections=False)
     written = bagfactory.write_ros2_bag(tmp_path / "f", flight, storage="sqlite3")
@@ -166,6 +169,7 @@ def test_no_gimbal_stream_records_fixed_angles(tmp_path):
     assert meta.detector.name == "none" and meta.topics["gimbal"] is None
 
 
+@pytest.mark.slow
 def test_camera_gap_splits_episodes_and_derived_actions(tmp_path):
     flight = bagfactory.make_flight(10, width=32, height=24, commands=False, detections=False)
     # A 3 s hole after frame 5 (longer than gap_s = 1 s); the gimbal stream covers both parts.
@@ -182,6 +186,7 @@ def test_camera_gap_splits_episodes_and_derived_actions(tmp_path):
     assert FlightMetadata.load(out).gimbal.action_source == "derived"
 
 
+@pytest.mark.slow
 def test_a_lone_frame_after_a_gap_is_an_episode_of_one(tmp_path):
     flight = bagfactory.make_flight(6, width=32, height=24, commands=False, detections=False)
     flight.image_times[-1] += 5.0
@@ -194,6 +199,7 @@ def test_a_lone_frame_after_a_gap_is_an_episode_of_one(tmp_path):
     np.testing.assert_allclose(cols[schema.ACTION][5], 0.0)  # no neighbours to differentiate with
 
 
+@pytest.mark.slow
 def test_existing_dataset_is_kept_without_overwrite_and_replaced_with_it(tmp_path, flight, capsys):
     written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
     out = tmp_path / "ds"
@@ -220,6 +226,7 @@ def test_existing_dataset_is_kept_without_overwrite_and_replaced_with_it(tmp_pat
     assert [p.name for p in other.iterdir()] == ["keep.txt"]
 
 
+@pytest.mark.slow
 def test_classes_filter_logged_boxes(tmp_path, flight):
     # Frames 1, 4, 7, 10 carry a second box of class "2"; keeping only "2" tracks that one.
     written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight)
@@ -262,6 +269,7 @@ def assert_failed_cleanly(rc: int, capsys, out: Path, *words: str) -> None:
     assert leftovers(out.parent, out.name) == []
 
 
+@pytest.mark.slow
 def test_failures_leave_nothing_at_out(tmp_path, flight, capsys):
     good = bagfactory.write_ros1_bag(tmp_path / "good.bag", flight, image_encoding="jpeg")
     image_topic = good.topics["image"]
@@ -302,6 +310,7 @@ def test_out_inside_the_recording_is_refused(tmp_path, flight, capsys):
     assert (written.path / "metadata.yaml").exists()
 
 
+@pytest.mark.slow
 def test_pad_detector_runs_on_the_written_frames(tmp_path):
     from tests.test_detect_pad import draw_pad_scene
 
@@ -364,6 +373,7 @@ def test_spread_sample_covers_a_stream_of_unknown_length():
             assert gaps.max() <= 2 * gaps.min() + 1, (n, picked)  # evenly spread
 
 
+@pytest.mark.slow
 def test_int8_yolo_ingest_quantises_once_and_reuses_the_cache(tmp_path, capsys):
     from flightrl.ingest.detect.yolo import int8_cache_path
     from tests.test_detect_yolo import export_tiny_conv_yolo

@@ -59,6 +59,7 @@ def bag_streams(path: Path):
     return np.array(images), np.array(gimbal_t), np.array(gimbal)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("relative", ["derived/karma_real_derived.bag", "derived/karma_real_derived_mcap"])
 def test_karma_bag(tmp_path, relative):
     source = shared_file(relative)

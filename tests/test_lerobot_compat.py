@@ -110,6 +110,7 @@ def test_each_path_is_the_one_selected(both):
     assert (used_fast, used_fast_in_fallback) == (fast_expected, False)
 
 
+@pytest.mark.slow
 def test_both_paths_write_sound_datasets(both):
     for root in both[:2]:
         report = validate_dataset(root)

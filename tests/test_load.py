@@ -167,6 +167,7 @@ print(flight.num_frames, sorted(m for m in ("lerobot", "torch", "pandas", "datas
     assert out.split() == ["54", "[]"]
 
 
+@pytest.mark.slow
 def test_import_flightrl_registers_the_env_without_importing_gymnasium(two_episodes):
     out = run_python(f"""
 import sys

@@ -50,6 +50,7 @@ def test_the_notebook_shows_every_table_and_plot_of_a_reproduction(tmp_path_fact
     assert "Spearman" in text and "0 failed" in text
 
 
+@pytest.mark.slow
 def test_the_notebook_says_how_to_make_a_missing_folder(tmp_path):
     nbclient = pytest.importorskip("nbclient")
     with pytest.raises(nbclient.exceptions.CellExecutionError, match="run `flightrl reproduce"):

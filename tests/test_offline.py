@@ -216,6 +216,7 @@ def test_an_offline_run_writes_best_that_eval_accepts(dataset, offline_run, caps
     assert np.allclose(exported.act(obs), best.agent.act(obs), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_cli_offline_flags_reach_the_config(dataset, tmp_path):
     out = tmp_path / "cli"
     code = main(["train", "--dataset", str(dataset), "--out", str(out), "--algo", "td3bc", "--offline-only",
@@ -234,6 +235,7 @@ def test_finetune_needs_an_offline_run_and_excludes_offline_only(dataset, tmp_pa
         train(offline_config(dataset, tmp_path / "b", finetune=True, init="X"), progress=False)
 
 
+@pytest.mark.slow
 def test_finetune_continues_the_offline_run_online(dataset, offline_run, tmp_path, monkeypatch):
     source, _ = offline_run
     monkeypatch.setattr(DDPGAgent, "random_action", lambda *a: pytest.fail("WSRL: the warm-up acts with the policy"))
@@ -254,6 +256,7 @@ def test_finetune_continues_the_offline_run_online(dataset, offline_run, tmp_pat
     assert not same_weights(actor_weights(out), offline_best.actor.state_dict())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["iql", "td3bc"])
 def test_resume_of_a_killed_offline_run_ends_with_the_same_weights(dataset, tmp_path, algo):
     full = tmp_path / "full"
@@ -281,6 +284,7 @@ def test_resume_of_a_killed_offline_run_ends_with_the_same_weights(dataset, tmp_
     assert steps == sorted(set(steps))  # the rows of the updates run twice appear once
 
 
+@pytest.mark.slow
 def test_a_run_saved_before_the_offline_settings_resumes(dataset, tmp_path):
     out = tmp_path / "older"
     train(small_config(dataset, out, steps=40), progress=False)

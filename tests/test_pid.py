@@ -190,6 +190,7 @@ def train_config(flight):
 SMALL_SEARCH = TuningConfig(episodes=4, episode_steps=80, random_samples=8, refine_rounds=1)
 
 
+@pytest.mark.slow
 def test_tuned_pid_beats_the_untuned_gains_on_unseen_seeds(flight, train_config, tmp_path):
     result = tune_pid(flight, train_config, SMALL_SEARCH)
     assert result.total_error_m <= result.untuned_error_m
@@ -205,6 +206,7 @@ def test_tuned_pid_beats_the_untuned_gains_on_unseen_seeds(flight, train_config,
     assert load_tuning(path).gains == result.gains
 
 
+@pytest.mark.slow
 def test_tuned_gains_are_cached(flight, train_config, tmp_path):
     first, path, cached = tuned_gains(flight, train_config, SMALL_SEARCH, cache_dir=tmp_path)
     assert not cached and path.is_file()

@@ -235,6 +235,7 @@ def test_out_under_a_regular_file_is_one_line(bags, tmp_path, capfd):
     assert afile.read_text() == "x"
 
 
+@pytest.mark.slow
 def test_a_250_character_out_name_ingests_and_a_256_one_is_refused(bags, tmp_path, capfd):
     out = tmp_path / ("n" * 250)
     assert ingest_cli(bags["ros1"], "--out", out) == 0
@@ -255,6 +256,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_a_folder_that_cannot_be_written_is_one_line_as_a_non_root_user(bags, tmp_path):
     """Run as ``nobody`` (root bypasses permissions): a parent owned by root, mode 755."""
     if os.geteuid() != 0:
@@ -407,6 +409,7 @@ def sound_dataset(tmp_path_factory):
 
 @pytest.mark.parametrize(("kind", "check"), [("yaw_jump", "angle_rate"), ("action", "action_range"),
                                               ("yaw_huge", "yaw_range")])
+@pytest.mark.slow
 def test_the_validator_rejects_impossible_values_with_stats_rewritten(sound_dataset, tmp_path, kind, check):
     import random
 

@@ -48,6 +48,7 @@ def test_same_arguments_give_byte_identical_bags(tmp_path, small_bag):
     assert (other / "flight.mcap").read_bytes() != (bag / "flight.mcap").read_bytes()
 
 
+@pytest.mark.slow
 def test_bag_holds_the_stated_topics_types_and_counts(small_bag):
     bag, truth = small_bag
     frames = round(SMALL["seconds"] * SMALL["fps"])
@@ -212,6 +213,7 @@ def test_truth_round_trips_through_json(small_bag):
     np.testing.assert_allclose(loaded.t[-1], (len(truth.stamp_ns) - 1) / SMALL["fps"])
 
 
+@pytest.mark.slow
 def test_sample_flight_path_renders_once_then_reuses_the_cache(tmp_path):
     args = dict(seconds=1.0, fps=5, width=64, height=32)
     bag = sf.sample_flight_path(tmp_path, **args)
@@ -222,6 +224,7 @@ def test_sample_flight_path_renders_once_then_reuses_the_cache(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == [bag.name]  # no temporary folders left behind
 
 
+@pytest.mark.slow
 def test_sqlite3_storage_is_a_readable_bag_too(tmp_path):
     bag = tmp_path / "flight"
     sf.render_sample_flight(bag, seconds=1.0, fps=5, width=64, height=32, storage="sqlite3")

@@ -244,6 +244,7 @@ def test_karma_bag_and_mcap_agree():
         assert [f.data for f in a.images()] == [f.data for f in b.images()]
 
 
+@pytest.mark.slow
 @pytest.mark.shared_data
 def test_real_video_with_a_telemetry_csv(tmp_path):
     video = shared_file("real/gopro_karma/karma.mp4")

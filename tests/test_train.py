@@ -78,6 +78,7 @@ def finished_run(dataset, tmp_path_factory):
     return out, result, validations
 
 
+@pytest.mark.slow
 def test_a_short_run_writes_config_metrics_and_a_checkpoint(finished_run):
     out, result, _ = finished_run
     config = json.loads((out / "config.json").read_text())
@@ -111,6 +112,7 @@ def test_best_holds_the_policy_of_the_lowest_validation_error(finished_run):
     assert not any(p.name.endswith((".tmp", ".old")) for p in out.iterdir())  # no leftovers of the swaps
 
 
+@pytest.mark.slow
 def test_every_validation_is_logged_even_between_log_rows(dataset, tmp_path):
     # Rows fall every checkpoint_every (20) env steps here; validations every 24, off that grid.
     validations = ValidationLog()
@@ -123,6 +125,7 @@ def test_every_validation_is_logged_even_between_log_rows(dataset, tmp_path):
     assert logged[20] == "" and logged[40] == ""  # rows without a validation leave it empty
 
 
+@pytest.mark.slow
 def test_resume_of_a_killed_run_ends_with_the_same_weights(dataset, finished_run, tmp_path):
     full_dir, _, validations = finished_run
     out = tmp_path / "killed"
@@ -222,6 +225,7 @@ def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
         train(TrainConfig(dataset=str(tmp_path / "not_a_dataset"), out=str(tmp_path / "run")), progress=False)
 
 
+@pytest.mark.slow
 def test_cli_pid_run_writes_gains_that_eval_accepts(dataset, tmp_path, capsys):
     from flightrl.train.tuning import TuningConfig
 
@@ -237,6 +241,7 @@ def test_cli_pid_run_writes_gains_that_eval_accepts(dataset, tmp_path, capsys):
     assert "pid:pid" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_recorded_transitions_count_towards_learning_starts(dataset, tmp_path):
     from flightrl.env.transitions import transitions_from_dataset
     from flightrl.train.train import learning_start

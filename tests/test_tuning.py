@@ -74,6 +74,7 @@ def test_gains_at_maps_the_box_onto_the_ranges():
     assert [c.unit(c.of(g)) for c in space] == pytest.approx(u)
 
 
+@pytest.mark.slow
 def test_cma_beats_the_hand_set_gains_and_is_reproducible(flight, train_env):
     first = tn.tune_pid(flight, train_env, TINY)
     assert first.method == "cma" and first.evaluations == TINY.planned_evaluations() == 1 + 48
@@ -84,6 +85,7 @@ def test_cma_beats_the_hand_set_gains_and_is_reproducible(flight, train_env):
     assert other.history != first.history
 
 
+@pytest.mark.slow
 def test_pid_ff_starts_from_the_tuned_pid_and_is_never_worse(flight, train_env):
     pid = tn.tune_pid(flight, train_env, TINY)
     ff = tn.tune_pid(flight, train_env, TINY, feedforward=True)
@@ -105,6 +107,7 @@ def test_the_legacy_search_is_kept(flight, train_env):
     assert search.method == "random-refine" and search.episode_steps == 300 and not feedforward
 
 
+@pytest.mark.slow
 def test_tuning_never_scores_test_or_validation_seeds(flight, train_env, monkeypatch):
     from flightrl.cli.eval import add_arguments
     from flightrl.env.vector_env import GimbalTrackVectorEnv

@@ -99,6 +99,7 @@ def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
 
 # --- a sound dataset --------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_fresh_dataset_is_sound(dataset, capsys):
     report = validate_dataset(dataset)
     assert report.ok, report.to_text()
@@ -182,6 +183,7 @@ def test_info_total_that_disagrees(dataset, capsys, key):
 
 # --- videos -----------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_missing_video(dataset, capsys):
     (dataset / VIDEO).unlink()
     found = problems(dataset)
@@ -215,6 +217,7 @@ def test_video_of_another_size(dataset):
 
 # --- another schema, not a dataset ----------------------------------------------------------
 
+@pytest.mark.slow
 def test_renamed_feature_is_another_schema(dataset, capsys):
     def rename(info):
         info["features"]["observation.box"] = info["features"].pop(schema.TARGET)
@@ -275,6 +278,7 @@ def test_not_a_dataset(tmp_path, capsys, make):
 
 # --- real flight frames -----------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_dataset_of_real_flight_frames_is_sound(tmp_path):
     """Real camera frames (GoPro Karma flight), not the factory's drawing, through the real writer."""
     from flightrl.dataset.writer import DatasetWriter

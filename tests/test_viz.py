@@ -103,6 +103,7 @@ def test_trace_from_flight_rejects_unknown_episode(flight):
         trace_from_flight(flight, 5)
 
 
+@pytest.mark.slow
 def test_dataset_recording_entities_timelines_counts(tmp_path, flight):
     out = record_dataset_episode(flight, tmp_path / "ep1.rrd", episode=1)
     rrd_verify(out)
