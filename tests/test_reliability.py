@@ -444,3 +444,28 @@ def test_out_inside_the_ros2_bag_folder_is_refused(bags, capfd):
         assert ingest_cli(source, "--out", bag / "ds") == 2
         assert "inside the recording's folder" in error_line(capfd)
     assert sorted(p.name for p in bag.iterdir()) == sorted(["metadata.yaml", *[p.name for p in bag.glob("*.db3")]])
+
+
+def test_a_resume_killed_while_it_rewrites_metrics_csv_keeps_the_old_history(tmp_path, monkeypatch):
+    import csv
+
+    from flightrl.train.loop import MetricsLog
+
+    log = MetricsLog(tmp_path, resume_step=None)
+    for step in (1000, 2000, 3000):
+        log.write({"env_step": step, "updates": step})
+    log.close()
+    before = (tmp_path / "metrics.csv").read_text()
+
+    def killed(self, rows):  # the process dies half way through writing the kept rows
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(csv.DictWriter, "writerows", killed)
+    with pytest.raises(KeyboardInterrupt):
+        MetricsLog(tmp_path, resume_step=2000)
+    assert (tmp_path / "metrics.csv").read_text() == before
+    assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]  # no temporary left
+    monkeypatch.undo()
+    MetricsLog(tmp_path, resume_step=2000).close()
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert [int(r["env_step"]) for r in rows] == [1000, 2000]

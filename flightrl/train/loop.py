@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from flightrl import fileio
 from flightrl.errors import CheckpointError, DatasetError
 from flightrl.train import run_dir as names
 from flightrl.train.config import TrainConfig
@@ -51,7 +52,8 @@ class MetricsLog:
         if resume_step is not None and self.path.is_file():  # drop rows logged after the checkpoint
             with open(self.path, newline="") as f:
                 rows = [r for r in csv.DictReader(f) if int(r[step_column]) <= resume_step]
-        with open(self.path, "w", newline="") as f:
+        # Atomic: a kill during the rewrite must not leave a resumed run's history cut short.
+        with fileio.atomic_open(self.path, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self.COLUMNS)
             writer.writeheader()
             writer.writerows(rows)
