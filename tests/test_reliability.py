@@ -467,5 +467,5 @@ def test_a_resume_killed_while_it_rewrites_metrics_csv_keeps_the_old_history(tmp
     assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]  # no temporary left
     monkeypatch.undo()
     MetricsLog(tmp_path, resume_step=2000).close()
-    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    rows = list(csv.DictReader((tmp_path / "metrics.csv").read_text().splitlines()))
     assert [int(r["env_step"]) for r in rows] == [1000, 2000]
