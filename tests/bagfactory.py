@@ -14,6 +14,10 @@ Conventions the writers encode (the readers must undo them):
   intrinsic Z-Y-X (yaw, pitch, roll).
 - Commands: Vector3Stamped (roll, pitch, yaw) rates, gimbal sign, in rad/s (deg/s with
   ``angle_units="deg"``, like the angles); or TwistStamped ``angular`` in rad/s, REP-103 sign.
+- Aircraft attitude (``make_flight(aircraft=KIND)``, off by default): an ``Imu``, ``PoseStamped``,
+  ``Odometry`` or ``QuaternionStamped`` orientation, REP-103 (FLU body in an ENU world), made from
+  flightrl's NED/FRD roll, pitch, yaw with rotation matrices (not the reader's quaternion algebra).
+  ``imu_no_orientation`` writes an Imu with ``orientation_covariance[0] = -1`` (no orientation).
 """
 
 from __future__ import annotations
@@ -37,6 +41,14 @@ T0 = 1_700_000_000.0
 RAW_ENCODINGS = ("rgb8", "bgr8", "mono8", "rgba8", "bgra8", "16UC1")
 ANGLE_MSGS = ("joint_state", "vector3", "quaternion")
 COMMAND_MSGS = ("vector3", "twist")
+AIRCRAFT_MSGS = {
+    "imu": ("/mavros/imu/data", "sensor_msgs/msg/Imu"),
+    "imu_no_orientation": ("/mavros/imu/data_raw", "sensor_msgs/msg/Imu"),
+    "pose": ("/mavros/local_position/pose", "geometry_msgs/msg/PoseStamped"),
+    "odometry": ("/mavros/local_position/odom", "nav_msgs/msg/Odometry"),
+    "quaternion": ("/dji_sdk/attitude", "geometry_msgs/msg/QuaternionStamped"),
+}
+"""Aircraft attitude message kinds: (default topic, message type)."""
 
 
 @dataclass
@@ -54,6 +66,11 @@ class Flight:
     command_times: list[float] = field(default_factory=list)
     rates_dps: list[tuple[float, float]] = field(default_factory=list)
     """(yaw rate, pitch rate) per command time."""
+    aircraft_times: list[float] = field(default_factory=list)
+    attitude_deg: list[tuple[float, float, float]] = field(default_factory=list)
+    """(roll, pitch, yaw) per aircraft time: flightrl's signs (NED/FRD), yaw a heading in [−180, 180)."""
+    aircraft_msg: str | None = None
+    """Which ``AIRCRAFT_MSGS`` kind holds the attitude; None: no attitude topic."""
 
     @property
     def size(self) -> tuple[int, int]:
@@ -71,9 +88,12 @@ def make_flight(
     detections: bool = True,
     commands: bool = True,
     gimbal: bool = True,
+    aircraft: str | None = None,
     seed: int = 0,
 ) -> Flight:
-    """Random textured frames, a slowly turning gimbal, one or two boxes per frame, rate commands."""
+    """Random textured frames, a slowly turning gimbal, one or two boxes per frame, rate commands, and with
+    ``aircraft`` (an ``AIRCRAFT_MSGS`` kind) the aircraft's attitude at twice the frame rate (every frame's
+    stamp among them), its heading crossing ±180°."""
     rng = np.random.default_rng(seed)
     image_times = [T0 + i / fps for i in range(n_frames)]
     # Smooth blocks survive JPEG far better than per-pixel noise, so the tolerance can stay tight.
@@ -102,6 +122,13 @@ def make_flight(
     if commands:
         flight.command_times = [T0 + 0.007 + i / fps for i in range(n_frames)]
         flight.rates_dps = [(12.5 * math.sin(i), -8.0 + i) for i in range(n_frames)]
+    if aircraft:
+        if aircraft not in AIRCRAFT_MSGS:
+            raise ValueError(f"unknown aircraft message {aircraft!r}; choose one of {tuple(AIRCRAFT_MSGS)}")
+        flight.aircraft_msg = aircraft
+        flight.aircraft_times = [T0 + i / (2 * fps) for i in range(2 * n_frames)]
+        flight.attitude_deg = [(6.0 * math.sin(i / 4.0), 4.0 - 3.0 * math.cos(i / 5.0), (172.0 + 2.5 * i + 180.0) % 360.0
+                                - 180.0) for i in range(2 * n_frames)]
     return flight
 
 
@@ -217,6 +244,58 @@ def _command_msg(store, t: float, rates_dps: tuple[float, float], kind: str, uni
     raise ValueError(f"unknown command message {kind!r}; choose one of {COMMAND_MSGS}")
 
 
+def _ros_orientation(roll_deg: float, pitch_deg: float, yaw_deg: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the REP-103 orientation (FLU body in ENU) of an aircraft whose NED/FRD Z-Y-X Euler
+    angles are these: R_ENU←FLU = P_ENU←NED · Rz(yaw) Ry(pitch) Rx(roll) · P_FRD←FLU, as a quaternion."""
+    r, p, y = (math.radians(a) for a in (roll_deg, pitch_deg, yaw_deg))
+    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    enu_from_ned = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]])  # (E, N, U) = (N, E, −D)
+    frd_from_flu = np.diag([1, -1, -1])  # (F, R, D) = (F, −L, −U)
+    m = enu_from_ned @ rz @ ry @ rx @ frd_from_flu
+    # The matrix's quaternion (Shepperd: from its largest of w², x², y², z²).
+    k = int(np.argmax([np.trace(m), m[0, 0], m[1, 1], m[2, 2]]))
+    if k == 0:
+        w = math.sqrt(1 + np.trace(m)) / 2
+        x, y, z = (m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), (m[1, 0] - m[0, 1]) / (4 * w)
+    else:
+        i, j, h = {1: (0, 1, 2), 2: (1, 2, 0), 3: (2, 0, 1)}[k]
+        v = [0.0, 0.0, 0.0]
+        v[i] = math.sqrt(1 + m[i, i] - m[j, j] - m[h, h]) / 2
+        v[j], v[h] = (m[i, j] + m[j, i]) / (4 * v[i]), (m[i, h] + m[h, i]) / (4 * v[i])
+        w = (m[h, j] - m[j, h]) / (4 * v[i])
+        x, y, z = v
+    return float(x), float(y), float(z), float(w)
+
+
+def _aircraft_msg(store, t: float, attitude_deg: tuple[float, float, float], kind: str):
+    """One aircraft attitude message of ``kind`` (an ``AIRCRAFT_MSGS`` key)."""
+    types = store.types
+    x, y, z, w = (0.0, 0.0, 0.0, 0.0) if kind == "imu_no_orientation" else _ros_orientation(*attitude_deg)
+    quat = types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
+    header = _header(store, t, "base_link")
+    if kind == "quaternion":
+        return types["geometry_msgs/msg/QuaternionStamped"](header=header, quaternion=quat)
+    vec3 = types["geometry_msgs/msg/Vector3"]
+    if kind.startswith("imu"):
+        covariance = np.zeros(9)
+        covariance[0] = -1.0 if kind == "imu_no_orientation" else 1e-4
+        return types["sensor_msgs/msg/Imu"](
+            header=header, orientation=quat, orientation_covariance=covariance,
+            angular_velocity=vec3(x=0.0, y=0.0, z=0.1), angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=vec3(x=0.0, y=0.0, z=9.81), linear_acceleration_covariance=np.zeros(9))
+    pose = types["geometry_msgs/msg/Pose"](position=types["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=10.0),
+                                           orientation=quat)
+    if kind == "pose":
+        return types["geometry_msgs/msg/PoseStamped"](header=header, pose=pose)
+    twist = types["geometry_msgs/msg/Twist"](linear=vec3(x=0.0, y=0.0, z=0.0), angular=vec3(x=0.0, y=0.0, z=0.0))
+    return types["nav_msgs/msg/Odometry"](
+        header=header, child_frame_id="base_link",
+        pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+        twist=types["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
+
+
 def _detections_msg(store, t: float, boxes: list[Box], legacy: bool):
     types = store.types
     pose_cov = types["geometry_msgs/msg/PoseWithCovariance"](
@@ -291,6 +370,9 @@ def _messages(
     command_types = {"vector3": "geometry_msgs/msg/Vector3Stamped", "twist": "geometry_msgs/msg/TwistStamped"}
     for t, rates in zip(flight.command_times, flight.rates_dps, strict=True):
         out.append((topics["command"], command_types[command_msg], t, _command_msg(store, stamp(t), rates, command_msg, angle_units)))
+    for t, attitude in zip(flight.aircraft_times, flight.attitude_deg, strict=True):
+        out.append((topics["aircraft"], AIRCRAFT_MSGS[flight.aircraft_msg][1], t,
+                    _aircraft_msg(store, stamp(t), attitude, flight.aircraft_msg)))
     out.sort(key=lambda m: m[2])
     return out, expected
 
@@ -306,6 +388,10 @@ def _plan(flight, image_encoding, topics, attitude_distractor):
         "detections": chosen["detections"] if flight.detection_times else None,
         "command": chosen["command"] if flight.command_times else None,
     }
+    if flight.aircraft_msg:
+        chosen.setdefault("aircraft", AIRCRAFT_MSGS[flight.aircraft_msg][0])
+        if flight.aircraft_msg != "imu_no_orientation":  # a source names the role only where it is fed
+            roles["aircraft"] = chosen["aircraft"]
     return chosen, roles
 
 

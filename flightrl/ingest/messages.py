@@ -25,7 +25,8 @@ import cv2
 import numpy as np
 
 from flightrl.errors import SourceError
-from flightrl.ingest.records import Box, CommandRecord, DetectionRecord, GimbalRecord
+from flightrl.ingest.records import AttitudeRecord, Box, CommandRecord, DetectionRecord, GimbalRecord
+from flightrl.ingest.sources.flightlog import attitude_records, quaternion_product, quaternion_to_euler_deg
 
 RAW_ENCODINGS = ("rgb8", "bgr8", "mono8", "rgba8", "bgra8")
 """sensor_msgs/Image encodings ``image_to_rgb`` decodes."""
@@ -240,6 +241,54 @@ def command_records(msgtype: str, stamped: list[tuple[float, object]], *, angle_
                               pitch_rate_dps=-math.degrees(msg.twist.angular.y)) for t, msg in stamped]
     raise SourceError(f"message type {msgtype} cannot hold gimbal rate commands", where=where,
                       fix="pick a Vector3Stamped or TwistStamped topic with --command-topic")
+
+
+# --- aircraft attitude -----------------------------------------------------------------------
+
+# Frames. A ROS orientation (REP-103, REP-105) rotates the body's FLU axes (x forward, y left, z up;
+# ``base_link``) into an ENU world (x east, y north, z up): mavros' /mavros/imu/data and
+# /mavros/local_position/pose, dji_sdk's /dji_sdk/attitude ("FLU body to ENU ground") and most IMU
+# drivers publish it so. PX4 and MAVLink quaternions rotate FRD axes into NED, and
+# ``flightlog.quaternion_to_euler_deg`` turns those into flightrl's roll, pitch, yaw. So a ROS
+# quaternion q is first re-expressed as q_NED←FRD = q_NED←ENU ⊗ q ⊗ q_FLU←FRD, with both fixed
+# rotations half turns: ENU→NED about (x + y)/√2 (east↔north swapped, up → down), FRD→FLU about x
+# (right → left, down → up), as mavros' ``ftf::transform_orientation_*`` does. Level and facing
+# east (q = identity) is then roll 0, pitch 0, yaw +90 (a heading). An IMU without a magnetometer
+# has an arbitrary yaw reference; its yaw is kept as it comes.
+NED_FROM_ENU = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
+"""(w, x, y, z): a half turn about (x + y)/√2, taking ENU coordinates to NED."""
+FLU_FROM_FRD = np.array([0.0, 1.0, 0.0, 0.0])
+"""(w, x, y, z): a half turn about x, taking FRD body coordinates to FLU."""
+
+
+def ros_orientation_rpy_deg(x, y, z, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(roll, pitch, yaw) degrees, flightrl's signs (NED/FRD: roll right wing down, pitch nose up, yaw a
+    clockwise heading), of REP-103 orientations (x, y, z, w; FLU body in an ENU world). Arrays or numbers."""
+    q = np.stack([np.asarray(v, dtype=np.float64).reshape(-1) for v in (w, x, y, z)], axis=1)
+    ned = quaternion_product(quaternion_product(NED_FROM_ENU, q), FLU_FROM_FRD)
+    return quaternion_to_euler_deg(*ned.T)
+
+
+def orientation_of(msg):
+    """The orientation quaternion of an aircraft attitude message (``Imu``, ``PoseStamped``, ``Odometry``,
+    ``QuaternionStamped``), or None for an ``Imu`` that says it has none (orientation_covariance[0] = −1)."""
+    if hasattr(msg, "orientation_covariance"):  # sensor_msgs/Imu
+        return None if float(msg.orientation_covariance[0]) == -1.0 else msg.orientation
+    if hasattr(msg, "quaternion"):  # geometry_msgs/QuaternionStamped
+        return msg.quaternion
+    pose = msg.pose  # geometry_msgs/PoseStamped: pose.orientation; nav_msgs/Odometry: pose.pose.orientation
+    return getattr(pose, "pose", pose).orientation
+
+
+def aircraft_records(stamped: list[tuple[float, object]]) -> list[AttitudeRecord]:
+    """The aircraft's attitude from one topic's orientation messages, ``[(t, msg)]``, in degrees.
+
+    Messages without an orientation (an ``Imu``'s covariance −1, an all-zero quaternion) are dropped."""
+    rows = [(t, q.x, q.y, q.z, q.w) for t, msg in stamped for q in [orientation_of(msg)] if q is not None]
+    values = np.array(rows, dtype=np.float64).reshape(-1, 5)
+    values = values[np.linalg.norm(values[:, 1:], axis=1) > 1e-6]
+    roll, pitch, yaw = ros_orientation_rpy_deg(*values[:, 1:].T)
+    return attitude_records(values[:, 0], roll, pitch, yaw)
 
 
 # --- detections -----------------------------------------------------------------------------

@@ -52,6 +52,7 @@ class TopicOverrides:
 
         image: /camera/image_raw/compressed
         gimbal: /dji_osdk_ros/gimbal_angle
+        aircraft: /dji_osdk_ros/attitude
         angle_units: deg
     """
 
@@ -59,6 +60,8 @@ class TopicOverrides:
     gimbal: str | None = None
     detections: str | None = None
     command: str | None = None
+    aircraft: str | None = None
+    """The aircraft's attitude (Imu, PoseStamped, Odometry, QuaternionStamped) for ``observation.aircraft``."""
     angle_units: str | None = None
     """'rad' | 'deg' for Vector3Stamped angles and rate commands; None: degrees if any |value| > 2π."""
     telemetry: str | None = None
@@ -119,7 +122,8 @@ class TopicOverrides:
         """From the flags ``add_override_arguments`` declares: the profile first, flags over it."""
         flags = cls(image=getattr(args, "image_topic", None), gimbal=getattr(args, "gimbal_topic", None),
                     detections=getattr(args, "detections_topic", None),
-                    command=getattr(args, "command_topic", None), angle_units=getattr(args, "angle_units", None),
+                    command=getattr(args, "command_topic", None), aircraft=getattr(args, "aircraft_topic", None),
+                    angle_units=getattr(args, "angle_units", None),
                     telemetry=getattr(args, "telemetry", None), video=getattr(args, "video", None),
                     video_offset=getattr(args, "video_offset", None))
         profile = getattr(args, "profile", None)
@@ -133,6 +137,8 @@ def add_override_arguments(parser: argparse.ArgumentParser) -> None:
                                                            "QuaternionStamped)")
     parser.add_argument("--detections-topic", metavar="T", help="vision_msgs/Detection2DArray topic")
     parser.add_argument("--command-topic", metavar="T", help="gimbal rate command topic")
+    parser.add_argument("--aircraft-topic", metavar="T", help="aircraft attitude topic for observation.aircraft "
+                        "(Imu, PoseStamped, Odometry, QuaternionStamped); unset: detected by type and name")
     parser.add_argument("--telemetry", metavar="FILE", help="telemetry CSV or DJI .SRT for a video source; 'none': "
                         "the frames alone (a GoPro MP4's own GPMF telemetry is read without this flag)")
     parser.add_argument("--video", metavar="VIDEO", help="the camera's video, for a flight log SOURCE (PX4 .ulg, "
@@ -143,7 +149,7 @@ def add_override_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--angle-units", choices=ANGLE_UNITS, help="units of Vector3Stamped angles and "
                         "rate commands; unset: degrees if any |value| > 2π, else radians")
     parser.add_argument("--profile", metavar="FILE.yaml", help="YAML with the same keys (image, gimbal, "
-                                                                "detections, command, angle_units, telemetry)")
+                        "detections, command, aircraft, angle_units, telemetry)")
 
 
 def _magic(path: Path) -> bytes:

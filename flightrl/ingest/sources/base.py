@@ -12,9 +12,9 @@ from contextlib import closing
 from pathlib import Path
 
 from flightrl.errors import SourceError
-from flightrl.ingest import messages
+from flightrl.ingest import messages, records
 from flightrl.ingest.records import CommandRecord, DetectionRecord, GimbalRecord, ImageRecord, TopicInfo
-from flightrl.ingest.sources.select import Channel, Choice, choose_topics
+from flightrl.ingest.sources.select import IMU_TYPE, ROLES, Channel, Choice, choose_topics
 
 
 class MessageSource:
@@ -47,9 +47,8 @@ class MessageSource:
                               where=self.path, fix="name the gimbal topic with --gimbal-topic instead")
         self._channels = self._open()
         try:
-            wanted = {role: getattr(self.overrides, role, None) for role in ("image", "gimbal", "detections",
-                                                                              "command")}
-            self._choice = choose_topics(self._channels, wanted, self.path)
+            wanted = {role: getattr(self.overrides, role, None) for role in ROLES}
+            self._choice = choose_topics(self._channels, wanted, self.path, no_orientation=self._imu_without_orientation())
         except BaseException:
             self._close()
             raise
@@ -70,7 +69,20 @@ class MessageSource:
                 for c in self._channels]
 
     def selection(self) -> dict[str, str | None]:
-        return dict(self._require_open().selection)
+        """Role → topic; ``aircraft`` only where an aircraft attitude topic was chosen."""
+        return {role: topic for role, topic in self._require_open().selection.items()
+                if role != "aircraft" or topic}
+
+    def _imu_without_orientation(self) -> frozenset[str]:
+        """``Imu`` topics whose first message says it has no orientation (orientation_covariance[0] = −1)."""
+        found = set()
+        for c in self._channels:
+            if c.msgtype == IMU_TYPE and c.count:
+                with closing(self._read(c.topic)) as stream:
+                    first = next(stream, None)
+                if first is not None and messages.orientation_of(first[1]) is None:
+                    found.add(c.topic)
+        return frozenset(found)
 
     def _stamped(self, topic: str) -> list[tuple[float, object]]:
         return [(messages.stamp_seconds(msg, ns), msg) for ns, msg in self._read(topic)]
@@ -120,6 +132,26 @@ class MessageSource:
         units = getattr(self.overrides, "angle_units", None)
         return messages.command_records(self._msgtype(topic), self._stamped(topic), angle_units=units,
                                         where=self._where(topic))
+
+    def aircraft(self) -> list[records.AttitudeRecord]:
+        """The aircraft's roll, pitch, yaw (degrees, flightrl's signs) from its attitude topic, if one was chosen."""
+        topic = self._require_open().selection["aircraft"]
+        return [] if topic is None else messages.aircraft_records(self._stamped(topic))
+
+    @property
+    def aircraft_message(self) -> str | None:
+        topic = self._require_open().selection["aircraft"]
+        return None if topic is None else self._msgtype(topic)
+
+    @property
+    def notes(self) -> list[str]:
+        """What ``inspect`` and the metadata say about the choice: the aircraft attitude's frames."""
+        topic = self._require_open().selection["aircraft"]
+        if topic is None:
+            return []
+        return [f"aircraft attitude from {topic} ({self._msgtype(topic)}): a REP-103 orientation (FLU body in an "
+                "ENU world) turned into NED/FRD roll, pitch, yaw; yaw is a heading only if the source's yaw is "
+                "referenced to east"]
 
     def detections(self) -> list[DetectionRecord]:
         topic = self._require_open().selection["detections"]

@@ -108,6 +108,14 @@ def quaternion_to_euler_deg(w, x, y, z) -> tuple[np.ndarray, np.ndarray, np.ndar
     return np.degrees(roll), np.degrees(pitch), np.degrees(yaw)
 
 
+def quaternion_product(a, b) -> np.ndarray:
+    """Hamilton products ``a ⊗ b`` of (N, 4) or (4,) quaternions (w, x, y, z), broadcast: (N, 4)."""
+    w1, x1, y1, z1 = np.atleast_2d(np.asarray(a, dtype=np.float64)).T
+    w2, x2, y2, z2 = np.atleast_2d(np.asarray(b, dtype=np.float64)).T
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=1)
+
+
 def wrap180(deg):
     """Angles into [−180, 180)."""
     return (np.asarray(deg, dtype=np.float64) + 180.0) % 360.0 - 180.0
@@ -271,7 +279,7 @@ class LogVideoSource:
     def __enter__(self) -> LogVideoSource:
         from flightrl.ingest.sources.video import VideoSource
 
-        for role in ("image", "gimbal", "detections", "command"):
+        for role in ("image", "gimbal", "detections", "command", "aircraft"):
             if getattr(self.overrides, role, None):
                 raise SourceError(f"--{role}-topic does not apply to a flight log", where=self.path,
                                   fix="a log's messages are chosen by type; `flightrl inspect` shows which and why")

@@ -37,6 +37,7 @@ from flightrl.ingest.sources.flightlog import (
     LogContent,
     attitude_records,
     gimbal_records,
+    quaternion_product,
     quaternion_to_euler_deg,
     topic,
 )
@@ -214,13 +215,6 @@ def _quaternions(stream: Stream) -> tuple[np.ndarray, np.ndarray]:
     return t, v[:, :4] if v.ndim == 2 and v.shape[1] >= 4 else np.empty((0, 4))
 
 
-def _hamilton(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a.T
-    w2, x2, y2, z2 = b.T
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=1)
-
-
 def gpmf_content(path: str, streams: dict[str, Stream]) -> LogContent:
     """What ingest takes from the GPMF streams (see the module docstring)."""
     log = LogContent(path=path, format="gpmf", clock="the video's clock (GPMF packets are timed with the frames)")
@@ -242,7 +236,7 @@ def gpmf_content(path: str, streams: dict[str, Stream]) -> LogContent:
         if "IORI" in streams:
             ti, qi = _quaternions(streams["IORI"])
             if len(ti) == len(t):
-                q, how = _hamilton(q, qi), "image orientation (CORI × IORI) relative to the capture's start"
+                q, how = quaternion_product(q, qi), "image orientation (CORI × IORI) relative to the capture's start"
                 roles["IORI"] = ("gimbal", "combined with CORI: the image's orientation in the camera body")
         roll, pitch, yaw = quaternion_to_euler_deg(*q.T)
         log.gimbal = gimbal_records(t, yaw, pitch, roll)

@@ -14,6 +14,13 @@ topics and give the same reasons. The rules, in order:
   the aircraft's attitude is not the camera's (force one with ``--gimbal-topic``). Then the
   most messages wins.
 - **detections**: ``vision_msgs/Detection2DArray``; the most messages wins.
+- **aircraft** (the aircraft's attitude, ``observation.aircraft``): ``sensor_msgs/Imu``,
+  ``geometry_msgs/PoseStamped``, ``nav_msgs/Odometry`` or ``QuaternionStamped`` not already taken.
+  Names that say gimbal or camera are never auto-picked (that attitude is the camera's); an ``Imu``
+  whose first message has no orientation (``orientation_covariance[0] == -1``, as mavros'
+  ``imu/data_raw``) is skipped; a ``PoseStamped`` or ``QuaternionStamped`` needs a name that says the
+  aircraft (attitude, imu, odom, local_position, mavros, dji, drone...). Then a name saying attitude
+  beats an ``Imu``, which beats ``Odometry``, which beats the other two; then the most messages wins.
 """
 
 from __future__ import annotations
@@ -24,21 +31,29 @@ from pathlib import Path
 
 from flightrl.errors import SourceError
 
-ROLES = ("image", "gimbal", "detections", "command")
+ROLES = ("image", "gimbal", "detections", "command", "aircraft")
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 GIMBAL_TYPES = ("sensor_msgs/msg/JointState", "geometry_msgs/msg/Vector3Stamped",
                 "geometry_msgs/msg/QuaternionStamped")
 DETECTION_TYPES = ("vision_msgs/msg/Detection2DArray",)
 COMMAND_TYPES = ("geometry_msgs/msg/Vector3Stamped", "geometry_msgs/msg/TwistStamped")
+IMU_TYPE = "sensor_msgs/msg/Imu"
+AIRCRAFT_TYPES = (IMU_TYPE, "nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
+                  "geometry_msgs/msg/QuaternionStamped")
 ROLE_TYPES = {"image": IMAGE_TYPES, "gimbal": GIMBAL_TYPES, "detections": DETECTION_TYPES,
-              "command": COMMAND_TYPES}
+              "command": COMMAND_TYPES, "aircraft": AIRCRAFT_TYPES}
 ROLE_FLAGS = {"image": "--image-topic", "gimbal": "--gimbal-topic", "detections": "--detections-topic",
-              "command": "--command-topic"}
+              "command": "--command-topic", "aircraft": "--aircraft-topic"}
 
 COMMAND_WORDS = re.compile(r"cmd|command|setpoint|set_point", re.IGNORECASE)
 GIMBAL_WORDS = re.compile(r"gimbal|ptz|pan_?tilt|camera_mount|mount", re.IGNORECASE)
 AIRCRAFT_WORDS = re.compile(r"attitude|imu|odom|vehicle|aircraft|body|base_link", re.IGNORECASE)
 DEPTH_WORDS = re.compile(r"depth|disparity", re.IGNORECASE)
+CAMERA_WORDS = re.compile(r"camera|cam\b|gimbal|ptz|pan_?tilt|mount", re.IGNORECASE)
+AIRCRAFT_NAME_WORDS = re.compile(r"attitude|imu|odom|vehicle|aircraft|body|base_link|local_position|mavros|dji|"
+                                 r"drone|uav|fcu", re.IGNORECASE)
+ATTITUDE_WORDS = re.compile(r"attitude", re.IGNORECASE)
+NO_ORIENTATION = "its Imu messages carry no orientation (orientation_covariance[0] = -1)"
 
 
 @dataclass(frozen=True)
@@ -103,23 +118,37 @@ def _gimbal_score(c: Channel) -> int:
     return 1 if c.msgtype == "sensor_msgs/msg/JointState" else 0
 
 
-def choose_topics(channels: list[Channel], overrides: dict[str, str | None], where: Path | str) -> Choice:
-    """Pick a topic per role (overrides first, then the rules in the module docstring)."""
-    selection: dict[str, str | None] = dict.fromkeys(ROLES)
-    why: dict[str, str] = {}
+def _pick(choice: Choice, role: str, candidates: list[Channel], key, reason) -> None:
+    """Give ``role`` the best of ``candidates`` (unless an override took it), with the reasons."""
+    if choice.selection[role] or not candidates:
+        return
+    best = max(candidates, key=key)
+    choice.selection[role] = best.topic
+    choice.why[best.topic] = f"{role}: {reason(best, candidates)}"
+    for other in candidates:
+        choice.why.setdefault(other.topic, f"{role} candidate, not picked: {best.topic} ranks higher")
+
+
+def _taken(choice: Choice) -> set[str]:
+    return {t for t in choice.selection.values() if t}
+
+
+def choose_topics(channels: list[Channel], overrides: dict[str, str | None], where: Path | str, *,
+                  no_orientation: frozenset[str] = frozenset()) -> Choice:
+    """Pick a topic per role (overrides first, then the rules in the module docstring).
+
+    ``no_orientation``: ``Imu`` topics whose messages carry no orientation (the reader looked).
+    """
+    choice = Choice(selection=dict.fromkeys(ROLES), roles={}, why={})
+    selection, why = choice.selection, choice.why
     for role in ROLES:
         if overrides.get(role):
             selection[role] = _override(role, overrides[role], channels, where).topic
             why[selection[role]] = f"{role}: set by {ROLE_FLAGS[role]} / profile"
-
-    def pick(role: str, candidates: list[Channel], key, reason) -> None:
-        if selection[role] or not candidates:
-            return
-        best = max(candidates, key=key)
-        selection[role] = best.topic
-        why[best.topic] = f"{role}: {reason(best, candidates)}"
-        for other in candidates:
-            why.setdefault(other.topic, f"{role} candidate, not picked: {best.topic} ranks higher")
+    if selection["aircraft"] in no_orientation:
+        raise SourceError(f"--aircraft-topic {selection['aircraft']!r}: {NO_ORIENTATION}", where=where,
+                          fix="name a topic holding the aircraft's orientation (an Imu with orientation, a pose, "
+                              "odometry or an attitude quaternion)")
 
     images = [c for c in channels if c.msgtype in IMAGE_TYPES]
 
@@ -131,25 +160,39 @@ def choose_topics(channels: list[Channel], overrides: dict[str, str | None], whe
             return f"most messages ({best.count}); raw preferred over compressed on a tie"
         return f"most messages ({best.count}) among {len(cands)} image topics (highest rate)"
 
-    pick("image", images, _image_key, image_reason)
+    _pick(choice, "image", images, _image_key, image_reason)
     if selection["image"] is None:
         raise SourceError("no camera image topic (sensor_msgs/Image or CompressedImage) in this recording",
                           where=where, fix=f"record the camera, or name it with --image-topic; topics there: "
                                            f"{_list_topics(channels)}")
 
-    taken = {t for t in selection.values() if t}
     commands = [c for c in channels if c.msgtype in COMMAND_TYPES and COMMAND_WORDS.search(c.topic)
-                and c.topic not in taken]
-    pick("command", commands, lambda c: c.count,
-         lambda b, cs: f"rate-command type with a command name ({short_type(b.msgtype)})")
+                and c.topic not in _taken(choice)]
+    _pick(choice, "command", commands, lambda c: c.count,
+          lambda b, cs: f"rate-command type with a command name ({short_type(b.msgtype)})")
+    _choose_gimbal(choice, channels)
+    detections = [c for c in channels if c.msgtype in DETECTION_TYPES]
+    _pick(choice, "detections", detections, lambda c: c.count,
+          lambda b, cs: "the only Detection2DArray topic" if len(cs) == 1 else f"most messages ({b.count})")
+    _choose_aircraft(choice, channels, no_orientation)
 
-    taken = {t for t in selection.values() if t}
+    choice.roles = {c.topic: None for c in channels}
+    for role, topic in selection.items():
+        if topic:
+            choice.roles[topic] = role
+    for c in channels:
+        why.setdefault(c.topic, f"not used ({short_type(c.msgtype)} is no role's type)")
+    return choice
+
+
+def _choose_gimbal(choice: Choice, channels: list[Channel]) -> None:
+    taken = _taken(choice)
     gimbals = [c for c in channels if c.msgtype in GIMBAL_TYPES and c.topic not in taken
                and not COMMAND_WORDS.search(c.topic)]
     for c in gimbals:
         if _gimbal_score(c) < 0:
-            why[c.topic] = ("gimbal candidate, not picked: the name says aircraft attitude, not the gimbal "
-                            "(use --gimbal-topic to force it)")
+            choice.why[c.topic] = ("gimbal candidate, not picked: the name says aircraft attitude, not the gimbal "
+                                   "(use --gimbal-topic to force it)")
     usable = [c for c in gimbals if _gimbal_score(c) >= 0]
 
     def gimbal_reason(best, cands):
@@ -157,16 +200,43 @@ def choose_topics(channels: list[Channel], overrides: dict[str, str | None], whe
         rivals = [c.topic for c in gimbals if c is not best]
         return named + (f", preferred over {', '.join(rivals)}" if rivals else "")
 
-    pick("gimbal", usable, lambda c: (_gimbal_score(c), c.count), gimbal_reason)
+    _pick(choice, "gimbal", usable, lambda c: (_gimbal_score(c), c.count), gimbal_reason)
 
-    detections = [c for c in channels if c.msgtype in DETECTION_TYPES]
-    pick("detections", detections, lambda c: c.count,
-         lambda b, cs: "the only Detection2DArray topic" if len(cs) == 1 else f"most messages ({b.count})")
 
-    roles = {c.topic: None for c in channels}
-    for role, topic in selection.items():
-        if topic:
-            roles[topic] = role
-    for c in channels:
-        why.setdefault(c.topic, f"not used ({short_type(c.msgtype)} is no role's type)")
-    return Choice(selection=selection, roles=roles, why=why)
+def _aircraft_score(c: Channel) -> int:
+    """3: the name says attitude; 2: an Imu; 1: Odometry; 0: a pose or quaternion named for the aircraft;
+    −1: not the aircraft's (a gimbal or camera name, or a pose or quaternion with a neutral name)."""
+    if CAMERA_WORDS.search(c.topic):
+        return -1
+    if ATTITUDE_WORDS.search(c.topic):
+        return 3
+    if c.msgtype == IMU_TYPE:
+        return 2
+    if c.msgtype == "nav_msgs/msg/Odometry":
+        return 1
+    return 0 if AIRCRAFT_NAME_WORDS.search(c.topic) else -1
+
+
+def _choose_aircraft(choice: Choice, channels: list[Channel], no_orientation: frozenset[str]) -> None:
+    """The aircraft attitude topic, where there is one (``selection["aircraft"]`` stays None otherwise)."""
+    taken = _taken(choice)
+    candidates = [c for c in channels if c.msgtype in AIRCRAFT_TYPES and c.topic not in taken]
+    usable = []
+    for c in candidates:
+        if c.topic in no_orientation:
+            choice.why[c.topic] = f"aircraft candidate, not picked: {NO_ORIENTATION}"
+        elif _aircraft_score(c) < 0:
+            said = "gimbal or camera" if CAMERA_WORDS.search(c.topic) else "nothing of the aircraft"
+            choice.why.setdefault(c.topic, f"aircraft candidate, not picked: the name says {said} "
+                                           "(use --aircraft-topic to force it)")
+        else:
+            usable.append(c)
+
+    def aircraft_reason(best, cands):
+        kind = short_type(best.msgtype)
+        named = "the name says attitude" if _aircraft_score(best) == 3 else             f"an {kind} orientation" if best.msgtype == IMU_TYPE else f"{kind} orientation, the name says aircraft"
+        rivals = [c.topic for c in cands if c is not best]
+        return f"{named} ({kind}; REP-103 ENU/FLU, read as NED roll, pitch, yaw)" + \
+            (f", preferred over {', '.join(rivals)}" if rivals else "")
+
+    _pick(choice, "aircraft", usable, lambda c: (_aircraft_score(c), c.count), aircraft_reason)

@@ -148,7 +148,7 @@ class VideoSource:
             self._container.close()
             raise SourceError("the video stream names no codec that can decode it", where=self.path,
                               fix="the file is damaged; re-copy it or re-encode it with ffmpeg")
-        for role in ("image", "gimbal", "detections", "command"):
+        for role in ("image", "gimbal", "detections", "command", "aircraft"):
             if getattr(self.overrides, role, None):
                 self.close()
                 raise SourceError(f"--{role}-topic does not apply to a video file", where=self.path,
