@@ -7,6 +7,7 @@ or the episode that was logged.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import subprocess
 import sys
@@ -173,6 +174,59 @@ def test_300_frame_episode_stays_small(tmp_path):
     assert size_mb < 6.0, f"{size_mb:.2f} MB"
 
 
+# -- the aircraft's attitude beside the gimbal's ---------------------------------------------------------
+
+
+def blueprint_names(blueprint) -> list:
+    names = []
+
+    def walk(item):
+        names.append(getattr(item, "name", None))
+        for child in getattr(item, "contents", []) or []:
+            walk(child)
+
+    walk(blueprint.root_container)
+    return names
+
+
+def test_aircraft_attitude_is_logged_beside_the_gimbal_only_where_the_dataset_has_it(tmp_path, flight):
+    rows = flight.episode(1)
+    n = rows.stop - rows.start
+    attitude = np.stack([np.linspace(-5, 5, flight.num_frames), np.linspace(2, 8, flight.num_frames),
+                         np.linspace(170, 200, flight.num_frames)], 1).astype(np.float32)
+    with_it = record_dataset_episode(dataclasses.replace(flight, aircraft=attitude), tmp_path / "a.rrd", episode=1)
+    contents = rrd_contents(with_it)
+    for axis, name in enumerate(("roll", "pitch", "yaw")):
+        entity = f"aircraft/{name}"
+        assert contents[entity]["rows"] == n and contents[entity]["static_rows"] == 1
+        assert contents[entity]["timelines"] >= {"frame", "time"}
+        got = [v[0] for v in component_values(with_it, entity, "Scalars:scalars")]
+        np.testing.assert_allclose(got, attitude[rows, axis], rtol=1e-6)
+    trace = trace_from_flight(dataclasses.replace(flight, aircraft=attitude), 1)
+    assert "aircraft attitude (deg)" in blueprint_names(episode_blueprint([""], [trace]))
+    # The dataset fixture has no observation.aircraft: neither the entities nor the plot.
+    without = record_dataset_episode(flight, tmp_path / "b.rrd", episode=1)
+    assert flight.aircraft is None and not any(path.startswith("aircraft") for path in rrd_contents(without))
+    assert "aircraft attitude (deg)" not in blueprint_names(episode_blueprint([""], [trace_from_flight(flight, 1)]))
+
+
+@pytest.mark.slow
+def test_cli_view_of_an_ingested_bag_shows_its_imu_attitude(tmp_path):
+    """A ROS bag with an Imu topic, ingested, then `flightrl view`: the dataset's attitude in the .rrd."""
+    from flightrl.ingest.pipeline import ingest
+    from tests.bagfactory import make_flight, write_ros1_bag
+
+    written = write_ros1_bag(tmp_path / "f.bag", make_flight(10, aircraft="imu"))
+    ingest(written.path, tmp_path / "ds", detector="log", progress=False)
+    out = tmp_path / "imu.rrd"
+    assert cli_main(["view", str(tmp_path / "ds"), "--out", str(out)]) == 0
+    aircraft = load_flight(tmp_path / "ds").aircraft
+    for axis, name in enumerate(("roll", "pitch", "yaw")):
+        got = [v[0] for v in component_values(out, f"aircraft/{name}", "Scalars:scalars")]
+        np.testing.assert_allclose(got, aircraft[:, axis], rtol=1e-6)
+    assert len(RrdReader(out).blueprints()) == 1
+
+
 # -- evaluation episodes -------------------------------------------------------------------------------
 
 
@@ -248,15 +302,7 @@ def test_eval_recording_has_controllers_side_by_side(tmp_path, episodes):
 
 
 def test_blueprint_puts_each_controller_in_view():
-    blueprint = episode_blueprint(["eval/pid", "eval/ddpg"])
-    names = []
-
-    def walk(item):
-        names.append(getattr(item, "name", None))
-        for child in getattr(item, "contents", []) or []:
-            walk(child)
-
-    walk(blueprint.root_container)
+    names = blueprint_names(episode_blueprint(["eval/pid", "eval/ddpg"]))
     assert "pid: camera" in names and "ddpg: camera" in names
     assert "ddpg: ground (north up, m)" in names
 

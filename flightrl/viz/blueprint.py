@@ -1,7 +1,8 @@
 """The default viewer layout: camera and ground views per episode, time series below.
 
 One episode (a dataset episode, ``prefixes=[""]``) gets its camera image and ground map side
-by side over the gimbal, command and error plots. Several evaluation episodes
+by side over the gimbal, command and error plots, and the aircraft's attitude beside the
+gimbal's angles where the dataset has it. Several evaluation episodes
 (``prefixes=["eval/pid", "eval/ddpg"]``) get a column each for images and maps, and shared
 plots that overlay the controllers, so they compare at a glance.
 """
@@ -51,8 +52,10 @@ def episode_blueprint(prefixes: list[str], traces: list[EpisodeTrace] | None = N
     def plot(name: str, *paths: str) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(name=name, origin="/", contents=[entity(p, q) for p in prefixes for q in paths])
 
-    plots = [
-        plot("gimbal angles (deg)", "gimbal/yaw", "gimbal/pitch"),
+    plots = [plot("gimbal angles (deg)", "gimbal/yaw", "gimbal/pitch")]
+    if traces and any(t.aircraft_deg is not None for t in traces):
+        plots.append(plot("aircraft attitude (deg)", "aircraft/**"))
+    plots += [
         plot("commanded rates (deg/s)", "gimbal/command/**"),
         plot("pixel error (px)", "error/pixel"),
         plot("aim error (m)", "error/aim_x", "error/aim_y"),

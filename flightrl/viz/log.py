@@ -10,6 +10,8 @@ tree of an episode reads::
     <prefix>/camera/image/aim_error      arrow from the centre to the target: the pixel error
     <prefix>/gimbal/yaw, gimbal/pitch    angles (deg)
     <prefix>/gimbal/command/yaw_rate, …/pitch_rate   commanded rates (deg/s)
+    <prefix>/aircraft/roll, aircraft/pitch, aircraft/yaw   the aircraft's attitude (deg), where the
+                                         dataset has ``observation.aircraft``
     <prefix>/error/pixel, error/aim_x, error/aim_y   errors (px, m)
     <prefix>/reward                      reward per step (env episodes)
     <prefix>/ground/target_path, ground/aim_path     whole-episode paths (static)
@@ -41,6 +43,7 @@ CROSSHAIR_COLOR = (255, 235, 0)
 WIND_COLOR = (120, 255, 120)
 YAW_COLOR = (230, 160, 30)
 PITCH_COLOR = (80, 150, 255)
+ROLL_COLOR = (200, 90, 210)
 
 WIND_ARROW_M_PER_N = 0.2
 """Length of the wind arrow on the ground view per newton of force (m/N): 5 N draws 1 m."""
@@ -180,6 +183,19 @@ def log_gimbal(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, name: 
                name=f"{tag}yaw rate cmd (deg/s)", color=yaw_c)
     log_series(rec, entity(prefix, "gimbal/command/pitch_rate"), trace, trace.command_dps[:, 1],
                name=f"{tag}pitch rate cmd (deg/s)", color=pitch_c)
+
+
+def log_aircraft(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, name: str = "",
+                 color: tuple[int, int, int] | None = None) -> None:
+    """The aircraft's roll, pitch and yaw (deg) beside the gimbal's angles; nothing without them."""
+    if trace.aircraft_deg is None:
+        return
+    tag = f"{name} " if name else ""
+    yaw_c, pitch_c = axis_colors(color)
+    roll_c = ROLL_COLOR if color is None else tuple(int(c * 0.3) for c in color)
+    for axis, (label, axis_color) in enumerate((("roll", roll_c), ("pitch", pitch_c), ("yaw", yaw_c))):
+        log_series(rec, entity(prefix, f"aircraft/{label}"), trace, trace.aircraft_deg[:, axis],
+                   name=f"{tag}aircraft {label} (deg)", color=axis_color)
 
 
 def log_errors(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, name: str = "",

@@ -60,6 +60,7 @@ def log_trace(rec: rr.RecordingStream, prefix: str, trace: EpisodeTrace, frames:
         log.log_camera_images(rec, prefix, trace, frames, jpeg_quality=jpeg_quality, stride=image_stride)
     log.log_target_boxes(rec, prefix, trace)
     log.log_gimbal(rec, prefix, trace, name, color)
+    log.log_aircraft(rec, prefix, trace, name, color)
     log.log_errors(rec, prefix, trace, name, color)
     log.log_events(rec, prefix, trace)
     log.log_ground(rec, prefix, trace)

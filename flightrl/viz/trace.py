@@ -68,6 +68,9 @@ class EpisodeTrace:
     """(T,) bool: target within the engage radius."""
     out_of_frame: np.ndarray | None = None
     """(T,) bool: the target left the image at this step."""
+    aircraft_deg: np.ndarray | None = None
+    """(T, 3) aircraft roll, pitch, yaw (deg; flightrl's signs, yaw unwrapped): a dataset's optional
+    ``observation.aircraft``."""
 
     @property
     def num_steps(self) -> int:
@@ -202,6 +205,7 @@ def trace_from_flight(flight, episode: int) -> EpisodeTrace:
     aim, aim_ok = camera.aim_point(cam, yaw, pitch)
     ground, ground_ok = camera.pixel_ray_to_ground(box[:, 0], box[:, 1], cam, yaw, pitch, camera.focal_px(w, hfov), w, h)
     timestamp = flight.timestamp[rows]
+    aircraft = getattr(flight, "aircraft", None)
     return EpisodeTrace(
         width=w, height=h, fps=flight.fps, frame_index=flight.frame_index[rows].astype(np.int64),
         time_s=(timestamp - timestamp[0]).astype(np.float64), yaw_deg=yaw, pitch_deg=pitch,
@@ -210,4 +214,5 @@ def trace_from_flight(flight, episode: int) -> EpisodeTrace:
         target_xy=np.where((visible & ground_ok)[:, None], ground, np.nan),
         pixel_error=np.where(visible, np.hypot(box[:, 0] - w / 2, box[:, 1] - h / 2), np.nan),
         confidence=target[:, schema.TCONF],
+        aircraft_deg=None if aircraft is None else aircraft[rows].astype(np.float64),
     )
