@@ -149,6 +149,31 @@ def test_stats_that_disagree_with_the_data(dataset):
     assert any(schema.STATE in p["where"] and "gimbal_pitch_deg" in p["message"] for p in hit)
 
 
+def test_lerobots_float32_std_of_a_nearly_constant_angle_is_sound_and_a_wrong_one_is_not(tmp_path):
+    """lerobot's running stats take std as sqrt(E[x²] − E[x]²) in float32: a yaw held near 105° with a true
+    std of 0.003° comes out of it as ~0.03° (found by the long fuzz tier, csv #295)."""
+    from flightrl.dataset.writer import DatasetWriter
+    from tests.factory import make_metadata, render_frame, synthetic_arrays
+
+    state, target, action = synthetic_arrays(20, seed=0)
+    state[:, 0] = 105.0 + np.arange(20) * 0.0005  # creeping by 0.005°/s at 10 fps
+    state[:, 1] = -30.0
+    action[:] = 0.0
+    action[:, 0] = 0.005
+    out = tmp_path / "ds"
+    with DatasetWriter(out, fps=10, height=64, width=96, task="track the pad") as writer:
+        for i in range(20):
+            writer.add_frame(render_frame(96, 64, target[i], i), state[i], target[i], action[i])
+        writer.end_episode()
+        writer.commit(make_metadata(96, 64, 10, [20], target))
+    written = json.loads((out / "meta/stats.json").read_text())[schema.STATE]["std"][0]
+    assert written > 5 * np.std(state[:, 0])  # lerobot's figure is float32's rounding, not the data's spread
+    assert validate_dataset(out, load_with_lerobot=False).ok
+    edit_json(out / "meta/stats.json", lambda s: s[schema.STATE]["std"].__setitem__(0, 0.5))
+    hit = find(problems(out, load_with_lerobot=False), "stats")
+    assert any("gimbal_yaw_deg" in p["message"] for p in hit)
+
+
 def test_missing_stats(dataset):
     (dataset / "meta/stats.json").unlink()
     assert find(problems(dataset, load_with_lerobot=False), "stats")[0]["where"] == "meta/stats.json"

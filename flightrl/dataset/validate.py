@@ -608,6 +608,10 @@ def check_stats(ds: _Dataset, report: ValidationReport) -> None:
             warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column: check_finite reports it
             recomputed = {"min": np.nanmin(finite, 0), "max": np.nanmax(finite, 0),
                           "mean": np.nanmean(finite, 0), "std": np.nanstd(finite, 0)}
+            # lerobot's running stats take std as sqrt(E[x²] − E[x]²) in float32: for a nearly constant
+            # column far from 0 that difference cancels down to float32's rounding of E[x²] (a yaw
+            # held near 105° with a true std of 0.003° comes out as 0.031°). Allow that floor, no more.
+            std_floor = np.sqrt(4 * np.finfo(np.float32).eps * np.nanmean(finite**2, 0))
         scale = np.maximum(1.0, np.nanmax(np.abs(finite), 0))
         for stat, want in recomputed.items():
             got = stats[key].get(stat)
@@ -618,7 +622,8 @@ def check_stats(ds: _Dataset, report: ValidationReport) -> None:
             if got.shape != want.shape:
                 report.add("stats", f"{STATS_FILE}: {key}", f"{stat} has {got.size} values, the feature {want.size}")
                 continue
-            off = ~(np.abs(got - want) <= STATS_ATOL * scale + STATS_RTOL * np.abs(want))
+            tolerance = STATS_ATOL * scale + STATS_RTOL * np.abs(want) + (std_floor if stat == "std" else 0.0)
+            off = ~(np.abs(got - want) <= tolerance)
             off &= np.isfinite(want)
             for i in np.flatnonzero(off):
                 report.add("stats", f"{STATS_FILE}: {key}.{stat}",
