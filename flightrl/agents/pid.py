@@ -113,6 +113,19 @@ class PIDController:
             arr[mask] = 0.0
         self.has_prev[mask] = False
 
+    STATE = ("integral", "derivative", "prev_error", "has_prev", "commanded_rate")
+    """What the controller remembers between steps (per env): `state_dict` copies it for an exact resume."""
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name).copy() for name in self.STATE}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        for name in self.STATE:
+            value = np.asarray(state[name], dtype=getattr(self, name).dtype)
+            if value.shape != getattr(self, name).shape:
+                raise ValueError(f"PID state {name!r} of shape {value.shape} for {getattr(self, name).shape}")
+            setattr(self, name, value.copy())
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.atleast_2d(obs)
         error = obs[:, [ERR_X, ERR_Y]].astype(np.float64) * AXIS_SIGN

@@ -30,4 +30,16 @@ def run(args) -> int:
           f"max |onnx - torch| = {error:.1e}")
     if args.npz:
         print(f"wrote {export_numpy(agent, args.npz)}")
+    _say_if_residual(args.run_dir)
     return 0
+
+
+def _say_if_residual(run_dir) -> None:
+    """A --residual run's actor is a correction: onboard it needs the baseline beside it."""
+    from flightrl.train import run_dir as names
+
+    cfg = names.read_config(run_dir)
+    if cfg.get("residual", "none") != "none":
+        print(f"note: this is a residual policy: onboard, command = clip({cfg['residual']}(obs) + "
+              f"{cfg['residual_scale']} x action, -1, 1), the {cfg['residual']} gains in {names.pid_path(run_dir)} "
+              "(flightrl.agents.pid.PIDController runs them)")

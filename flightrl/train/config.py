@@ -27,6 +27,7 @@ from flightrl.train.run_dir import CONFIG_FILE
 from flightrl.train.tuning import TuningConfig
 
 CONTROLLERS = ("ddpg", "pid", "pid-ff")
+RESIDUAL_BASES = ("none", "pid", "pid-ff")
 CONFIG_VERSION = 2
 """1: the DDPG config held the loop's settings too (``"ddpg"``); 2: ``"agent"`` plus the loop's at the top."""
 
@@ -80,6 +81,12 @@ class TrainConfig:
     0, so an offset of 10000 or more keeps training episodes off them (0: as the README's results were trained)"""
     num_envs: int = field(default=4, metadata={"range": "[1, inf)"})
     """envs stepped together; each vector step makes utd_ratio updates"""
+    residual: str = field(default="none", metadata={"choices": RESIDUAL_BASES})
+    """learn a correction on top of a tuned baseline (residual RL, `flightrl.train.residual`): the gimbal gets the
+    baseline's command plus --residual-scale × the actor's. pid / pid-ff: the baseline flightrl eval
+    --controller compares against (tuned once on the training conditions, cached, saved as RUN_DIR/pid.json)"""
+    residual_scale: float = field(default=0.3, metadata={"range": "(0, 2]"})
+    """with --residual: how far the actor may move the baseline's command (a share of the gimbal's maximum rate)"""
     obs_delta: bool = True
     """give the policy the magnified image error and its change per step too (15 inputs instead of 11)"""
 
@@ -151,6 +158,12 @@ class TrainConfig:
         if self.finetune and not self.init:
             raise ConfigError("--finetune continues an offline run, but none was named", where="--finetune",
                               fix="pass --init OFFLINE_RUN (a run trained with --offline-only)")
+        if self.residual not in RESIDUAL_BASES:
+            raise ConfigError(f"unknown residual base {self.residual!r}", where="--residual",
+                              fix=f"choose one of: {', '.join(RESIDUAL_BASES)}")
+        if self.residual != "none" and (self.offline_only or self.finetune or self.algo != "ddpg"):
+            raise ConfigError("--residual learns online with --algo ddpg", where="--residual",
+                              fix="drop --offline-only/--finetune/--algo, or train without --residual")
         configs.check_ranges(self)
 
 

@@ -81,21 +81,31 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
     cfg = names.read_config(run_dir)
     kind = cfg.get("controller")
     if kind in ("pid", "pid-ff"):
-        path = names.pid_path(run_dir)
-        if not path.is_file():
-            raise CheckpointError("the PID run has no pid.json", where=run_dir,
-                                  fix=f"run `flightrl train --controller {kind}` again")
-        gains = PIDGains.from_dict(json.loads(path.read_text())["gains"])
-        return PIDController(gains, env_config.dt, num_envs)
+        return PIDController(_saved_gains(run_dir, kind), env_config.dt, num_envs)
     if kind == "ddpg":  # the actor runs in numpy (`load_saved_actor`): evaluating a run needs no torch
         from flightrl.env.observation import OBS_NAMES
         from flightrl.train.export import load_saved_actor
 
         obs_delta = bool(cfg.get("obs_delta", False))
         actor, which, step = load_saved_actor(run_dir, checkpoint, obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta))
-        return PolicyController(actor, obs_delta, {"checkpoint": which, "checkpoint_step": step})
+        policy = PolicyController(actor, obs_delta, {"checkpoint": which, "checkpoint_step": step})
+        if cfg.get("residual", "none") == "none":
+            return policy
+        from flightrl.train.residual import ResidualController
+
+        # a correction on top of the baseline the run was trained with (its pid.json), on this env's time step
+        return ResidualController(policy, _saved_gains(run_dir, cfg["residual"]), env_config.dt, cfg["residual_scale"])
     raise CheckpointError(f"config.json names controller {kind!r}", where=names.config_path(run_dir),
                           fix="expected 'ddpg', 'pid' or 'pid-ff': pass a `flightrl train` run folder")
+
+
+def _saved_gains(run_dir: Path, kind: str) -> PIDGains:
+    """The tuned gains of a PID run, or the base of a residual run (``RUN_DIR/pid.json``)."""
+    path = names.pid_path(run_dir)
+    if not path.is_file():
+        raise CheckpointError("the run has no pid.json (its tuned gains)", where=run_dir,
+                              fix=f"run `flightrl train --controller {kind}` (or the --residual run) again")
+    return PIDGains.from_dict(json.loads(path.read_text())["gains"])
 
 
 def make_controller(kind: str, env_config: EnvConfig, num_envs: int, *, pid_gains: PIDGains | None = None) -> Controller:

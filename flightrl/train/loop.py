@@ -137,8 +137,9 @@ class Window:
 # ---- the recorded flight as transitions, and when learning starts -------------------------------------
 
 
-def offline_buffer(flight, cfg: TrainConfig, obs_dim: int):
-    """The recorded flight as one replay stream (with the observation change when ``obs_delta``)."""
+def offline_buffer(flight, cfg: TrainConfig, obs_dim: int, base=None):
+    """The recorded flight as one replay stream (with the observation change when ``obs_delta``); with a
+    residual ``base`` (PIDGains), its actions are the residuals on top of that base (`residual_actions`)."""
     from flightrl.agents.buffers import ReplayBuffer
     from flightrl.env.policy_input import with_delta
     from flightrl.env.transitions import transitions_from_dataset
@@ -148,7 +149,11 @@ def offline_buffer(flight, cfg: TrainConfig, obs_dim: int):
     except DatasetError as err:
         raise DatasetError(err.message, where=err.where,
                            fix=f"{err.fix}; or train without recorded data: --offline-ratio 0") from err
-    obs, next_obs = tr["obs"], tr["next_obs"]
+    obs, next_obs, action = tr["obs"], tr["next_obs"], tr["action"]
+    if base is not None:
+        from flightrl.train.residual import residual_actions
+
+        action = residual_actions(obs, action, tr["episode"], base, cfg.env.dt, cfg.residual_scale)
     episode_end = np.r_[tr["episode"][1:] != tr["episode"][:-1], True]
     if cfg.obs_delta:
         # Transitions of an episode are consecutive: the observation before obs[i] is obs[i − 1].
@@ -156,7 +161,7 @@ def offline_buffer(flight, cfg: TrainConfig, obs_dim: int):
         prev = np.where(first[:, None], obs, np.roll(obs, 1, axis=0))
         obs, next_obs = with_delta(obs, prev), with_delta(next_obs, obs)
     buffer = ReplayBuffer(max(len(obs), 1), obs_dim, 2, n_step=cfg.n_step, gamma=cfg.gamma, seed=cfg.seed + 1)
-    buffer.extend(obs, tr["action"], tr["reward"], next_obs, tr["terminated"], tr["truncated"] | episode_end)
+    buffer.extend(obs, action, tr["reward"], next_obs, tr["terminated"], tr["truncated"] | episode_end)
     return buffer
 
 
@@ -234,10 +239,12 @@ class TrainingRun:
 
     def __init__(self, cfg: TrainConfig, flight, *, resume: bool, progress: bool, callback=None):
         from flightrl.agents.buffers import MixedSampler
+        from flightrl.agents.pid import PIDController
         from flightrl.agents.registry import make_agent
         from flightrl.env.observation import OBS_NAMES
         from flightrl.env.policy_input import ObservationHistory, policy_input_dim
         from flightrl.env.vector_env import GimbalTrackVectorEnv
+        from flightrl.train import residual
         from flightrl.train.evaluate import eval_env_config
 
         self.cfg, self.flight, self.callback = cfg, flight, callback
@@ -246,7 +253,12 @@ class TrainingRun:
         self.run_dir, self.n = Path(cfg.out), 1 if self.offline_only else cfg.num_envs
         self.obs_dim = policy_input_dim(len(OBS_NAMES), cfg.obs_delta)
         self.agent = make_agent(cfg.algo, self.obs_dim, 2, cfg.agent)
+        # --residual: the envs take the actor's correction on top of the tuned baseline (`flightrl.train.residual`)
+        self.base = None if cfg.residual == "none" else residual.base_gains(cfg, flight, self.run_dir, resume)
         self.envs = None if self.offline_only else GimbalTrackVectorEnv(self.n, flight, config=cfg.env)
+        if self.base is not None:
+            self.envs = residual.ResidualVectorEnv(self.envs, PIDController(self.base, cfg.env.dt, self.n),
+                                                   cfg.residual_scale)
         self.history = ObservationHistory(cfg.obs_delta)
         self.val_config = eval_env_config(flight, cfg.env)
         self.total_vsteps = math.ceil(cfg.steps / self.n)
@@ -255,7 +267,7 @@ class TrainingRun:
         # A row every ~1,000 env steps, and one at every validation (its figures go nowhere else).
         self.log_vsteps = max(1, min(self.eval_vsteps, self.ckpt_vsteps, 1000 // self.n or 1))
         recorded = cfg.offline_ratio > 0 or self.offline_only
-        self.offline = offline_buffer(flight, cfg, self.obs_dim) if recorded else None
+        self.offline = offline_buffer(flight, cfg, self.obs_dim, self.base) if recorded else None
         self.learn_from = learning_start(cfg.learning_starts, len(self.offline) if self.offline is not None else 0)
         self.stats = EpisodeStats(self.n)
         self.vstep, self.last_eval = 0, None
@@ -290,6 +302,10 @@ class TrainingRun:
                                        gamma=cfg.gamma, seed=cfg.seed)
         if cfg.init:  # the paper transfers its best models (§4.6): the initial run's best/, else its latest
             self.agent.init_from(load_policy(cfg.init, obs_dim=self.obs_dim).agent)
+        elif self.base is not None:
+            from flightrl.train.residual import start_at_the_base
+
+            start_at_the_base(self.agent)
         self.x = None
         if self.envs is not None:
             obs, _ = self.envs.reset(seed=cfg.seed + cfg.env_seed_offset)
@@ -359,8 +375,13 @@ class TrainingRun:
         from flightrl.train.controllers import PolicyController
         from flightrl.train.evaluate import evaluate
 
-        results, _ = evaluate(self.flight, self.val_config, {"ddpg": PolicyController(self.agent, self.cfg.obs_delta)},
-                              episodes=self.cfg.eval_episodes, seed=self.cfg.eval_seed)
+        controller = PolicyController(self.agent, self.cfg.obs_delta)
+        if self.base is not None:
+            from flightrl.train.residual import ResidualController
+
+            controller = ResidualController(controller, self.base, self.cfg.env.dt, self.cfg.residual_scale)
+        results, _ = evaluate(self.flight, self.val_config, {"ddpg": controller}, episodes=self.cfg.eval_episodes,
+                              seed=self.cfg.eval_seed)
         return results[0]
 
     def keep_if_best(self, result: dict[str, Any]) -> None:
