@@ -150,8 +150,8 @@ class MessageSource:
         if topic is None:
             return []
         return [f"aircraft attitude from {topic} ({self._msgtype(topic)}): a REP-103 orientation (FLU body in an "
-                "ENU world) turned into NED/FRD roll, pitch, yaw; yaw is a heading only if the source's yaw is "
-                "referenced to east"]
+                "ENU world) turned into NED/FRD roll, pitch, yaw; the yaw is a compass heading where the source's "
+                "is referenced to east (an IMU without a magnetometer starts anywhere)"]
 
     def detections(self) -> list[DetectionRecord]:
         topic = self._require_open().selection["detections"]
