@@ -231,3 +231,11 @@ def test_a_bag_without_an_attitude_topic_ingests_without_the_feature(tmp_path):
     result = ingest(written.path, tmp_path / "ds", detector="log", progress=False)
     assert "aircraft" not in result.metadata.topics and result.metadata.aircraft is None
     assert load_flight(tmp_path / "ds").aircraft is None
+
+
+def test_aircraft_topic_is_refused_where_no_topics_are_chosen(tmp_path):
+    """A flight log's messages are chosen by type: --aircraft-topic there is an error, not ignored."""
+    log = tmp_path / "flight.ulg"
+    log.write_bytes(b"not read: the flag is refused first")
+    with pytest.raises(SourceError, match="--aircraft-topic does not apply to a flight log"):
+        open_source(log, TopicOverrides(aircraft="/mavros/imu/data")).__enter__()
