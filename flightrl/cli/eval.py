@@ -10,7 +10,10 @@ DESCRIPTION = (
     "~/.cache/flightrl/pid); `pid-ff` adds feed-forward of the measured gimbal rate and the commanded rate; "
     "`pid-legacy` is the older random-refine search (the README's first tuned-PID rows). "
     "A DDPG run is evaluated with its best policy (RUN_DIR/best/, chosen on validation seeds during "
-    "training) unless --checkpoint latest; the table and JSON say which was used."
+    "training) unless --checkpoint latest; the table and JSON say which was used. "
+    "`--perception pad|yolo` flies each controller a second time on the same seeds with perception in the loop: "
+    "every step each env's camera view is rendered from the dataset, the detector and a tracker run on it, and "
+    "the controller sees the perceived box instead of the emulated detection (slow; the table says the frames/s)."
 )
 
 
@@ -38,6 +41,12 @@ def add_arguments(p):
     p.add_argument("--episode-steps", type=int, default=None, help="steps per episode (default: one lap of the path)")
     p.add_argument("--json", metavar="FILE", default=None, help="write the results as a JSON list of objects")
     p.add_argument("--plots", metavar="DIR", default=None, help="write response and error-distribution PNGs here")
+    p.add_argument("--perception", choices=("pad", "yolo"), default=None,
+                   help="also fly each controller on what this detector sees in the rendered camera view (box "
+                        "features held while the tracker has no box), beside the emulated-detection run; metrics "
+                        "stay the env's ground truth")
+    p.add_argument("--weights", metavar="FILE.onnx", default=None, help="the YOLO model for --perception yolo")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar over the perceived frames")
 
 
 def run(args) -> int:
@@ -54,6 +63,7 @@ def run(args) -> int:
                           fix="pass --policy RUN_DIR and/or --controller pid|pid-ff|pid-legacy|ibvs")
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {args.episodes}", where="--episodes", fix="give a positive number")
+    detector = _perception_detector(args)
     flight = open_flight(args.dataset)
     winds, paths = args.wind or ["continuous"], args.path or ["square"]
     base = _training_conditions(args, flight, winds[0])
@@ -65,7 +75,11 @@ def run(args) -> int:
                 overrides["episode_steps"] = args.episode_steps
             env_config = ev.eval_env_config(flight, base, **overrides)
             controllers = _controllers(args, flight, base, env_config)
-            rows, rollouts = ev.evaluate(flight, env_config, controllers, episodes=args.episodes, seed=args.seed)
+            perception, bar = _perception(args, detector, flight, env_config, len(controllers))
+            rows, rollouts = ev.evaluate(flight, env_config, controllers, episodes=args.episodes, seed=args.seed,
+                                         perception=perception)
+            if bar is not None:
+                bar.close()
             print(format_table(rows))
             print()
             results += rows
@@ -83,6 +97,35 @@ def run(args) -> int:
         Path(args.json).write_text(json.dumps(results, indent=1))
         print(f"wrote {args.json}")
     return 0
+
+
+def _perception_detector(args):
+    """``--perception``'s detector (None without it), made before any work so a missing --weights fails at once."""
+    from flightrl.errors import ConfigError
+    from flightrl.ingest.detect import make_detector
+
+    if args.weights and args.perception != "yolo":
+        raise ConfigError("--weights is the model of --perception yolo", where="--weights",
+                          fix="add --perception yolo, or leave out --weights")
+    if args.perception is None:
+        return None
+    return make_detector(args.perception, weights=args.weights)  # yolo without --weights: an error naming it
+
+
+def _perception(args, detector, flight, env_config, controllers: int):
+    """The perception hook for one (wind, path) and its progress bar over the perceived frames, or (None, None)."""
+    if detector is None:
+        return None, None
+    import sys
+
+    from tqdm import tqdm
+
+    from flightrl.train.perception import Perception
+
+    frames = controllers * args.episodes * (int(env_config.episode_steps) + 1)  # the reset's frame and each step's
+    bar = tqdm(total=frames, unit="frame", desc=f"perception {detector.name}", disable=args.no_progress,
+               file=sys.stderr, dynamic_ncols=True, leave=False)
+    return Perception(detector, flight, env_config, progress=bar), bar
 
 
 def _training_conditions(args, flight, wind):

@@ -126,25 +126,31 @@ class GimbalTrackEnv(gymnasium.Env):
         """The camera pose and target for ``flightrl.env.render`` (wind drift and shake are in the pose)."""
         from flightrl.env.render import RenderState
 
-        s, p = self._state, self.params
-        return RenderState(cam_pos=np.array((s.dx, s.dy, p.altitude + s.dz)), yaw_deg=float(s.yaw),
-                           pitch_deg=float(s.pitch), target_xy=np.array((s.target_x, s.target_y)),
-                           target_size_m=self.config.pad_size_m, visible=True)
+        return RenderState.of_sim(self._state, self.params.altitude, self.config.pad_size_m)
 
     @property
     def recorded_episode(self) -> int | None:
         """The dataset episode this episode replays (path ``recorded``), else None."""
-        if self.config.path != "recorded" or self._plan is None:
-            return None
-        return self.world.tracks[int(self._plan.episode)].episode
+        return recorded_episode(self.world, None if self._plan is None else self._plan.episode)
 
     def render(self):
         if self.render_mode != "rgb_array":
             return None
         if self._renderer is None:
-            from flightrl.env.render import SceneRenderer
-
-            c = self.config
-            self._renderer = SceneRenderer(self.flight, c.width, c.height, c.hfov_deg, altitude_m=c.altitude_m,
-                                           episode=self.recorded_episode or 0)
+            self._renderer = scene_renderer(self.flight, self.config, self.recorded_episode or 0)
         return self._renderer.render(self.render_state())
+
+
+def recorded_episode(world: World, plan_episode) -> int | None:
+    """The dataset episode an episode with this plan index replays (path ``recorded``), else None."""
+    if world.config.path != "recorded" or plan_episode is None:
+        return None
+    return world.tracks[int(plan_episode)].episode
+
+
+def scene_renderer(flight, config: EnvConfig, episode: int = 0):
+    """The renderer of the env's camera view (``render()``), its ground and target from dataset episode ``episode``."""
+    from flightrl.env.render import SceneRenderer
+
+    c = config
+    return SceneRenderer(flight, c.width, c.height, c.hfov_deg, altitude_m=c.altitude_m, episode=episode)

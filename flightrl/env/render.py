@@ -57,6 +57,17 @@ class RenderState:
     visible: bool = True
     """Whether the target exists in this frame (drawn whenever True: the detector may still miss it)."""
 
+    @classmethod
+    def of_sim(cls, s, altitude_m: float, target_size_m: float, row: int | None = None) -> RenderState:
+        """The frame of a replay env's state (``flightrl.env.sim.SimState``): a single env's floats, or row
+        ``row`` of a vector env's arrays. Wind drift and shake are already in the pose."""
+        def at(x):
+            return float(x if row is None else x[row])
+
+        return cls(cam_pos=np.array((at(s.dx), at(s.dy), altitude_m + at(s.dz))), yaw_deg=at(s.yaw),
+                   pitch_deg=at(s.pitch), target_xy=np.array((at(s.target_x), at(s.target_y))),
+                   target_size_m=target_size_m, visible=True)
+
 
 @dataclass
 class RenderConfig:

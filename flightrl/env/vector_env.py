@@ -26,7 +26,7 @@ from gymnasium.vector.utils import batch_space
 from flightrl.dataset.load import open_flight
 from flightrl.env import noise
 from flightrl.env.config import EnvConfig
-from flightrl.env.gimbal_env import resolve_config
+from flightrl.env.gimbal_env import recorded_episode, resolve_config
 from flightrl.env.mathops import ARRAY
 from flightrl.env.metrics import pixel_error
 from flightrl.env.observation import OBS_HIGH, OBS_LOW
@@ -102,6 +102,18 @@ class GimbalTrackVectorEnv(VectorEnv):
         else:
             info["final_obs"] = obs
         return obs, reward.astype(np.float64), terminated, truncated, info
+
+    # -- rendering -------------------------------------------------------------------------------------
+
+    def render_state(self, i: int):
+        """Env ``i``'s camera pose and target for ``flightrl.env.render``, as ``GimbalTrackEnv.render_state``."""
+        from flightrl.env.render import RenderState
+
+        return RenderState.of_sim(self._state, self.params.altitude, self.config.pad_size_m, row=i)
+
+    def recorded_episode(self, i: int) -> int | None:
+        """The dataset episode env ``i``'s episode replays (path ``recorded``), else None."""
+        return recorded_episode(self.world, None if self._plan is None else self._plan.episode[i])
 
     # -- exact resume ------------------------------------------------------------------------------------
 

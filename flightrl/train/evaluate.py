@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -71,8 +72,12 @@ class Rollout:
 
 
 def rollout(flight, env_config: EnvConfig, controller: Controller, *, episodes: int, seed: int,
-            steps: int | None = None) -> Rollout:
-    """Run ``controller`` for ``episodes`` episodes (one per env, env i seeded ``seed + i``) of ``steps`` steps."""
+            steps: int | None = None, perception=None) -> Rollout:
+    """Run ``controller`` for ``episodes`` episodes (one per env, env i seeded ``seed + i``) of ``steps`` steps.
+
+    ``perception`` (a ``flightrl.train.perception.Perception``, or anything with ``reset(mask)`` and
+    ``observe(envs, obs) -> obs``): the controller acts on what it perceives instead of the env's emulated
+    detection; the world and the metrics are the env's either way."""
     from flightrl.env.vector_env import GimbalTrackVectorEnv
 
     envs = GimbalTrackVectorEnv(episodes, flight, config=env_config)
@@ -82,6 +87,9 @@ def rollout(flight, env_config: EnvConfig, controller: Controller, *, episodes: 
     record: dict[str, list] = {k: [] for k in (*keys, "action")}
     obs, _ = envs.reset(seed=seed)
     controller.reset()
+    if perception is not None:
+        perception.reset()
+        obs = perception.observe(envs, obs)
     for _ in range(steps):
         action = controller.act(obs)
         obs, _, terminated, truncated, info = envs.step(action)
@@ -91,6 +99,10 @@ def rollout(flight, env_config: EnvConfig, controller: Controller, *, episodes: 
         ended = terminated | truncated
         if ended.any():  # only at the horizon in eval; the next episode is not part of this test
             controller.reset(ended)
+            if perception is not None:
+                perception.reset(ended)
+        if perception is not None:
+            obs = perception.observe(envs, obs)
     return Rollout(**{k: np.stack(v, axis=1) for k, v in record.items()}, dt=env_config.dt)
 
 
@@ -131,12 +143,28 @@ def summarize(r: Rollout, **labels) -> dict[str, Any]:
 
 
 def evaluate(flight, env_config: EnvConfig, controllers: dict[str, Controller], *, episodes: int, seed: int,
-             steps: int | None = None) -> tuple[list[dict[str, Any]], dict[str, Rollout]]:
-    """Every controller on the same seeds, path and wind: (``eval --json`` objects, rollouts by name)."""
+             steps: int | None = None, perception=None) -> tuple[list[dict[str, Any]], dict[str, Rollout]]:
+    """Every controller on the same seeds, path and wind: (``eval --json`` objects, rollouts by name).
+
+    With ``perception`` (``flightrl.train.perception.Perception``) each controller flies twice on the same
+    seeds, on the env's emulated detection (``detection: "emulated"``) and on what the detector perceives
+    (``detection: perception.label``, rollout ``"<name> (<label>)"``, with the perceived rollout's frames/s)."""
     results, rollouts = [], {}
     for name, controller in controllers.items():
+        source = getattr(controller, "source", {})  # which checkpoint a trained policy came from
+        labels = dict(controller=name, wind=env_config.wind, path=env_config.path, seed=seed, **source)
         r = rollout(flight, env_config, controller, episodes=episodes, seed=seed, steps=steps)
         rollouts[name] = r
-        source = getattr(controller, "source", {})  # which checkpoint a trained policy came from
-        results.append(summarize(r, controller=name, wind=env_config.wind, path=env_config.path, seed=seed, **source))
+        if perception is None:
+            results.append(summarize(r, **labels))
+            continue
+        results.append(summarize(r, **labels, detection="emulated"))
+        start = time.perf_counter()
+        r = rollout(flight, env_config, controller, episodes=episodes, seed=seed, steps=steps, perception=perception)
+        seconds = time.perf_counter() - start
+        rollouts[f"{name} ({perception.label})"] = r
+        timing = perception.timings()
+        results.append(summarize(r, **labels, detection=perception.label, perception_frames=timing["frames"],
+                                 perception_s=seconds, perception_fps=timing["frames"] / max(seconds, 1e-9),
+                                 render_s=timing["render_s"], detect_s=timing["detect_s"]))
     return results, rollouts
