@@ -1,0 +1,78 @@
+"""Paired comparison of `flightrl eval --json` results against a baseline, as the README's tables show it.
+
+    .venv/bin/python tools/paired.py eval_s0.json eval_s1.json eval_s2.json --baseline pid-ff
+    .venv/bin/python tools/paired.py eval_*.json --baseline pid-ff --metric total_error_m --markdown
+
+Every controller of every file is compared with ``--baseline`` of the same file, wind and path: the
+episodes of one eval share seeds, paths and wind step for step (flightrl.train.evaluate), so the
+difference is taken per episode (paired) and its 95% confidence interval is Student's t over episodes.
+Printed per (wind, path, controller): the controller's mean, the baseline's, the ratio and the paired
+difference ± CI; a ratio's target (issue 16: ≤ 0.8) is shown with ``--target``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flightrl.train.evaluate import ci95_half_width  # noqa: E402
+
+
+def paired_rows(results: list[dict], baseline: str, metric: str, label: str = "") -> list[dict]:
+    """One row per non-baseline result: its mean, the baseline's, ratio and the paired difference ± CI."""
+    base = {(r["wind"], r["path"], r["seed"]): r for r in results if r["controller"] == baseline}
+    rows = []
+    for r in results:
+        key = (r["wind"], r["path"], r["seed"])
+        if r["controller"] == baseline or key not in base:
+            continue
+        ours = np.asarray(r["per_episode"][metric], np.float64)
+        theirs = np.asarray(base[key]["per_episode"][metric], np.float64)
+        if ours.shape != theirs.shape:
+            raise SystemExit(f"{label}: {r['controller']} has {ours.size} episodes, {baseline} {theirs.size}")
+        diff = ours - theirs
+        rows.append({"file": label, "wind": r["wind"], "path": r["path"], "controller": r["controller"],
+                     "value": float(ours.mean()), "baseline": float(theirs.mean()),
+                     "ratio": float(ours.mean() / theirs.mean()), "diff": float(diff.mean()),
+                     "diff_ci95": ci95_half_width(diff), "episodes": int(ours.size)})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("files", nargs="+", type=Path, help="`flightrl eval --json` outputs")
+    p.add_argument("--baseline", required=True, help="the controller name to compare against (e.g. pid-ff)")
+    p.add_argument("--metric", default="total_error_m")
+    p.add_argument("--target", type=float, default=0.8, help="the ratio to reach (shown as reached / not)")
+    p.add_argument("--markdown", action="store_true", help="print a markdown table")
+    args = p.parse_args(argv)
+    rows = []
+    for path in args.files:
+        rows += paired_rows(json.loads(path.read_text()), args.baseline, args.metric, path.stem)
+    if not rows:
+        print(f"no result to compare with {args.baseline!r}", file=sys.stderr)
+        return 1
+    if args.markdown:
+        print(f"| wind | path | run | {args.metric} | {args.baseline} | ratio | paired diff ± 95% CI |")
+        print("|---|---|---|---|---|---|---|")
+    for r in sorted(rows, key=lambda r: (r["wind"], r["path"], r["file"])):
+        reached = "reached" if r["ratio"] <= args.target else f"target {args.target:.2f}: not reached"
+        if args.markdown:
+            print(f"| {r['wind']} | {r['path']} | {r['file']} | {r['value']:.1f} | {r['baseline']:.1f} | "
+                  f"{r['ratio']:.3f} | {r['diff']:+.1f} ± {r['diff_ci95']:.1f} |")
+        else:
+            print(f"{r['wind']:10s} {r['path']:8s} {r['file']:14s} {r['controller']:18s} {r['value']:7.1f} vs "
+                  f"{r['baseline']:7.1f}  ratio {r['ratio']:.3f}  diff {r['diff']:+6.1f} ± {r['diff_ci95']:.1f}  "
+                  f"({r['episodes']} episodes; {reached})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
