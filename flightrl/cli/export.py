@@ -38,6 +38,8 @@ def _say_if_residual(run_dir) -> None:
     """A --residual run's actor is a correction: onboard it needs the baseline beside it."""
     from flightrl.train import run_dir as names
 
+    if not names.config_path(run_dir).is_file():  # a bare checkpoint folder: nothing says it is a residual
+        return
     cfg = names.read_config(run_dir)
     if cfg.get("residual", "none") != "none":
         print(f"note: this is a residual policy: onboard, command = clip({cfg['residual']}(obs) + "
