@@ -95,6 +95,10 @@ def test_ingest_each_bag_format_round_trips(tmp_path, flight, fmt):
     assert meta.detector.name == "log" and meta.detector.stats.frames == N_FRAMES
     assert len(meta.source.sha256) == 64
     assert [e.frames for e in meta.episodes] == [N_FRAMES]
+    # Every frame names its flight (issue 15): the first 48 bits of the source's sha256.
+    flight_id = int(meta.source.sha256[:12], 16)
+    assert [r.flight_id for r in meta.flights] == [flight_id] and {e.flight_id for e in meta.episodes} == {flight_id}
+    assert set(np.asarray(ds.hf_dataset.with_format("numpy")[schema.FLIGHT_ID]).reshape(-1).tolist()) == {flight_id}
 
 
 @pytest.mark.slow

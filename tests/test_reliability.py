@@ -102,7 +102,7 @@ def test_racing_ingests_to_one_out_exactly_one_wins_and_nothing_is_lost(bags, tm
         winner = next(fmt for fmt, (rc, _) in results.items() if rc == 0)
         assert validate_dataset(out).ok
         meta = json.loads((out / "meta" / "flightrl.json").read_text())
-        assert meta["source"]["path"] == str(bags[winner])  # the winner's dataset, whole
+        assert meta["flights"][0]["source"]["path"] == str(bags[winner])  # the winner's dataset, whole
         assert beside(out) == []
 
 

@@ -261,7 +261,7 @@ def test_missing_flight_metadata(dataset):
 
 def test_flight_metadata_that_disagrees(dataset):
     def edit(meta):
-        meta["camera"]["width"] = 960
+        meta["flights"][0]["camera"]["width"] = 960
         meta["episodes"][1]["frames"] = 19
 
     edit_json(dataset / schema.METADATA_FILE, edit)
@@ -323,3 +323,41 @@ def test_dataset_of_real_flight_frames_is_sound(tmp_path):
     report = validate_dataset(out)
     assert report.ok, report.to_text()
     assert (report.frames, report.episodes) == (frames, 1)
+
+
+def v1_metadata(root: Path) -> dict:
+    """meta/flightrl.json as flightrl wrote it before issue 15 (``flightrl/1``: one flight, the file its record)."""
+    from dataclasses import asdict
+
+    from flightrl.dataset.metadata import FlightMetadata
+
+    old = asdict(FlightMetadata.load(root))
+    old.pop("flights")
+    for episode in old["episodes"]:
+        episode.pop("flight_id")
+    return {**old, "schema_version": schema.SCHEMA_V1}
+
+
+def test_a_dataset_written_before_flight_ids_validates_and_loads_as_one_flight(dataset):
+    from flightrl.dataset.load import load_flight
+    from flightrl.dataset.metadata import FlightMetadata, flight_id_of
+
+    (dataset / schema.METADATA_FILE).write_text(json.dumps(v1_metadata(dataset)))
+    assert schema.FLIGHT_ID not in json.loads((dataset / "meta/info.json").read_text())["features"]
+    assert validate_dataset(dataset, load_with_lerobot=False).ok
+    meta = FlightMetadata.load(dataset)
+    assert len(meta.flights) == 1 and meta.flights[0].flight_id == flight_id_of(meta.source.sha256)
+    assert {e.flight_id for e in meta.episodes} == {meta.flights[0].flight_id}
+    flight = load_flight(dataset)
+    assert flight.flight_id is None and flight.metadata.camera.width == 96
+    assert FlightMetadata.from_dict(meta.to_dict()).to_dict() == meta.to_dict()  # written back as flightrl/2
+
+
+def test_episode_flight_ids_are_checked_against_the_records(dataset):
+    def edit(meta):
+        meta["episodes"][1]["flight_id"] = 7
+        meta["flights"].append({**meta["flights"][0], "flight_id": 7})
+
+    edit_json(dataset / schema.METADATA_FILE, edit)
+    hits = find(problems(dataset, load_with_lerobot=False), "flights")
+    assert hits and "carry no flight_id" in hits[0]["message"]

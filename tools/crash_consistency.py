@@ -132,7 +132,7 @@ def traceback_in(stderr: str) -> bool:
 
 def dataset_source(out: Path) -> str | None:
     try:
-        return json.loads((out / "meta" / "flightrl.json").read_text())["source"]["sha256"]
+        return json.loads((out / "meta" / "flightrl.json").read_text())["flights"][0]["source"]["sha256"]
     except (OSError, ValueError, KeyError):
         return None
 

@@ -8,7 +8,8 @@ the same arrays). ``load_flight(root, via="lerobot")`` reads the same arrays thr
 with a DatasetError: no info.json, a codebase version other than v3.x, features other than the
 flightrl schema's (``schema.features``), missing data, episode or video files, or data rows
 missing for an episode. The optional ``observation.aircraft`` (``schema.OPTIONAL_FEATURES``) is
-read where the dataset has it (``FlightData.aircraft``) and may be absent. ``FlightData.frames`` decodes an episode's camera frames with PyAV on
+read where the dataset has it (``FlightData.aircraft``) and may be absent, as may the per-frame
+``flight_id`` (``FlightData.flight_id``; a dataset written before it holds one flight). ``FlightData.frames`` decodes an episode's camera frames with PyAV on
 demand, so opening a dataset costs no video decoding.
 """
 
@@ -58,6 +59,9 @@ class FlightData:
     """Per episode, the video file holding its frames and the episode's first timestamp in it."""
     aircraft: np.ndarray | None = None
     """(N, 3) float32 aircraft roll, pitch, yaw in degrees; None for a dataset without them."""
+    flight_id: np.ndarray | None = None
+    """(N,) int64: each frame's flight (``metadata.flights``); None for a dataset written before flight ids
+    (one flight)."""
 
     @property
     def num_frames(self) -> int:
@@ -121,7 +125,7 @@ def load_flight(root: str | Path, repo_id: str | None = None, *, via: str = "fil
     check_info(info, root)
     metadata = FlightMetadata.load(root)
     repo_id = repo_id or f"local/{root.name}"
-    optional = [k for k in schema.OPTIONAL_FEATURES if k in info["features"]]
+    optional = [k for k in (*schema.OPTIONAL_FEATURES, schema.FLIGHT_ID) if k in info["features"]]
     columns, episodes = _read_with_lerobot(root, repo_id, optional) if via == "lerobot" else \
         _read_files(root, info, optional)
     h, w, _ = info["features"][schema.IMAGE]["shape"]
@@ -141,6 +145,7 @@ def load_flight(root: str | Path, repo_id: str | None = None, *, via: str = "fil
         episode_bounds=[(int(e["dataset_from_index"]), int(e["dataset_to_index"])) for e in episodes],
         videos=videos,
         aircraft=columns[schema.AIRCRAFT].astype(np.float32) if schema.AIRCRAFT in columns else None,
+        flight_id=columns[schema.FLIGHT_ID].reshape(-1).astype(np.int64) if schema.FLIGHT_ID in columns else None,
     )
 
 
@@ -183,8 +188,9 @@ def check_info(info: dict, root: Path) -> None:
         raise DatasetError(f"feature {schema.IMAGE} is {image.get('dtype')!r} of shape {shape!r}, the flightrl "
                            "schema a video of (height, width, 3)", where=root / INFO_FILE,
                            fix="re-ingest the recording with `flightrl ingest`")
-    optional = [k for k in schema.OPTIONAL_FEATURES if k in features]
-    want = schema.features(int(shape[0]), int(shape[1]), aircraft=schema.AIRCRAFT in optional)
+    optional = [k for k in (*schema.OPTIONAL_FEATURES, schema.FLIGHT_ID) if k in features]
+    want = schema.features(int(shape[0]), int(shape[1]), aircraft=schema.AIRCRAFT in optional,
+                           flight_id=schema.FLIGHT_ID in optional)
     for key in (*schema.NUMERIC_FEATURES, *optional):
         if not isinstance(features[key], dict):
             raise DatasetError(f"feature {key} is not a feature description", where=root / INFO_FILE,

@@ -11,7 +11,10 @@ degrees, 0 = horizon, negative looking down, −90 = straight down.
 
 from __future__ import annotations
 
-SCHEMA_VERSION = "flightrl/1"
+SCHEMA_VERSION = "flightrl/2"
+"""meta/flightrl.json's format: 2 holds one record per flight and each episode's flight (many flights, issue 15);
+1 (one flight, the whole file its record) is upgraded on load (``metadata.upgrade_v1``)."""
+SCHEMA_V1 = "flightrl/1"
 CODEBASE_VERSION = "v3.0"  # lerobot's dataset format version this schema is written for
 
 IMAGE = "observation.images.gimbal"
@@ -21,6 +24,12 @@ ACTION = "action"
 AIRCRAFT = "observation.aircraft"
 """Optional: the aircraft's attitude, where the source has it (flight logs, GPMF). Datasets without
 it are as valid; every reader takes both."""
+FLIGHT_ID = "flight_id"
+"""int64 (1,) per frame: the flight the frame came from, the first 48 bits of its source's sha256
+(``metadata.flight_id_of``; 48 bits, so lerobot's float64 stats of it stay exact integers). A per-frame
+feature, so lerobot's merge, split and delete_episodes carry it. Datasets written before it have none:
+they hold one flight."""
+FLIGHT_ID_FEATURE = {"dtype": "int64", "shape": (1,), "names": [FLIGHT_ID]}
 
 STATE_NAMES = ("gimbal_yaw_deg", "gimbal_pitch_deg")
 TARGET_NAMES = ("center_x", "center_y", "width", "height", "confidence", "visible")
@@ -39,9 +48,9 @@ DEFAULT_HFOV_DEG = 80.0
 DEFAULT_FIXED_ANGLES_DEG = (0.0, -90.0)  # yaw, pitch: a camera looking straight down
 
 
-def features(height: int, width: int, *, aircraft: bool = False) -> dict[str, dict]:
+def features(height: int, width: int, *, aircraft: bool = False, flight_id: bool = False) -> dict[str, dict]:
     """The LeRobot features dict for a flightrl dataset with frames of height × width (with the
-    optional ``observation.aircraft`` when ``aircraft``)."""
+    optional ``observation.aircraft`` when ``aircraft``, and the per-frame ``flight_id`` when ``flight_id``)."""
     spec = {
         IMAGE: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]},
         STATE: {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": list(STATE_NAMES)},
@@ -50,6 +59,8 @@ def features(height: int, width: int, *, aircraft: bool = False) -> dict[str, di
     }
     if aircraft:
         spec[AIRCRAFT] = {**OPTIONAL_FEATURES[AIRCRAFT], "names": list(AIRCRAFT_NAMES)}
+    if flight_id:
+        spec[FLIGHT_ID] = {**FLIGHT_ID_FEATURE, "names": list(FLIGHT_ID_FEATURE["names"])}
     return spec
 
 

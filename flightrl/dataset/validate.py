@@ -270,7 +270,8 @@ def check_features(ds: _Dataset, report: ValidationReport) -> None:
     features = ds.features
     shape = ds.image_shape()
     height, width = shape if shape else (0, 0)
-    expected = schema.features(height, width, aircraft=schema.AIRCRAFT in features)  # optional: either way
+    expected = schema.features(height, width, aircraft=schema.AIRCRAFT in features,  # optional: either way
+                               flight_id=schema.FLIGHT_ID in features)
     for key, want in expected.items():
         got = features.get(key)
         if got is None:
@@ -636,10 +637,20 @@ def check_stats(ds: _Dataset, report: ValidationReport) -> None:
 
 # --- flight metadata ------------------------------------------------------------------------
 
+def rebuild_hint(root: Path) -> str:
+    """The one flightrl command that writes meta/flightrl.json again, for a dataset lerobot's tools made."""
+    return (f"rebuild it with `flightrl metadata rebuild {root} --from SOURCE_DATASET [SOURCE_DATASET ...]` "
+            "(the flightrl datasets it was merged, split or cut from)")
+
+
 def check_metadata(ds: _Dataset, report: ValidationReport) -> None:
     """meta/flightrl.json loads, and its camera, fps and episodes agree with lerobot's files."""
     from flightrl.dataset.metadata import FlightMetadata
 
+    if not (ds.root / schema.METADATA_FILE).is_file():
+        report.add("metadata", schema.METADATA_FILE, "missing: lerobot's dataset tools (merge, split, "
+                                                     f"delete_episodes) do not copy it; {rebuild_hint(ds.root)}")
+        return
     try:
         meta = FlightMetadata.load(ds.root)
     except FlightrlError as err:
@@ -648,16 +659,20 @@ def check_metadata(ds: _Dataset, report: ValidationReport) -> None:
     ds.metadata = meta
     where = schema.METADATA_FILE
     shape = ds.image_shape()
-    if shape is not None and (meta.camera.height, meta.camera.width) != shape:
-        report.add("metadata", f"{where}: camera", f"{meta.camera.width}×{meta.camera.height} but the video "
+    records = meta.records()
+    for record in records:
+        camera, at = record.camera, f"{where}:" + (f" flight {record.flight_id}" if len(records) > 1 else "")
+        if shape is not None and (camera.height, camera.width) != shape:
+            report.add("metadata", f"{at} camera", f"{camera.width}×{camera.height} but the video "
                                                    f"feature is {shape[1]}×{shape[0]}")
-    if ds.fps and abs(meta.sync.fps - ds.fps) > 1e-6:
-        report.add("metadata", f"{where}: sync.fps", f"{meta.sync.fps} but {INFO_FILE} says {ds.fps}")
+        if ds.fps and abs(record.sync.fps - ds.fps) > 1e-6:
+            report.add("metadata", f"{at} sync.fps", f"{record.sync.fps} but {INFO_FILE} says {ds.fps}")
     if ds.episodes is not None and "length" in ds.episodes:
         lengths = ds.episodes["length"].astype(np.int64).tolist()
         ours = [e.frames for e in meta.episodes]
         if len(ours) != len(lengths):
-            report.add("metadata", f"{where}: episodes", f"lists {len(ours)} episodes, meta/episodes {len(lengths)}")
+            report.add("metadata", f"{where}: episodes", f"lists {len(ours)} episodes, meta/episodes {len(lengths)}; "
+                                                         f"{rebuild_hint(ds.root)}")
         else:
             for i, (a, b) in enumerate(zip(ours, lengths, strict=True)):
                 if a != b:
@@ -665,6 +680,45 @@ def check_metadata(ds: _Dataset, report: ValidationReport) -> None:
         indices = [e.index for e in meta.episodes]
         if indices != list(range(len(indices))):
             report.add("metadata", f"{where}: episodes", f"episode indices {indices} are not 0..{len(indices) - 1}")
+    check_flights(ds, report, meta)
+
+
+def check_flights(ds: _Dataset, report: ValidationReport, meta) -> None:
+    """Each episode's frames carry one flight id, the one meta/flightrl.json gives the episode; every id
+    has a record and every record frames, as many as its detection statistics count. A dataset without
+    the ``flight_id`` feature (written before it) must hold one flight."""
+    where = schema.METADATA_FILE
+    records = {r.flight_id: r for r in meta.records()}
+    if len(records) != len(meta.records()):
+        report.add("flights", where, "two flight records share one flight_id")
+    ids = ds.columns.get(schema.FLIGHT_ID)
+    if ids is None:
+        if schema.FLIGHT_ID not in ds.features and len(records) > 1:
+            report.add("flights", where, f"lists {len(records)} flights but the frames carry no {schema.FLIGHT_ID}")
+        return
+    ids = ids.reshape(-1).astype(np.int64)
+    frames_of = dict(zip(*np.unique(ids, return_counts=True), strict=True))
+    unknown = sorted(set(frames_of) - set(records))
+    if unknown:
+        report.add("flights", where, f"frames of flight ids {unknown} have no flight record; {rebuild_hint(ds.root)}")
+    for fid, record in records.items():
+        count = int(frames_of.get(fid, 0))
+        if count == 0:
+            report.add("flights", f"{where}: flight {fid}", f"{record.source.path} has no frames in the data; "
+                                                            f"{rebuild_hint(ds.root)}")
+        elif record.detector.stats.frames not in (0, count):
+            report.add("flights", f"{where}: flight {fid}", f"detection statistics count {record.detector.stats.frames} "
+                                                            f"frames, the data holds {count} of this flight; "
+                                                            f"{rebuild_hint(ds.root)}")
+    listed = [e.flight_id for e in meta.episodes]
+    for ep, (start, stop) in enumerate(ds.bounds):
+        inside = np.unique(ids[start:stop])
+        if len(inside) != 1:
+            report.add("flights", ds.where(start), f"episode {ep} holds frames of {len(inside)} flights "
+                                                   f"({inside.tolist()[:4]}); an episode is one flight's")
+        elif ep < len(listed) and listed[ep] is not None and int(inside[0]) != listed[ep]:
+            report.add("flights", f"{where}: episodes[{ep}]", f"names flight {listed[ep]}, its frames carry "
+                                                              f"{int(inside[0])}; {rebuild_hint(ds.root)}")
 
 
 # --- videos ---------------------------------------------------------------------------------

@@ -66,9 +66,11 @@ class DatasetWriter:
     def __init__(self, out: str | Path, *, fps: float, height: int, width: int, repo_id: str | None = None,
                  task: str = "track the target", overwrite: bool = False, encoder=None,
                  streaming: bool = True, encoder_threads: int | None = None, lock: OutLock | None = None,
-                 aircraft: bool = False):
+                 aircraft: bool = False, flight_id: int | None = None):
         self.out = Path(out).resolve()
         self.aircraft = aircraft
+        self.flight_id = flight_id
+        """Every frame's ``flight_id`` feature (None: a dataset without one, as written before issue 15)."""
         """Write the optional ``observation.aircraft`` feature (every frame then passes one)."""
         self.fps = fps
         self.height, self.width = int(height), int(width)
@@ -100,7 +102,8 @@ class DatasetWriter:
             quiet_lerobot()
             self.dataset = lerobot_compat.create_dataset(
                 repo_id=self.repo_id, fps=fps, root=self.tmp,
-                features=schema.features(self.height, self.width, aircraft=self.aircraft),
+                features=schema.features(self.height, self.width, aircraft=self.aircraft,
+                                         flight_id=self.flight_id is not None),
                 robot_type="gimbal_camera", use_videos=True, video_backend=VIDEO_BACKEND,
                 rgb_encoder=self.encoder if self.encoder is not None else encoder_config(),
                 streaming=self.streaming, encoder_threads=self.encoder_threads,
@@ -131,6 +134,8 @@ class DatasetWriter:
         }
         if self.aircraft:
             frame[schema.AIRCRAFT] = np.asarray(aircraft, dtype=np.float32)
+        if self.flight_id is not None:
+            frame[schema.FLIGHT_ID] = np.array([self.flight_id], dtype=np.int64)
         self.dataset.add_frame(frame)
         self.frames_in_episode += 1
 

@@ -33,6 +33,7 @@ from flightrl.dataset.metadata import (
     FlightMetadata,
     GimbalInfo,
     SourceInfo,
+    flight_id_of,
 )
 from flightrl.errors import ConfigError, DatasetError, SourceError, reason
 from flightrl.fileio import OutLock, check_out_path
@@ -581,8 +582,11 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
     state, action, action_source = numeric_rows(sync, options, where)
     task = f"track the {options.target_class}" if options.target_class else "track the target"
     topics = options.topics
+    source = _source_info(source_path, src, topics)
+    flight_id = flight_id_of(source.sha256)
     with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=options.repo_id, task=task,
-                       overwrite=options.overwrite, lock=lock, aircraft=sync.aircraft is not None) as writer, \
+                       overwrite=options.overwrite, lock=lock, aircraft=sync.aircraft is not None,
+                       flight_id=flight_id) as writer, \
             _progress_bar(sync.num_frames, options.progress) as bar:
         if getattr(targets.detector, "one_target", False):  # --detector track: a pass over the flight first
             frames = in_row_order(read_images_again(*image_source(src, source_path, topics)), sync.frame_index)
@@ -592,7 +596,7 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
                                    action, targets, camera.size, where, bar)
         selection = src.selection()
         metadata = FlightMetadata(
-            source=_source_info(source_path, src, topics),
+            source=source,
             topics={role: selection.get(role) for role in ("image", "gimbal", "detections", "command", "aircraft")
                     if role != "aircraft" or selection.get(role)},
             sync=sync.info(),
@@ -601,11 +605,12 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
             detector=_detector_info(detector_name, targets.detector, options.weights, options.classes,
                                     options.target_class, targets.tracker, target_rows, sync),
             episodes=[EpisodeInfo(index=i, frames=s.stop - s.start,
-                                  start_time_s=float(sync.tick_time[s.start] - sync.tick_time[0]))
+                                  start_time_s=float(sync.tick_time[s.start] - sync.tick_time[0]), flight_id=flight_id)
                       for i, s in enumerate(sync.episode_slices())],
             altitude_m=float(options.altitude_m) if options.altitude_m is not None else DEFAULT_ALTITUDE_M,
             aircraft=_aircraft_info(src) if sync.aircraft is not None else None,
         )
+        metadata = FlightMetadata.from_dict(metadata.to_dict())  # as a reader of the file will see it
         writer.commit(metadata)
     return metadata
 
