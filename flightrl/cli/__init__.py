@@ -15,7 +15,7 @@ import sys
 
 from flightrl.errors import FlightrlError
 
-COMMANDS = ("demo", "inspect", "ingest", "validate", "fidelity", "train", "eval", "reproduce", "view", "export")
+COMMANDS = ("demo", "inspect", "ingest", "validate", "metadata", "fidelity", "train", "eval", "reproduce", "view", "export")
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):

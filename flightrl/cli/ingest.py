@@ -1,4 +1,5 @@
-"""`flightrl ingest SOURCE --out DATASET_DIR`: a flight recording into a LeRobot v3.0 dataset."""
+"""`flightrl ingest SOURCE --out DATASET_DIR`: a flight recording into a LeRobot v3.0 dataset
+(`flightrl ingest SRC [SRC ...] | DIR --out DATASET_DIR [--append]`: many, `flightrl.ingest.fleet`)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,14 @@ replaced only with --overwrite. Prints how well each stream lined up with the ca
 yolov8n-sized model: 29 vs 19 frames/s on 2 cores), with boxes and scores shifted slightly. The
 first ingest with given weights calibrates the copy on 16 frames spread over its flight (tens of
 seconds) and caches it under --int8-cache; later ingests with the same weights and any flight
-reuse it (delete the cached file to recalibrate). The log says which happened."""
+reuse it (delete the cached file to recalibrate). The log says which happened.
+
+Many flights: name several recordings, or a folder (every .bag, ROS2 bag folder, .mcap, video,
+and flight log with a video of the same name beside it, found under it), and each flight is
+ingested, then all are combined with lerobot's own aggregate_datasets into one dataset whose
+every frame carries its flight's id. A flight that fails is named with its reason and the
+others still land (exit 1); --append adds flights to an existing dataset, skipping those
+already in it (same sha256), and replaces it only when the new one is complete."""
 
 DETECTORS = ("log", "pad", "yolo", "track", "none")
 
@@ -36,8 +44,9 @@ DETECTORS = ("log", "pad", "yolo", "track", "none")
 def add_arguments(p) -> None:
     from flightrl.ingest.sources import add_override_arguments
 
-    p.add_argument("source", help="a ROS1 .bag, a ROS2 bag folder, an .mcap file, a video file, or a flight log "
-                                  "(.ulg, .bin, .tlog) with --video")
+    p.add_argument("source", nargs="+", help="a ROS1 .bag, a ROS2 bag folder, an .mcap file, a video file, or a "
+                                             "flight log (.ulg, .bin, .tlog) with --video; several, or a folder "
+                                             "of them, for a dataset of many flights")
     p.add_argument("--out", required=True, metavar="DATASET_DIR", help="dataset folder to create")
     p.add_argument("--repo-id", metavar="local/NAME", help="LeRobot repo id (default: local/<name of --out>)")
     p.add_argument("--fps", type=int, metavar="N",
@@ -70,6 +79,9 @@ def add_arguments(p) -> None:
     p.add_argument("--hfov", type=float, metavar="DEG", help="camera horizontal field of view (default: 80)")
     p.add_argument("--altitude", type=float, metavar="M", help="hover height above the target (default: 10)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
+    p.add_argument("--append", action="store_true",
+                   help="add the flights to the dataset at --out (made if missing), skipping those already in it "
+                        "(by sha256); the old dataset stays as it was until the new one is complete")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -130,7 +142,9 @@ def run(args) -> int:
         raise ConfigError("--detector yolo needs a model", where="--weights",
                           fix="pass --weights FILE.onnx (a YOLO model exported to ONNX)")
 
-    result = ingest(args.source, args.out, options_from_args(args))
+    if many_flights(args.source, args.append):
+        return run_many(args)
+    result = ingest(args.source[0], args.out, options_from_args(args))
     meta = result.metadata
     print(format_report(meta.sync.streams, meta.topics))
     print_source_notes(meta)
@@ -156,3 +170,35 @@ def print_source_notes(meta) -> None:
         print(f"video offset {offset['offset_s']:+.3f} s ({offset['source']}{extra}): log time = video time + offset")
     for note in meta.source.notes:
         print(f"note: {note}")
+
+
+def many_flights(sources: list[str], append: bool) -> bool:
+    """Several recordings, a folder that is not a ROS2 bag, or --append: the many-flight ingest."""
+    from pathlib import Path
+
+    one = Path(sources[0])
+    return len(sources) > 1 or append or (one.is_dir() and not (one / "metadata.yaml").is_file())
+
+
+def run_many(args) -> int:
+    """`flightrl ingest SRC [SRC ...] | DIR --out DS [--append]`: exit 0 every flight landed (or was
+    already there), 1 some failed (the others landed; each failure named with its reason)."""
+    from flightrl.ingest.fleet import ingest_many
+
+    result = ingest_many(args.source, args.out, options_from_args(args), append=args.append)
+    landed, skipped, failed = (result.with_status(s) for s in ("landed", "skipped", "failed"))
+    if result.metadata is not None:
+        meta = result.metadata
+        print(f"wrote {result.out}: {len(meta.records())} flight(s) ({len(landed)} new), "
+              f"{sum(e.frames for e in meta.episodes)} frames, {len(meta.episodes)} episode(s) at "
+              f"{int(meta.sync.fps)} fps, {meta.camera.width}×{meta.camera.height}")
+    elif skipped and not failed:
+        print(f"{result.out}: unchanged, every flight is already in it ({len(skipped)} skipped)")
+    else:
+        print(f"{result.out}: not written, no flight landed")
+    if failed:
+        print(f"failed: {len(failed)} of {len(result.outcomes)} flight(s):", file=sys.stderr)
+        for outcome in failed:
+            print(f"  {outcome.recording.path}: {outcome.reason}", file=sys.stderr)
+        return 1
+    return 0

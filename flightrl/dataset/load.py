@@ -241,7 +241,8 @@ _NUMPY_TYPES = {"float": np.float32, "double": np.float64, "int32": np.int32, "i
 
 
 def _to_numpy(column, where: Path, name: str) -> np.ndarray:
-    """A numeric pyarrow column as numpy; a fixed-size list column becomes an (N, k) array.
+    """A numeric pyarrow column as numpy; a fixed-size list column becomes an (N, k) array, and so does a
+    list column whose rows all hold k values (lerobot's merge of split datasets writes those).
 
     Read from the buffer: pyarrow's own ``to_numpy`` imports pandas (0.4-0.8 s) to do the same.
     """
@@ -252,6 +253,15 @@ def _to_numpy(column, where: Path, name: str) -> np.ndarray:
     nulls = array.null_count
     if width is not None:  # the list's values (not .flatten(): it imports pyarrow.compute, 0.2 s)
         array = array.values.slice(array.offset * width, len(array) * width)
+        nulls += array.null_count
+    elif pa.types.is_list(array.type) and len(array):
+        offsets = np.frombuffer(array.buffers()[1], np.int32, len(array) + 1, array.offset * 4)
+        widths = np.diff(offsets)
+        if widths.min() != widths.max():
+            raise DatasetError(f"column {name} holds lists of {widths.min()} to {widths.max()} values, the "
+                               "flightrl schema one size", where=where, fix="re-ingest the recording")
+        width = int(widths[0])
+        array = array.values.slice(int(offsets[0]), int(offsets[-1] - offsets[0]))
         nulls += array.null_count
     dtype = _NUMPY_TYPES.get(str(array.type))
     if dtype is None or nulls:
