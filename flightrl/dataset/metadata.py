@@ -144,27 +144,10 @@ def flight_id_of(sha256: str) -> int:
     return int(sha256[:12], 16)
 
 
-PER_FLIGHT = ("source", "topics", "sync", "camera", "gimbal", "detector", "altitude_m", "aircraft")
-"""The fields of FlightMetadata that describe one flight (a FlightRecord's, besides its id)."""
-
-
 @dataclass
-class FlightRecord:
-    """One flight of a dataset: what FlightMetadata says of a one-flight dataset, under the flight's id."""
+class FlightFields:
+    """What describes one flight: a FlightRecord's fields (besides its id), and FlightMetadata's view of them."""
 
-    flight_id: int
-    source: SourceInfo
-    topics: dict[str, str | None]
-    sync: SyncInfo
-    camera: CameraInfo
-    gimbal: GimbalInfo
-    detector: DetectorInfo
-    altitude_m: float = 10.0
-    aircraft: dict[str, Any] | None = None
-
-
-@dataclass
-class FlightMetadata:
     source: SourceInfo
     topics: dict[str, str | None]
     """Stream role (image, gimbal, detections, command) to the topic or column used."""
@@ -172,11 +155,28 @@ class FlightMetadata:
     camera: CameraInfo
     gimbal: GimbalInfo
     detector: DetectorInfo
-    episodes: list[EpisodeInfo] = field(default_factory=list)
     altitude_m: float = 10.0
     """Hover height above the target's ground plane (flag, telemetry or default)."""
     aircraft: dict[str, Any] | None = None
     """Where ``observation.aircraft`` came from (``message``, ``units``), when the dataset has it."""
+
+
+PER_FLIGHT = tuple(f.name for f in dataclasses.fields(FlightFields))
+"""The fields of FlightMetadata that describe one flight (a FlightRecord's, besides its id)."""
+
+
+@dataclass
+class FlightRecord(FlightFields):
+    """One flight of a dataset: what FlightMetadata says of a one-flight dataset, under the flight's id."""
+
+    flight_id: int = field(kw_only=True)
+
+
+@dataclass
+class FlightMetadata(FlightFields):
+    """The dataset's flight metadata as readers take it (see the module docstring)."""
+
+    episodes: list[EpisodeInfo] = field(default_factory=list)
     schema_version: str = schema.SCHEMA_VERSION
     flightrl_version: str = "0.1.0"
     flights: list[FlightRecord] = field(default_factory=list)
