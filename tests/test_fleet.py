@@ -214,3 +214,12 @@ def test_lerobot_merge_split_and_delete_then_rebuild_validate_and_train(fleet, t
         assert [r.source.sha256 for r in rebuilt.flights] == [meta.flights[i].source.sha256 for i in flights]
         rc, _, err = cli("train", "--dataset", root, "--out", tmp_path / f"run-{root.name}", "--steps", 200)
         assert rc == 0, err
+
+
+@pytest.mark.slow
+def test_append_to_a_dataset_written_before_flight_ids_is_refused(recordings, tmp_path):
+    from tests.factory import make_dataset
+
+    out = make_dataset(tmp_path / "ds", episodes=(10,), width=32, height=24)  # no flight_id feature
+    rc, _, err = ingest(recordings[0] / "a.bag", "--out", out, "--append")
+    assert rc == 2 and "before flights had ids" in err and validate_dataset(out, load_with_lerobot=False).ok
