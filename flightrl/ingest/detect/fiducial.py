@@ -19,7 +19,7 @@ from flightrl.ingest.detect.pad_styles import FIDUCIAL_DICTIONARIES
 
 DICTIONARIES = FIDUCIAL_DICTIONARIES
 """4×4, 5×5 and 6×6 ArUco and AprilTag 36h11: the common families on printed landing pads."""
-DECODE_PX = 96
+DECODE_PX = 64
 """Markers smaller than this (pixels across) are enlarged to it before decoding."""
 MAX_WINDOWS = 24
 """Most candidate windows decoded per frame (largest first)."""
@@ -35,7 +35,7 @@ def _detector() -> tuple[cv2.aruco.ArucoDetector, list[int]]:
         params = cv2.aruco.DetectorParameters()
         params.minMarkerPerimeterRate = 0.2
         params.maxMarkerPerimeterRate = 4.0
-        params.adaptiveThreshWinSizeMin, params.adaptiveThreshWinSizeMax = 7, 37
+        params.adaptiveThreshWinSizeMin, params.adaptiveThreshWinSizeMax = 7, 27
         params.adaptiveThreshWinSizeStep = 10
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.errorCorrectionRate = 0.6
@@ -65,7 +65,34 @@ def _marker_like(gray: np.ndarray, quad: np.ndarray) -> bool:
     if light - dark < 40:
         return False
     cells = cv2.countNonZero(((window > (light + dark) / 2) & (core > 0)).astype(np.uint8)) / core_px
-    return 0.1 < cells < 0.8
+    return 0.1 < cells < 0.8 and _dark_border(window, quad - [x0, y0], (light + dark) / 2)
+
+
+RECTIFIED_PX = 32
+"""The side a candidate is rectified to for the border test (a marker's border cell: 4–5 pixels)."""
+MIN_BORDER_DARK = 0.4
+"""Least dark fraction of each side's border band: a marker's black border is dark all round (on
+the labelled set 95% of the decoded windows had ≥ 0.41, blur and corner error take the rest); a
+dark H's hull (its notches open on two sides) and most texture are not (83% of the windows
+that did not decode were below 0.4)."""
+
+
+def _dark_border(window: np.ndarray, quad: np.ndarray, threshold: float) -> bool:
+    """Whether the quadrilateral, rectified, has a dark band just inside each of its four sides."""
+    hull = cv2.convexHull(quad.reshape(-1, 1, 2).astype(np.float32))
+    corners = cv2.approxPolyDP(hull, 0.08 * cv2.arcLength(hull, True), True).reshape(-1, 2)
+    if len(corners) != 4:
+        return True  # no four clear corners: the decoder decides
+    n = RECTIFIED_PX
+    square = np.float32([[0, 0], [n, 0], [n, n], [0, n]]) - 0.5
+    if cv2.contourArea(corners, oriented=True) * cv2.contourArea(square, oriented=True) < 0:
+        square = square[::-1].copy()  # the same turning direction as the hull's corners
+    warp = cv2.getPerspectiveTransform(corners.astype(np.float32), square)
+    rectified = cv2.warpPerspective(window, warp, (n, n), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    dark = rectified < threshold
+    # The outer 3 pixels of each side (the border cell is 4–5), clear of the corners.
+    sides = (dark[:3, 4:-4], dark[-3:, 4:-4], dark[4:-4, :3], dark[4:-4, -3:])
+    return min(float(side.mean()) for side in sides) >= MIN_BORDER_DARK
 
 
 def fiducial_marks(image: np.ndarray, quads: list[np.ndarray]):

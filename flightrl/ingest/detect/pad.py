@@ -175,15 +175,19 @@ class PadDetector:
             area = cv2.contourArea(contour)
             if area < cfg.min_blob_px or not 0.12 < area / (w * h) < 0.9:
                 continue
-            if quads is not None and area / (w * h) > 0.4 and _is_quad(contour):
+            hull = cv2.convexHull(contour)
+            if quads is not None and area / (w * h) > 0.4 and _is_quad(hull):
                 quads.append(_to_full(contour, factor))
+            # Solid and without a hole: no H (solidity ≤ 0.85), cross (≤ 0.7) or ring (a hole).
+            hull_area = cv2.contourArea(hull)
+            solid = area > 0.85 * hull_area and i not in holes
             if max(w, h) >= 12 or factor == 1:
-                mark = self._judge(_to_full(contour, factor), holes.get(i), factor)
+                mark = None if solid else self._judge(_to_full(contour, factor), holes.get(i), factor)
                 if mark is None and min(w, h) >= 12:
                     mark = self._h_in_opened(mask, (x, y, w, h), factor)
                 if mark is None and factor > 1 and max(w, h) < 24:
                     small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # thin strokes: look closer
-            elif _notched(contour, area, i in holes):
+            elif i in holes or area < 0.9 * hull_area:  # notched (an H, a cross) or a hole (a ring)
                 small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # too small to judge here
                 mark = None
             else:
@@ -307,12 +311,6 @@ MAX_SMALL = 8
 """Most small blobs per level and polarity judged again at full resolution."""
 
 
-def _notched(contour: np.ndarray, area: float, has_hole: bool) -> bool:
-    """Whether a small blob could be a mark: an H or a cross has notches (solidity < 0.9), a ring
-    a hole; a plain blob has neither."""
-    return has_hole or area < 0.9 * cv2.contourArea(cv2.convexHull(contour))
-
-
 def _surround_fill(counts: np.ndarray, x: int, y: int, w: int, h: int) -> float:
     """The fraction of the band around a blob's box the mask covers (``counts``: the mask's
     integral image, 0/1 values); a mark on a plain pad has little there."""
@@ -325,8 +323,8 @@ def _surround_fill(counts: np.ndarray, x: int, y: int, w: int, h: int) -> float:
     return float(outer - inner) / band if band > 0 else 1.0
 
 
-def _is_quad(contour: np.ndarray) -> bool:
-    hull = cv2.convexHull(contour)
+def _is_quad(hull: np.ndarray) -> bool:
+    """Whether a convex hull is about a quadrilateral."""
     return len(cv2.approxPolyDP(hull, 0.08 * cv2.arcLength(hull, True), True)) == 4
 
 
