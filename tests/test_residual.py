@@ -144,7 +144,7 @@ def test_a_residual_run_starts_at_the_baseline_resumes_exactly_and_evaluates(dat
     saved = json.loads((full / "pid.json").read_text())
     assert saved["controller"] == "pid-ff" and any(saved["gains"]["k_rate"])
     assert list(cache.rglob("pid-*.json"))  # tuned once, cached for eval's --controller pid-ff
-    # Before learning starts (first validation at 40 env steps) the actor outputs 0: the run flies the baseline.
+    # Before learning starts the actor outputs 0: the run flies the baseline.
     gains = PIDGains.from_dict(saved["gains"])
     cfg = resolve(config(full), open_flight(dataset))
     from flightrl.train.evaluate import eval_env_config
@@ -154,7 +154,9 @@ def test_a_residual_run_starts_at_the_baseline_resumes_exactly_and_evaluates(dat
     base_score = evaluate(flight, val, {"pid": PIDController(gains, val.dt, 2)}, episodes=2, seed=cfg.eval_seed)[0][0]
     rows = read_metrics(full)
     first = next(r for r in rows if r["eval_total_error_m"])
-    assert int(first["env_step"]) == 40 and float(first["eval_total_error_m"]) == pytest.approx(base_score["total_error_m"])
+    # validated before any step: the zero residual's score is the baseline's, and best/ is never worse than it
+    assert int(first["env_step"]) == 0 and float(first["eval_total_error_m"]) == pytest.approx(base_score["total_error_m"])
+    assert result.best_eval["total_error_m"] <= base_score["total_error_m"]
     assert result.env_steps == 240
 
     # Killed between checkpoints, resumed: the same weights as the uninterrupted run (the base's memory is saved).

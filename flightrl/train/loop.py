@@ -289,6 +289,10 @@ class TrainingRun:
         desc = f"train {cfg.algo.upper()}" + (" offline" if self.offline_only else "")
         self.bar = progress_bar(progress, self.total_vsteps * self.n, desc, initial=self.vstep * self.n)
         self.t0, self.cpu0 = time.perf_counter(), time.process_time()
+        if self.base is not None and not resume:  # the untrained residual flies the baseline: best/ starts there
+            self.last_eval = self.validate()
+            self.keep_if_best(self.last_eval)
+            self.write_row({}, evaluated=True)
 
     def _start(self) -> None:
         from flightrl.agents.buffers import ReplayBuffer
