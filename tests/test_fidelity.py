@@ -196,3 +196,19 @@ def test_reproduce_tests_the_recorded_and_fitted_winds_where_the_dataset_has_the
     row = {"wind": "fitted", "path": "square", "controller": "PID", **{k: 1.0 for k in rp.TABLE_COLUMNS[3:11]}}
     rows = {"pid": [row]}  # no paper numbers for a wind the paper never had
     assert rp.table_rows(rows, "fitted", "square", range(1, 13))[0]["paper_total_error"] is None
+
+
+@pytest.mark.slow
+def test_frames_without_texture_to_track_are_a_one_line_error_not_a_traceback(tmp_path, capsys):
+    """Flat synthetic frames give optical flow nothing to track: no disturbance is measured (found with a
+    bagfactory flight: numpy's pad raised on the empty series)."""
+    from tests import bagfactory
+
+    bag = bagfactory.WRITERS["ros1"](tmp_path / "f.bag", bagfactory.make_flight(40, width=160, height=120)).path
+    out = tmp_path / "ds"
+    assert main(["ingest", str(bag), "--out", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["fidelity", str(out)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "episode 0" in err[0] and "too few to fit a model" in err[0]
+    assert not (out / SERIES_FILE).exists()

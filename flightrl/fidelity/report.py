@@ -24,9 +24,13 @@ import numpy as np
 from flightrl.dataset.disturbance import Disturbance, EpisodeDisturbance
 from flightrl.env import camera, spectral, target
 from flightrl.env.disturbance import FittedBank, fitted_rates
+from flightrl.errors import DatasetError
 from flightrl.fidelity import detection, gimbal_id
 from flightrl.fidelity.disturbance import FlowSettings, estimate_episode, fit_span, held_ends, second_estimate
 from flightrl.fidelity.spectrum import band_powers, fit_axis, stationary_span, welch
+
+MIN_FIT_ROWS = 16
+"""Fewest measured rows an episode's disturbance model is fitted to (its spectrum needs a few periods)."""
 
 SEEDS = 10
 """``wind="fitted"`` / ``path="fitted"`` draws compared per episode (env seeds 0 … SEEDS − 1)."""
@@ -57,6 +61,11 @@ def measure_dataset(flight, settings: FlowSettings | None = None, say: Callable[
         held = held_ends(flight.state[rows]) if meta.gimbal.angles_source == "recorded" else np.zeros(n, bool)
         est.valid &= ~held
         span = fitted_rows(est.rate_dps, est.valid, flight.fps)
+        if span.stop - span.start < MIN_FIT_ROWS:
+            raise DatasetError(f"episode {ep}: the disturbance was measured on {int(est.valid.sum())} of {n} frames, "
+                               f"too few to fit a model (at least {MIN_FIT_ROWS} needed)", where=flight.root,
+                               fix="fidelity needs episodes of a few seconds over textured ground (it tracks image "
+                                   "features outside the target box); re-ingest a longer recording")
         yaw, pitch = (fit_axis(est.rate_dps[span, j], flight.fps) for j in range(2))
         summary = {"roll_rms_dps": _rms(est.roll_dps), "image_rms_dps": _rms(est.image_dps, 0),
                    "angles_held_steps": int(held.sum()), "fitted_rows": [span.start, span.stop],
@@ -84,7 +93,7 @@ def fitted_rows(rate_dps: np.ndarray, valid: np.ndarray, fps: float) -> slice:
     axis (``spectrum.stationary_span``)."""
     span = fit_span(valid)
     start, stop = span.start, span.stop
-    for j in range(rate_dps.shape[1]):
+    for j in range(rate_dps.shape[1] if stop > start else 0):  # nothing measured: nothing to trim
         inner = stationary_span(rate_dps[start:stop, j], fps)
         start, stop = start + inner.start, start + inner.stop
     return slice(start, stop)
