@@ -164,7 +164,7 @@ class PadDetector:
         cfg = self.config
         max_side = mask.shape[0] // 2
         counts = cv2.integral(mask // 255)
-        holes = _largest_holes(contours, tree)
+        holes = _Holes(contours, tree)
         marks, small = [], []
         for i, contour in enumerate(contours):
             if len(contour) < 4:  # specks and straight-edged slivers: most contours end here
@@ -183,7 +183,7 @@ class PadDetector:
             solid = area > 0.85 * hull_area and i not in holes
             if max(w, h) >= 12 or factor == 1:
                 mark = None if solid else self._judge(_to_full(contour, factor), holes.get(i), factor)
-                if mark is None and min(w, h) >= 12:
+                if mark is None and min(w, h) >= 12 and not solid:  # an opening leaves a solid blob solid
                     mark = self._h_in_opened(mask, (x, y, w, h), factor)
                 if mark is None and factor > 1 and max(w, h) < 24:
                     small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # thin strokes: look closer
@@ -202,13 +202,16 @@ class PadDetector:
 
     def _judge(self, contour: np.ndarray, hole: np.ndarray | None, factor: int) -> Mark | None:
         """The outline as an H, or (for platforms) a cross or a ring; None if none of them."""
-        mark = _h_mark(contour)
+        h_notches, cross_notches = _notch_counts(contour)
+        mark = _h_mark(contour) if h_notches == 2 else None
         if mark is not None or not self.config.platforms:
             return mark
-        score = cross_score(contour)
+        score = cross_score(contour) if cross_notches == 4 else 0.0
         if score > 0.3:
             return Mark("cross", contour, score)
-        score = ring_score(contour, None if hole is None else _to_full(hole, factor))
+        if hole is None:
+            return None
+        score = ring_score(contour, _to_full(hole, factor))
         return Mark("ring", contour, score) if score > 0.3 else None
 
     def _at_full(self, image: np.ndarray, rect, factor: int, polarity: int) -> Mark | None:
@@ -224,14 +227,18 @@ class PadDetector:
         kind = cv2.THRESH_BINARY if polarity > 0 else cv2.THRESH_BINARY_INV
         _, binary = cv2.threshold(window, 0, 255, kind | cv2.THRESH_OTSU)
         contours, tree = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-        holes = _largest_holes(contours, tree)
+        holes = _Holes(contours, tree)
         centre = ((x + w / 2 - x0) * up, (y + h / 2 - y0) * up)
-        # The blob itself: the largest outline of the window around its centre.
-        around = [i for i, c in enumerate(contours) if cv2.contourArea(c) >= 0.25 * w * h * up * up
-                  and cv2.pointPolygonTest(cv2.convexHull(c), centre, False) >= 0]
-        if not around:
+        # The blob itself: the largest outline of the window around its centre (an outer one: a
+        # hole around the centre lies inside its blob, which is larger).
+        i, largest = None, 0.25 * w * h * up * up
+        for k in np.flatnonzero(tree[0][:, 3] < 0).tolist() if tree is not None else ():
+            area = cv2.contourArea(contours[k])
+            if (area > largest or (i is None and area == largest)) and cv2.pointPolygonTest(
+                    cv2.convexHull(contours[k]), centre, False) >= 0:
+                i, largest = k, area
+        if i is None:
             return None
-        i = max(around, key=lambda k: cv2.contourArea(contours[k]))
         to_image = np.float32([x0, y0])
         hole = holes.get(i)
         return self._judge((contours[i].astype(np.float32) + 0.5) / up - 0.5 + to_image,
@@ -328,22 +335,49 @@ def _is_quad(hull: np.ndarray) -> bool:
     return len(cv2.approxPolyDP(hull, 0.08 * cv2.arcLength(hull, True), True)) == 4
 
 
+def _notch_counts(contour: np.ndarray) -> tuple[int, int]:
+    """The deep notches ``h_fit`` and ``cross_score`` would each count in an outline (an H needs
+    exactly 2, a cross 4): one convexity-defect pass instead of one in each, -1 where neither
+    would count any. Both thresholds are those functions' own (0.15 × √ hull area)."""
+    if len(contour) < 8:
+        return -1, -1
+    contour = contour.astype(np.float32) if contour.dtype != np.int32 else contour
+    as_int = np.round(contour).astype(np.int32) if contour.dtype != np.int32 else contour
+    hull = cv2.convexHull(as_int, returnPoints=False)
+    try:
+        defects = cv2.convexityDefects(as_int, hull)
+    except cv2.error:  # self-intersecting outline of a noisy blob
+        return -1, -1
+    if defects is None:
+        return 0, 0
+    depth = defects[:, 0, 3] / 256.0
+    h_area = cv2.contourArea(cv2.convexHull(contour))
+    cross_area = cv2.contourArea(as_int[hull[:, 0]])
+    return (int(np.count_nonzero(depth > 0.15 * math.sqrt(max(h_area, 0.0)))),
+            int(np.count_nonzero(depth > 0.15 * math.sqrt(max(cross_area, 0.0)))))
+
+
 def _h_mark(contour: np.ndarray) -> Mark | None:
     score, axis = h_fit(contour)
     return Mark("h", contour, score, axis) if score > 0 else None
 
 
-def _largest_holes(contours, tree) -> dict[int, np.ndarray]:
-    """{outer contour index: its largest hole} from a RETR_CCOMP hierarchy."""
-    holes: dict[int, np.ndarray] = {}
-    if tree is None:
-        return holes
-    parents = tree[0][:, 3]
-    for i in np.flatnonzero(parents >= 0).tolist():
-        parent = int(parents[i])
-        if parent not in holes or len(contours[i]) > len(holes[parent]):
-            holes[parent] = contours[i]
-    return holes
+class _Holes:
+    """The holes of a RETR_CCOMP hierarchy: ``i in holes`` (outline ``i`` has one) and
+    ``holes.get(i)`` (its largest, by points; None if none), found only when asked for."""
+
+    def __init__(self, contours, tree):
+        self._contours = contours
+        self._parents = tree[0][:, 3] if tree is not None else np.empty(0, np.int32)
+        self._with = set(np.unique(self._parents[self._parents >= 0]).tolist())
+
+    def __contains__(self, i: int) -> bool:
+        return i in self._with
+
+    def get(self, i: int) -> np.ndarray | None:
+        if i not in self._with:
+            return None
+        return self._contours[max(np.flatnonzero(self._parents == i).tolist(), key=lambda k: len(self._contours[k]))]
 
 
 def _fiducial_box(mark: Mark) -> Box:
