@@ -11,13 +11,17 @@
 * Track: ``BoxTracker`` (``--detector track``) following a box through 960×480 views of a real
   AU-AIR frame panned, zoomed and rolled (the tracker tests' flights), forward from frame 0.
 
-    .venv/bin/python tools/bench_detect.py [--frames 64] [--threads N] [--skip-yolo]
+    .venv/bin/python tools/bench_detect.py [--frames 64] [--threads N] [--skip-yolo] [--baseline REV]
+
+``--baseline REV`` times the pad detector of git revision REV beside the working tree's, on the
+same frames, alternating, so both see the same machine load.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import tempfile
 import time
@@ -212,6 +216,41 @@ def time_track() -> tuple[float, float]:
     return len(frames) / (time.perf_counter() - wall), len(frames) / (time.process_time() - cpu)
 
 
+PAD_MODULES = ("pad", "pad_outline", "platform", "fiducial")
+
+
+def baseline_pad_detector(rev: str, folder: Path):
+    """``PadDetector`` class of git revision ``rev``: its pad modules written into ``folder`` as
+    package ``baseline_pad`` (imports between them redirected there) and imported."""
+    import importlib
+    import re
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    package = folder / "baseline_pad"
+    package.mkdir(parents=True, exist_ok=True)
+    (package / "__init__.py").write_text("")
+    own = "|".join(PAD_MODULES)
+    for name in PAD_MODULES:
+        text = subprocess.run(["git", "show", f"{rev}:flightrl/ingest/detect/{name}.py"], cwd=repo, check=True,
+                              capture_output=True, text=True).stdout
+        text = re.sub(rf"flightrl\.ingest\.detect\.({own})\b", r"baseline_pad.\1", text)
+        (package / f"{name}.py").write_text(text)
+    sys.path.insert(0, str(folder))
+    return importlib.import_module("baseline_pad.pad").PadDetector
+
+
+def time_pair(detectors: dict, frames: list[np.ndarray], batch: int = 8, rounds: int = 3) -> dict:
+    """{label: (frames/s, frames per CPU-second)} of each detector, best of ``rounds`` rounds, the
+    detectors taking turns within each round."""
+    best = {label: (0.0, 0.0) for label in detectors}
+    for _ in range(rounds):
+        for label, detector in detectors.items():
+            fps, cpu_fps = time_fps(detector.detect, frames, batch, repeats=1)
+            best[label] = (max(best[label][0], fps), max(best[label][1], cpu_fps))
+    return best
+
+
 def time_fps(fn, frames: list[np.ndarray], batch: int, repeats: int = 2) -> tuple[float, float]:
     """(frames per wall-clock second, frames per CPU-second of this process), best of repeats.
 
@@ -234,6 +273,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=48)
     parser.add_argument("--threads", type=int, default=None, help="onnxruntime intra-op threads")
     parser.add_argument("--skip-yolo", action="store_true")
+    parser.add_argument("--baseline", default=None, metavar="REV", help="also time the pad detector of git revision REV")
     args = parser.parse_args()
 
     from flightrl.ingest.detect.pad import PadDetector
@@ -266,16 +306,23 @@ def main() -> None:
                     )
 
     frames = pad_frames(max(args.frames, 200))
-    detector = PadDetector()
-    fps, cpu_fps = time_fps(detector.detect, frames, 8, repeats=3)
-    print(
-        f"pad 960x480: {fps:6.1f} frames/s (target 200, ratio {fps / 200:.2f}); {cpu_fps:5.1f} frames per CPU-second"
-        " (all threads summed)"
-    )
     real = real_frames()
+    detectors = {"pad": PadDetector()}
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.baseline:
+            detectors[f"pad@{args.baseline}"] = baseline_pad_detector(args.baseline, Path(tmp))()
+        for what, scenes in (("960x480", frames), (f"960x480 real aerial frames ({len(real)})", real)):
+            if not scenes:
+                continue
+            timed = time_pair(detectors, scenes, rounds=3 if scenes is frames else 2)
+            for label, (fps, cpu_fps) in timed.items():
+                print(f"{label} {what}: {fps:6.1f} frames/s (target 200, ratio {fps / 200:.2f}); {cpu_fps:5.1f} frames "
+                      "per CPU-second (all threads summed)")
+            if args.baseline:
+                base = timed[f"pad@{args.baseline}"][1]
+                print(f"  per CPU-second, working tree / {args.baseline}: {timed['pad'][1] / base:.2f}x")
+    print(f"load average: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     if real:
-        fps, cpu_fps = time_fps(detector.detect, real, 8, repeats=2)
-        print(f"pad 960x480 real aerial frames ({len(real)}): {fps:6.1f} frames/s; {cpu_fps:5.1f} frames per CPU-second")
         fps, cpu_fps = time_track()
         print(f"track 960x480 (work width 640): {fps:6.1f} frames/s; {cpu_fps:5.1f} frames per CPU-second")
 

@@ -229,20 +229,32 @@ class PadDetector:
         contours, tree = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
         holes = _Holes(contours, tree)
         centre = ((x + w / 2 - x0) * up, (y + h / 2 - y0) * up)
-        # The blob itself: the largest outline of the window around its centre (an outer one: a
-        # hole around the centre lies inside its blob, which is larger).
-        i, largest = None, 0.25 * w * h * up * up
+        # The outer outlines around the blob's centre, largest first (a hole around the centre lies
+        # inside its blob, which is larger). The blob itself is the largest; when that is no H,
+        # the smaller ones are tried too: an H inside a ring it touched in the reduced mask.
+        blob_area = w * h * up * up
+        around = []
         for k in np.flatnonzero(tree[0][:, 3] < 0).tolist() if tree is not None else ():
             area = cv2.contourArea(contours[k])
-            if (area > largest or (i is None and area == largest)) and cv2.pointPolygonTest(
-                    cv2.convexHull(contours[k]), centre, False) >= 0:
-                i, largest = k, area
-        if i is None:
-            return None
+            if area >= NESTED_AREA * blob_area and cv2.pointPolygonTest(cv2.convexHull(contours[k]), centre,
+                                                                          False) >= 0:
+                around.append((area, k))
+        around.sort(key=lambda a: -a[0])  # stable: equal areas keep their order
         to_image = np.float32([x0, y0])
-        hole = holes.get(i)
-        return self._judge((contours[i].astype(np.float32) + 0.5) / up - 0.5 + to_image,
-                           None if hole is None else ((hole.astype(np.float32) + 0.5) / up - 0.5 + to_image), 1)
+
+        def judged(k: int) -> Mark | None:
+            hole = holes.get(k)
+            return self._judge((contours[k].astype(np.float32) + 0.5) / up - 0.5 + to_image,
+                               None if hole is None else ((hole.astype(np.float32) + 0.5) / up - 0.5 + to_image), 1)
+
+        blob = judged(around[0][1]) if around and around[0][0] >= 0.25 * blob_area else None
+        if blob is not None and blob.kind == "h":
+            return blob
+        for _, k in around[1 if blob is not None or (around and around[0][0] >= 0.25 * blob_area) else 0:][:MAX_NESTED]:
+            mark = judged(k)
+            if mark is not None and mark.kind == "h":
+                return mark
+        return blob
 
     def _h_in_opened(self, mask: np.ndarray, rect: tuple[int, int, int, int], factor: int) -> Mark | None:
         """The H inside a blob that is not one itself (None if none).
@@ -316,6 +328,10 @@ MAX_SURROUND_FILL = 0.25
 """Most of that band the mask may cover: a mark's pad around it is plain."""
 MAX_SMALL = 8
 """Most small blobs per level and polarity judged again at full resolution."""
+NESTED_AREA = 0.05
+"""Smallest outline (of the blob's box area) tried as an H nested in a small blob's window."""
+MAX_NESTED = 3
+"""Most such outlines judged per window."""
 
 
 def _surround_fill(counts: np.ndarray, x: int, y: int, w: int, h: int) -> float:

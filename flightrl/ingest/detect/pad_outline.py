@@ -86,12 +86,12 @@ def _outline_at(image: np.ndarray, mark: np.ndarray, min_ratio: float, max_ratio
     contrast = float(np.linalg.norm(mark_colour - pad_colour))
     if contrast < min_contrast:
         return None
-    to_pad = _distance(lab, pad_colour)
+    to_pad = _squared_distance(lab, pad_colour)
     # How far a pixel of the pad may be from its colour: a few times the band's own spread (a
     # plain pad: a dozen units; a helipad painted on grass: more), never near the mark's colour.
-    spread = float(np.median(to_pad[band > 0]))
+    spread = float(np.median(np.sqrt(to_pad[band > 0])))
     tolerance = min(max(8.0, 6 + 4 * spread), 0.45 * contrast)
-    similar = ((to_pad < tolerance) | (mark_wide > 0)).astype(np.uint8)
+    similar = ((to_pad < tolerance * tolerance) | (mark_wide > 0)).astype(np.uint8)
     count, labels = cv2.connectedComponents(similar, connectivity=4)
     seeds = labels[(band > 0) & (similar > 0)]
     if seeds.size == 0:
@@ -155,7 +155,7 @@ def _rim_width(lab: np.ndarray, outline: np.ndarray, pad_colour, mark_colour, ma
     inside = np.zeros(lab.shape[:2], np.uint8)
     cv2.fillPoly(inside, [outline.reshape(-1, 2)], 255)
     distance = cv2.distanceTransform(255 - inside, cv2.DIST_L2, 3)
-    like_mark = _distance(lab, mark_colour) < _distance(lab, pad_colour)
+    like_mark = _squared_distance(lab, mark_colour) < _squared_distance(lab, pad_colour)
     limit = max(2, int(0.3 * mark_size))
     ring = np.ceil(distance).astype(np.int32).ravel()  # 0 inside, k on the k-th pixel ring outside
     near = ring <= limit
@@ -172,9 +172,10 @@ def _rim_width(lab: np.ndarray, outline: np.ndarray, pad_colour, mark_colour, ma
     return rim
 
 
-def _distance(lab: np.ndarray, colour) -> np.ndarray:
+def _squared_distance(lab: np.ndarray, colour) -> np.ndarray:
+    """Squared Lab distance of each pixel to ``colour`` (compared as squares: no square roots)."""
     d = lab - np.asarray(colour, np.float32)
-    return np.sqrt(np.einsum("ijk,ijk->ij", d, d))
+    return np.einsum("ijk,ijk->ij", d, d)
 
 
 def ellipse_box(cx: float, cy: float, a: float, b: float, angle: float) -> tuple[float, float, float, float]:
