@@ -165,7 +165,7 @@ class PadDetector:
         max_side = mask.shape[0] // 2
         counts = cv2.integral(mask // 255)
         holes = _Holes(contours, tree)
-        marks, small = [], []
+        marks, small, inner = [], [], []
         for i, contour in enumerate(contours):
             if len(contour) < 4:  # specks and straight-edged slivers: most contours end here
                 continue
@@ -187,6 +187,8 @@ class PadDetector:
                     mark = self._h_in_opened(mask, (x, y, w, h), factor)
                 if mark is None and factor > 1 and max(w, h) < 24:
                     small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # thin strokes: look closer
+                    if i in holes:  # a small pad whose mark is its hole: a dark H on a light square
+                        inner.extend(_inner_mark(holes.get(i), area))
             elif i in holes or area < 0.9 * hull_area:  # notched (an H, a cross) or a hole (a ring)
                 small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # too small to judge here
                 mark = None
@@ -198,6 +200,8 @@ class PadDetector:
         # sits on a plain pad; texture has more blobs all round), a bounded number per frame.
         small = sorted(c for c in small if c[0] <= MAX_SURROUND_FILL)[:MAX_SMALL]
         marks.extend(m for _, rect in small if (m := self._at_full(image, rect, factor, polarity)) is not None)
+        inner = sorted(inner)[:MAX_INNER]  # the holes nearest a mark's share of its pad first
+        marks.extend(m for _, rect in inner if (m := self._at_full(image, rect, factor, -polarity)) is not None)
         return marks
 
     def _judge(self, contour: np.ndarray, hole: np.ndarray | None, factor: int) -> Mark | None:
@@ -328,10 +332,22 @@ MAX_SURROUND_FILL = 0.25
 """Most of that band the mask may cover: a mark's pad around it is plain."""
 MAX_SMALL = 8
 """Most small blobs per level and polarity judged again at full resolution."""
+MAX_INNER = 2
+"""Most holes of small blobs per level and polarity judged again at full resolution as marks."""
 NESTED_AREA = 0.05
 """Smallest outline (of the blob's box area) tried as an H nested in a small blob's window."""
 MAX_NESTED = 3
 """Most such outlines judged per window."""
+
+
+def _inner_mark(hole: np.ndarray, area: float) -> list[tuple[float, tuple[int, int, int, int]]]:
+    """[(rank, box)] of a blob's hole that could be a mark of the other polarity (an H fills
+    0.1–0.4 of its pad's outline), [] if it could not; lower ranks are likelier."""
+    share = cv2.contourArea(hole) / max(area, 1.0)
+    x, y, w, h = cv2.boundingRect(hole)
+    if not 0.08 <= share <= 0.5 or min(w, h) < 3:
+        return []
+    return [(abs(share - 0.25), (x, y, w, h))]
 
 
 def _surround_fill(counts: np.ndarray, x: int, y: int, w: int, h: int) -> float:
