@@ -35,6 +35,11 @@ INDEX_COLUMNS = ("episode_index", "frame_index", "timestamp")
 VIA = ("files", "lerobot")
 _VIDEO = f"videos/{schema.IMAGE}"
 
+DECODE_THREADING = "SLICE"
+"""PyAV thread type for reading dataset videos. Not AUTO (frame threads): when a frame thread logs (a damaged
+packet) while the stream is closed, its log callback waits for the GIL that ``avcodec_free_context`` holds
+while it waits for that thread, a deadlock (seen under gdb in the long fuzz tier, validate of a damaged MP4)."""
+
 
 @dataclass
 class FlightData:
@@ -88,8 +93,7 @@ class FlightData:
         wanted = None if indices is None else set(int(i) for i in indices)
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
-            # SLICE, not AUTO: frame threading deadlocks on close when we stop decoding early (PyAV).
-            stream.thread_type = "SLICE"
+            stream.thread_type = DECODE_THREADING
             container.seek(int(t0 / stream.time_base), stream=stream, backward=True, any_frame=False)
             for frame in container.decode(stream):
                 idx = int(round((float(frame.pts * stream.time_base) - t0) * self.fps))

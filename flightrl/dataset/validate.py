@@ -784,6 +784,8 @@ def _frame_times(path: Path, rel: str, report: ValidationReport, shape: tuple[in
     """Presentation times (s) of the frames in a video: decoded (threads), or its packets if not ``decode``."""
     import av
 
+    from flightrl.dataset.load import DECODE_THREADING
+
     try:
         container = av.open(str(path))
     except (av.error.FFmpegError, OSError) as err:
@@ -797,7 +799,7 @@ def _frame_times(path: Path, rel: str, report: ValidationReport, shape: tuple[in
         if shape is not None and (stream.height, stream.width) != shape:
             report.add("video_size", rel, f"frames are {stream.width}×{stream.height}, "
                                           f"the feature says {shape[1]}×{shape[0]}")
-        stream.thread_type = "AUTO"
+        stream.thread_type = DECODE_THREADING  # frame threads can deadlock on a damaged file (load.py)
         pts: list[int] = []
         # Decoding proves the frames are readable; an empty packet only flushes the decoder.
         items = container.decode(stream) if decode else (p for p in container.demux(stream) if p.size)
