@@ -105,9 +105,9 @@ def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback
     loss: dict[str, Any] = {}
     for vstep in range(run.vstep, run.total_vsteps):
         env_step = vstep * n
-        # act: uniform random during the warm-up (a finetuned policy collects its own: WSRL; a residual explores
-        # around the baseline), then the actor plus exploration noise
-        at_random = env_step < run.learn_from and not cfg.finetune and cfg.residual == "none"
+        # act: uniform random during the warm-up (a finetuned policy collects its own: WSRL), then the actor plus
+        # exploration noise
+        at_random = env_step < run.learn_from and not cfg.finetune
         action = agent.random_action(n) if at_random else agent.act(run.x, explore=True)
         obs, reward, terminated, truncated, info = envs.step(action)
         done = terminated | truncated
