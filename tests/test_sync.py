@@ -13,6 +13,7 @@ from flightrl.ingest.sync import (
     format_report,
     interpolate_angles,
     split_episodes,
+    stale_notes,
     synchronize,
 )
 
@@ -134,3 +135,14 @@ def test_no_frames_or_no_usable_rate_is_a_clear_error():
         synchronize([])
     with pytest.raises(SourceError, match="--fps"):
         synchronize([1.0])  # one frame: no rate to measure
+
+
+def test_a_sparse_gimbal_log_is_said_and_a_dense_one_is_not():
+    """Two telemetry rows 2 s apart still cover a 2 s video (found by the long fuzz tier, csv #295): every frame
+    in between is interpolated across the gap, and ingest says so."""
+    frames = np.arange(21) / 10
+    sparse = [GimbalRecord(t=0.0, yaw_deg=105.0, pitch_deg=-30.0), GimbalRecord(t=2.0, yaw_deg=105.5, pitch_deg=-30.0)]
+    notes = stale_notes(synchronize(frames, gimbal=sparse, config=SyncConfig(fps=10)).streams)
+    assert len(notes) == 1 and notes[0].startswith("gimbal: 19 of 21 frames") and "interpolated" in notes[0]
+    dense = [GimbalRecord(t=float(t), yaw_deg=105.0, pitch_deg=-30.0) for t in frames]
+    assert stale_notes(synchronize(frames, gimbal=dense, config=SyncConfig(fps=10)).streams) == []

@@ -122,7 +122,7 @@ def check_track(detector: str | None, init_box, init_time: float) -> None:
 def run(args) -> int:
     from flightrl.errors import ConfigError
     from flightrl.ingest.pipeline import ingest
-    from flightrl.ingest.sync import format_report
+    from flightrl.ingest.sync import format_report, stale_notes
 
     if args.fps is not None and args.fps <= 0:
         raise ConfigError(f"--fps must be a positive integer, got {args.fps}", where="--fps",
@@ -147,6 +147,8 @@ def run(args) -> int:
     result = ingest(args.source[0], args.out, options_from_args(args))
     meta = result.metadata
     print(format_report(meta.sync.streams, meta.topics))
+    for line in stale_notes(meta.sync.streams):
+        print(f"note: {line}", file=sys.stderr)
     print_source_notes(meta)
     angles = f"{meta.gimbal.angles_source} angles"
     visible = meta.detector.stats.visible_frames

@@ -287,6 +287,23 @@ def finite_difference_rates(tick_time: np.ndarray, angles: np.ndarray, episode: 
     return rates
 
 
+STALE_NOTE_SHARE = 0.1
+"""A stream whose values are held or interpolated across gaps on more than this share of the frames is said."""
+
+
+def stale_notes(streams: dict[str, StreamSync]) -> list[str]:
+    """One line per stream whose values were held or interpolated across gaps on many frames: a sparse log
+    (two telemetry rows a minute apart still "cover" the video) deserves a word, not silence."""
+    notes = []
+    for role, s in streams.items():
+        frames = s.matched + s.stale + s.missing
+        if frames and s.stale > STALE_NOTE_SHARE * frames:
+            notes.append(f"{role}: {s.stale} of {frames} frames have no sample within the tolerance (the nearest up "
+                         f"to {s.dt_max_s:.2f} s away): their values are held or interpolated across the gaps; check "
+                         "the log's rate, or its time offset (--video-offset)")
+    return notes
+
+
 def format_report(streams: dict[str, StreamSync], topics: dict[str, str | None] | None = None) -> str:
     """The sync report as an aligned text table, one stream per row."""
     header = f"{'stream':<11}{'topic':<34}{'msgs':>7}{'matched':>9}{'rate':>8}" \
