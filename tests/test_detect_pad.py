@@ -194,7 +194,7 @@ def test_finds_drawn_pads_of_every_style(style):
     detections = make_detector("pad").detect([frame for frame, _ in scenes])
     rate = hit_rate(detections, [box for _, box in scenes])
     print(f"pad style {style}: found with IoU >= 0.5 in {rate:.1%} of 40 frames")
-    # Measured with the many-style detector: ringed_disc 90 %, plain_disc 97.5 %, square 100 %
+    # Measured with the many-style detector: ringed_disc 87.5 %, plain_disc 97.5 %, square 100 %
     # (the H-only detector before it: ≥ 95 % each; it reported H-shaped texture more readily).
     assert rate >= 0.85
     assert all(b.class_id == PAD_CLASS and 0 < b.confidence <= 1 for boxes in detections for b in boxes)

@@ -80,3 +80,38 @@ def test_no_pads_on_the_real_aerial_frames_without_any():
     print(counts)
     assert counts["AU-AIR"] == (0, 80)
     assert counts["karma.mp4"] == (0, 362)  # measured: 0 of 362, and 0 of the 80 AU-AIR frames
+
+
+def test_the_fiducial_gate_passes_a_marker_and_stops_a_dark_h():
+    import cv2
+
+    from flightrl.ingest.detect.fiducial import _dark_border
+    from flightrl.ingest.detect.pad import h_template
+
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    window = np.full((120, 120), 235, np.uint8)
+    window[20:100, 20:100] = cv2.aruco.generateImageMarker(dictionary, 7, 80, borderBits=1)
+    square = np.float32([[20, 20], [99, 20], [99, 99], [20, 99]])
+    assert _dark_border(window, square, 128)
+    h = np.full((120, 120), 235, np.uint8)  # a dark H: its hull is a quadrilateral, two sides open
+    outline = h_template(80).reshape(-1, 2) + 20
+    cv2.fillPoly(h, [np.round(outline).astype(np.int32)], 20)
+    assert not _dark_border(h, square, 128)
+
+
+@pytest.mark.slow
+def test_small_h_pads_are_found():
+    """40-pixel pads of the three H-on-a-pad styles on textured ground, clear views: the hole of a
+    small pad's blob is judged as its mark (before that change: 4 of these 18; now 10)."""
+    from flightrl.ingest.detect.pad import PadDetector
+    from tests.test_detect_pad import background, iou
+
+    ground = background(np.random.default_rng(3), 960, 480)
+    detector, found = PadDetector(threads=1), 0
+    for style in ("h_light_square", "h_dark_square", "h_dark_disc"):
+        for seed in range(6):
+            params = SceneParams(style, 40.0, 20.0 + 25 * seed, 10.0, 8.0, (300.0 + 60 * seed, 240.0), 1.0, 1.0, 0.0,
+                                 0.0, 0.0, 0.0, 1.0, 90)
+            frame, box = render_scene(ground, params, np.random.default_rng(seed))
+            found += max((iou(b, box) for b in detector.detect_one(frame)), default=0.0) >= 0.5
+    assert found >= 9
