@@ -2,7 +2,9 @@
 
 The pad detector's coarse search hands over the dark quadrilaterals it met (a marker's black
 border and the black cells joined to it form one); each is cut out at full resolution with a
-margin, enlarged to about ``DECODE_PX`` pixels when small, and decoded there with
+margin, looked at cheaply first (light cells inside, a light margin outside, and, rectified, a
+dark band inside each of its four sides: a marker's black border), enlarged to about
+``DECODE_PX`` pixels when small, and decoded there with
 ``cv2.aruco.ArucoDetector.detectMarkersMultiDict`` against ``DICTIONARIES``. Decoding a few
 windows costs far less than running the marker detector over whole frames, and a decoded code
 is a near-certain pad: random texture does not carry a valid codeword of these families.

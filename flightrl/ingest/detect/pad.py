@@ -9,7 +9,12 @@ A pad is found by its central mark, then measured by its outline:
 2. **Marks**. An **H** (``h_score``): about 12 corners, exactly two deep notches facing away
    from each other, of similar depth, reaching ~0.38 across, solidity ~0.58; rotation- and
    scale-invariant, tolerant of perspective. Blobs too small to judge in the reduced copy are
-   cut out again at full resolution and judged there. A **fiducial** (``fiducial.py``): a dark
+   cut out again at full resolution and judged there (with the smaller outlines around their
+   centre when the blob is no H: an H that touched its ring), and so is the hole of a small
+   pad's blob, as a mark of the other polarity (a dark H on a light square is the hole of the
+   square's blob). Only outlines of the right size reach any test, their boxes found for all at
+   once; one convexity-defect pass decides whether the H and cross tests run, and solid blobs
+   without a hole skip them. A **fiducial** (``fiducial.py``): a dark
    quadrilateral decoded as an ArUco or AprilTag marker of OpenCV's dictionaries. A **centre
    mark** (``platform.py``): a cross, an X or a ring, for plain platforms.
 3. **Outline** (``pad_outline.py``) at full resolution: the uniform region around the mark,
