@@ -81,6 +81,7 @@ def test_torch_global_rng_is_restored(tmp_path):
     assert torch.equal(torch.rand(2), expected)
 
 
+@pytest.mark.slow
 def test_caller_rngs_restore_their_sequences(tmp_path):
     agent = DDPGAgent(2, 1, cleanrl_ddpg(hidden=(8, 8)))
     numpy_rng, torch_rng = np.random.default_rng(1), torch.Generator().manual_seed(2)

@@ -319,6 +319,7 @@ def export_tiny_conv_yolo(path) -> Path:
     return Path(path)
 
 
+@pytest.mark.slow
 def test_int8_copy_keeps_layout_names_and_outputs(tmp_path):
     import onnxruntime as ort
 
@@ -358,6 +359,7 @@ def test_int8_cache_key_is_the_weights_content_and_imgsz(tmp_path):
     assert info.value.where == str(tmp_path / "missing.onnx")
 
 
+@pytest.mark.slow
 def test_int8_detector_quantises_once_then_reuses_the_cache(tmp_path):
     weights = export_tiny_conv_yolo(tmp_path / "tiny.onnx")
     calls, lines = [], []

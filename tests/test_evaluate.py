@@ -187,6 +187,7 @@ def test_cli_bad_input_is_exit_2(dataset, tmp_path, capsys):
     assert "unknown path" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_tuned_pid_baselines_are_tuned_once_then_cached(dataset, tmp_path, monkeypatch, capsys):
     """`--controller pid --controller pid-ff --controller pid-legacy`: each tuned on the training conditions (a tiny
     search here), cached, and evaluated on the same seeds; pid-ff's gains carry feed-forward."""

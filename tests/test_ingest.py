@@ -119,6 +119,7 @@ def test_fps_flag_resamples_and_overrides_pick_topics(tmp_path, flight):
     assert meta.topics["gimbal"] == attitude and meta.detector.name == "none"
 
 
+@pytest.mark.slow
 def test_profile_names_topics_and_flags_beat_it(tmp_path, flight):
     written = bagfactory.write_ros1_bag(tmp_path / "f.bag", flight, attitude_distractor=True)
     attitude = bagfactory.DEFAULT_TOPICS["attitude"]
@@ -307,6 +308,7 @@ def test_failures_leave_nothing_at_out(tmp_path, flight, capsys):
     assert_failed_cleanly(ingest_cli(no_det.path, "--out", out, "--detector", "log"), capsys, out, "--detector")
 
 
+@pytest.mark.slow
 def test_out_inside_the_recording_is_refused(tmp_path, flight, capsys):
     written = bagfactory.write_ros2_bag(tmp_path / "bag", flight)
     rc = ingest_cli(written.path, "--out", written.path, "--overwrite")

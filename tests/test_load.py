@@ -156,6 +156,7 @@ def run_python(code: str) -> str:
     return done.stdout
 
 
+@pytest.mark.slow
 def test_files_reader_imports_neither_lerobot_torch_nor_pandas(two_episodes):
     out = run_python(f"""
 import sys

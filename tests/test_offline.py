@@ -166,6 +166,7 @@ def offline_run(dataset, tmp_path_factory):
     return out, train(offline_config(dataset, out), progress=False)
 
 
+@pytest.mark.slow
 def test_an_offline_run_takes_no_env_step_outside_validation(dataset, tmp_path, monkeypatch):
     from flightrl.env.vector_env import GimbalTrackVectorEnv
     from flightrl.train.loop import TrainingRun

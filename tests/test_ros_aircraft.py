@@ -125,6 +125,7 @@ def assert_attitude_matches(flight, records) -> None:
     np.testing.assert_allclose(wrapped_error(got, flight.attitude_deg), 0.0, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", FORMATS)
 @pytest.mark.parametrize("kind", KINDS)
 def test_every_format_and_message_reads_back_the_written_attitude(tmp_path, fmt, kind):

@@ -188,6 +188,7 @@ def test_detector_noise_has_the_stated_statistics():
     assert np.all(noise.fp_confidence < cfg.tracker_min_confidence + 0.1)
 
 
+@pytest.mark.slow
 def test_the_default_tracker_holds_the_pad_near_the_centre():
     """The recording is also the offline data training is seeded with: its tracker must track (v2).
     The v1 gain (1.2/s) let the pad wander ~30 px from the centre (median) and fails this."""

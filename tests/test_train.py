@@ -196,6 +196,7 @@ def test_cli_resume_of_a_missing_run_folder_is_exit_2(dataset, tmp_path, capsys)
     assert "nothing to resume" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_train_says_where_the_best_policy_is(dataset, tmp_path, capsys):
     out = tmp_path / "cli"
     code = main(["train", "--dataset", str(dataset), "--out", str(out), "--steps", "8", "--num-envs", "2",
@@ -207,6 +208,7 @@ def test_cli_train_says_where_the_best_policy_is(dataset, tmp_path, capsys):
     assert math.isfinite(best.meta["total_error_m"])
 
 
+@pytest.mark.slow
 def test_cli_flags_reach_the_saved_config(dataset, tmp_path):
     out = tmp_path / "flags"
     code = main(["train", "--dataset", str(dataset), "--out", str(out), "--steps", "8", "--num-envs", "2",

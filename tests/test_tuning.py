@@ -96,6 +96,7 @@ def test_pid_ff_starts_from_the_tuned_pid_and_is_never_worse(flight, train_env):
     assert "feed-forward" in ff.summary() and "candidates" in ff.summary()
 
 
+@pytest.mark.slow
 def test_the_legacy_search_is_kept(flight, train_env):
     legacy = tn.TuningConfig(method="random-refine", episodes=2, episode_steps=40, random_samples=4, refine_rounds=1)
     result = tn.tune_pid(flight, train_env, legacy)

@@ -132,6 +132,7 @@ VALUE_CORRUPTIONS = [
 
 @pytest.mark.parametrize(("column", "row", "position", "value", "check"), VALUE_CORRUPTIONS,
                          ids=[f"{c[4]}-{c[0]}" for c in VALUE_CORRUPTIONS])
+@pytest.mark.slow
 def test_corrupted_value_is_named(dataset, capsys, column, row, position, value, check):
     set_value(dataset, column, row, value, position)
     episode, frame = divmod(row, EPISODES[0])
@@ -198,6 +199,7 @@ def test_frame_index_gap(dataset):
     assert "episode 1, frame 99" in hit["where"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", ["total_frames", "total_episodes", "total_tasks"])
 def test_info_total_that_disagrees(dataset, capsys, key):
     edit_json(dataset / "meta/info.json", lambda info: info.__setitem__(key, info[key] + 1))
