@@ -10,6 +10,9 @@ at a time drawn uniformly from 0 to 1.1 × an uninterrupted run's duration (meas
   absent (a fresh one), the old dataset untouched, or the new one complete and sound (``validate``);
   then the same ingest again (``--overwrite``) must succeed, write a sound dataset of the new
   recording, and leave nothing hidden beside ``--out`` (what the killed one left is removed);
+- **append** (``ingest NEW --append`` onto a one-flight dataset): afterwards ``--out`` is the old dataset or
+  the complete two-flight one, both sound, never absent or broken; the same ``--append`` again must exit 0
+  with both flights (skipping the new one where it landed) and leave nothing hidden beside ``--out``;
 - **train**: afterwards the run folder is absent or holds its config.json; ``--resume`` (or a fresh run
   when absent) must finish, its last checkpoint bit-identical to an uninterrupted run's, best/ present,
   metrics.csv without a step twice, and no half-written checkpoint, temporary file or hidden folder left;
@@ -137,12 +140,19 @@ def dataset_source(out: Path) -> str | None:
         return None
 
 
-def ingest_trials(work: Path, trials: int, rng: random.Random) -> list[dict]:
-    from flightrl.dataset.validate import validate_dataset
+def two_recordings(work: Path) -> tuple[Path, Path]:
+    """(the new recording, a ROS1 bag of 60 frames; the old one, an MCAP file of 20 frames), written to ``work``."""
     from tests import bagfactory
 
     new = bagfactory.write_ros1_bag(work / "new.bag", bagfactory.make_flight(60, width=64, height=48, seed=1, commands=False)).path
     old_src = bagfactory.write_mcap(work / "old.mcap", bagfactory.make_flight(20, width=64, height=48, seed=2, commands=False)).path
+    return new, old_src
+
+
+def ingest_trials(work: Path, trials: int, rng: random.Random) -> list[dict]:
+    from flightrl.dataset.validate import validate_dataset
+
+    new, old_src = two_recordings(work)
     old = work / "old_dataset"
     assert run(["ingest", str(old_src), "--out", str(old), "--no-progress"])[0] == 0
     reference = work / "reference"
@@ -181,6 +191,60 @@ def ingest_trials(work: Path, trials: int, rng: random.Random) -> list[dict]:
         results.append({"trial": trial, "overwrite": overwrite, "kill_at_s": round(at, 2), **killed,
                         "state": state, "litter_after_kill": litter, "problems": problems})
         trial_done("ingest", results)
+        shutil.rmtree(out.parent, ignore_errors=True)
+    return results
+
+
+def dataset_sources(out: Path) -> set[str] | None:
+    """The sha256 of every flight in the dataset at ``out`` (None where there is none)."""
+    try:
+        return {f["source"]["sha256"] for f in json.loads((out / "meta" / "flightrl.json").read_text())["flights"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def append_trials(work: Path, trials: int, rng: random.Random) -> list[dict]:
+    """``ingest NEW --out DS --append`` onto a one-flight dataset, killed: DS must be the old dataset or the
+    complete two-flight one, never absent or broken; the same --append again must land (or skip) cleanly."""
+    from flightrl.dataset.validate import validate_dataset
+
+    new, old_src = two_recordings(work)
+    base = work / "base_dataset"
+    assert run(["ingest", str(old_src), "--out", str(base), "--no-progress"])[0] == 0
+    flags = ["ingest", str(new), "--append", "--no-progress"]
+    reference = work / "reference"
+    shutil.copytree(base, reference)
+    rc, err, duration = run([*flags, "--out", str(reference)])
+    assert rc == 0, err
+    old_set, new_set = dataset_sources(base), dataset_sources(reference)
+    assert len(new_set) == 2 and old_set < new_set, (old_set, new_set)
+    DURATIONS["append"] = duration
+    results = []
+    for trial in range(trials):
+        out = work / f"append{trial}" / "ds"
+        out.parent.mkdir()
+        shutil.copytree(base, out)
+        at = rng.uniform(0, 1.1 * duration)
+        killed = killed_run([*flags, "--out", str(out)], at)
+        sources = dataset_sources(out) if out.exists() else None
+        sound = sources is not None and validate_dataset(out).ok
+        state = "absent" if not out.exists() else "old" if sound and sources == old_set else \
+            "complete" if sound and sources == new_set else "broken"
+        problems = [f"after the kill --out is {state}"] if state in ("absent", "broken") else []
+        if traceback_in(killed["stderr"]):
+            problems.append("traceback before the kill")
+        litter = hidden_beside(out)
+        rc, err, took = run([*flags, "--out", str(out)])
+        duration = took if state == "old" else duration  # a skip is no measure of a full append
+        if rc != 0:
+            problems.append(f"the next --append exited {rc}: {err.strip().splitlines()[-1:]}")
+        elif dataset_sources(out) != new_set or not validate_dataset(out).ok:
+            problems.append("the next --append's dataset is not sound, or not both flights")
+        if hidden_beside(out):
+            problems.append(f"litter after the next run: {hidden_beside(out)}")
+        results.append({"trial": trial, "kill_at_s": round(at, 2), **killed, "state": state,
+                        "litter_after_kill": litter, "problems": problems})
+        trial_done("append", results)
         shutil.rmtree(out.parent, ignore_errors=True)
     return results
 
@@ -395,15 +459,15 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--kinds", nargs="+", default=["ingest", "train", "reproduce"],
-                   choices=["ingest", "train", "reproduce"])
+    p.add_argument("--kinds", nargs="+", default=["ingest", "append", "train", "reproduce"],
+                   choices=["ingest", "append", "train", "reproduce"])
     p.add_argument("--work", type=Path, default=None, help="scratch folder (default: a new temporary one)")
     p.add_argument("--report", type=Path, default=Path("crash_report.json"))
     args = p.parse_args(argv)
     work = args.work or Path(tempfile.mkdtemp(prefix="flightrl-crash-"))
     work.mkdir(parents=True, exist_ok=True)
     rng = random.Random(args.seed)
-    runners = {"ingest": ingest_trials, "train": train_trials, "reproduce": reproduce_trials}
+    runners = {"ingest": ingest_trials, "append": append_trials, "train": train_trials, "reproduce": reproduce_trials}
     report = {"seed": args.seed, "kinds": {}}
     PROGRESS.update(path=args.report, seed=args.seed, kinds=report["kinds"])
     for kind in args.kinds:
