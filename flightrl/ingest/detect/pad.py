@@ -171,8 +171,12 @@ class PadDetector:
         counts = cv2.integral(mask // 255)
         holes = _Holes(contours, tree)
         marks, small, inner = [], [], []
-        for i, (x, y, w, h) in _sized(contours, min_side, max_side):
-            contour = contours[i]
+        for i, contour in enumerate(contours):
+            if len(contour) < 4:  # specks and straight-edged slivers: most contours end here
+                continue
+            x, y, w, h = cv2.boundingRect(contour)
+            if max(w, h) < min_side or min(w, h) < 3 or max(w, h) > max_side or max(w, h) > 3 * min(w, h):
+                continue
             area = cv2.contourArea(contour)
             if area < cfg.min_blob_px or not 0.12 < area / (w * h) < 0.9:
                 continue
@@ -184,7 +188,7 @@ class PadDetector:
             solid = area > 0.85 * hull_area and i not in holes
             if max(w, h) >= 12 or factor == 1:
                 mark = None if solid else self._judge(_to_full(contour, factor), holes.get(i), factor)
-                if mark is None and min(w, h) >= 12 and i in holes:  # an H joined to a ring or a border
+                if mark is None and min(w, h) >= 12 and not solid:  # an opening leaves a solid blob solid
                     mark = self._h_in_opened(mask, (x, y, w, h), factor)
                 if mark is None and factor > 1 and max(w, h) < 24:
                     small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # thin strokes: look closer
@@ -241,11 +245,8 @@ class PadDetector:
         around = []
         for k in np.flatnonzero(tree[0][:, 3] < 0).tolist() if tree is not None else ():
             area = cv2.contourArea(contours[k])
-            if area < NESTED_AREA * blob_area:
-                continue
-            bx, by, bw, bh = cv2.boundingRect(contours[k])  # the hull lies in the box: a cheap test first
-            if bx <= centre[0] <= bx + bw and by <= centre[1] <= by + bh and cv2.pointPolygonTest(
-                    cv2.convexHull(contours[k]), centre, False) >= 0:
+            if area >= NESTED_AREA * blob_area and cv2.pointPolygonTest(cv2.convexHull(contours[k]), centre,
+                                                                          False) >= 0:
                 around.append((area, k))
         around.sort(key=lambda a: -a[0])  # stable: equal areas keep their order
         to_image = np.float32([x0, y0])
@@ -344,22 +345,6 @@ MAX_NESTED = 3
 """Most such outlines judged per window."""
 
 
-def _sized(contours, min_side: int, max_side: int) -> list[tuple[int, tuple[int, int, int, int]]]:
-    """[(index, bounding box)] of the outlines of 4 points or more whose box is ``min_side`` …
-    ``max_side`` long, 3 or more wide and at most 3 times longer than wide: most outlines end here
-    (specks, slivers), so the boxes of all are found at once, not one ``boundingRect`` each."""
-    if not contours:
-        return []
-    lengths = np.fromiter(map(len, contours), np.int64, len(contours))
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    points = np.concatenate(contours).reshape(-1, 2)
-    low, high = np.minimum.reduceat(points, starts), np.maximum.reduceat(points, starts)
-    w, h = (high - low + 1).T
-    long, wide = np.maximum(w, h), np.minimum(w, h)
-    keep = (lengths >= 4) & (long >= min_side) & (wide >= 3) & (long <= max_side) & (long <= 3 * wide)
-    return [(i, (int(low[i, 0]), int(low[i, 1]), int(w[i]), int(h[i]))) for i in np.flatnonzero(keep).tolist()]
-
-
 def _inner_mark(hole: np.ndarray, area: float) -> list[tuple[float, tuple[int, int, int, int]]]:
     """[(rank, box)] of a blob's hole that could be a mark of the other polarity (an H fills
     0.1–0.4 of its pad's outline), [] if it could not; lower ranks are likelier."""
@@ -421,7 +406,7 @@ class _Holes:
     def __init__(self, contours, tree):
         self._contours = contours
         self._parents = tree[0][:, 3] if tree is not None else np.empty(0, np.int32)
-        self._with = set(self._parents[self._parents >= 0].tolist())
+        self._with = set(np.unique(self._parents[self._parents >= 0]).tolist())
 
     def __contains__(self, i: int) -> bool:
         return i in self._with
