@@ -92,6 +92,7 @@ def test_caller_rngs_restore_their_sequences(tmp_path):
     assert rngs["env"] == {"seed": 4}
 
 
+@pytest.mark.slow
 def test_a_crash_while_saving_leaves_the_previous_checkpoint_latest(tmp_path):
     agent, _, buffer = fresh_run()
     buffer.add_batch(np.zeros((NUM_ENVS, 1)), np.zeros((NUM_ENVS, 1)), np.ones(NUM_ENVS), np.zeros((NUM_ENVS, 1)),

@@ -78,6 +78,7 @@ def test_make_vec_with_the_vector_entry_point(dataset_dir):
 
 @pytest.mark.parametrize("path,wind", [("square", "mixed"), ("random", "continuous"), ("recorded", "single"),
                                        ("figure8", "none")])
+@pytest.mark.slow
 def test_vector_env_equals_n_single_envs_step_by_step(flight, path, wind):
     n, steps = 4, 120
     venv = GimbalTrackVectorEnv(n, flight, path=path, wind=wind, reward_mode="6")

@@ -19,6 +19,7 @@ from tests.factory import make_dataset
 from tests.shakefactory import known_shake, rotation
 
 
+@pytest.mark.slow
 def test_gimbal_fit_recovers_the_lag_that_made_the_log_and_says_the_default_does_not_fit():
     fps, n = 15.0, 600
     rng = np.random.default_rng(0)

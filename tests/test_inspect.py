@@ -42,6 +42,7 @@ def test_flags_and_profile_change_the_pick(tmp_path, capsys):
     assert flag_wins["selection"]["gimbal"] == "/gimbal/angles"
 
 
+@pytest.mark.slow
 def test_missing_topic_exits_2_with_one_line(tmp_path, capsys):
     written = write_ros1_bag(tmp_path / "f.bag")
     assert main(["inspect", str(written.path), "--image-topic", "/nope"]) == 2

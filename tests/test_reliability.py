@@ -139,6 +139,7 @@ def test_a_second_train_or_reproduce_of_a_held_folder_fails_at_once(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_an_empty_folder_at_out_is_not_taken_over_by_a_second_commit(bags, tmp_path, monkeypatch):
     """The commit is a no-replace move: what appeared at --out meanwhile is never silently replaced."""
     from flightrl.dataset import writer as writer_module
@@ -163,6 +164,7 @@ def test_an_empty_folder_at_out_is_not_taken_over_by_a_second_commit(bags, tmp_p
 # ---- item 2: what killed ingests left beside --out ------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_stale_partial_folders_are_removed_and_said(bags, tmp_path, capfd):
     out = tmp_path / "ds"
     stale = [out.parent / f".ds.partial-{h}" for h in ("0123abcd", "deadbeef")]
@@ -332,6 +334,7 @@ def test_a_damaged_message_definition_is_one_line_without_the_definition(tmp_pat
     assert "MSG:" not in line and "cannot be parsed" in line and len(line) < 400
 
 
+@pytest.mark.slow
 def test_libjpeg_complaints_are_not_printed_between_our_lines(tmp_path, capfd):
     path = bagfactory.write_ros1_bag(tmp_path / "f.bag", bagfactory.make_flight(6), image_encoding="jpeg").path
     data = bytearray(path.read_bytes())

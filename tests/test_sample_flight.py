@@ -136,6 +136,7 @@ def test_truth_boxes_are_the_projected_pad(small_bag):
     assert np.abs(offset).max() > 2 and np.abs(offset[:, 0]).max() < SMALL["width"] / 4
 
 
+@pytest.mark.slow
 def test_the_pad_is_where_the_truth_says_in_the_pixels(small_bag):
     """The white H and ring lie inside the true box: their centroid is near its centre."""
     bag, truth = small_bag
@@ -175,6 +176,7 @@ def test_detections_in_the_bag_are_the_jittered_truth(small_bag):
             assert all(s < 0.6 for s in scores)  # only a rare false positive, if anything
 
 
+@pytest.mark.slow
 def test_detector_noise_has_the_stated_statistics():
     cfg = sf.SampleFlightConfig()
     noise = sf.draw_detector_noise(40_000, cfg, np.random.default_rng(0))

@@ -77,6 +77,7 @@ def test_gimbal_angles_read_back_in_degrees(tmp_path, fmt, angle_msg, units):
         assert_gimbal_matches(written, src.gimbal())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", FORMATS)
 @pytest.mark.parametrize("legacy_vision", [False, True])
 def test_detections_boxes_exact(tmp_path, fmt, legacy_vision):

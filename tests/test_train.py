@@ -163,6 +163,7 @@ def test_resume_with_another_config_says_what_differs(dataset, finished_run):
         train(other, resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_init_starts_from_another_runs_weights(dataset, finished_run, tmp_path):
     source, _, _ = finished_run
     no_learning = {"agent": AgentConfig(hidden=(16, 16)), "batch_size": 32, "learning_starts": 10_000}

@@ -146,6 +146,7 @@ def test_tuning_never_scores_test_or_validation_seeds(flight, train_env, monkeyp
             tn.check_tuning(tn.TuningConfig(seed=seed))
 
 
+@pytest.mark.slow
 def test_pid_ff_run_folder_round_trip(dataset, flight, train_env, tmp_path, capsys):
     """`flightrl train --controller pid-ff` writes pid.json that says so; eval loads it with its feed-forward."""
     from flightrl.cli import main

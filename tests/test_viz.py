@@ -307,6 +307,7 @@ def test_blueprint_puts_each_controller_in_view():
     assert "ddpg: ground (north up, m)" in names
 
 
+@pytest.mark.slow
 def test_saved_run_episodes_view_again_with_frames(tmp_path, dataset, flight, episodes):
     eps, env = episodes
     run = tmp_path / "run"
