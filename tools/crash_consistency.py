@@ -38,6 +38,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -182,17 +183,24 @@ def ingest_trials(work: Path, trials: int, rng: random.Random) -> list[dict]:
         litter = hidden_beside(out)
         rc, err, took = run(["ingest", str(new), "--out", str(out), "--no-progress", "--overwrite"])
         duration = took  # the machine's load changes: the next kill is drawn over the latest full run
-        if rc != 0:
-            problems.append(f"the next ingest exited {rc}: {err.strip().splitlines()[-1:]}")
-        elif dataset_source(out) != new_sha or not validate_dataset(out).ok:
-            problems.append("the next ingest's dataset is not sound")
-        if hidden_beside(out):
-            problems.append(f"litter after the next run: {hidden_beside(out)}")
-        results.append({"trial": trial, "overwrite": overwrite, "kill_at_s": round(at, 2), **killed,
-                        "state": state, "litter_after_kill": litter, "problems": problems})
-        trial_done("ingest", results)
-        shutil.rmtree(out.parent, ignore_errors=True)
+        problems += next_ingest_problems("ingest", rc, err, out, lambda ds: dataset_source(ds) == new_sha)
+        record_trial("ingest", results, out, trial=trial, overwrite=overwrite, kill_at_s=round(at, 2), **killed,
+                     state=state, litter_after_kill=litter, problems=problems)
     return results
+
+
+def next_ingest_problems(what: str, rc: int, err: str, out: Path, holds_the_new: Callable[[Path], bool]) -> list[str]:
+    """What is wrong after the ingest that follows a killed one: its exit, its dataset, litter beside ``out``."""
+    from flightrl.dataset.validate import validate_dataset
+
+    problems = []
+    if rc != 0:
+        problems.append(f"the next {what} exited {rc}: {err.strip().splitlines()[-1:]}")
+    elif not holds_the_new(out) or not validate_dataset(out).ok:
+        problems.append(f"the next {what}'s dataset is not sound, or not what it ingested")
+    if hidden_beside(out):
+        problems.append(f"litter after the next run: {hidden_beside(out)}")
+    return problems
 
 
 def dataset_sources(out: Path) -> set[str] | None:
@@ -236,16 +244,9 @@ def append_trials(work: Path, trials: int, rng: random.Random) -> list[dict]:
         litter = hidden_beside(out)
         rc, err, took = run([*flags, "--out", str(out)])
         duration = took if state == "old" else duration  # a skip is no measure of a full append
-        if rc != 0:
-            problems.append(f"the next --append exited {rc}: {err.strip().splitlines()[-1:]}")
-        elif dataset_sources(out) != new_set or not validate_dataset(out).ok:
-            problems.append("the next --append's dataset is not sound, or not both flights")
-        if hidden_beside(out):
-            problems.append(f"litter after the next run: {hidden_beside(out)}")
-        results.append({"trial": trial, "kill_at_s": round(at, 2), **killed, "state": state,
-                        "litter_after_kill": litter, "problems": problems})
-        trial_done("append", results)
-        shutil.rmtree(out.parent, ignore_errors=True)
+        problems += next_ingest_problems("--append", rc, err, out, lambda ds: dataset_sources(ds) == new_set)
+        record_trial("append", results, out, trial=trial, kill_at_s=round(at, 2), **killed, state=state,
+                     litter_after_kill=litter, problems=problems)
     return results
 
 
@@ -311,10 +312,8 @@ def train_trials(work: Path, trials: int, rng: random.Random) -> list[dict]:
                 problems.append("metrics.csv holds a step twice")
             if run_litter(out):
                 problems.append(f"litter after the resumed run: {run_litter(out)}")
-        results.append({"trial": trial, "kill_at_s": round(at, 2), **killed, "state": state,
-                        "litter_after_kill": litter, "problems": problems})
-        trial_done("train", results)
-        shutil.rmtree(out.parent, ignore_errors=True)
+        record_trial("train", results, out, trial=trial, kill_at_s=round(at, 2), **killed, state=state,
+                     litter_after_kill=litter, problems=problems)
     return results
 
 
@@ -434,6 +433,13 @@ def _reproduce_trials(work: Path, trials: int, rng: random.Random, chain: int, a
 
 PROGRESS: dict = {}
 """What the runners have found so far, written to the report after every trial (a killed script keeps it)."""
+
+
+def record_trial(kind: str, results: list[dict], out: Path, **row) -> None:
+    """Keep one trial's row, update the report, and remove the trial's folder."""
+    results.append(row)
+    trial_done(kind, results)
+    shutil.rmtree(out.parent, ignore_errors=True)
 
 
 def trial_done(kind: str, results: list[dict]) -> None:
