@@ -105,8 +105,10 @@ def test_recorded_actions_become_the_residuals_that_reproduce_them():
     residual = residual_actions(obs, recorded, episode, GAINS, 1 / 30, scale=0.5)
     inside = np.abs(recorded - np.array(base_actions)) < 0.5  # within the scale: exact after the clip too
     np.testing.assert_allclose((np.array(base_actions) + 0.5 * residual)[inside], recorded[inside], atol=1e-5)
-    # the base restarts with the second episode: without that reset the residuals there would differ
-    assert np.abs(residual).max() <= 1.0
+    # the base restarts with the second episode: read as one episode, the residuals there differ
+    as_one = residual_actions(obs, recorded, np.zeros(40, int), GAINS, 1 / 30, scale=0.5)
+    np.testing.assert_array_equal(as_one[:20], residual[:20])
+    assert not np.allclose(as_one[20:], residual[20:])
 
 
 def test_residual_controller_with_a_zero_policy_scores_as_the_pid(env_flight):
