@@ -47,6 +47,13 @@ def add_arguments(p):
                         "stay the env's ground truth")
     p.add_argument("--weights", metavar="FILE.onnx", default=None, help="the YOLO model for --perception yolo")
     p.add_argument("--no-progress", action="store_true", help="no progress bar over the perceived frames")
+    from flightrl.cli.options import add_flight_flags
+
+    add_flight_flags(p, "are flown in the test", "every flight of the dataset")
+    p.add_argument("--held-out", action="store_true",
+                   help="test on the flights the first --policy run never trained on (weight 0 in its config)")
+    p.add_argument("--per-flight", action="store_true",
+                   help="besides the table over all test flights, one table per flight (same seeds)")
 
 
 def run(args) -> int:
@@ -67,22 +74,26 @@ def run(args) -> int:
     flight = open_flight(args.dataset)
     winds, paths = args.wind or ["continuous"], args.path or ["square"]
     base = _training_conditions(args, flight, winds[0])
+    tests = _test_flights(args, flight, base)
     results = []
     for wind in winds:
         for path in paths:
-            overrides = {"wind": wind, "path": path}
-            if args.episode_steps:
-                overrides["episode_steps"] = args.episode_steps
-            env_config = ev.eval_env_config(flight, base, **overrides)
-            controllers = _controllers(args, flight, base, env_config)
-            perception, bar = _perception(args, detector, flight, env_config, len(controllers))
-            rows, rollouts = ev.evaluate(flight, env_config, controllers, episodes=args.episodes, seed=args.seed,
-                                         perception=perception)
-            if bar is not None:
-                bar.close()
-            print(format_table(rows))
-            print()
-            results += rows
+            for label, weights in tests:
+                overrides = {"wind": wind, "path": path, "flight_weights": weights}
+                if args.episode_steps:
+                    overrides["episode_steps"] = args.episode_steps
+                env_config = ev.eval_env_config(flight, base, **overrides)
+                controllers = _controllers(args, flight, base, env_config)
+                perception, bar = _perception(args, detector, flight, env_config, len(controllers))
+                rows, rollouts = ev.evaluate(flight, env_config, controllers, episodes=args.episodes,
+                                             seed=args.seed, perception=perception)
+                if bar is not None:
+                    bar.close()
+                for row in rows if label is not None else ():
+                    row["flights"] = label
+                print(format_table(rows))
+                print()
+                results += rows
             if args.plots:
                 from flightrl.train.plots import plot_error_distribution, plot_response
 
@@ -97,6 +108,37 @@ def run(args) -> int:
         Path(args.json).write_text(json.dumps(results, indent=1))
         print(f"wrote {args.json}")
     return 0
+
+
+def _test_flights(args, flight, base) -> list[tuple[str | None, dict | None]]:
+    """The test's flights as (label, EnvConfig flight_weights): every flight, those the flags name, or those the
+    run held out (``--held-out``), then with ``--per-flight`` each of them alone. A dataset of one flight: [(None, None)]."""
+    from flightrl.cli.options import flight_weights_from
+    from flightrl.env.flights import flight_names, resolve_flight_weights
+    from flightrl.errors import ConfigError
+
+    records = flight.metadata.records()
+    weights = resolve_flight_weights(flight_weights_from(args), records)
+    if args.held_out:
+        if not args.policy or not base.flight_weights:
+            raise ConfigError("--held-out needs a --policy run trained on some of the dataset's flights",
+                              where="--held-out", fix="train with --flights or --exclude-flights, or leave out --held-out")
+        trained = {fid for fid, w in base.flight_weights.items() if w > 0}
+        asked = weights or {str(r.flight_id): 1.0 for r in records}
+        weights = {fid: 0.0 if fid in trained else w for fid, w in asked.items()}
+        if not any(weights.values()):
+            raise ConfigError("the run trained on every flight of this dataset: none is held out", where="--held-out",
+                              fix="train with --exclude-flights, or evaluate on another dataset")
+    names = flight_names(records)
+    chosen = [(n, r) for n, r in zip(names, records, strict=True) if weights is None or weights[str(r.flight_id)] > 0]
+    if len(records) == 1:
+        return [(None, None)]
+    label = f"all {len(records)} flights" if len(chosen) == len(records) else \
+        (f"{len(chosen)} held-out flights" if args.held_out else f"{len(chosen)} of {len(records)} flights")
+    tests = [(label, weights)]
+    if args.per_flight:
+        tests += [(name, {str(r.flight_id): 1.0}) for name, r in chosen]
+    return tests
 
 
 def _perception_detector(args):

@@ -115,3 +115,26 @@ def config_from_args(args: argparse.Namespace, cfg: Any) -> Any:
         if dest.startswith(DEST_PREFIX):
             overrides[dest[len(DEST_PREFIX):]] = tuple(value) if isinstance(value, list) else value
     return with_overrides(cfg, overrides)
+
+
+def add_flight_flags(parser: argparse.ArgumentParser, what: str, default: str) -> None:
+    """``--flights``, ``--flight-weights`` and ``--exclude-flights``: which of a dataset's flights ``what``
+    (SPEC §12), by file name, stem, path or flight id, shell patterns allowed."""
+    group = parser.add_argument_group("flights (a dataset of many flights)")
+    group.add_argument("--flights", metavar="A,B", default=None,
+                       help=f"only these flights {what} (comma-separated names or patterns such as 'day2_*'; "
+                            f"default: {default})")
+    from flightrl.env.config import EnvConfig
+
+    doc = field_docs(EnvConfig)["flight_weights"].split(" None →")[0]  # the field's own words, as for every flag
+    group.add_argument("--flight-weights", metavar="A=2,B=1", default=None,
+                       help=f"{doc} Relative, as NAME=WEIGHT,…; --flights names more at weight 1".replace("%", "%%"))
+    group.add_argument("--exclude-flights", metavar="C,D", default=None,
+                       help="leave these flights out (held out for testing: `flightrl eval --held-out`)")
+
+
+def flight_weights_from(args: argparse.Namespace) -> dict[str, float] | None:
+    """The EnvConfig ``flight_weights`` the flight flags give (None: none given)."""
+    from flightrl.env.flights import parse_flight_weights
+
+    return parse_flight_weights(args.flights, args.flight_weights, args.exclude_flights)

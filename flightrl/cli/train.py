@@ -6,8 +6,15 @@ setting is a new field, and `flightrl.cli.options` makes its flag.
 """
 
 import argparse
+import dataclasses
 
-from flightrl.cli.options import Section, add_config_flags, config_from_args
+from flightrl.cli.options import (
+    Section,
+    add_config_flags,
+    add_flight_flags,
+    config_from_args,
+    flight_weights_from,
+)
 
 HELP = "train DDPG (or tune PID gains) in the replay environment built from a dataset"
 DESCRIPTION = (
@@ -35,6 +42,7 @@ def add_arguments(p):
                    default=argparse.SUPPRESS,
                    help="end training episodes at the first engage in modes table2/1-4 (paper §4.5.1); the same "
                         "as --terminate-on-engage auto")
+    add_flight_flags(p, "train on (and are validated and PID-tuned on)", "every flight of the dataset")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--rerun", metavar="FILE.rrd", default=None,
                    help="log an evaluation episode of the trained policy to this rerun file")
@@ -46,6 +54,9 @@ def run(args) -> int:
     from flightrl.train.train import train
 
     cfg = config_from_args(args, TrainConfig())
+    weights = flight_weights_from(args)
+    if weights is not None:
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, flight_weights=weights))
     result = train(cfg, resume=args.resume, progress=not args.no_progress)
     if cfg.controller in ("pid", "pid-ff"):
         print(f"tuned {cfg.controller.upper()} gains, {result.last_eval['summary']}; wrote {result.run_dir}")

@@ -80,6 +80,23 @@ class FlightData:
         start, stop = self.episode_bounds[ep]
         return slice(start, stop)
 
+    def episode_flights(self) -> np.ndarray:
+        """(episodes,) int: each episode's flight, as an index into ``metadata.records()`` (from its frames'
+        ``flight_id``; all 0 for a dataset of one flight or one written before flight ids)."""
+        records = self.metadata.records()
+        if self.flight_id is None or len(records) == 1:
+            return np.zeros(self.num_episodes, dtype=np.int64)
+        index = {r.flight_id: k for k, r in enumerate(records)}
+        try:
+            return np.array([index[int(self.flight_id[start])] for start, _ in self.episode_bounds], dtype=np.int64)
+        except KeyError as err:
+            raise DatasetError(f"frames of flight {err.args[0]} have no flight record", where=self.root,
+                               fix="run `flightrl validate` on it, then `flightrl metadata rebuild`") from None
+
+    def episode_record(self, ep: int):
+        """Episode ``ep``'s flight record (``FlightRecord``: its camera, altitude, gimbal, detector)."""
+        return self.metadata.records()[int(self.episode_flights()[ep])]
+
     def video_path(self, ep: int) -> tuple[Path, float]:
         """The video file holding episode ``ep`` and the episode's first timestamp in it."""
         return self.videos[ep]

@@ -254,9 +254,11 @@ def upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
 def combine(records: list[FlightRecord], episodes: list[EpisodeInfo], *,
             flightrl_version: str = "0.1.0") -> FlightMetadata:
     """The dataset-level FlightMetadata of its flights: one flight's own record, or for many their common
-    camera, fps, altitude and gimbal limits (the first flight's: ingest refuses flights that differ), a
-    field the flights disagree on as ``"mixed"`` (gimbal sources, detector names joined), and the
-    detection statistics pooled over all frames."""
+    camera size, fps and gimbal limits (the first flight's: ingest refuses flights that differ), their
+    altitude and field of view averaged over frames (flights may differ in these: the replay env flies
+    each episode at its own flight's, `flightrl.env.sim.FlightTable`), a field the flights disagree on as
+    ``"mixed"`` (gimbal sources, detector names joined), and the detection statistics pooled over all
+    frames."""
     first = records[0]
     if len(records) == 1:
         return FlightMetadata(**{k: getattr(first, k) for k in PER_FLIGHT}, episodes=list(episodes),
@@ -281,9 +283,19 @@ def combine(records: list[FlightRecord], episodes: list[EpisodeInfo], *,
                             stats=pool_detection_stats([r.detector.stats for r in records]))
     sync = SyncInfo(fps=first.sync.fps, tolerance_s=max(r.sync.tolerance_s for r in records),
                     gap_s=max(r.sync.gap_s for r in records))
-    return FlightMetadata(source=source, topics=topics, sync=sync, camera=first.camera, gimbal=gimbal,
-                          detector=detector, episodes=list(episodes), altitude_m=first.altitude_m,
+    camera = dataclasses.replace(first.camera, hfov_deg=_frame_mean([r.camera.hfov_deg for r in records], records),
+                                 hfov_source=common([r.camera.hfov_source for r in records]))
+    return FlightMetadata(source=source, topics=topics, sync=sync, camera=camera, gimbal=gimbal, detector=detector,
+                          episodes=list(episodes), altitude_m=_frame_mean([r.altitude_m for r in records], records),
                           aircraft=first.aircraft, flightrl_version=flightrl_version, flights=list(records))
+
+
+def _frame_mean(values: list[float], records: list[FlightRecord]) -> float:
+    """The flights' values averaged over their frames (exactly the value when they all agree)."""
+    if all(v == values[0] for v in values):
+        return values[0]
+    frames = [max(r.detector.stats.frames, 1) for r in records]
+    return float(sum(v * n for v, n in zip(values, frames, strict=True)) / sum(frames))
 
 
 def pool_detection_stats(stats: list[DetectionStats]) -> DetectionStats:

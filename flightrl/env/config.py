@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from flightrl.env.flights import resolve_flight_weights
 from flightrl.env.rewards import REWARD_MODES, ends_on_engage
 from flightrl.env.target import PATHS, square_side
 from flightrl.env.wind import WIND_MODES, hold_damping
@@ -48,6 +49,15 @@ class EnvConfig:
     """Horizontal field of view (deg); None → the dataset's camera metadata."""
     altitude_m: float | None = None
     """Hover height above the target's ground (m); None → the dataset's flight metadata."""
+
+    # --- flights (SPEC §12: a dataset of many flights) ---
+    flight_weights: dict[str, float] | None = None
+    """Chance that an episode flies each of the dataset's flights, keyed by file name, stem, path or flight id
+    (shell patterns allowed); flights no key names weigh 0. None → every flight equally. Resolved to every
+    flight's id (`flightrl.env.flights`)."""
+    flight_geometry: bool | None = None
+    """Each episode flies at its own flight's altitude and field of view (False: every flight at altitude_m and
+    hfov_deg); None → True unless altitude_m or hfov_deg is given."""
 
     # --- gimbal (SPEC §1) ---
     max_rate_dps: float = 120.0
@@ -164,6 +174,9 @@ def make_config(dataset_meta, base: EnvConfig | None = None, **overrides) -> Env
         raise choice_error("path", cfg.path, PATHS)
 
     meta = _metadata(dataset_meta)
+    if cfg.flight_geometry is None:
+        cfg.flight_geometry = cfg.altitude_m is None and cfg.hfov_deg is None
+    cfg.flight_weights = resolve_flight_weights(cfg.flight_weights, meta.records())
     if cfg.fps is None:
         cfg.fps = float(meta.sync.fps)
     if cfg.width is None:

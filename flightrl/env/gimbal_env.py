@@ -63,6 +63,7 @@ class GimbalTrackEnv(gymnasium.Env):
         self._inputs: list[list[float]] = []  # per step: target x, y, wind fx, fy, fz, detector draws
         self._state = None
         self._renderer = None
+        self._renderer_episode = None
 
     # -- gymnasium API ---------------------------------------------------------------------------------
 
@@ -72,6 +73,7 @@ class GimbalTrackEnv(gymnasium.Env):
         self._key = noise.key_from_rng(self.np_random) if seed is not None or self._key is None \
             else noise.next_key(self._key)
         self._plan = plan = self.world.plan(self._key)
+        self.params = self.world.flights.params_for(self.world.params, plan.flight)
         self._inputs = []
         self._draw_inputs(0)
         s = initial_state(float(plan.yaw0), float(plan.pitch0), int(plan.horizon), SCALAR)
@@ -136,8 +138,9 @@ class GimbalTrackEnv(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        if self._renderer is None:
-            self._renderer = scene_renderer(self.flight, self.config, self.recorded_episode or 0)
+        episode = render_episode(self.world, self._plan.episode if self._plan is not None else 0)
+        if self._renderer is None or self._renderer_episode != episode:
+            self._renderer, self._renderer_episode = scene_renderer(self.flight, self.config, episode), episode
         return self._renderer.render(self.render_state())
 
 
@@ -148,9 +151,21 @@ def recorded_episode(world: World, plan_episode) -> int | None:
     return world.tracks[int(plan_episode)].episode
 
 
+def render_episode(world: World, plan_episode) -> int:
+    """The dataset episode whose frames draw an episode's view: the replayed track's (path ``recorded``), the
+    drawn episode's in a dataset of many flights (its flight's ground), else episode 0."""
+    if world.config.path == "recorded":
+        return int(world.tracks[int(plan_episode)].episode)
+    return int(plan_episode) if world.flights.count > 1 else 0
+
+
 def scene_renderer(flight, config: EnvConfig, episode: int = 0):
     """The renderer of the env's camera view (``render()``), its ground and target from dataset episode ``episode``."""
     from flightrl.env.render import SceneRenderer
 
     c = config
+    if c.flight_geometry:  # the camera of the episode's own flight
+        record = flight.episode_record(episode)
+        return SceneRenderer(flight, c.width, c.height, record.camera.hfov_deg, altitude_m=record.altitude_m,
+                             episode=episode)
     return SceneRenderer(flight, c.width, c.height, c.hfov_deg, altitude_m=c.altitude_m, episode=episode)

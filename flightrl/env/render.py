@@ -385,8 +385,8 @@ class SceneRenderer:
                                fix=f"choose an episode in 0..{flight.num_episodes - 1}")
         start, stop = flight.episode_bounds[episode]
         state, target = flight.state[start:stop], flight.target[start:stop]
-        rec_hfov = flight.metadata.camera.hfov_deg
-        rec_alt = flight.metadata.altitude_m
+        record = flight.episode_record(episode)  # the camera and altitude the episode's frames were taken with
+        rec_hfov, rec_alt = record.camera.hfov_deg, record.altitude_m
         rng = np.random.default_rng(seed)
         ground_i = self._pick_ground_frame(state, target, rng) if frame is None else int(frame)
         patch_i = self._pick_patch_frame(target, rng)

@@ -22,6 +22,7 @@ import numpy as np
 from flightrl.env import camera, disturbance, noise, rewards, target, wind
 from flightrl.env.config import EnvConfig
 from flightrl.env.detection import DetectorNoise, detector_missing, jitter, target_in_image
+from flightrl.env.flights import FlightTable, choose
 from flightrl.env.geometry import aim_point, gimbal_pose
 from flightrl.env.gimbal import gimbal_step, response_alpha
 from flightrl.env.mathops import ARRAY
@@ -35,6 +36,7 @@ class SimParams:
 
     dt: float
     alpha: float
+    # altitude, f_px and noise are one flight's (floats), or per env (arrays) in a vector env of many flights
     max_rate_change: float
     max_rate: float
     pitch_min: float
@@ -111,12 +113,15 @@ class Plan(NamedTuple):
     start_xy: np.ndarray
     velocity_xy: np.ndarray
     episode: np.ndarray
-    """Index into World.tracks (path ``recorded``)."""
+    """Index into World.tracks (path ``recorded``), else the dataset episode whose disturbance (wind recorded |
+    fitted) and flight the episode takes (0 for a one-flight dataset without them)."""
     yaw0: np.ndarray
     pitch0: np.ndarray
     gust_starts: np.ndarray
     gust_cos: np.ndarray
     gust_sin: np.ndarray
+    flight: np.ndarray
+    """The flight the episode flies (index into World.flights): its altitude, camera and detection noise."""
 
 
 class StepInputs(NamedTuple):
@@ -140,13 +145,11 @@ class World:
 
     def __init__(self, config: EnvConfig, flight=None, where: str = "dataset"):
         self.config = c = config
-        self.noise = DetectorNoise.from_stats(flight.metadata.detector.stats, c.detection_noise) if flight is not None \
-            else DetectorNoise()
+        self.flights = FlightTable.build(c, flight)
+        self.noise = self.flights.noise[0]
         self.params = SimParams.from_config(c, self.noise)
+        """The first flight's; ``flights.params_for`` gives each episode's."""
         self.side_m = c.square_side_m
-        hover = np.array([0.0, 0.0, c.altitude_m])
-        nominal_aim, _ = camera.aim_point(hover, c.nominal_yaw_deg, c.nominal_pitch_deg)
-        self.center = (float(nominal_aim[0]), float(nominal_aim[1]))
         self.gust_steps = max(1, round(c.gust_duration_s * c.fps))
         self.tracks: list[target.RecordedTrack] = []
         self.fitted_path = None
@@ -169,6 +172,9 @@ class World:
             self.track_yaw0 = np.array([t.start_yaw_deg for t in self.tracks])
             self.track_pitch0 = np.clip([t.start_pitch_deg for t in self.tracks], *c.pitch_limits_deg)
             self.track_episode = np.array([t.episode for t in self.tracks], dtype=np.int64)
+            self.track_cdf = self.flights.chooser(self.track_episode, "an episode with a boxed target")
+        episodes = len(self.flights.episode_flight)
+        self.episode_cdf = self.flights.chooser(np.arange(episodes), "episodes") if self.flights.count > 1 else None
         self.gusts = wind.has_gusts(c.wind)
         self.continuous = wind.has_continuous(c.wind)
         self.recorded_rates = self.fitted_bank = None
@@ -176,19 +182,27 @@ class World:
             self._load_disturbance(flight, where)
         # Gust moments are fixed by the path and horizon; only their directions are drawn.
         self.gust_schedule = self._gust_schedule(c.episode_steps)
-        # Square, circle and figure-eight are the same every episode: computed once, looked up per step.
+        # Square, circle and figure-eight are the same every episode of a flight: computed once per flight's
+        # centre, (flights, 2, steps), looked up per step.
         self.fixed_path = None
         if c.path in ("square", "circle", "figure8"):
-            self.fixed_path = self.target_xy(None, np.arange(c.episode_steps + 1))
+            t = np.arange(c.episode_steps + 1)
+            self.fixed_path = np.stack([np.stack(self.target_xy(None, t, center=center))
+                                        for center in self.flights.center])
         if self.tracks:
             self.track_gusts = np.stack([self._gust_schedule(h) for h in self.track_horizon])
+
+    @property
+    def center(self) -> tuple[float, float]:
+        """The nominal aim point of the first flight (every flight's, for a dataset of one): where paths centre."""
+        return float(self.flights.center[0, 0]), float(self.flights.center[0, 1])
 
     def _recorded_tracks(self, flight, where: str) -> list[target.RecordedTrack]:
         path = self.config.path
         if flight is None:
             raise DatasetError(f"path {path!r} needs a dataset", where=where, fix="pass dataset=DIR")
-        meta = flight.metadata
-        tracks = target.recorded_tracks(flight, altitude_m=meta.altitude_m, hfov_deg=meta.camera.hfov_deg)
+        flown = self.flights.weight[self.flights.episode_flight] > 0  # held-out flights lend no track
+        tracks = [t for t in target.recorded_tracks(flight) if flown[t.episode]]
         if not tracks:
             raise DatasetError(f"path {path!r} needs an episode with at least 2 frames where the target is boxed; "
                                "this dataset has none", where=where,
@@ -229,23 +243,18 @@ class World:
         key = np.asarray(key, dtype=np.uint64)
         shape = key.shape
         gusts = self.gust_schedule.shape[-1] if self.gusts else 0
-        picks_disturbance = disturbance.is_disturbance(c.wind) and c.path != "recorded"
-        needs_draws = gusts or c.path in ("random", "recorded") or picks_disturbance
+        # the dataset episode whose disturbance (and flight) this episode takes; path recorded: its track's
+        picks_episode = c.path != "recorded" and (disturbance.is_disturbance(c.wind) or self.flights.count > 1)
+        needs_draws = gusts or c.path in ("random", "recorded") or picks_episode
         u = noise.reset_uniforms(key, gusts) if needs_draws else None
-        if c.path == "random":
-            start, velocity = target.random_start(u[..., noise.START_X], u[..., noise.START_Y],
-                                                  u[..., noise.HEADING], u[..., noise.SPEED], center=self.center,
-                                                  side_m=self.side_m, max_speed_mps=c.random_speed_max_mps)
-        else:
-            start = velocity = np.zeros(shape + (2,)) if shape else _NO_MOTION
         if c.path == "recorded":
             if c.recorded_episode is not None:
                 episode = np.full(shape, [t.episode for t in self.tracks].index(c.recorded_episode))
             else:
-                episode = np.minimum((u[..., noise.EPISODE_PICK] * len(self.tracks)).astype(np.int64),
-                                     len(self.tracks) - 1)
+                episode = choose(u[..., noise.EPISODE_PICK], len(self.tracks), self.track_cdf)
             horizon, yaw0, pitch0 = self.track_horizon[episode], self.track_yaw0[episode], self.track_pitch0[episode]
             starts = self.track_gusts[episode]
+            flight = self.flights.episode_flight[self.track_episode[episode]]
         elif shape:
             episode = np.zeros(shape, dtype=np.int64)
             horizon = np.full(shape, c.episode_steps)
@@ -254,33 +263,49 @@ class World:
         else:  # one env (the single env's reset: cheap constants)
             episode, horizon, yaw0, pitch0 = 0, c.episode_steps, c.nominal_yaw_deg, c.nominal_pitch_deg
             starts = self.gust_schedule
-        if picks_disturbance:  # the recorded episode whose disturbance this episode replays or draws from
+        if picks_episode:
             episode = np.full(shape, c.recorded_episode) if c.recorded_episode is not None else \
-                np.minimum((u[..., noise.EPISODE_PICK] * self.disturbance_rows).astype(np.int64),
-                           self.disturbance_rows - 1)
+                choose(u[..., noise.EPISODE_PICK], len(self.flights.episode_flight), self.episode_cdf)
+        if c.path != "recorded":
+            flight = self.flights.episode_flight[episode]
+        start, velocity = self._random_start(u, flight, shape)
         if gusts:
             heading = 2.0 * np.pi * u[..., noise.RESET_CHANNELS:]
             gust_cos, gust_sin = np.cos(heading), np.sin(heading)
         else:
             gust_cos = gust_sin = np.zeros(np.shape(starts))
-        return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, gust_cos, gust_sin)
+        return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, gust_cos, gust_sin, flight)
 
-    def target_xy(self, plan: Plan, t, key=None):
-        """The target's ground position at step(s) t, from the path's pure function (``fitted``: of the key too)."""
+    def _random_start(self, u, flight, shape):
+        """Path ``random``: the target's start point and velocity, in the episode's flight's region; else zeros."""
+        c = self.config
+        if c.path != "random":
+            return (np.zeros(shape + (2,)),) * 2 if shape else (_NO_MOTION, _NO_MOTION)
+        center = self.flights.center[flight]
+        return target.random_start(u[..., noise.START_X], u[..., noise.START_Y], u[..., noise.HEADING],
+                                   u[..., noise.SPEED], center=(center[..., 0], center[..., 1]), side_m=self.side_m,
+                                   max_speed_mps=c.random_speed_max_mps)
+
+    def target_xy(self, plan: Plan, t, key=None, center=None):
+        """The target's ground position at step(s) t, from the path's pure function (``fitted``: of the key too),
+        around ``center`` (default: the nominal aim point of the plan's flight)."""
         c = self.config
         t_s = np.asarray(t) * c.dt
+        if center is None and c.path != "recorded":
+            xy = self.flights.center[0 if plan is None else plan.flight]
+            center = (xy[..., 0], xy[..., 1])
         if c.path == "square":
-            tx, ty = target.square_path(t_s, center=self.center, side_m=self.side_m, speed_mps=c.target_speed_mps)
+            tx, ty = target.square_path(t_s, center=center, side_m=self.side_m, speed_mps=c.target_speed_mps)
         elif c.path == "random":
-            tx, ty = target.random_path(t_s, center=self.center, side_m=self.side_m, start_xy=plan.start_xy,
+            tx, ty = target.random_path(t_s, center=center, side_m=self.side_m, start_xy=plan.start_xy,
                                         velocity_xy=plan.velocity_xy)
         elif c.path == "circle":
-            tx, ty = target.circle_path(t_s, center=self.center, radius_m=math.sqrt(c.square_area_m2 / math.pi),
+            tx, ty = target.circle_path(t_s, center=center, radius_m=math.sqrt(c.square_area_m2 / math.pi),
                                         speed_mps=c.target_speed_mps)
         elif c.path == "figure8":
-            tx, ty = target.figure8_path(t_s, center=self.center, side_m=self.side_m, speed_mps=c.target_speed_mps)
+            tx, ty = target.figure8_path(t_s, center=center, side_m=self.side_m, speed_mps=c.target_speed_mps)
         elif c.path == "fitted":
-            tx, ty = self.fitted_path.xy(key, t_s, center=self.center)
+            tx, ty = self.fitted_path.xy(key, t_s, center=center)
         else:  # recorded
             frame = np.minimum(t, self.track_len[plan.episode] - 1)
             xy = self.track_xy[plan.episode, frame]
@@ -291,8 +316,8 @@ class World:
         """The world's inputs at step(s) t: key/plan of one env with t (T,), or of N envs with t (N,)."""
         c = self.config
         t = np.asarray(t)
-        if self.fixed_path is not None and np.max(t) < len(self.fixed_path[0]):
-            tx, ty = self.fixed_path[0][t], self.fixed_path[1][t]
+        if self.fixed_path is not None and np.max(t) < self.fixed_path.shape[-1]:
+            tx, ty = self.fixed_path[plan.flight, 0, t], self.fixed_path[plan.flight, 1, t]
         else:
             tx, ty = self.target_xy(plan, t, key)
         u = noise.step_uniforms(key, t)

@@ -122,13 +122,17 @@ def reconstruct_ground_track(target: np.ndarray, state: np.ndarray, *, altitude_
     return np.stack([np.interp(frames, good, xy[good, 0]), np.interp(frames, good, xy[good, 1])], -1)
 
 
-def recorded_tracks(flight, *, altitude_m: float, hfov_deg: float) -> list[RecordedTrack]:
-    """The ground tracks of every dataset episode with at least two usable boxes."""
+def recorded_tracks(flight, *, altitude_m: float | None = None, hfov_deg: float | None = None) -> list[RecordedTrack]:
+    """The ground tracks of every dataset episode with at least two usable boxes, each reconstructed at its own
+    flight's altitude and field of view (``flight.episode_record``) unless ``altitude_m`` / ``hfov_deg`` are given."""
     tracks = []
     for ep in range(flight.num_episodes):
         rows = flight.episode(ep)
-        xy = reconstruct_ground_track(flight.target[rows], flight.state[rows], altitude_m=altitude_m,
-                                      hfov_deg=hfov_deg, width=flight.width, height=flight.height)
+        record = flight.episode_record(ep)
+        xy = reconstruct_ground_track(flight.target[rows], flight.state[rows],
+                                      altitude_m=record.altitude_m if altitude_m is None else altitude_m,
+                                      hfov_deg=record.camera.hfov_deg if hfov_deg is None else hfov_deg,
+                                      width=flight.width, height=flight.height)
         if xy is not None:
             yaw, pitch = (float(a) for a in flight.state[rows][0])
             tracks.append(RecordedTrack(ep, xy, yaw, pitch))

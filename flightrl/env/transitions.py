@@ -57,7 +57,7 @@ def _episode(flight, ep: int, cfg: EnvConfig) -> dict[str, np.ndarray] | None:
     rows = flight.episode(ep)
     state, box, act_dps = flight.state[rows].astype(np.float64), flight.target[rows], flight.action[rows]
     n = len(state)
-    meta = flight.metadata
+    meta = flight.episode_record(ep)  # the episode's own flight: its altitude, camera and gimbal
     track = target.reconstruct_ground_track(box, state, altitude_m=meta.altitude_m, hfov_deg=meta.camera.hfov_deg,
                                             width=flight.width, height=flight.height)
     if n < 2 or track is None:

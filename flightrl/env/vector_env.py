@@ -26,7 +26,7 @@ from gymnasium.vector.utils import batch_space
 from flightrl.dataset.load import open_flight
 from flightrl.env import noise
 from flightrl.env.config import EnvConfig
-from flightrl.env.gimbal_env import recorded_episode, resolve_config
+from flightrl.env.gimbal_env import recorded_episode, render_episode, resolve_config
 from flightrl.env.mathops import ARRAY
 from flightrl.env.metrics import pixel_error
 from flightrl.env.observation import OBS_HIGH, OBS_LOW
@@ -44,6 +44,7 @@ class GimbalTrackVectorEnv(VectorEnv):
         self.config = resolve_config(self.flight, config, reward_mode, wind, path, overrides)
         self.world = World(self.config, self.flight, where=str(getattr(self.flight, "root", "dataset")))
         self.params = self.world.params
+        """Every env's SimParams: one flight's numbers, or arrays of N (each env's flight) for many flights."""
         self.num_envs = int(num_envs)
         self.metadata = {**self.metadata, "render_fps": self.config.fps}
         self.single_observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
@@ -71,6 +72,7 @@ class GimbalTrackVectorEnv(VectorEnv):
         else:
             self._keys = noise.next_key(self._keys)
         self._plan = Plan(*(np.array(f) for f in self.world.plan(self._keys)))
+        self.params = self.world.flights.params_for(self.world.params, self._plan.flight)
         self._state, obs = self._start(self._keys, self._plan)
         return obs, self._info()
 
@@ -78,8 +80,9 @@ class GimbalTrackVectorEnv(VectorEnv):
         """A fresh state for envs with these keys and plans, sensed at step 0, and its observation."""
         s = initial_state(plan.yaw0.astype(np.float64), plan.pitch0.astype(np.float64), plan.horizon, ARRAY)
         tx, ty, _, _, _, miss, ju, jv, _, _ = self.world.step_inputs(keys, plan, np.zeros(len(keys), dtype=np.int64))
-        sense(s, tx, ty, miss, ju, jv, self.params, ARRAY)
-        return s, observe(s, self.params)
+        params = self.world.flights.params_for(self.world.params, plan.flight)
+        sense(s, tx, ty, miss, ju, jv, params, ARRAY)
+        return s, observe(s, params)
 
     def step(self, actions):
         s = self._state
@@ -97,6 +100,8 @@ class GimbalTrackVectorEnv(VectorEnv):
             plan = self.world.plan(self._keys[rows])
             for field, new in zip(self._plan, plan, strict=True):
                 field[rows] = new
+            if self.world.flights.count > 1:
+                self.params = self.world.flights.params_for(self.world.params, self._plan.flight)
             fresh, obs[rows] = self._start(self._keys[rows], plan)
             s.copy_rows_from(fresh, rows)
         else:
@@ -109,7 +114,15 @@ class GimbalTrackVectorEnv(VectorEnv):
         """Env ``i``'s camera pose and target for ``flightrl.env.render``, as ``GimbalTrackEnv.render_state``."""
         from flightrl.env.render import RenderState
 
-        return RenderState.of_sim(self._state, self.params.altitude, self.config.pad_size_m, row=i)
+        return RenderState.of_sim(self._state, float(np.broadcast_to(self.params.altitude, self.num_envs)[i]), self.config.pad_size_m, row=i)
+
+    def render_episode(self, i: int) -> int:
+        """The dataset episode whose frames draw env ``i``'s view (``gimbal_env.render_episode``)."""
+        return render_episode(self.world, 0 if self._plan is None else self._plan.episode[i])
+
+    def flight_of(self, i: int) -> int:
+        """The flight env ``i``'s episode flies (index into ``flight.metadata.records()``)."""
+        return int(self._plan.flight[i])
 
     def recorded_episode(self, i: int) -> int | None:
         """The dataset episode env ``i``'s episode replays (path ``recorded``), else None."""
@@ -138,7 +151,10 @@ class GimbalTrackVectorEnv(VectorEnv):
             raise ConfigError(f"a snapshot of {keys.shape[0]} envs for {self.num_envs}", where="load_state_dict",
                               fix="restore into a vector env made with the same num_envs and config")
         self._keys = keys.copy()
-        self._plan = Plan(*(np.array(snapshot["plan"][name]) for name in Plan._fields))
+        plan = dict(snapshot["plan"])
+        plan.setdefault("flight", np.zeros(self.num_envs, dtype=np.int64))  # a snapshot from before flights
+        self._plan = Plan(*(np.array(plan[name]) for name in Plan._fields))
+        self.params = self.world.flights.params_for(self.world.params, self._plan.flight)
         state = SimState()
         for name in SimState.__slots__:
             setattr(state, name, np.array(snapshot["state"][name]))

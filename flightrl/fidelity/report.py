@@ -55,8 +55,9 @@ def measure_dataset(flight, settings: FlowSettings | None = None, say: Callable[
     aircraft = getattr(flight, "aircraft", None)
     for ep in range(flight.num_episodes):
         rows = flight.episode(ep)
+        f_px_ep = float(camera.focal_px(flight.width, flight.episode_record(ep).camera.hfov_deg))  # its own camera
         est = estimate_episode((rgb for _, rgb in flight.frames(ep)), flight.state[rows], flight.target[rows],
-                               flight.fps, f_px, settings)
+                               flight.fps, f_px_ep, settings)
         n = len(est.rate_dps)
         held = held_ends(flight.state[rows]) if meta.gimbal.angles_source == "recorded" else np.zeros(n, bool)
         est.valid &= ~held
@@ -178,13 +179,14 @@ def episode_report(flight, d: Disturbance, ep: int, env_config, tracks, seeds: i
     dist["series_rms_dps"] = _rms(d.series(ep), 0)
     default = gimbal_id.GimbalModel(env_config.response_tau_s, env_config.max_accel_dps2, env_config.max_rate_dps)
     gimbal, gimbal_fig = gimbal_section(flight, ep, default, env_config.pitch_limits_deg)
-    noise = DetectorNoise.from_stats(flight.metadata.detector.stats)
+    record = flight.episode_record(ep)  # the episode's own flight: its detector and camera
+    noise = DetectorNoise.from_stats(record.detector.stats)
     rows = flight.episode(ep)
     state, box = flight.state[rows].astype(np.float64), flight.target[rows].astype(np.float64)
     start = d.bounds[ep][0]
     changes = np.column_stack([d.series(ep) / d.fps + np.diff(state, axis=0),
                                d.roll_dps[start:start + model.steps] / d.fps])
-    f_px = float(d.method.get("f_px") or camera.focal_px(flight.width, flight.metadata.camera.hfov_deg))
+    f_px = float(camera.focal_px(flight.width, record.camera.hfov_deg))
     shift = detection.camera_shift(box, changes, state[:, 1], f_px, flight.width, flight.height) if model.steps else None
     detected = detection.compare(box, noise, shift)
     path, path_fig = path_section(tracks, ep, flight.fps, seeds)
@@ -197,9 +199,8 @@ def build_report(flight, d: Disturbance, *, seeds: int = SEEDS) -> tuple[dict, l
     """The SPEC §13 report (a JSON-ready dict) and each episode's figure data."""
     from flightrl.env.config import make_config
 
-    meta = flight.metadata
     env_config = make_config(flight, detection_noise=False)
-    tracks = target.recorded_tracks(flight, altitude_m=meta.altitude_m, hfov_deg=meta.camera.hfov_deg)
+    tracks = target.recorded_tracks(flight)
     parts = [episode_report(flight, d, ep, env_config, tracks, seeds) for ep in range(flight.num_episodes)]
     reports = [p[0] for p in parts]
     top = pooled(reports, d) if len(reports) > 1 else {k: v for k, v in reports[0].items() if k not in ("episode",)}

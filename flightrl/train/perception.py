@@ -83,7 +83,7 @@ class Perception:
             self._trackers = [TargetTracker() for _ in range(n)]
             self._held, self._visible = np.zeros((n, len(BOX_COLUMNS))), np.zeros(n, bool)
         start = time.perf_counter()
-        frames = [self.renderer(envs.recorded_episode(i) or 0).render(envs.render_state(i)) for i in range(n)]
+        frames = [self.renderer(envs.render_episode(i)).render(envs.render_state(i)) for i in range(n)]
         rendered = time.perf_counter()
         detections = self.detector.detect(frames)
         self.render_s += rendered - start

@@ -19,7 +19,8 @@ def format_table(results: list[dict[str, Any]]) -> str:
     widths = [max(len(title), *(len(row[i]) for row in cells)) for i, (title, _, _) in enumerate(columns)]
     first = results[0]
     lines = [f"wind {first['wind']}, path {first['path']}, {first['episodes']} episodes × {first['steps']} steps, "
-             f"seeds {first['seed']}…{first['seed'] + first['episodes'] - 1} (mean ± 95% CI per episode)",
+             f"seeds {first['seed']}…{first['seed'] + first['episodes'] - 1} (mean ± 95% CI per episode)"
+             + (f", {first['flights']}" if "flights" in first else ""),
              "  ".join(["controller".ljust(name_width), *(t.rjust(w) for (t, _, _), w in zip(columns, widths, strict=True))])]
     for name, row in zip(names, cells, strict=True):
         lines.append("  ".join([name.ljust(name_width), *(c.rjust(w) for c, w in zip(row, widths, strict=True))]))
