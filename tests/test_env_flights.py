@@ -160,6 +160,9 @@ def test_offline_transitions_take_each_episodes_own_flight(both, parts):
     alone = [transitions_from_dataset(p) for p in parts]
     for key in ("obs", "action", "reward", "next_obs", "terminated"):
         np.testing.assert_allclose(merged[key], np.concatenate([a[key] for a in alone]), atol=1e-6, err_msg=key)
+    held_out = transitions_from_dataset(both, config=make_config(both, flight_weights={"low.bag": 1}))
+    low = [i for i, (name, *_) in enumerate(FLIGHTS) if name == "low.bag"][0]
+    np.testing.assert_allclose(held_out["obs"], alone[low]["obs"], atol=1e-6)  # high.bag lends none
 
 
 @pytest.mark.slow

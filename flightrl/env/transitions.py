@@ -20,6 +20,7 @@ from flightrl.dataset.load import open_flight
 from flightrl.env import camera, rewards, target
 from flightrl.env.config import EnvConfig
 from flightrl.env.detection import target_in_image
+from flightrl.env.flights import FlightTable
 from flightrl.env.geometry import aim_point, gimbal_pose
 from flightrl.env.gimbal_env import resolve_config
 from flightrl.env.mathops import SCALAR
@@ -31,7 +32,8 @@ KEYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "episo
 
 def transitions_from_dataset(dataset, reward_mode: str | None = None, config: EnvConfig | None = None
                              ) -> dict[str, np.ndarray]:
-    """Transitions of every dataset episode with at least two boxed frames.
+    """Transitions of every dataset episode with at least two boxed frames, of the flights the config flies
+    (``flight_weights``: a held-out flight lends no transition).
 
     ``dataset``: folder or FlightData; ``reward_mode`` overrides the config's (default "4").
     Returns arrays keyed obs (M, 11) float32, action (M, 2) float32, reward (M,) float32,
@@ -45,7 +47,8 @@ def transitions_from_dataset(dataset, reward_mode: str | None = None, config: En
                            "so the recorded actions are all zero", where=f"{where}: meta/flightrl.json gimbal",
                            fix="ingest a recording with a gimbal angle topic (--gimbal-topic) or telemetry")
     cfg = resolve_config(flight, config, reward_mode, None, None, {"detection_noise": False})
-    parts = [_episode(flight, ep, cfg) for ep in range(flight.num_episodes)]
+    flown = FlightTable.build(cfg, flight).weight[flight.episode_flights()] > 0
+    parts = [_episode(flight, ep, cfg) for ep in range(flight.num_episodes) if flown[ep]]
     parts = [p for p in parts if p is not None]
     if not parts:
         raise DatasetError("no episode has two frames with a target box, so no reward can be computed", where=where,
