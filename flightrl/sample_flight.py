@@ -4,7 +4,8 @@ No public recording holds a gimbal camera, gimbal angles and detections in one f
 renders one. The scene follows docs/DESIGN.md exactly, so every value in the bag is known:
 
 - the ground (z = 0) is a procedural texture: grass, dirt patches, an asphalt road with lane lines,
-  a gravel path and a few bushes, so that the perspective warp of a moving camera is visible;
+  a gravel path and a few bushes, so that the perspective warp of a moving camera is visible (its
+  colours are a `GroundStyle`: ``meadow`` here; `flightrl.fleet_flights` renders the others);
 - an **H landing pad** (a dark disc with a wide white rim and a big white H, 1.5 m across; the
   paper's target, §3.2, is 1.1 m) wanders slowly over the ground;
 - the drone hovers at ~10 m; wind makes its position drift (an Ornstein-Uhlenbeck process) and the
@@ -47,6 +48,7 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -238,7 +240,35 @@ def fractal_noise(shape: tuple[int, int], rng: np.random.Generator, octaves=(4, 
     return (total - total.min()) / (total.max() - total.min() + 1e-9)
 
 
-def ground_texture(cfg: SampleFlightConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class GroundStyle:
+    """The colours of the procedural ground: the layout (road, path, bushes) is the same in every style,
+    so varied flights differ in what the detector and the env's ground texture see, not in the geometry."""
+
+    grass_dark: tuple[int, int, int] = (38, 74, 30)
+    grass_light: tuple[int, int, int] = (104, 138, 56)
+    dirt: tuple[int, int, int] = (128, 108, 78)
+    dirt_threshold: float = 0.68
+    """Share of the low-frequency noise below which there is no dirt: lower, more dirt."""
+    bush_dark: tuple[int, int, int] = (24, 52, 22)
+    bush_light: tuple[int, int, int] = (48, 86, 36)
+    bushes: int = 40
+
+
+GROUND_STYLES = {
+    "meadow": GroundStyle(),
+    "dry_grass": GroundStyle(grass_dark=(112, 100, 52), grass_light=(176, 160, 92), dirt=(140, 116, 80),
+                             dirt_threshold=0.6, bush_dark=(58, 66, 30), bush_light=(90, 96, 48), bushes=25),
+    "sand": GroundStyle(grass_dark=(170, 150, 112), grass_light=(214, 196, 154), dirt=(150, 128, 96),
+                        dirt_threshold=0.55, bush_dark=(80, 86, 50), bush_light=(112, 118, 70), bushes=12),
+    "ploughed": GroundStyle(grass_dark=(70, 52, 36), grass_light=(118, 92, 64), dirt=(60, 96, 40),
+                            dirt_threshold=0.62, bushes=30),
+}
+"""Ground styles by name; ``meadow`` is the sample flight's own."""
+
+
+def ground_texture(cfg: SampleFlightConfig, rng: np.random.Generator, style: GroundStyle = GROUND_STYLES["meadow"]
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """RGB ground image and the 3×3 matrix from texture pixels (cv2 indices) to world (x, y, 1).
 
     The texture is centred on the nominal aim point and north-up: column → +x, row → −y.
@@ -256,11 +286,11 @@ def ground_texture(cfg: SampleFlightConfig, rng: np.random.Generator) -> tuple[n
     shape = (size, size)
     mix = fractal_noise(shape, rng)[..., None]
     grain = value_noise(shape, 600, rng)[..., None]
-    img = (1 - mix) * np.float32([38, 74, 30]) + mix * np.float32([104, 138, 56]) + (grain - 0.5) * 22
+    img = (1 - mix) * np.float32(style.grass_dark) + mix * np.float32(style.grass_light) + (grain - 0.5) * 22
 
     # Dirt patches: thresholded low-frequency noise, soft-edged.
-    dirt = np.clip((value_noise(shape, 7, rng) - np.float32(0.68)) * 8, 0, 1)[..., None]
-    img = (1 - dirt) * img + dirt * (np.float32([128, 108, 78]) + (grain - 0.5) * 30)
+    dirt = np.clip((value_noise(shape, 7, rng) - np.float32(style.dirt_threshold)) * 8, 0, 1)[..., None]
+    img = (1 - dirt) * img + dirt * (np.float32(style.dirt) + (grain - 0.5) * 30)
     img = np.clip(img, 0, 255).astype(np.uint8)
 
     # An asphalt road running roughly north-south left of the pad's area, with edge and centre lines.
@@ -287,13 +317,13 @@ def ground_texture(cfg: SampleFlightConfig, rng: np.random.Generator) -> tuple[n
         cv2.line(img, px(centre[0] + 6.0, y), px(centre[0] + 14.0, y), (210, 215, 200), line_px, cv2.LINE_AA)
 
     # Bushes: dark green blobs with a lighter top.
-    for _ in range(40):
+    for _ in range(style.bushes):
         bx, by = rng.uniform(-30, 30) + centre[0], rng.uniform(-30, 30) + centre[1]
         if abs(bx - centre[0]) < 4 and abs(by - centre[1]) < 3.5:
             continue  # keep the pad's own area clear of clutter
         radius = int(rng.uniform(0.4, 1.2) / res)
-        cv2.circle(img, px(bx, by), radius, (24, 52, 22), -1, cv2.LINE_AA)
-        cv2.circle(img, px(bx - 0.15, by + 0.15), int(radius * 0.6), (48, 86, 36), -1, cv2.LINE_AA)
+        cv2.circle(img, px(bx, by), radius, style.bush_dark, -1, cv2.LINE_AA)
+        cv2.circle(img, px(bx - 0.15, by + 0.15), int(radius * 0.6), style.bush_light, -1, cv2.LINE_AA)
     return img, world_from_tex
 
 
@@ -545,10 +575,11 @@ def _to_cv_pixels(scale: float) -> np.ndarray:
 class FrameRenderer:
     """Renders camera frames of one scene (the ground texture and the pad are built once)."""
 
-    def __init__(self, cfg: SampleFlightConfig, pad_heading_deg: float = 0.0):
+    def __init__(self, cfg: SampleFlightConfig, pad_heading_deg: float = 0.0,
+                 style: GroundStyle = GROUND_STYLES["meadow"]):
         self.cfg = cfg
         self.f_px = focal_px(cfg.width, cfg.hfov_deg)
-        self.ground, self.world_from_ground = ground_texture(cfg, np.random.default_rng([cfg.seed, 1]))
+        self.ground, self.world_from_ground = ground_texture(cfg, np.random.default_rng([cfg.seed, 1]), style)
         pad = pad_texture()
         self.pad_rgb, self.pad_alpha = pad[..., :3], pad[..., 3].astype(np.float32) / 255
         # Pad texture pixels → pad-centred metres (x right, y up in the texture), rotated by the heading.
@@ -602,7 +633,9 @@ def _stamp(typestore, ns: int):
 
 
 def _header(typestore, ns: int, frame_id: str):
-    return typestore.types["std_msgs/msg/Header"](stamp=_stamp(typestore, ns), frame_id=frame_id)
+    Header = typestore.types["std_msgs/msg/Header"]
+    seq = {"seq": 0} if "seq" in Header.__dataclass_fields__ else {}  # a ROS1 header counts its messages
+    return Header(**seq, stamp=_stamp(typestore, ns), frame_id=frame_id)
 
 
 def _vector3_stamped(typestore, ns: int, frame_id: str, x: float, y: float, z: float):
@@ -630,13 +663,28 @@ def _detection_array(typestore, ns: int, boxes: list[tuple[np.ndarray, float]]):
     return T["vision_msgs/msg/Detection2DArray"](header=_header(typestore, ns, "camera"), detections=detections)
 
 
-def _write_bag(path: Path, cfg: SampleFlightConfig, sim: SimulatedFlight, renderer: FrameRenderer, storage: str):
-    from rosbags.rosbag2 import StoragePlugin, Writer
+MSGTYPES = {IMAGE_TOPIC: "sensor_msgs/msg/CompressedImage", GIMBAL_TOPIC: "geometry_msgs/msg/Vector3Stamped",
+            COMMAND_TOPIC: "geometry_msgs/msg/Vector3Stamped", DETECTIONS_TOPIC: "vision_msgs/msg/Detection2DArray"}
+"""The message type of each topic, in the order the bag's connections are made."""
 
-    typestore = vision_msgs_typestore()
-    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+
+def render_frames(cfg: SampleFlightConfig, sim: SimulatedFlight, renderer: FrameRenderer) -> Iterator[np.ndarray]:
+    """Each camera frame (RGB) in turn, with the flight's own sensor noise; one at a time, so a long flight
+    never holds its images in memory, and every format written from the flight shows the same pixels."""
+    frame_rng = np.random.default_rng([cfg.seed, 2])
+    for k in range(len(sim.frame_t)):
+        yield renderer.render(sim.camera_xyz[k], sim.yaw_deg[k], sim.pitch_deg[k], sim.pad_xy[k], frame_rng)
+
+
+def flight_messages(cfg: SampleFlightConfig, sim: SimulatedFlight, renderer: FrameRenderer, typestore
+                    ) -> Iterator[tuple[int, str, object]]:
+    """(log time ns, topic, message) of the whole flight in log-time order, as a recorder writes them.
+
+    ``typestore`` builds the messages (ROS2 Humble, or ROS1 Noetic, whose headers carry a ``seq``), so one
+    flight can be written in every bag format. Each message has its log time (arrival); images arrive
+    ``image_latency_s`` after their stamp, detections and commands after the detector's latency.
+    """
     ns = lambda seconds: START_TIME_NS + int(round(seconds * 1e9))  # noqa: E731
-    # Each message is queued with its log time (arrival), then written in time order like a recorder would.
     queue: list[tuple[int, int, str, object]] = []
     for k, t in enumerate(sim.tick_t):
         # ROS Vector3Stamped as (roll, pitch, yaw) in radians, DESIGN.md signs: see the module docstring.
@@ -651,32 +699,36 @@ def _write_bag(path: Path, cfg: SampleFlightConfig, sim: SimulatedFlight, render
                       _vector3_stamped(typestore, ns(sim.command_t[k]), "gimbal", 0.0, float(pitch_rate),
                                        float(yaw_rate))))
     queue.sort(key=lambda item: (item[0], item[1]))
-    frame_rng = np.random.default_rng([cfg.seed, 2])
     CompressedImage = typestore.types["sensor_msgs/msg/CompressedImage"]
-    msgtypes = {IMAGE_TOPIC: "sensor_msgs/msg/CompressedImage", GIMBAL_TOPIC: "geometry_msgs/msg/Vector3Stamped",
-                COMMAND_TOPIC: "geometry_msgs/msg/Vector3Stamped",
-                DETECTIONS_TOPIC: "vision_msgs/msg/Detection2DArray"}
+    pending = iter(queue)
+    nxt = next(pending, None)
+    for k, rgb in enumerate(render_frames(cfg, sim, renderer)):
+        t = sim.frame_t[k]
+        log_ns = ns(t + cfg.image_latency_s)
+        while nxt is not None and nxt[0] < log_ns:  # what arrived before this frame
+            yield nxt[0], nxt[2], nxt[3]
+            nxt = next(pending, None)
+        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+        assert ok, "OpenCV failed to encode a JPEG"
+        yield log_ns, IMAGE_TOPIC, CompressedImage(header=_header(typestore, ns(t), "camera"), format="jpeg",
+                                                   data=np.frombuffer(jpeg.tobytes(), np.uint8))
+    while nxt is not None:
+        yield nxt[0], nxt[2], nxt[3]
+        nxt = next(pending, None)
 
+
+def write_ros2_bag(path: Path, messages: Iterable[tuple[int, str, object]], typestore, storage: str = "mcap",
+                   msgtypes: dict[str, str] = MSGTYPES) -> None:
+    """A ROS2 bag folder at ``path`` (rosbags' writer; ``mcap`` or ``sqlite3`` storage) of ``messages``
+    (log time ns, topic, message), one connection per topic of ``msgtypes``."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         conns = {topic: writer.add_connection(topic, msgtype, typestore=typestore)
                  for topic, msgtype in msgtypes.items()}
-        pending = iter(queue)
-        nxt = next(pending, None)
-        for k, t in enumerate(sim.frame_t):
-            log_ns = ns(t + cfg.image_latency_s)
-            while nxt is not None and nxt[0] < log_ns:  # flush what arrived before this frame
-                writer.write(conns[nxt[2]], nxt[0], typestore.serialize_cdr(nxt[3], msgtypes[nxt[2]]))
-                nxt = next(pending, None)
-            rgb = renderer.render(sim.camera_xyz[k], sim.yaw_deg[k], sim.pitch_deg[k], sim.pad_xy[k], frame_rng)
-            ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                                    [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
-            assert ok, "OpenCV failed to encode a JPEG"
-            msg = CompressedImage(header=_header(typestore, ns(t), "camera"), format="jpeg",
-                                  data=np.frombuffer(jpeg.tobytes(), np.uint8))
-            writer.write(conns[IMAGE_TOPIC], log_ns, typestore.serialize_cdr(msg, msgtypes[IMAGE_TOPIC]))
-        while nxt is not None:
-            writer.write(conns[nxt[2]], nxt[0], typestore.serialize_cdr(nxt[3], msgtypes[nxt[2]]))
-            nxt = next(pending, None)
+        for log_ns, topic, msg in messages:
+            writer.write(conns[topic], log_ns, typestore.serialize_cdr(msg, msgtypes[topic]))
 
 
 def render_sample_flight(out_path: str | Path, *, seconds: float = SampleFlightConfig.seconds, fps: int = 15,
@@ -700,7 +752,8 @@ def render_sample_flight(out_path: str | Path, *, seconds: float = SampleFlightC
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out_path.parent, prefix=f".{out_path.name}.") as tmp:
         bag = Path(tmp) / out_path.name  # the same folder name, so metadata.yaml names the right files
-        _write_bag(bag, cfg, sim, renderer, storage)
+        typestore = vision_msgs_typestore()
+        write_ros2_bag(bag, flight_messages(cfg, sim, renderer, typestore), typestore, storage)
         truth = SampleTruth(
             config=asdict(cfg), f_px=float(renderer.f_px), topics=dict(TOPICS),
             stamp_ns=START_TIME_NS + np.rint(sim.frame_t * 1e9).astype(np.int64),
@@ -745,7 +798,8 @@ def sample_flight_path(cache_dir: str | Path | None = None, *, seconds: float = 
 
 
 __all__ = [
-    "COMMAND_TOPIC", "DETECTIONS_TOPIC", "GIMBAL_TOPIC", "IMAGE_TOPIC", "PAD_CLASS", "TOPICS", "TRUTH_FILE",
-    "OnboardDetectorDraws", "SampleFlightConfig", "SampleTruth", "default_cache_dir", "draw_detector_noise",
-    "render_sample_flight", "sample_flight_path", "simulate_flight", "vision_msgs_typestore",
+    "COMMAND_TOPIC", "DETECTIONS_TOPIC", "GIMBAL_TOPIC", "GROUND_STYLES", "IMAGE_TOPIC", "MSGTYPES", "PAD_CLASS",
+    "TOPICS", "TRUTH_FILE", "FrameRenderer", "GroundStyle", "OnboardDetectorDraws", "SampleFlightConfig",
+    "SampleTruth", "default_cache_dir", "draw_detector_noise", "flight_messages", "render_frames",
+    "render_sample_flight", "sample_flight_path", "simulate_flight", "vision_msgs_typestore", "write_ros2_bag",
 ]
