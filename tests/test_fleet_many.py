@@ -78,7 +78,7 @@ def test_each_flight_keeps_its_own_altitude(fleet):
     expected = load_variations(flights)
     meta = FlightMetadata.load(out)
     assert [r.altitude_m for r in meta.flights] == pytest.approx(
-        [expected[r.source.path].altitude_m for r in meta.flights], abs=0.5)  # the hover drifts ~0.15 m
+        [expected[r.source.path].altitude_m for r in meta.flights], abs=1.0)  # the height drifts with the wind (std 0.15 m × wind ≤ 2)
 
 
 @pytest.mark.slow
