@@ -10,6 +10,7 @@ rebuild`; every dataset is read back from its files.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 
 import numpy as np
@@ -18,8 +19,10 @@ from gymnasium.utils.env_checker import check_env
 
 from flightrl.cli import main
 from flightrl.dataset.load import load_flight
+from flightrl.dataset.metadata import DetectionStats, combine
 from flightrl.env.config import make_config
-from flightrl.env.flights import parse_flight_weights
+from flightrl.env.detection import DetectorNoise
+from flightrl.env.flights import FlightTable, parse_flight_weights
 from flightrl.env.gimbal_env import GimbalTrackEnv
 from flightrl.env.transitions import transitions_from_dataset
 from flightrl.env.vector_env import GimbalTrackVectorEnv
@@ -191,3 +194,14 @@ def test_eval_reports_all_flights_then_each(both):
     assert ", low.bag" in text and ", high.bag" in text
     rc, text = cli("eval", "--controller", "ibvs", "--dataset", both.root, "--held-out", "--episodes", 1)
     assert rc == 2 and "--held-out needs a --policy run" in text
+
+
+def test_a_flight_without_boxes_takes_the_pooled_detector_noise(both):
+    """A flight ingested with --detector none has no detection statistics to replay: it takes the dataset's."""
+    records = both.metadata.records()
+    blind = dataclasses.replace(records[1], detector=dataclasses.replace(records[1].detector,
+                                                                         stats=DetectionStats(frames=N)))
+    flight = dataclasses.replace(both, metadata=combine([records[0], blind], both.metadata.episodes))
+    table = FlightTable.build(make_config(flight), flight)
+    assert table.noise[0] == DetectorNoise.from_stats(records[0].detector.stats)
+    assert table.noise[1] == DetectorNoise.from_stats(flight.metadata.detector.stats) != table.noise[0]

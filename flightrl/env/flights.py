@@ -5,7 +5,7 @@ under ``flights`` in ``meta/flightrl.json``). Every replay episode draws one: a 
 likely, or as ``EnvConfig.flight_weights`` says), then one of that flight's dataset episodes, whose
 disturbance, target track and frames it replays. The episode flies at its flight's altitude and field
 of view (``EnvConfig.flight_geometry``; the config's own ``altitude_m`` and ``hfov_deg`` for every
-flight when that is off) with its flight's detection noise.
+flight when that is off) with its flight's detection noise (a flight ingested without boxes takes the dataset's, pooled).
 
 ``FlightTable`` holds those per-flight numbers as arrays (index = position in
 ``FlightMetadata.records()``); ``params_for`` gives the ``SimParams`` of one flight (single env) or of N
@@ -115,8 +115,8 @@ class FlightTable:
         per_flight = flight is not None and c.flight_geometry
         altitude = np.array([r.altitude_m if per_flight else c.altitude_m for r in records], dtype=np.float64)
         hfov = np.array([r.camera.hfov_deg if per_flight else c.hfov_deg for r in records], dtype=np.float64)
-        stats = [flight.metadata.detector.stats] if flight is not None and len(records) == 1 else \
-            [r.detector.stats for r in records] if flight is not None else [None]
+        stats = [None] if flight is None else [flight.metadata.detector.stats] if len(records) == 1 else \
+            [_detector_stats(r, flight.metadata) for r in records]
         noise = [DetectorNoise.from_stats(s, c.detection_noise) if s is not None else DetectorNoise() for s in stats]
         center = np.array([camera.aim_point(np.array([0.0, 0.0, a]), c.nominal_yaw_deg, c.nominal_pitch_deg)[0][:2]
                            for a in altitude], dtype=np.float64)
@@ -162,6 +162,12 @@ class FlightTable:
         cdf = np.cumsum(share)
         cdf[-1] = 1.0
         return cdf
+
+
+def _detector_stats(record, dataset):
+    """A flight's detection statistics; for a flight ingested without boxes (``--detector none``: nothing to
+    replay) the dataset's, pooled over the flights that have them."""
+    return record.detector.stats if record.detector.stats.visible_frames > 0 else dataset.detector.stats
 
 
 def choose(u, count: int, cdf: np.ndarray | None):
