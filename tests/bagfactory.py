@@ -18,6 +18,9 @@ Conventions the writers encode (the readers must undo them):
   ``Odometry`` or ``QuaternionStamped`` orientation, REP-103 (FLU body in an ENU world), made from
   flightrl's NED/FRD roll, pitch, yaw with rotation matrices (not the reader's quaternion algebra).
   ``imu_no_orientation`` writes an Imu with ``orientation_covariance[0] = -1`` (no orientation).
+- Altitude (``with_altitude``, off by default): metres per sample on a topic of its own, as a
+  ``std_msgs/Float64`` (MAVROS's ``rel_alt``; no header, so its time is the log time) or a
+  ``mavros_msgs/Altitude`` (the value in ``relative``, ``amsl`` 100 m above it).
 """
 
 from __future__ import annotations
@@ -71,6 +74,8 @@ class Flight:
     """(roll, pitch, yaw) per aircraft time: flightrl's signs (NED/FRD), yaw a heading in [−180, 180)."""
     aircraft_msg: str | None = None
     """Which ``AIRCRAFT_MSGS`` kind holds the attitude; None: no attitude topic."""
+    altitudes: dict[str, tuple[str, list[tuple[float, float]]]] = field(default_factory=dict)
+    """Altitude topics (``with_altitude``): topic → (message type, [(t, metres)])."""
 
     @property
     def size(self) -> tuple[int, int]:
@@ -130,6 +135,21 @@ def make_flight(
         flight.attitude_deg = [(6.0 * math.sin(i / 4.0), 4.0 - 3.0 * math.cos(i / 5.0), (172.0 + 2.5 * i + 180.0) % 360.0
                                 - 180.0) for i in range(2 * n_frames)]
     return flight
+
+
+def with_altitude(flight: Flight, values, *, topic: str = "/mavros/global_position/rel_alt",
+                  msgtype: str = "std_msgs/msg/Float64", fps: float = 10.0) -> Flight:
+    """``flight`` with an altitude topic: ``values`` (metres) at ``fps`` from the first frame's time."""
+    start = flight.image_times[0]
+    flight.altitudes[topic] = (msgtype, [(start + i / fps, float(v)) for i, v in enumerate(values)])
+    return flight
+
+
+def _altitude_msg(store, t: float, metres: float, msgtype: str):
+    if msgtype == "mavros_msgs/msg/Altitude":
+        return store.types[msgtype](header=_header(store, t, "map"), monotonic=metres, amsl=metres + 100.0,
+                                    local=metres, relative=metres, terrain=0.0, bottom_clearance=metres)
+    return store.types[msgtype](data=metres)
 
 
 @dataclass
@@ -373,6 +393,8 @@ def _messages(
     for t, attitude in zip(flight.aircraft_times, flight.attitude_deg, strict=True):
         out.append((topics["aircraft"], AIRCRAFT_MSGS[flight.aircraft_msg][1], t,
                     _aircraft_msg(store, stamp(t), attitude, flight.aircraft_msg)))
+    for topic, (msgtype, samples) in flight.altitudes.items():
+        out += [(topic, msgtype, t, _altitude_msg(store, stamp(t), metres, msgtype)) for t, metres in samples]
     out.sort(key=lambda m: m[2])
     return out, expected
 

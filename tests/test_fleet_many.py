@@ -70,8 +70,6 @@ def test_twenty_flights_of_four_formats_land_as_one_valid_dataset(fleet):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="ingest records one --altitude (default 10 m) for every flight: it reads no height from "
-                          "a recording (the fleet's rel_alt topic, the CSV's altitude_m column)", strict=False)
 def test_each_flight_keeps_its_own_altitude(fleet):
     flights, _, out, rc, err = fleet
     assert rc == 0, err

@@ -13,7 +13,7 @@ DESCRIPTION = (
     "List every topic of a recording (ROS1 .bag, ROS2 bag folder, .mcap, a video with telemetry or its "
     "own GoPro GPMF track, or a flight log: PX4 .ulg, ArduPilot .bin, MAVLink .tlog, with or without "
     "--video) with its message type, count and mean rate (messages over their span), and the stream "
-    "role ingest would give it (image, gimbal, detections, command, aircraft) with the reason. The "
+    "role ingest would give it (image, gimbal, detections, command, aircraft, altitude) with the reason. The "
     "override flags are the ones `flightrl ingest` takes, so you can try them here first."
 )
 
@@ -61,9 +61,20 @@ def format_report(report: dict) -> str:
     if report["selection"].get("gimbal") is None:
         lines.append("no gimbal angles: ingest records fixed angles "
                      "(set them with `flightrl ingest --fixed-angles YAW PITCH`)")
+    lines.append(altitude_line(report["selection"].get("altitude")))
     lines += [f"note: {n}" for n in report.get("notes", [])]
     lines += [f"warning: {w}" for w in report.get("warnings", [])]
     return "\n".join(lines)
+
+
+def altitude_line(topic: str | None) -> str:
+    """What ingest will record as the flight's altitude (`flightrl.ingest.altitude`)."""
+    from flightrl.ingest.altitude import DEFAULT_ALTITUDE_M
+
+    if topic is None:
+        return (f"no altitude telemetry: ingest records --altitude M, else the default {DEFAULT_ALTITUDE_M:g} m "
+                "(name a relative altitude topic with --altitude-topic T)")
+    return f"altitude: the median of {topic} over the frames is the hover height (--altitude M beats it)"
 
 
 def run(args) -> int:

@@ -157,6 +157,10 @@ class FlightFields:
     detector: DetectorInfo
     altitude_m: float = 10.0
     """Hover height above the target's ground plane (flag, telemetry or default)."""
+    altitude_source: str = "default"
+    """Where ``altitude_m`` came from: ``flag`` (--altitude), ``telemetry:<topic or column>`` (the median of the
+    recording's relative altitude over the frames) or ``default``. Files written before it existed load with
+    ``default``: their altitude was the flag or the default, which they did not say."""
     aircraft: dict[str, Any] | None = None
     """Where ``observation.aircraft`` came from (``message``, ``units``), when the dataset has it."""
 
@@ -287,6 +291,7 @@ def combine(records: list[FlightRecord], episodes: list[EpisodeInfo], *,
                                  hfov_source=common([r.camera.hfov_source for r in records]))
     return FlightMetadata(source=source, topics=topics, sync=sync, camera=camera, gimbal=gimbal, detector=detector,
                           episodes=list(episodes), altitude_m=_frame_mean([r.altitude_m for r in records], records),
+                          altitude_source=common([r.altitude_source for r in records]),
                           aircraft=first.aircraft, flightrl_version=flightrl_version, flights=list(records))
 
 

@@ -25,7 +25,14 @@ import cv2
 import numpy as np
 
 from flightrl.errors import SourceError
-from flightrl.ingest.records import AttitudeRecord, Box, CommandRecord, DetectionRecord, GimbalRecord
+from flightrl.ingest.records import (
+    AltitudeRecord,
+    AttitudeRecord,
+    Box,
+    CommandRecord,
+    DetectionRecord,
+    GimbalRecord,
+)
 from flightrl.ingest.sources.flightlog import attitude_records, quaternion_product, quaternion_to_euler_deg
 
 RAW_ENCODINGS = ("rgb8", "bgr8", "mono8", "rgba8", "bgra8")
@@ -289,6 +296,17 @@ def aircraft_records(stamped: list[tuple[float, object]]) -> list[AttitudeRecord
     values = values[np.linalg.norm(values[:, 1:], axis=1) > 1e-6]
     roll, pitch, yaw = ros_orientation_rpy_deg(*values[:, 1:].T)
     return attitude_records(values[:, 0], roll, pitch, yaw)
+
+
+# --- altitude --------------------------------------------------------------------------------
+
+
+def altitude_records(stamped: list[tuple[float, object]]) -> list[AltitudeRecord]:
+    """The relative altitude (metres) of one topic's messages, ``[(t, msg)]``: a ``Float64`` / ``Float32``'s
+    ``data``, a ``mavros_msgs/Altitude``'s ``relative``. Every sample is kept; which are plausible is the
+    ingest's call (``flightrl.ingest.altitude``)."""
+    return [AltitudeRecord(t=t, altitude_m=float(msg.relative if hasattr(msg, "relative") else msg.data))
+            for t, msg in stamped]
 
 
 # --- detections -----------------------------------------------------------------------------

@@ -37,12 +37,12 @@ from flightrl.dataset.metadata import (
 )
 from flightrl.errors import ConfigError, DatasetError, SourceError, reason
 from flightrl.fileio import OutLock, check_out_path
+from flightrl.ingest.altitude import FlightAltitude, flight_altitude
 from flightrl.ingest.messages import DECODER_NOTES
 from flightrl.ingest.records import Box, DetectionRecord, ImageRecord
 from flightrl.ingest.sources import TopicOverrides
 from flightrl.ingest.sync import SyncConfig, SyncResult, finite_difference_rates, synchronize
 
-DEFAULT_ALTITUDE_M = 10.0
 DETECT_BATCH = 8
 """Frames handed to a detector at once (YOLO on the CPU runs faster in small batches)."""
 
@@ -354,7 +354,8 @@ class IngestOptions:
     hfov_deg: float | None = None
     """Camera horizontal field of view; None: ``schema.DEFAULT_HFOV_DEG``, recorded as a default."""
     altitude_m: float | None = None
-    """Hover height above the target; None: ``DEFAULT_ALTITUDE_M``."""
+    """Hover height above the target (``--altitude``); None: the median of the recording's altitude telemetry,
+    else ``DEFAULT_ALTITUDE_M`` (``flightrl.ingest.altitude``)."""
     gimbal: GimbalInfo | None = None
     """Gimbal limits and maximum rate to record; None: ``GimbalInfo``'s defaults."""
     repo_id: str | None = None
@@ -401,11 +402,11 @@ def ingest(source_path: str | Path, out: str | Path, options: IngestOptions | No
         with open_source(source_path, options.topics) as src:
             where = f"{source_path} topic {src.selection().get('image')}"
             camera = read_camera(src, where, options.int8)
-            sync, targets, detector_name = synchronise(src, camera, options, sync_config, where)
+            sync, targets, detector_name, altitude = synchronise(src, camera, options, sync_config, where)
             numeric_rows(sync, options, where)  # refused before pass 2, not after it
             try:
-                metadata = write_dataset(src, source_path, out, camera, sync, targets, detector_name, options,
-                                         where, lock)
+                metadata = write_dataset(src, source_path, out, camera, sync, targets, detector_name, altitude,
+                                         options, where, lock)
             except OSError as err:  # a full disk, a folder changed under us: one line, nothing left at --out
                 raise DatasetError(f"writing the dataset failed ({reason(err)})", where=out,
                                    fix="check the free space and the permissions of its folder") from err
@@ -453,17 +454,19 @@ def read_camera(src, where: str, int8: bool) -> CameraPass:
 
 
 def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: SyncConfig,
-                where: str) -> tuple[SyncResult, TargetSource, str]:
+                where: str) -> tuple[SyncResult, TargetSource, str, FlightAltitude]:
     """Read the other streams, pick the detector and put everything on the dataset clock.
 
-    Returns the synchronised rows, where each row's target box comes from, and the detector's
-    recorded name. Logged boxes are synchronised only when no detector runs on the frames.
+    Returns the synchronised rows, where each row's target box comes from, the detector's
+    recorded name and the flight's altitude (over the rows' frames). Logged boxes are synchronised
+    only when no detector runs on the frames.
     """
     from flightrl.ingest.detect import Int8Options
 
     try:
         gimbal_records, commands, logged = src.gimbal(), src.commands(), src.detections()
         aircraft = src.aircraft() if hasattr(src, "aircraft") else []
+        heights = src.altitude() if hasattr(src, "altitude") else []
     finally:
         emit_warnings(src)
     gimbal_records, commands = plausible_records(gimbal_records, commands, src.selection(), where)
@@ -483,7 +486,10 @@ def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: Sy
     check_gimbal_coverage(gimbal_records, sync, str(telemetry) if telemetry else None, where)
     targets = TargetSource(run_detector, logged, sync.detection_index, options.target_class, camera.size,
                            options.classes)
-    return sync, targets, detector_name
+    altitude = flight_altitude(options.altitude_m, heights, getattr(src, "altitude_name", None), sync.frame_time)
+    if altitude.warning:
+        print(f"warning: {altitude.warning}", file=sys.stderr)
+    return sync, targets, detector_name, altitude
 
 
 def plausible_records(gimbal_records, commands, selection: dict, where: str) -> tuple[list, list]:
@@ -574,7 +580,8 @@ def numeric_rows(sync: SyncResult, options: IngestOptions, where: str) -> tuple[
 
 
 def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: SyncResult, targets: TargetSource,
-                  detector_name: str, options: IngestOptions, where: str, lock=None) -> FlightMetadata:
+                  detector_name: str, altitude: FlightAltitude, options: IngestOptions, where: str,
+                  lock=None) -> FlightMetadata:
     """Pass 2 (decode, detect, write, frame by frame), then the metadata; commit moves it into place."""
     from flightrl.dataset.writer import DatasetWriter
 
@@ -583,6 +590,8 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
     task = f"track the {options.target_class}" if options.target_class else "track the target"
     topics = options.topics
     source = _source_info(source_path, src, topics)
+    source.notes.append(altitude.note)  # the report's line on the altitude (`flightrl ingest` prints the notes)
+    source.warnings += [altitude.warning] if altitude.warning else []
     flight_id = flight_id_of(source.sha256)
     with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=options.repo_id, task=task,
                        overwrite=options.overwrite, lock=lock, aircraft=sync.aircraft is not None,
@@ -597,8 +606,7 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
         selection = src.selection()
         metadata = FlightMetadata(
             source=source,
-            topics={role: selection.get(role) for role in ("image", "gimbal", "detections", "command", "aircraft")
-                    if role != "aircraft" or selection.get(role)},
+            topics=_topics_used(selection, altitude),
             sync=sync.info(),
             camera=_camera_info(camera.size, options.hfov_deg),
             gimbal=_gimbal_info(options.gimbal, src, selection, topics, sync, options.fixed_angles, action_source),
@@ -607,7 +615,7 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
             episodes=[EpisodeInfo(index=i, frames=s.stop - s.start,
                                   start_time_s=float(sync.tick_time[s.start] - sync.tick_time[0]), flight_id=flight_id)
                       for i, s in enumerate(sync.episode_slices())],
-            altitude_m=float(options.altitude_m) if options.altitude_m is not None else DEFAULT_ALTITUDE_M,
+            altitude_m=altitude.altitude_m, altitude_source=altitude.source,
             aircraft=_aircraft_info(src) if sync.aircraft is not None else None,
         )
         metadata = FlightMetadata.from_dict(metadata.to_dict())  # as a reader of the file will see it
@@ -661,6 +669,17 @@ def _progress_bar(total: int, enabled: bool):
 
     return tqdm(total=total, unit="frame", desc="ingest", disable=not enabled, file=sys.stderr,
                 dynamic_ncols=True, leave=False)
+
+
+def _topics_used(selection: dict, altitude: FlightAltitude) -> dict[str, str | None]:
+    """Role → topic of the streams the dataset holds: the aircraft's only where the recording has one, the
+    altitude's only where it gave the flight's altitude (not where --altitude beat it)."""
+    used = {role: selection.get(role) for role in ("image", "gimbal", "detections", "command")}
+    if selection.get("aircraft"):
+        used["aircraft"] = selection["aircraft"]
+    if altitude.source.startswith("telemetry:") and selection.get("altitude"):
+        used["altitude"] = selection["altitude"]
+    return used
 
 
 def _camera_info(size: tuple[int, int], hfov_deg: float | None) -> CameraInfo:

@@ -44,6 +44,14 @@ class AttitudeRecord:
 
 
 @dataclass(frozen=True)
+class AltitudeRecord:
+    """The aircraft's height above its take-off ground (relative altitude), metres: the hover height."""
+
+    t: float
+    altitude_m: float
+
+
+@dataclass(frozen=True)
 class CommandRecord:
     t: float
     yaw_rate_dps: float
@@ -77,7 +85,7 @@ class TopicInfo:
     count: int
     rate_hz: float
     role: str | None = None
-    """image | gimbal | detections | command | aircraft | None: what ingest would use it for."""
+    """image | gimbal | detections | command | aircraft | altitude | None: what ingest would use it for."""
     why: str = ""
 
 
@@ -98,4 +106,5 @@ class Source(Protocol):
     def commands(self) -> list[CommandRecord]: ...
     def detections(self) -> list[DetectionRecord]: ...
     # Optional, where a source has them (flight logs, GPMF): ``aircraft() -> list[AttitudeRecord]``,
+    # ``altitude() -> list[AltitudeRecord]`` with ``altitude_name`` (the topic or column it came from),
     # ``warnings: list[str]`` (a cut log...), ``angles_kind`` ("measured" | "commanded").

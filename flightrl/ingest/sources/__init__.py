@@ -53,6 +53,7 @@ class TopicOverrides:
         image: /camera/image_raw/compressed
         gimbal: /dji_osdk_ros/gimbal_angle
         aircraft: /dji_osdk_ros/attitude
+        altitude: /mavros/global_position/rel_alt
         angle_units: deg
     """
 
@@ -62,6 +63,8 @@ class TopicOverrides:
     command: str | None = None
     aircraft: str | None = None
     """The aircraft's attitude (Imu, PoseStamped, Odometry, QuaternionStamped) for ``observation.aircraft``."""
+    altitude: str | None = None
+    """The relative altitude (Float64/Float32 metres, mavros_msgs/Altitude) whose median is the hover height."""
     angle_units: str | None = None
     """'rad' | 'deg' for Vector3Stamped angles and rate commands; None: degrees if any |value| > 2π."""
     telemetry: str | None = None
@@ -72,6 +75,10 @@ class TopicOverrides:
     """Seconds (log time = video time + offset) or 'auto' (estimated from the camera's motion)."""
 
     def __post_init__(self):
+        if self.altitude is not None and _is_number(self.altitude):
+            raise ConfigError(f"altitude {self.altitude!r} names a topic, not metres", where="--altitude-topic / profile",
+                              fix="name the relative altitude topic (e.g. /mavros/global_position/rel_alt), or pass "
+                                  "the hover height with `flightrl ingest --altitude M`")
         if self.angle_units is not None and self.angle_units not in ANGLE_UNITS:
             raise ConfigError(f"unknown angle units {self.angle_units!r}", where="--angle-units",
                               fix=f"choose one of: {', '.join(ANGLE_UNITS)}")
@@ -123,6 +130,7 @@ class TopicOverrides:
         flags = cls(image=getattr(args, "image_topic", None), gimbal=getattr(args, "gimbal_topic", None),
                     detections=getattr(args, "detections_topic", None),
                     command=getattr(args, "command_topic", None), aircraft=getattr(args, "aircraft_topic", None),
+                    altitude=getattr(args, "altitude_topic", None),
                     angle_units=getattr(args, "angle_units", None),
                     telemetry=getattr(args, "telemetry", None), video=getattr(args, "video", None),
                     video_offset=getattr(args, "video_offset", None))
@@ -139,6 +147,9 @@ def add_override_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--command-topic", metavar="T", help="gimbal rate command topic")
     parser.add_argument("--aircraft-topic", metavar="T", help="aircraft attitude topic for observation.aircraft "
                         "(Imu, PoseStamped, Odometry, QuaternionStamped); unset: detected by type and name")
+    parser.add_argument("--altitude-topic", metavar="T", help="relative altitude topic (std_msgs/Float64 or "
+                        "Float32 metres, mavros_msgs/Altitude) whose median over the frames is the hover height; "
+                        "unset: detected by type and name (rel_alt, altitude, height); --altitude beats it")
     parser.add_argument("--telemetry", metavar="FILE", help="telemetry CSV or DJI .SRT for a video source; 'none': "
                         "the frames alone (a GoPro MP4's own GPMF telemetry is read without this flag)")
     parser.add_argument("--video", metavar="VIDEO", help="the camera's video, for a flight log SOURCE (PX4 .ulg, "
@@ -149,7 +160,15 @@ def add_override_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--angle-units", choices=ANGLE_UNITS, help="units of Vector3Stamped angles and "
                         "rate commands; unset: degrees if any |value| > 2π, else radians")
     parser.add_argument("--profile", metavar="FILE.yaml", help="YAML with the same keys (image, gimbal, "
-                        "detections, command, aircraft, angle_units, telemetry)")
+                        "detections, command, aircraft, altitude, angle_units, telemetry)")
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _magic(path: Path) -> bytes:

@@ -14,7 +14,7 @@ from pathlib import Path
 from flightrl.errors import SourceError
 from flightrl.ingest import messages, records
 from flightrl.ingest.records import CommandRecord, DetectionRecord, GimbalRecord, ImageRecord, TopicInfo
-from flightrl.ingest.sources.select import IMU_TYPE, ROLES, Channel, Choice, choose_topics
+from flightrl.ingest.sources.select import IMU_TYPE, OPTIONAL_ROLES, ROLES, Channel, Choice, choose_topics
 
 
 class MessageSource:
@@ -69,9 +69,9 @@ class MessageSource:
                 for c in self._channels]
 
     def selection(self) -> dict[str, str | None]:
-        """Role → topic; ``aircraft`` only where an aircraft attitude topic was chosen."""
+        """Role → topic; ``aircraft`` and ``altitude`` only where a topic was chosen for them."""
         return {role: topic for role, topic in self._require_open().selection.items()
-                if role != "aircraft" or topic}
+                if role not in OPTIONAL_ROLES or topic}
 
     def _imu_without_orientation(self) -> frozenset[str]:
         """``Imu`` topics whose first message says it has no orientation (orientation_covariance[0] = −1)."""
@@ -137,6 +137,16 @@ class MessageSource:
         """The aircraft's roll, pitch, yaw (degrees, flightrl's signs) from its attitude topic, if one was chosen."""
         topic = self._require_open().selection["aircraft"]
         return [] if topic is None else messages.aircraft_records(self._stamped(topic))
+
+    def altitude(self) -> list[records.AltitudeRecord]:
+        """The relative altitude samples (metres) of the altitude topic, if one was chosen."""
+        topic = self._require_open().selection["altitude"]
+        return [] if topic is None else messages.altitude_records(self._stamped(topic))
+
+    @property
+    def altitude_name(self) -> str | None:
+        """The altitude topic, as ``FlightMetadata.altitude_source`` names it."""
+        return self._require_open().selection["altitude"]
 
     @property
     def aircraft_message(self) -> str | None:

@@ -9,7 +9,9 @@ ingest takes, in flightrl's terms (DESIGN.md: degrees, yaw positive right, pitch
   (``angles_kind == "commanded"``, recorded as such in the metadata);
 - **command**: gimbal rate commands (deg/s) where the log has them;
 - **aircraft**: the aircraft's roll, pitch and yaw (NED/FRD Euler angles, which are flightrl's
-  signs already: roll right wing down, pitch nose up, yaw a clockwise compass heading).
+  signs already: roll right wing down, pitch nose up, yaw a clockwise compass heading);
+- **altitude**: the aircraft's height above its take-off point (metres), where the reader takes one
+  (ULog ``vehicle_local_position`` −z, tlog ``GLOBAL_POSITION_INT.relative_alt``; not DataFlash yet).
 
 Times are seconds on the log's own clock (time since boot for ULog and DataFlash, the ground
 station's receive time for a tlog). ``LogVideoSource`` puts them on the video's clock with
@@ -31,6 +33,7 @@ import numpy as np
 
 from flightrl.errors import SourceError
 from flightrl.ingest.records import (
+    AltitudeRecord,
     AttitudeRecord,
     CommandRecord,
     DetectionRecord,
@@ -64,6 +67,8 @@ class LogContent:
     command_message: str | None = None
     aircraft: list[AttitudeRecord] = field(default_factory=list)
     aircraft_message: str | None = None
+    altitude: list[AltitudeRecord] = field(default_factory=list)
+    altitude_message: str | None = None
     stabilised: bool = True
     """Gimbal roll and pitch are relative to the horizon (a stabilised gimbal), not to the airframe."""
     notes: list[str] = field(default_factory=list)
@@ -74,7 +79,8 @@ class LogContent:
     def selection(self) -> dict[str, str | None]:
         return {"image": None, "gimbal": self.gimbal_message if self.gimbal else None, "detections": None,
                 "command": self.command_message if self.commands else None,
-                "aircraft": self.aircraft_message if self.aircraft else None}
+                "aircraft": self.aircraft_message if self.aircraft else None,
+                **({"altitude": self.altitude_message} if self.altitude else {})}
 
     def span(self) -> tuple[float, float] | None:
         """(first, last) time of the records ingest takes, on the log's clock; None without any."""
@@ -85,7 +91,8 @@ class LogContent:
         """The same content with every record at ``t − offset_s`` (log clock → video clock)."""
         return replace(self, gimbal=[replace(r, t=r.t - offset_s) for r in self.gimbal],
                        commands=[replace(r, t=r.t - offset_s) for r in self.commands],
-                       aircraft=[replace(r, t=r.t - offset_s) for r in self.aircraft])
+                       aircraft=[replace(r, t=r.t - offset_s) for r in self.aircraft],
+                       altitude=[replace(r, t=r.t - offset_s) for r in self.altitude])
 
 
 # --- angles --------------------------------------------------------------------------------------
@@ -162,6 +169,14 @@ def attitude_records(t, roll, pitch, yaw) -> list[AttitudeRecord]:
     yaw = wrap180(yaw)
     return [AttitudeRecord(t=float(t[i]), roll_deg=float(roll[i]), pitch_deg=float(pitch[i]), yaw_deg=float(yaw[i]))
             for i in rows]
+
+
+def altitude_records(t, altitude_m) -> list[AltitudeRecord]:
+    """Relative altitude samples from arrays in metres, NaN rows dropped, time-sorted."""
+    t, altitude_m = (np.asarray(v, dtype=np.float64) for v in (t, altitude_m))
+    keep = np.isfinite(t) & np.isfinite(altitude_m)
+    rows = np.flatnonzero(keep)[np.argsort(t[keep], kind="stable")]
+    return [AltitudeRecord(t=float(t[i]), altitude_m=float(altitude_m[i])) for i in rows]
 
 
 def command_records(t, yaw_rate_dps, pitch_rate_dps) -> list[CommandRecord]:
@@ -277,9 +292,10 @@ class LogVideoSource:
         return self.log.format if self.log is not None else "log"
 
     def __enter__(self) -> LogVideoSource:
+        from flightrl.ingest.sources.select import ROLES
         from flightrl.ingest.sources.video import VideoSource
 
-        for role in ("image", "gimbal", "detections", "command", "aircraft"):
+        for role in ROLES:
             if getattr(self.overrides, role, None):
                 raise SourceError(f"--{role}-topic does not apply to a flight log", where=self.path,
                                   fix="a log's messages are chosen by type; `flightrl inspect` shows which and why")
@@ -329,6 +345,10 @@ class LogVideoSource:
     def aircraft_message(self) -> str | None:
         return self.log.aircraft_message if self.log.aircraft else None
 
+    @property
+    def altitude_name(self) -> str | None:
+        return self.log.altitude_message if self.log.altitude else None
+
     # --- the Source protocol -------------------------------------------------------------------
     def _video(self):
         if self._video_src is None:
@@ -370,6 +390,9 @@ class LogVideoSource:
 
     def aircraft(self) -> list[AttitudeRecord]:
         return list(self._aligned().aircraft)
+
+    def altitude(self) -> list[AltitudeRecord]:
+        return list(self._aligned().altitude)
 
     def detections(self) -> list[DetectionRecord]:
         return []

@@ -1,4 +1,5 @@
-"""ROS message types that rosbags' bundled stores lack: vision_msgs, in both layouts seen in the wild.
+"""ROS message types that rosbags' bundled stores lack: vision_msgs, in both layouts seen in the wild, and
+mavros_msgs/Altitude (the hover height's message where a bag has no ``rel_alt`` Float64).
 
 Bags carry their own message definitions (ROS1 connection headers, ROS2 ``metadata.yaml``/MCAP
 schemas), and readers build their types from those. These definitions serve the typestores we
@@ -43,12 +44,21 @@ VISION_MSGS_LEGACY: dict[str, str] = {
 }
 
 
+MAVROS_MSGS: dict[str, str] = {
+    "mavros_msgs/msg/Altitude": (
+        "std_msgs/Header header\nfloat32 monotonic\nfloat32 amsl\nfloat32 local\nfloat32 relative\n"
+        "float32 terrain\nfloat32 bottom_clearance\n"
+    ),
+}
+"""mavros_msgs/Altitude as MAVROS (ROS1 and ROS2) defines it: ``relative`` is metres above home."""
+
+
 def make_typestore(ros1: bool = False, *, legacy_vision: bool | None = None) -> Typestore:
-    """ROS1 Noetic or ROS2 Humble types plus vision_msgs (legacy layout by default for ROS1)."""
+    """ROS1 Noetic or ROS2 Humble types plus vision_msgs (legacy layout by default for ROS1) and mavros_msgs/Altitude."""
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     legacy = ros1 if legacy_vision is None else legacy_vision
     types = {}
-    for name, text in (VISION_MSGS_LEGACY if legacy else VISION_MSGS_4).items():
+    for name, text in {**(VISION_MSGS_LEGACY if legacy else VISION_MSGS_4), **MAVROS_MSGS}.items():
         types.update(get_types_from_msg(text, name))
     store.register(types)
     return store

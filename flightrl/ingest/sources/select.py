@@ -21,6 +21,12 @@ topics and give the same reasons. The rules, in order:
   ``imu/data_raw``) is skipped; a ``PoseStamped`` or ``QuaternionStamped`` needs a name that says the
   aircraft (attitude, imu, odom, local_position, mavros, dji, drone...). Then a name saying attitude
   beats an ``Imu``, which beats ``Odometry``, which beats the other two; then the most messages wins.
+- **altitude** (the hover height, ``FlightMetadata.altitude_m``): a ``std_msgs/Float64`` or ``Float32``
+  whose name says relative altitude or height (MAVROS's ``/mavros/global_position/rel_alt``, DJI's
+  ``height_above_takeoff``), or a ``mavros_msgs/Altitude`` (its ``relative`` field). Names that say
+  gimbal or camera, or an altitude above sea level (amsl, msl), are never auto-picked; a name saying
+  relative (rel_alt, relative, above_takeoff, agl) beats an ``Altitude`` message, which beats a plain
+  altitude or height name; then the most messages wins.
 """
 
 from __future__ import annotations
@@ -31,7 +37,9 @@ from pathlib import Path
 
 from flightrl.errors import SourceError
 
-ROLES = ("image", "gimbal", "detections", "command", "aircraft")
+ROLES = ("image", "gimbal", "detections", "command", "aircraft", "altitude")
+OPTIONAL_ROLES = ("aircraft", "altitude")
+"""Roles a source names in ``selection()`` only where a topic feeds them."""
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 GIMBAL_TYPES = ("sensor_msgs/msg/JointState", "geometry_msgs/msg/Vector3Stamped",
                 "geometry_msgs/msg/QuaternionStamped")
@@ -40,10 +48,12 @@ COMMAND_TYPES = ("geometry_msgs/msg/Vector3Stamped", "geometry_msgs/msg/TwistSta
 IMU_TYPE = "sensor_msgs/msg/Imu"
 AIRCRAFT_TYPES = (IMU_TYPE, "nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
                   "geometry_msgs/msg/QuaternionStamped")
+MAVROS_ALTITUDE = "mavros_msgs/msg/Altitude"
+ALTITUDE_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32", MAVROS_ALTITUDE)
 ROLE_TYPES = {"image": IMAGE_TYPES, "gimbal": GIMBAL_TYPES, "detections": DETECTION_TYPES,
-              "command": COMMAND_TYPES, "aircraft": AIRCRAFT_TYPES}
+              "command": COMMAND_TYPES, "aircraft": AIRCRAFT_TYPES, "altitude": ALTITUDE_TYPES}
 ROLE_FLAGS = {"image": "--image-topic", "gimbal": "--gimbal-topic", "detections": "--detections-topic",
-              "command": "--command-topic", "aircraft": "--aircraft-topic"}
+              "command": "--command-topic", "aircraft": "--aircraft-topic", "altitude": "--altitude-topic"}
 
 COMMAND_WORDS = re.compile(r"cmd|command|setpoint|set_point", re.IGNORECASE)
 GIMBAL_WORDS = re.compile(r"gimbal|ptz|pan_?tilt|camera_mount|mount", re.IGNORECASE)
@@ -53,6 +63,9 @@ CAMERA_WORDS = re.compile(r"camera|cam\b|gimbal|ptz|pan_?tilt|mount", re.IGNOREC
 AIRCRAFT_NAME_WORDS = re.compile(r"attitude|imu|odom|vehicle|aircraft|body|base_link|local_position|mavros|dji|"
                                  r"drone|uav|fcu", re.IGNORECASE)
 ATTITUDE_WORDS = re.compile(r"attitude", re.IGNORECASE)
+RELATIVE_ALTITUDE_WORDS = re.compile(r"rel_?alt|relative|above_takeoff|above_ground|agl|from_home", re.IGNORECASE)
+ALTITUDE_WORDS = re.compile(r"altitude|height|(?<![a-z])alt(?![a-z])", re.IGNORECASE)
+SEA_LEVEL_WORDS = re.compile(r"amsl|msl|sea_level|ellipsoid|geoid|wgs84", re.IGNORECASE)
 NO_ORIENTATION = "its Imu messages carry no orientation (orientation_covariance[0] = -1)"
 
 
@@ -175,6 +188,7 @@ def choose_topics(channels: list[Channel], overrides: dict[str, str | None], whe
     _pick(choice, "detections", detections, lambda c: c.count,
           lambda b, cs: "the only Detection2DArray topic" if len(cs) == 1 else f"most messages ({b.count})")
     _choose_aircraft(choice, channels, no_orientation)
+    _choose_altitude(choice, channels)
 
     choice.roles = {c.topic: None for c in channels}
     for role, topic in selection.items():
@@ -240,3 +254,46 @@ def _choose_aircraft(choice: Choice, channels: list[Channel], no_orientation: fr
             (f", preferred over {', '.join(rivals)}" if rivals else "")
 
     _pick(choice, "aircraft", usable, lambda c: (_aircraft_score(c), c.count), aircraft_reason)
+
+
+def _altitude_score(c: Channel) -> int:
+    """3: the name says relative altitude; 2: a mavros_msgs/Altitude; 1: the name says altitude or height;
+    −1: not the hover height (a gimbal or camera name, an altitude above sea level, a neutral name)."""
+    if CAMERA_WORDS.search(c.topic) or SEA_LEVEL_WORDS.search(c.topic):
+        return -1
+    if RELATIVE_ALTITUDE_WORDS.search(c.topic):
+        return 3
+    if c.msgtype == MAVROS_ALTITUDE:
+        return 2
+    return 1 if ALTITUDE_WORDS.search(c.topic) else -1
+
+
+def _altitude_refusal(c: Channel) -> str:
+    """Why an altitude-typed topic is not auto-picked (its score is −1)."""
+    if CAMERA_WORDS.search(c.topic):
+        return "the name says gimbal or camera"
+    if SEA_LEVEL_WORDS.search(c.topic):
+        return "the name says an altitude above sea level, not the height above the ground"
+    return "the name says nothing of altitude or height"
+
+
+def _choose_altitude(choice: Choice, channels: list[Channel]) -> None:
+    """The relative-altitude topic, where there is one: a Float64 of any name would be a guess (a battery
+    voltage, a temperature), so only names and types that say height above the ground are taken."""
+    candidates = [c for c in channels if c.msgtype in ALTITUDE_TYPES and c.topic not in _taken(choice)]
+    for c in candidates:
+        if _altitude_score(c) < 0:
+            choice.why.setdefault(c.topic, f"altitude candidate, not picked: {_altitude_refusal(c)} "
+                                           "(use --altitude-topic to force it)")
+    usable = [c for c in candidates if _altitude_score(c) >= 0]
+
+    def altitude_reason(best, cands):
+        score = _altitude_score(best)
+        named = "the name says relative altitude" if score == 3 else "its relative field (mavros_msgs/Altitude)" \
+            if score == 2 else "the name says altitude or height"
+        if score != 2 and best.msgtype == MAVROS_ALTITUDE:
+            named += ", its relative field"
+        rivals = [c.topic for c in cands if c is not best]
+        return f"{named} ({short_type(best.msgtype)}, metres)" + (f", preferred over {', '.join(rivals)}" if rivals else "")
+
+    _pick(choice, "altitude", usable, lambda c: (_altitude_score(c), c.count), altitude_reason)

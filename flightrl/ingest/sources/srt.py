@@ -10,7 +10,8 @@ this parser reads the ``key (a, b, c)`` / ``[key : value]`` fields where it find
   aircraft's (pitch, roll, yaw), from which a yaw relative to the aircraft follows.
 - ``gb_yaw`` / ``gb_pitch`` / ``gb_roll`` (``[gb_yaw : -76.0 gb_pitch : -27.3 ...]``, newer models).
 - ``GPS (lon, lat, alt)``, ``H 17.39m`` (height above home), ``[latitude : ...]`` /
-  ``[altitude: ...]`` (newer models), kept in ``SrtEntry`` for anyone who wants them.
+  ``[altitude: ...]`` (newer models, above sea level), kept in ``SrtEntry``; the height above home
+  (``H`` or ``[rel_alt: ...]``) is the flight's altitude (``srt_altitude``), the sea-level one is not.
 
 Entries without gimbal angles (many models log none) are kept in ``parse_srt_entries`` and
 left out of ``parse_srt``. Times are the entry's start, in seconds from the video's start.
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flightrl.errors import SourceError
-from flightrl.ingest.records import GimbalRecord
+from flightrl.ingest.records import AltitudeRecord, GimbalRecord
 
 _TIME = re.compile(r"(-?\d+):(\d\d):(\d\d)[,.](\d{1,3})\s*-->\s*(-?\d+):(\d\d):(\d\d)[,.](\d{1,3})")
 _NUMBER = r"[-+]?\d+(?:\.\d+)?"
@@ -33,6 +34,8 @@ _FLIGHT_PRY = re.compile(rf"F\.PRY\s*{_TRIPLE}")
 _GPS = re.compile(rf"GPS\s*{_TRIPLE}")
 _HEIGHT = re.compile(rf"(?<![.\w])H\s+({_NUMBER})m")
 _BRACKET = re.compile(rf"\[?\s*(\w+)\s*:\s*({_NUMBER})")
+SRT_HEIGHT = "H/rel_alt"
+"""How the metadata names an SRT's height above home (``H 17.39m`` or ``[rel_alt: 17.39 ...]``)."""
 
 
 @dataclass(frozen=True)
@@ -110,7 +113,17 @@ def parse_srt(path: str | Path) -> list[GimbalRecord]:
     ``t`` is the entry's start (seconds into the video); angles in degrees as DJI writes them
     (pitch negative down; yaw is the gimbal's compass heading, see the module docstring).
     """
+    return srt_gimbal(parse_srt_entries(path))
+
+
+def srt_gimbal(entries: list[SrtEntry]) -> list[GimbalRecord]:
+    """One gimbal record per entry that holds both angles (see ``parse_srt``)."""
     return [GimbalRecord(t=e.t_start, yaw_deg=e.gimbal_yaw_deg, pitch_deg=e.gimbal_pitch_deg,
                          roll_deg=e.gimbal_roll_deg or 0.0)
-            for e in parse_srt_entries(path)
-            if e.gimbal_yaw_deg is not None and e.gimbal_pitch_deg is not None]
+            for e in entries if e.gimbal_yaw_deg is not None and e.gimbal_pitch_deg is not None]
+
+
+def srt_altitude(entries: list[SrtEntry]) -> list[AltitudeRecord]:
+    """The height above home (``H`` / ``rel_alt``, metres) of every entry that holds it, at the entry's
+    start: the hover height. The ``altitude`` field is above sea level and is not used."""
+    return [AltitudeRecord(t=e.t_start, altitude_m=e.height_m) for e in entries if e.height_m is not None]

@@ -11,6 +11,7 @@ which includes ``common``; CRCs checked), so no global dialect setting is touche
   pitch and yaw (rad) as commanded angles.
 - **command**: ``GIMBAL_MANAGER_SET_PITCHYAW``'s ``yaw_rate`` / ``pitch_rate`` (rad/s) where set.
 - **aircraft**: ``ATTITUDE`` (roll, pitch, yaw in rad).
+- **altitude**: ``GLOBAL_POSITION_INT.relative_alt`` (millimetres above home).
 
 Times: the receive time (the ground station's clock, seconds since the epoch). Junk between
 packets is skipped and counted; a packet cut off by the end of the file is a warning.
@@ -27,6 +28,7 @@ import numpy as np
 from flightrl.errors import SourceError
 from flightrl.ingest.sources.flightlog import (
     LogContent,
+    altitude_records,
     attitude_records,
     command_records,
     cut_warning,
@@ -40,6 +42,7 @@ FIX = "pass a MAVLink .tlog written by a ground station (the file is damaged or 
 GIMBAL_MESSAGES = ("GIMBAL_DEVICE_ATTITUDE_STATUS", "MOUNT_ORIENTATION", "MOUNT_STATUS")
 SETPOINT = "GIMBAL_MANAGER_SET_PITCHYAW"
 ATTITUDE = "ATTITUDE"
+POSITION = "GLOBAL_POSITION_INT"
 WANTED = (*GIMBAL_MESSAGES, SETPOINT, ATTITUDE)
 MAX_JUNK_RUN = 1 << 16
 """Bytes of junk tolerated before the file is taken for something else."""
@@ -108,6 +111,11 @@ def read_tlog(path: str | Path) -> LogContent:
         log.aircraft_message = ATTITUDE
         roles[ATTITUDE] = ("aircraft", "the aircraft's attitude (roll, pitch, yaw rad)")
     _take_gimbal(log, by_type, roles)
+    if by_type.get(POSITION):
+        t, m = zip(*by_type[POSITION], strict=True)
+        log.altitude = altitude_records(t, np.array([x.relative_alt for x in m], dtype=np.float64) / 1000.0)
+        log.altitude_message = POSITION
+        roles[POSITION] = ("altitude", "the height above home (relative_alt, mm)")
     log.messages = [topic(name, f"mavlink/{name}", [t for t, _ in items], *roles.get(name, (None, _why(name))))
                     for name, items in sorted(by_type.items())]
     if junk:

@@ -15,6 +15,8 @@ What is taken (uORB topics; PX4's message definitions in ``msg/*.msg``):
 - **command**: the rate set-points of the same messages (``angular_velocity_y/z``,
   ``pitch_rate``/``yaw_rate``, rad/s; NaN means unused and is skipped).
 - **aircraft**: ``vehicle_attitude.q`` as roll, pitch, yaw.
+- **altitude**: ``vehicle_local_position`` −``z`` (NED metres from the EKF origin, the take-off point),
+  rows with ``z_valid`` false dropped: the height the flight hovers at.
 
 Times: each message's ``timestamp`` (µs since boot). A file cut mid-message (power lost) is
 read up to the cut with a warning; random bytes are refused (no ``ULog`` header).
@@ -32,6 +34,7 @@ import numpy as np
 from flightrl.errors import SourceError
 from flightrl.ingest.sources.flightlog import (
     LogContent,
+    altitude_records,
     attitude_records,
     command_records,
     cut_warning,
@@ -46,6 +49,7 @@ FIX = "pass a PX4 .ulg log (the file is damaged or of another kind)"
 STATUS = "gimbal_device_attitude_status"
 SETPOINTS = ("gimbal_device_set_attitude", "gimbal_manager_set_attitude", "gimbal_manager_set_pitchyaw")
 ATTITUDE = "vehicle_attitude"
+LOCAL_POSITION = "vehicle_local_position"
 YAW_LOCK, YAW_IN_VEHICLE_FRAME, YAW_IN_EARTH_FRAME = 16, 32, 64
 
 
@@ -132,6 +136,7 @@ def read_ulog(path: str | Path) -> LogContent:
         log.aircraft_message = ATTITUDE
         roles[ATTITUDE] = ("aircraft", "the aircraft's attitude quaternion (q, NED)")
     _take_gimbal(log, datasets, times, roles)
+    _take_altitude(log, datasets, times, roles)
     log.messages = [topic(name, "ulog/" + d.name, times[name], *roles.get(name, (None, _unused_why(d.name))))
                     for name, d in datasets.items()]
     cut = cut_offset(path)
@@ -139,6 +144,20 @@ def read_ulog(path: str | Path) -> LogContent:
         last = max(float(t[-1]) for t in times.values() if len(t))
         log.warnings.append(cut_warning(path, cut, size, last, log.clock))
     return log
+
+
+def _take_altitude(log: LogContent, datasets: dict, times: dict, roles: dict) -> None:
+    """The height above the take-off point: ``vehicle_local_position`` −z where z is valid."""
+    data = datasets[LOCAL_POSITION].data if LOCAL_POSITION in datasets else {}
+    if "z" not in data:
+        return
+    height = -np.asarray(data["z"], dtype=np.float64)
+    if "z_valid" in data:
+        height = np.where(np.asarray(data["z_valid"]) != 0, height, np.nan)
+    log.altitude = altitude_records(times[LOCAL_POSITION], height)
+    if log.altitude:
+        log.altitude_message = LOCAL_POSITION
+        roles[LOCAL_POSITION] = ("altitude", "the height above the take-off point (−z, NED metres)")
 
 
 def _take_gimbal(log: LogContent, datasets: dict, times: dict, roles: dict) -> None:

@@ -15,7 +15,10 @@ Telemetry, found with ``--telemetry FILE`` or beside the video with the same ste
   ``time_s`` is seconds on the video's clock (0 = first frame). Angles in degrees, DESIGN.md
   convention (yaw positive right, pitch negative down). Accepted aliases: ``time``, ``t``,
   ``timestamp``, ``t_s`` for the time; ``yaw``, ``yaw_deg``, ``gimbal_yaw`` and ``pitch``,
-  ``pitch_deg``, ``gimbal_pitch`` (likewise roll) for the angles.
+  ``pitch_deg``, ``gimbal_pitch`` (likewise roll) for the angles. An optional ``altitude_m``
+  (or ``rel_alt_m``, ``height_m``) column is the aircraft's height above the take-off ground in
+  metres: its median over the frames is the flight's hover altitude; an empty or NaN cell there
+  leaves the row's angles in.
 - **DJI SRT**: see ``flightrl.ingest.sources.srt``.
 - **GoPro GPMF**, read from the video file itself when no ``--telemetry`` is given (see
   ``flightrl.ingest.sources.gpmf``): the Karma gimbal's status (or HERO8+ camera orientation)
@@ -31,10 +34,12 @@ import contextlib
 import csv
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from flightrl.errors import SourceError, reason
 from flightrl.ingest.records import (
+    AltitudeRecord,
     AttitudeRecord,
     CommandRecord,
     DetectionRecord,
@@ -42,7 +47,8 @@ from flightrl.ingest.records import (
     ImageRecord,
     TopicInfo,
 )
-from flightrl.ingest.sources.srt import parse_srt
+from flightrl.ingest.sources.select import ROLES
+from flightrl.ingest.sources.srt import SRT_HEIGHT, parse_srt_entries, srt_altitude, srt_gimbal
 
 VIDEO_TOPIC = "video"
 TELEMETRY_TOPIC = "telemetry"
@@ -53,7 +59,19 @@ CSV_ALIASES = {
     "yaw": ("gimbal_yaw_deg", "yaw_deg", "gimbal_yaw", "yaw"),
     "pitch": ("gimbal_pitch_deg", "pitch_deg", "gimbal_pitch", "pitch"),
     "roll": ("gimbal_roll_deg", "roll_deg", "gimbal_roll", "roll"),
+    "altitude": ("altitude_m", "rel_alt_m", "height_m"),
 }
+ANGLE_ROLES = ("time_s", "yaw", "pitch", "roll")
+
+
+@dataclass
+class Telemetry:
+    """What a telemetry file beside a video holds: gimbal angles, and the altitude where it has a column."""
+
+    gimbal: list[GimbalRecord]
+    altitude: list[AltitudeRecord] = field(default_factory=list)
+    altitude_name: str | None = None
+    """The column (or SRT field) the altitude came from."""
 
 
 def _column(header: list[str], role: str) -> int | None:
@@ -64,8 +82,16 @@ def _column(header: list[str], role: str) -> int | None:
     return None
 
 
-def read_telemetry_csv(path: str | Path) -> list[GimbalRecord]:
-    """Gimbal angles from a telemetry CSV (format in the module docstring), sorted by time."""
+def _cell(row: list[str], index: int, *, optional: bool) -> float:
+    """A cell's number; an empty or missing cell of an optional column (the altitude) is a gap (NaN)."""
+    if optional and (index >= len(row) or not row[index].strip()):
+        return math.nan
+    return float(row[index])
+
+
+def read_telemetry_csv(path: str | Path) -> Telemetry:
+    """Gimbal angles (and the altitude column's samples) from a telemetry CSV (format in the module
+    docstring), sorted by time."""
     path = Path(path)
     try:
         with path.open(newline="", encoding="utf-8-sig") as f:
@@ -80,18 +106,20 @@ def read_telemetry_csv(path: str | Path) -> list[GimbalRecord]:
     if missing:
         raise SourceError(f"telemetry CSV has no {'/'.join(missing)} column (header: {','.join(header)})",
                           where=path, fix=f"name the columns {CSV_FORMAT}")
-    records = []
+    records, altitude = [], []
     for line, row in enumerate(rows[1:], start=2):
         if not any(cell.strip() for cell in row):
             continue
         try:
-            values = {role: float(row[i]) for role, i in cols.items() if i is not None}
+            values = {role: _cell(row, i, optional=role == "altitude") for role, i in cols.items() if i is not None}
         except (ValueError, IndexError) as err:
             raise SourceError(f"line {line} is not numeric: {','.join(row)}", where=path,
                               fix=f"each row must hold numbers for {CSV_FORMAT}") from err
-        if not all(math.isfinite(v) for v in values.values()):
+        if math.isfinite(values["time_s"]) and math.isfinite(values.get("altitude", math.nan)):
+            altitude.append(AltitudeRecord(t=values["time_s"], altitude_m=values["altitude"]))
+        if not all(math.isfinite(v) for role, v in values.items() if role in ANGLE_ROLES):
             continue  # a gap in the log; sync interpolates across it
-        if any(abs(v) > FLOAT32_MAX for v in values.values()):
+        if any(abs(v) > FLOAT32_MAX for role, v in values.items() if role in ANGLE_ROLES):
             raise SourceError(f"line {line} holds a value beyond what a dataset can store (float32, "
                               f"±{FLOAT32_MAX:.3g}): {','.join(row)}", where=path,
                               fix=f"each row must hold seconds and degrees: {CSV_FORMAT}")
@@ -101,7 +129,18 @@ def read_telemetry_csv(path: str | Path) -> list[GimbalRecord]:
         raise SourceError("telemetry CSV holds no rows of finite angles under its header", where=path,
                           fix=f"write one row per sample under the header: {CSV_FORMAT}")
     records.sort(key=lambda r: r.t)
-    return records
+    altitude.sort(key=lambda r: r.t)
+    name = header[cols["altitude"]].strip() if cols["altitude"] is not None else None
+    return Telemetry(records, altitude, name)
+
+
+def read_telemetry(path: Path) -> Telemetry:
+    """A telemetry file by its suffix: a DJI ``.SRT`` (its H / rel_alt height) or a CSV."""
+    if path.suffix.lower() != ".srt":
+        return read_telemetry_csv(path)
+    entries = parse_srt_entries(path)
+    altitude = srt_altitude(entries)
+    return Telemetry(srt_gimbal(entries), altitude, SRT_HEIGHT if altitude else None)
 
 
 def find_telemetry(video: Path) -> Path | None:
@@ -130,6 +169,9 @@ class VideoSource:
         self.telemetry = Path(telemetry) if telemetry and not self.no_telemetry else None
         self._container = None
         self._gimbal: list[GimbalRecord] | None = None
+        self._altitude: list[AltitudeRecord] = []
+        self.altitude_name: str | None = None
+        """The telemetry's altitude column (or SRT field), where it has one."""
         self.gpmf = None
         """The GPMF content (``flightlog.LogContent``) when the telemetry came from the file itself."""
 
@@ -148,11 +190,12 @@ class VideoSource:
             self._container.close()
             raise SourceError("the video stream names no codec that can decode it", where=self.path,
                               fix="the file is damaged; re-copy it or re-encode it with ffmpeg")
-        for role in ("image", "gimbal", "detections", "command", "aircraft"):
+        for role in ROLES:
             if getattr(self.overrides, role, None):
                 self.close()
                 raise SourceError(f"--{role}-topic does not apply to a video file", where=self.path,
-                                  fix="a video's gimbal angles come from --telemetry FILE.csv|FILE.SRT")
+                                  fix="a video's gimbal angles and altitude come from --telemetry FILE.csv|FILE.SRT "
+                                      "(the CSV's altitude_m column, the SRT's height)")
         try:
             self._read_telemetry()
         except BaseException:
@@ -174,8 +217,8 @@ class VideoSource:
                 return
             self.telemetry = find_telemetry(Path(self.path))
         if self.telemetry is not None:
-            suffix = self.telemetry.suffix.lower()
-            self._gimbal = parse_srt(self.telemetry) if suffix == ".srt" else read_telemetry_csv(self.telemetry)
+            telemetry = read_telemetry(self.telemetry)
+            self._gimbal, self._altitude, self.altitude_name = telemetry.gimbal, telemetry.altitude, telemetry.altitude_name
 
     def close(self) -> None:
         if self._container is not None:
@@ -215,15 +258,26 @@ class VideoSource:
             rate = (len(self._gimbal) - 1) / span if span > 0 else 0.0
             topics.append(TopicInfo(name=TELEMETRY_TOPIC, msgtype=f"telemetry/{self.telemetry.suffix.lstrip('.')}",
                                     count=len(self._gimbal), rate_hz=rate, role="gimbal" if self._gimbal else None,
-                                    why=f"gimbal angles from {self.telemetry}" if self._gimbal
-                                    else f"{self.telemetry} holds no gimbal angles"))
+                                    why=(f"gimbal angles from {self.telemetry}" if self._gimbal
+                                         else f"{self.telemetry} holds no gimbal angles") + self._altitude_why()))
         return topics
 
     def selection(self) -> dict[str, str | None]:
         if self.gpmf is not None:
             return {**self.gpmf.selection(), "image": VIDEO_TOPIC}
         return {"image": VIDEO_TOPIC, "gimbal": TELEMETRY_TOPIC if self._gimbal else None,
-                "detections": None, "command": None}
+                "detections": None, "command": None, **({"altitude": TELEMETRY_TOPIC} if self._altitude else {})}
+
+    def _altitude_why(self) -> str:
+        if self._altitude:
+            return f"; altitude from its {self.altitude_name} column" if self.altitude_name != SRT_HEIGHT else \
+                f"; altitude from its {SRT_HEIGHT} height"
+        return "; no altitude column (altitude_m, rel_alt_m, height_m)" if self.telemetry.suffix.lower() != ".srt" \
+            else "; no height (H, rel_alt)"
+
+    def altitude(self) -> list[AltitudeRecord]:
+        """The telemetry's relative altitude samples (metres), if it has them."""
+        return list(self._altitude)
 
     @property
     def notes(self) -> list[str]:
