@@ -1,5 +1,6 @@
 """`flightrl ingest SOURCE --out DATASET_DIR`: a flight recording into a LeRobot v3.0 dataset
-(`flightrl ingest SRC [SRC ...] | DIR --out DATASET_DIR [--append]`: many, `flightrl.ingest.fleet`)."""
+(`flightrl ingest SRC [SRC ...] | DIR --out DATASET_DIR [--append] [--jobs N] [--address RAY]`: many, as Ray
+tasks, `flightrl.ingest.fleet`)."""
 
 from __future__ import annotations
 
@@ -36,7 +37,9 @@ and flight log with a video of the same name beside it, found under it), and eac
 ingested, then all are combined with lerobot's own aggregate_datasets into one dataset whose
 every frame carries its flight's id. A flight that fails is named with its reason and the
 others still land (exit 1); --append adds flights to an existing dataset, skipping those
-already in it (same sha256), and replaces it only when the new one is complete."""
+already in it (same sha256), and replaces it only when the new one is complete. The flights
+run as Ray tasks, --jobs at a time (one per core by default; a local Ray is started, or
+--address joins a cluster); --jobs 1 ingests them one after another without Ray."""
 
 DETECTORS = ("log", "pad", "yolo", "track", "none")
 
@@ -82,6 +85,13 @@ def add_arguments(p) -> None:
     p.add_argument("--append", action="store_true",
                    help="add the flights to the dataset at --out (made if missing), skipping those already in it "
                         "(by sha256); the old dataset stays as it was until the new one is complete")
+    p.add_argument("--jobs", type=int, metavar="N",
+                   help="many flights: flights ingested at once, as Ray tasks (default: one per core, or per CPU "
+                        "of the --address cluster); 1 ingests them one after another in this process, without Ray")
+    p.add_argument("--address", metavar="RAY",
+                   help="many flights: join this Ray cluster (ray.init address, e.g. 10.0.0.5:6379) instead of "
+                        "starting a local Ray; every node needs flightrl and must see the recordings and --out at the "
+                        "same paths")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -187,7 +197,8 @@ def run_many(args) -> int:
     already there), 1 some failed (the others landed; each failure named with its reason)."""
     from flightrl.ingest.fleet import ingest_many
 
-    result = ingest_many(args.source, args.out, options_from_args(args), append=args.append)
+    result = ingest_many(args.source, args.out, options_from_args(args), append=args.append, jobs=args.jobs,
+                         address=args.address)
     landed, skipped, failed = (result.with_status(s) for s in ("landed", "skipped", "failed"))
     if result.metadata is not None:
         meta = result.metadata

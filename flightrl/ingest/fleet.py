@@ -12,19 +12,23 @@ metadata gets one record per flight and the episodes of each; the result is move
 step (`move_folder_into_place`, an atomic exchange over an existing dataset), all under ``out``'s
 `OutLock`. Until that step the old dataset at ``out`` is untouched and valid.
 
-A dataset holds one camera: a flight whose fps, camera size, field of view, altitude, gimbal limits or
+A dataset holds one image size and one clock: a flight whose fps, camera size, gimbal limits or
 aircraft-attitude feature differ from the dataset's (the existing dataset's, else the first flight's to
-land) fails with a reason naming the flag that would make them agree.
+land) fails with a reason naming the flag that would make them agree. Altitude and field of view may
+differ: they are kept per flight, and the replay env flies each episode at its own flight's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
+import itertools
 import os
 import shutil
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Container, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -154,23 +158,22 @@ def _camera_of(root: Path) -> dict:
     meta = FlightMetadata.load(root)
     features = read_info(root).get("features", {})
     return {"fps": float(meta.sync.fps), "size": (meta.camera.width, meta.camera.height),
-            "hfov": float(meta.camera.hfov_deg), "altitude": float(meta.altitude_m),
             "gimbal": (meta.gimbal.pitch_min_deg, meta.gimbal.pitch_max_deg, meta.gimbal.max_rate_dps),
             "aircraft": schema.AIRCRAFT in features, "flight_id": schema.FLIGHT_ID in features}
 
 
 def mismatch(flight: dict, dataset: dict) -> str | None:
-    """Why a flight cannot join a dataset (one camera, one clock, one feature set), naming the fix; or None."""
+    """Why a flight cannot join a dataset (one image size, one clock, one gimbal, one feature set), naming the
+    fix; or None."""
     if flight["fps"] != dataset["fps"]:
         return (f"{flight['fps']:g} fps, the dataset's flights {dataset['fps']:g} fps: pass --fps "
                 f"{dataset['fps']:g} to resample every flight to one rate")
     if flight["size"] != dataset["size"]:
         return (f"camera {flight['size'][0]}×{flight['size'][1]}, the dataset's {dataset['size'][0]}×"
                 f"{dataset['size'][1]}: a dataset holds one camera size; ingest it into a dataset of its own")
-    for key, what in (("hfov", "field of view --hfov"), ("altitude", "--altitude"),
-                      ("gimbal", "gimbal limits and maximum rate (--profile)")):
-        if flight[key] != dataset[key]:
-            return f"{key} {flight[key]}, the dataset's {dataset[key]}: give every flight the same {what}"
+    if flight["gimbal"] != dataset["gimbal"]:
+        return (f"gimbal {flight['gimbal']}, the dataset's {dataset['gimbal']}: give every flight the same gimbal "
+                "limits and maximum rate (--profile)")
     if flight["aircraft"] != dataset["aircraft"]:
         has = "has" if flight["aircraft"] else "has no"
         return (f"it {has} aircraft attitude ({schema.AIRCRAFT}), the dataset's flights the opposite: "
@@ -182,13 +185,15 @@ def mismatch(flight: dict, dataset: dict) -> str | None:
 
 
 def ingest_many(sources: Sequence[str | Path], out: str | Path, options=None, *, append: bool = False,
+                jobs: int | None = None, address: str | None = None,
                 say: Callable[[str], None] | None = None) -> FleetResult:
     """Ingest every recording of ``sources`` (files, bag folders, folders to search) into one dataset at ``out``.
 
     ``options``: the `IngestOptions` every flight is ingested with (``overwrite`` replaces an existing
     dataset; ``repo_id`` names the combined one). ``append``: add to the dataset at ``out`` (made if
-    missing), skipping flights whose source sha256 it already holds. ``say``: where the progress lines
-    go (stderr). Raises FlightrlError for bad usage (nothing found, ``out`` exists without ``append`` or
+    missing), skipping flights whose source sha256 it already holds. ``jobs``: flights ingested at once,
+    as Ray tasks (None: the cores of local Ray, or of the cluster at ``address``; 1, or one flight: one
+    after another in this process, no Ray). ``say``: where the per-flight lines go (stderr). Raises FlightrlError for bad usage (nothing found, ``out`` exists without ``append`` or
     ``overwrite``, a dataset made before flight ids); a flight's failure is in the result instead.
     """
     from flightrl.ingest.pipeline import IngestOptions
@@ -198,6 +203,9 @@ def ingest_many(sources: Sequence[str | Path], out: str | Path, options=None, *,
     if append and options.overwrite:
         raise ConfigError("--append adds to the dataset, --overwrite replaces it", where="--append",
                           fix="pass one of them")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs {jobs}: at least one flight must run at a time", where="--jobs",
+                          fix="pass --jobs 1 or more, or leave it out for one flight per core")
     if options.topics.video or options.topics.telemetry:
         raise ConfigError("--video and --telemetry name one flight's files; with many flights they would be a guess",
                           where="--video/--telemetry",
@@ -216,7 +224,7 @@ def ingest_many(sources: Sequence[str | Path], out: str | Path, options=None, *,
         work = partial_path(out)
         work.mkdir()
         try:
-            parts = _ingest_each(recordings, work, options, existing, result, say)
+            parts = _ingest_each(recordings, work, options, existing, result, say, jobs=jobs, address=address)
             if parts:
                 result.metadata = _combine(parts, out, work, options, existing)
         finally:
@@ -245,47 +253,204 @@ def _check_existing(out: Path, append: bool, overwrite: bool):
     return meta
 
 
-def _ingest_each(recordings: list[Recording], work: Path, options, existing, result: FleetResult,
-                 say) -> list[Path]:
-    """Each recording through the one-flight pipeline into ``work``; the datasets that landed, in order."""
+NOTE_LINES = 20
+"""At most this many lines of what one flight's ingest printed (notes, warnings) are passed on."""
+
+
+@dataclass
+class FlightDone:
+    """What one flight's task hands back to the driver: a few numbers and words, never frames, so the
+    driver's memory does not grow with the fleet (the frames stay in the flight's part folder)."""
+
+    status: str
+    """landed | known (its sha256 is in the dataset already) | failed."""
+    sha256: str = ""
+    reason: str = ""
+    frames: int = 0
+    episodes: int = 0
+    seconds: float = 0.0
+    camera: dict | None = None
+    """``_camera_of`` its part folder, for the driver's one-camera check."""
+    notes: list[str] = field(default_factory=list)
+    """What its ingest printed (a damaged JPEG, a source's warning): a Ray worker's output reaches no terminal."""
+
+
+def ingest_flight(rec: Recording, part: str, options, known: Container[str], cwd: str | None = None) -> FlightDone:
+    """One flight through the one-flight pipeline into ``part``: the body of each Ray task, and of the
+    in-process run (``--jobs 1``), so both give the same dataset.
+
+    ``known``: the sha256s the dataset holds already (the flight is then not ingested). ``cwd``: the
+    driver's folder, so a relative recording path reads, and is recorded, as the user wrote it.
+    Every failure comes back as a ``failed`` FlightDone with its reason: one flight never costs the others.
+    """
     from flightrl.ingest.pipeline import ingest, sha256_of
 
+    if cwd and os.path.isdir(cwd) and os.getcwd() != cwd:
+        os.chdir(cwd)  # a Ray worker of a cluster may start elsewhere
+    started, done, printed = time.perf_counter(), FlightDone("failed"), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+            done.sha256 = sha256_of(rec.path)
+            if done.sha256 in known:
+                done.status = "known"
+            else:
+                topics = dataclasses.replace(options.topics, video=str(rec.video) if rec.video else None)
+                result = ingest(rec.path, part, dataclasses.replace(options, topics=topics, overwrite=False,
+                                                                    repo_id=None, progress=False))
+                done.camera = _camera_of(Path(part))
+                done.status, done.frames, done.episodes = "landed", result.frames, result.episodes
+    except FlightrlError as err:
+        done.reason = err.one_line()
+        if err.where == str(rec.path):  # the summary names the recording already
+            done.reason = f"{err.message} ({err.fix})" if err.fix else err.message
+    except Exception as err:  # noqa: BLE001 - one flight's crash must not cost the others
+        done.reason = f"{type(err).__name__}: {reason(err)}"
+    done.notes = [line for line in printed.getvalue().splitlines() if line.strip()][-NOTE_LINES:]
+    done.seconds = time.perf_counter() - started
+    return done
+
+
+def _ingest_each(recordings: list[Recording], work: Path, options, existing, result: FleetResult, say, *,
+                 jobs: int | None = None, address: str | None = None) -> list[Path]:
+    """Each recording through the one-flight pipeline into ``work`` (as Ray tasks, or here with one job);
+    the datasets that landed, in the order of ``recordings``.
+
+    The tasks finish in any order; their outcomes are settled in the flights' order, so the skip of a
+    flight named twice, the one-camera reference (the first flight to land) and the dataset are the
+    same whatever ``jobs`` is.
+    """
     known = {r.source.sha256: r.source.path for r in existing.records()} if existing is not None else {}
     reference = _camera_of(result.out) if existing is not None else None
+    tasks = [(i, rec, str(work / f"flight-{i:04d}")) for i, rec in enumerate(recordings)]
     parts: list[Path] = []
-    for i, rec in enumerate(recordings):
-        started, tag = time.perf_counter(), f"[{i + 1}/{len(recordings)}] {rec.path}"
-        outcome = FlightOutcome(rec, "failed")
-        result.outcomes.append(outcome)
-        try:
-            sha = sha256_of(rec.path)
-            if sha in known:
-                outcome.status, outcome.reason = "skipped", f"already in {result.out.name} (sha256 {sha[:12]}…, " \
-                                                            f"from {known[sha]})"
-                say(f"{tag}: skipped, {outcome.reason}")
-                continue
-            part = work / f"flight-{i:04d}"
-            topics = dataclasses.replace(options.topics, video=str(rec.video) if rec.video else None)
-            done = ingest(rec.path, part, dataclasses.replace(options, topics=topics, overwrite=False, repo_id=None))
-            camera = _camera_of(part)
-            why = mismatch(camera, reference) if reference is not None else None
-            if why is not None:
-                shutil.rmtree(part, ignore_errors=True)
-                raise DatasetError(why, where=rec.path)
-            reference = reference or camera
-            known[sha] = str(rec.path)
-            parts.append(part)
-            outcome.status, outcome.frames, outcome.episodes = "landed", done.frames, done.episodes
-        except FlightrlError as err:
-            outcome.reason = err.one_line()
-            if err.where == str(rec.path):  # the summary names the recording already
-                outcome.reason = f"{err.message} ({err.fix})" if err.fix else err.message
-        except Exception as err:  # noqa: BLE001 - one flight's crash must not cost the others
-            outcome.reason = f"{type(err).__name__}: {reason(err)}"
-        outcome.seconds = time.perf_counter() - started
-        say(f"{tag}: {outcome.frames} frames, {outcome.episodes} episode(s), {outcome.seconds:.1f} s"
-            if outcome.status == "landed" else f"{tag}: FAILED: {outcome.reason}")
+    finished = contextlib.closing(_run_flights(tasks, options, known, jobs, address))
+    with _fleet_bar(len(recordings), options.progress) as bar, finished as each:
+        report = _writer_beside(bar, say)
+        for i, done in _in_order(each):
+            rec, part = recordings[i], Path(tasks[i][2])
+            outcome = _settle(done, rec, part, known, reference, result.out.name)
+            result.outcomes.append(outcome)
+            if outcome.status == "landed":
+                reference, known[done.sha256] = reference or done.camera, str(rec.path)
+                parts.append(part)
+            for note in done.notes:
+                report(note)
+            report(_flight_line(f"[{i + 1}/{len(recordings)}] {rec.path}", outcome))
+            bar.update(1)
+            bar.set_postfix_str(f"{sum(o.frames for o in result.outcomes)} frames", refresh=True)
     return parts
+
+
+def _settle(done: FlightDone, rec: Recording, part: Path, known: dict, reference: dict | None,
+            name: str) -> FlightOutcome:
+    """One finished flight's outcome against the flights settled before it: skipped when its sha256 is
+    in the dataset or landed earlier in this run, failed when its camera differs from the dataset's
+    (its part folder then removed), else landed."""
+    outcome = FlightOutcome(rec, "failed", done.reason, seconds=done.seconds)
+    if done.status == "failed":
+        return outcome
+    if done.sha256 in known:  # in the dataset already (then the task did not ingest it), or named twice
+        if done.status == "landed":
+            shutil.rmtree(part, ignore_errors=True)
+        outcome.status = "skipped"
+        outcome.reason = f"already in {name} (sha256 {done.sha256[:12]}…, from {known[done.sha256]})"
+        return outcome
+    why = mismatch(done.camera, reference) if reference is not None else None
+    if why is not None:
+        shutil.rmtree(part, ignore_errors=True)
+        outcome.reason = why
+        return outcome
+    outcome.status, outcome.frames, outcome.episodes = "landed", done.frames, done.episodes
+    return outcome
+
+
+def _flight_line(tag: str, outcome: FlightOutcome) -> str:
+    """The one line a flight gets on stderr when it is settled."""
+    if outcome.status == "landed":
+        return f"{tag}: {outcome.frames} frames, {outcome.episodes} episode(s), {outcome.seconds:.1f} s"
+    if outcome.status == "skipped":
+        return f"{tag}: skipped, {outcome.reason}"
+    return f"{tag}: FAILED: {outcome.reason}"
+
+
+def _fleet_bar(flights: int, enabled: bool):
+    """One bar for the whole run (flights settled, frames landed so far) on stderr, rather than one per
+    flight: flights ingested side by side would draw over each other's bars."""
+    from tqdm import tqdm
+
+    return tqdm(total=flights, unit="flight", desc="ingest", disable=not enabled, file=sys.stderr,
+                dynamic_ncols=True, leave=False)
+
+
+def _writer_beside(bar, say) -> Callable[[str], None]:
+    """``say``, with the bar cleared while the line is written and drawn again below it."""
+    if bar.disable:
+        return say
+
+    def write(line: str) -> None:
+        with bar.external_write_mode(file=sys.stderr):
+            say(line)
+
+    return write
+
+
+def _in_order(finished):
+    """``(index, value)`` pairs arriving in any order, given back in index order (holding the few that
+    came early: small outcomes, never frames)."""
+    early, due = {}, 0
+    for index, value in finished:
+        early[index] = value
+        while due in early:
+            yield due, early.pop(due)
+            due += 1
+
+
+def _run_flights(tasks: list, options, known: dict, jobs: int | None, address: str | None):
+    """``(index, FlightDone)`` of every task as it finishes: here one after another with one job (or
+    one flight: Ray's start-up would cost more than it saves), else as Ray tasks.
+
+    Here each flight is ingested only once the one before it is settled, so it sees ``known`` as it is
+    then (a flight named twice is not ingested twice); Ray's tasks get the sha256s the dataset held.
+    """
+    jobs = min(jobs, len(tasks)) if jobs is not None else None
+    if jobs == 1 or len(tasks) == 1:
+        return ((i, ingest_flight(rec, part, options, known)) for i, rec, part in tasks)
+    return _on_ray(tasks, options, frozenset(known), jobs, address)
+
+
+def _on_ray(tasks: list, options, known: frozenset[str], jobs: int | None, address: str | None):
+    """The flights as Ray tasks, ``jobs`` at a time (default: local Ray's cores, or the cluster's), in
+    the flights' order, so the first results to be settled come first.
+
+    A task is not retried: a flight that killed its worker would most likely kill the next one too
+    (a rerun with ``--append`` picks it up). A worker that dies is that flight's failure, with its reason.
+    """
+    import ray
+
+    from flightrl.raytasks import start_ray, task_failure
+
+    started = start_ray(address, None if address else min(jobs or os.cpu_count() or 1, len(tasks)),
+                        fix="pass --jobs 1 to ingest the flights one after another without Ray")
+    try:
+        cores = int(ray.cluster_resources().get("CPU", 1))
+        jobs = max(1, min(jobs or cores, len(tasks)))
+        remote = ray.remote(num_cpus=1, max_retries=0)(ingest_flight)
+        shared, cwd, queue, pending = (ray.put(options), ray.put(known)), os.getcwd(), iter(tasks), {}
+        while True:
+            for i, rec, part in itertools.islice(queue, jobs - len(pending)):
+                pending[remote.remote(rec, part, *shared, cwd)] = i
+            if not pending:
+                break
+            [ready], _ = ray.wait(list(pending), num_returns=1)
+            i = pending.pop(ready)
+            try:
+                done = ray.get(ready)
+            except Exception as err:  # noqa: BLE001 - its worker died, or Ray lost it: that flight failed
+                done = FlightDone("failed", reason=task_failure(err))
+            yield i, done
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def _combine(parts: list[Path], out: Path, work: Path, options, existing):

@@ -40,8 +40,9 @@ from typing import Any
 import numpy as np
 
 from flightrl.configs import with_overrides
-from flightrl.errors import ConfigError, reason
+from flightrl.errors import ConfigError
 from flightrl.fileio import holding_out_lock, write_json_atomic, write_text_atomic
+from flightrl.raytasks import RAY_FIX, start_ray
 from flightrl.train import paper
 
 TRIALS_DIR = "trials"
@@ -336,27 +337,6 @@ def claim_out_folder(out: Path, settings: dict[str, Any]) -> None:
     _write_json(marker, settings)
 
 
-def start_ray(address: str | None, num_cpus: int | None) -> bool:
-    """Start (or join) Ray quietly; False when the caller had it running already (then we leave it up)."""
-    import logging
-
-    import ray
-
-    if ray.is_initialized():
-        return False
-    try:
-        if address:
-            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
-        else:
-            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
-    except Exception as err:  # noqa: BLE001 - Ray raises a bare Exception for a startup timeout
-        # e.g. "The current node timed out during startup" (Ray waits 30 s for its raylet) on an overloaded machine
-        raise ConfigError(f"Ray did not start ({reason(err)})", where=address or "local Ray",
-                          fix="run again when the machine is less loaded, or pass --address of a running Ray "
-                              "cluster; finished trials are kept") from err
-    return True
-
-
 def run_trials(specs: list[TrialSpec], cfg: ReproduceConfig, trial_fn: Callable, log: Callable) -> tuple[list, dict]:
     """Run ``specs`` as Ray tasks (retried on worker death or exception); (finished names, failures)."""
     import ray
@@ -390,7 +370,7 @@ def reproduce(cfg: ReproduceConfig, *, trial_fn: Callable = run_trial, log: Call
     budget, out = BUDGETS[cfg.budget], Path(cfg.out)
     claim_out_folder(out, {"budget": cfg.budget, "dataset": str(Path(cfg.dataset).resolve()), "seed": cfg.seed})
     already = {p.parent.name for p in (out / TRIALS_DIR).glob(f"*/{DONE_FILE}")}
-    started_ray = start_ray(cfg.address, cfg.num_cpus)
+    started_ray = start_ray(cfg.address, cfg.num_cpus, fix=f"{RAY_FIX}; finished trials are kept")
     try:
         base = base_matrix(budget, cfg.seed)
         log(f"stage 1: PID and RLc 1-8 ({budget.train_steps} env steps each, budget {budget.name})")
