@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import json
 
 import numpy as np
 import pytest
@@ -186,12 +187,18 @@ def test_vector_env_snapshot_resumes_the_same_flights(both):
 
 
 @pytest.mark.slow
-def test_eval_reports_all_flights_then_each(both):
+def test_eval_reports_all_flights_then_each(both, tmp_path):
+    out = tmp_path / "eval.json"
     rc, text = cli("eval", "--controller", "ibvs", "--dataset", both.root, "--episodes", 2, "--per-flight",
-                   "--episode-steps", 20)
+                   "--episode-steps", 20, "--json", out)
     assert rc == 0, text
     assert "all 2 flights" in text and text.count("wind continuous, path square") == 3
     assert ", low.bag" in text and ", high.bag" in text
+    rows = json.loads(out.read_text())
+    assert [(r["flights"], r["one_flight"]) for r in rows] == [("all 2 flights", False), ("low.bag", True),
+                                                               ("high.bag", True)]
+    low, high = (r["total_error_m"] for r in rows[1:])
+    assert high > low  # the same seeds flown higher: the same pixel errors are more metres on the ground
     rc, text = cli("eval", "--controller", "ibvs", "--dataset", both.root, "--held-out", "--episodes", 1)
     assert rc == 2 and "--held-out needs a --policy run" in text
 

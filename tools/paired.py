@@ -2,6 +2,7 @@
 
     .venv/bin/python tools/paired.py eval_s0.json eval_s1.json eval_s2.json --baseline pid-ff
     .venv/bin/python tools/paired.py eval_*.json --baseline pid-ff --metric total_error_m --markdown
+    .venv/bin/python tools/paired.py eval.json --baseline pid-ff --pool-flights   # eval --per-flight, pooled
 
 Every controller of every file is compared with ``--baseline`` of the same file, wind and path: the
 episodes of one eval share seeds, paths and wind step for step (flightrl.train.evaluate), so the
@@ -25,12 +26,18 @@ sys.path.insert(0, str(ROOT))
 from flightrl.train.evaluate import ci95_half_width  # noqa: E402
 
 
+def _key(result: dict) -> tuple:
+    """What makes two results comparable episode by episode: the same wind, path, seeds and test flights
+    (`flightrl eval --per-flight` gives one result per flight beside the one over all of them)."""
+    return result["wind"], result["path"], result["seed"], result.get("flights", "")
+
+
 def paired_rows(results: list[dict], baseline: str, metric: str, label: str = "") -> list[dict]:
     """One row per non-baseline result: its mean, the baseline's, ratio and the paired difference ± CI."""
-    base = {(r["wind"], r["path"], r["seed"]): r for r in results if r["controller"] == baseline}
+    base = {_key(r): r for r in results if r["controller"] == baseline}
     rows = []
     for r in results:
-        key = (r["wind"], r["path"], r["seed"])
+        key = _key(r)
         if r["controller"] == baseline or key not in base:
             continue
         ours = np.asarray(r["per_episode"][metric], np.float64)
@@ -38,8 +45,34 @@ def paired_rows(results: list[dict], baseline: str, metric: str, label: str = ""
         if ours.shape != theirs.shape:
             raise SystemExit(f"{label}: {r['controller']} has {ours.size} episodes, {baseline} {theirs.size}")
         diff = ours - theirs
-        rows.append({"file": label, "wind": r["wind"], "path": r["path"], "controller": r["controller"],
+        rows.append({"file": label, "wind": r["wind"], "path": r["path"], "flights": r.get("flights", ""),
+                     "controller": r["controller"],
                      "value": float(ours.mean()), "baseline": float(theirs.mean()),
+                     "ratio": float(ours.mean() / theirs.mean()), "diff": float(diff.mean()),
+                     "diff_ci95": ci95_half_width(diff), "episodes": int(ours.size)})
+    return rows
+
+
+def pooled_rows(results: list[dict], baseline: str, metric: str, label: str = "") -> list[dict]:
+    """`flightrl eval --per-flight` results pooled: per (wind, path, controller), the per-episode differences
+    against the baseline on the same flight and seeds, over every flight flown alone. With many flights a
+    mixed test draws a flight per episode, whose spread (their altitudes differ) swamps a few episodes'
+    mean; pooling the per-flight runs pairs each episode with the baseline's on its own flight."""
+    groups: dict[tuple, list] = {}
+    for r in results:
+        if not r.get("one_flight"):
+            continue
+        groups.setdefault((r["wind"], r["path"], r["controller"]), []).append(r)
+    base = {_key(r): r for r in results if r["controller"] == baseline and r.get("one_flight")}
+    rows = []
+    for (wind, path, controller), runs in groups.items():
+        if controller == baseline or not all(_key(r) in base for r in runs):
+            continue
+        ours = np.concatenate([np.asarray(r["per_episode"][metric], np.float64) for r in runs])
+        theirs = np.concatenate([np.asarray(base[_key(r)]["per_episode"][metric], np.float64) for r in runs])
+        diff = ours - theirs
+        rows.append({"file": label, "wind": wind, "path": path, "flights": f"{len(runs)} flights pooled",
+                     "controller": controller, "value": float(ours.mean()), "baseline": float(theirs.mean()),
                      "ratio": float(ours.mean() / theirs.mean()), "diff": float(diff.mean()),
                      "diff_ci95": ci95_half_width(diff), "episodes": int(ours.size)})
     return rows
@@ -52,23 +85,29 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--metric", default="total_error_m")
     p.add_argument("--target", type=float, default=0.8, help="the ratio to reach (shown as reached / not)")
     p.add_argument("--markdown", action="store_true", help="print a markdown table")
+    p.add_argument("--pool-flights", action="store_true",
+                   help="one comparison per wind, path and controller over the per-flight results of "
+                        "`flightrl eval --per-flight` (each episode paired on its own flight)")
     args = p.parse_args(argv)
+    compare = pooled_rows if args.pool_flights else paired_rows
     rows = []
     for path in args.files:
-        rows += paired_rows(json.loads(path.read_text()), args.baseline, args.metric, path.stem)
+        rows += compare(json.loads(path.read_text()), args.baseline, args.metric, path.stem)
     if not rows:
         print(f"no result to compare with {args.baseline!r}", file=sys.stderr)
         return 1
     if args.markdown:
-        print(f"| wind | path | run | {args.metric} | {args.baseline} | ratio | paired diff ± 95% CI |")
-        print("|---|---|---|---|---|---|---|")
-    for r in sorted(rows, key=lambda r: (r["wind"], r["path"], r["file"])):
+        print(f"| wind | path | flights | run | controller | {args.metric} | {args.baseline} | ratio | "
+              "paired diff ± 95% CI |")
+        print("|---|---|---|---|---|---|---|---|---|")
+    for r in sorted(rows, key=lambda r: (r["wind"], r["path"], r["flights"], r["file"], r["controller"])):
         reached = "reached" if r["ratio"] <= args.target else f"target {args.target:.2f}: not reached"
         if args.markdown:
-            print(f"| {r['wind']} | {r['path']} | {r['file']} | {r['value']:.1f} | {r['baseline']:.1f} | "
+            print(f"| {r['wind']} | {r['path']} | {r['flights']} | {r['file']} | {r['controller']} | {r['value']:.1f} | "
+                  f"{r['baseline']:.1f} | "
                   f"{r['ratio']:.3f} | {r['diff']:+.1f} ± {r['diff_ci95']:.1f} |")
         else:
-            print(f"{r['wind']:10s} {r['path']:8s} {r['file']:14s} {r['controller']:18s} {r['value']:7.1f} vs "
+            print(f"{r['wind']:10s} {r['path']:8s} {r['flights'][:20]:20s} {r['file']:14s} {r['controller']:18s} {r['value']:7.1f} vs "
                   f"{r['baseline']:7.1f}  ratio {r['ratio']:.3f}  diff {r['diff']:+6.1f} ± {r['diff_ci95']:.1f}  "
                   f"({r['episodes']} episodes; {reached})")
     return 0

@@ -91,6 +91,7 @@ def run(args) -> int:
                     bar.close()
                 for row in rows if label is not None else ():
                     row["flights"] = label
+                    row["one_flight"] = weights is not None and sum(w > 0 for w in weights.values()) == 1  # --per-flight
                 print(format_table(rows))
                 print()
                 results += rows

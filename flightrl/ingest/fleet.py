@@ -322,6 +322,9 @@ def _ingest_each(recordings: list[Recording], work: Path, options, existing, res
     known = {r.source.sha256: r.source.path for r in existing.records()} if existing is not None else {}
     reference = _camera_of(result.out) if existing is not None else None
     tasks = [(i, rec, str(work / f"flight-{i:04d}")) for i, rec in enumerate(recordings)]
+    # One encoder thread a flight, whatever --jobs: the flights fill the cores, and the videos (whose bytes
+    # depend on the encoder's thread count) are then the same with --jobs 1 and --jobs N.
+    options = dataclasses.replace(options, encoder_threads=1)
     parts: list[Path] = []
     finished = contextlib.closing(_run_flights(tasks, options, known, jobs, address))
     with _fleet_bar(len(recordings), options.progress) as bar, finished as each:
@@ -479,8 +482,15 @@ def _combine(parts: list[Path], out: Path, work: Path, options, existing):
 
 
 def aggregate(roots: list[Path], dest: Path, repo_id: str) -> None:
-    """lerobot's ``aggregate_datasets`` of the datasets at ``roots`` into a new one at ``dest`` (offline)."""
+    """lerobot's ``aggregate_datasets`` of the datasets at ``roots`` into a new one at ``dest`` (offline).
+
+    Each flight's video stays a file of its own (``concatenate_videos=False``, where the installed lerobot
+    has it): appending flight after flight to one file re-muxes the whole file each time, which for 20
+    one-minute 960×480 flights cost more than a flight's ingest. A dataset with a video file per flight is
+    an ordinary LeRobot v3.0 dataset (its episodes table says which file holds each episode).
+    """
     import contextlib
+    import inspect
     import io
 
     from lerobot.datasets.aggregate import aggregate_datasets
@@ -491,5 +501,7 @@ def aggregate(roots: list[Path], dest: Path, repo_id: str) -> None:
     quiet_lerobot()
     # its tqdm bars ("Copy data and videos") would print between flightrl's progress lines
     with _hub_offline(), contextlib.redirect_stderr(io.StringIO()):
+        separate = {"concatenate_videos": False} if "concatenate_videos" in \
+            inspect.signature(aggregate_datasets).parameters else {}
         aggregate_datasets(repo_ids=[f"local/{r.name}" for r in roots], aggr_repo_id=repo_id, roots=list(roots),
-                           aggr_root=dest)
+                           aggr_root=dest, **separate)

@@ -364,6 +364,9 @@ class IngestOptions:
     """Replace an existing dataset at ``out``."""
     progress: bool = True
     """Show a progress bar on stderr."""
+    encoder_threads: int | None = None
+    """Threads of the video encoder; None: the encoder's own choice (about one per core). The fleet ingest
+    gives each of its flights 1, for its flights already fill the cores."""
 
     def __post_init__(self):
         if self.topics is None:  # None: detect every topic, as the default does
@@ -595,7 +598,7 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
     flight_id = flight_id_of(source.sha256)
     with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=options.repo_id, task=task,
                        overwrite=options.overwrite, lock=lock, aircraft=sync.aircraft is not None,
-                       flight_id=flight_id) as writer, \
+                       flight_id=flight_id, encoder_threads=options.encoder_threads) as writer, \
             _progress_bar(sync.num_frames, options.progress) as bar:
         if getattr(targets.detector, "one_target", False):  # --detector track: a pass over the flight first
             frames = in_row_order(read_images_again(*image_source(src, source_path, topics)), sync.frame_index)
