@@ -223,3 +223,25 @@ def test_append_to_a_dataset_written_before_flight_ids_is_refused(recordings, tm
     out = make_dataset(tmp_path / "ds", episodes=(10,), width=32, height=24)  # no flight_id feature
     rc, _, err = ingest(recordings[0] / "a.bag", "--out", out, "--append")
     assert rc == 2 and "before flights had ids" in err and validate_dataset(out, load_with_lerobot=False).ok
+
+
+def test_a_sha256_is_computed_again_when_the_file_changes(tmp_path):
+    """The fleet asks for a flight's sha256 twice (to skip it, then for its metadata), so the process keeps
+    it; a file rewritten in place (same size, new content) must not keep its old one, nor a folder whose file
+    changed."""
+    import hashlib
+    import os
+
+    bag = tmp_path / "a.bag"
+    bag.write_bytes(b"first flight")
+    first = sha256_of(bag)
+    assert first == hashlib.sha256(b"first flight").hexdigest() == sha256_of(bag)
+    bag.write_bytes(b"other flight")  # the same size
+    os.utime(bag, ns=(bag.stat().st_atime_ns, bag.stat().st_mtime_ns + 1_000_000))  # a later write, however fast
+    assert sha256_of(bag) == hashlib.sha256(b"other flight").hexdigest()
+    folder = tmp_path / "ros2"
+    folder.mkdir()
+    (folder / "metadata.yaml").write_text("a")
+    before = sha256_of(folder)
+    (folder / "data.mcap").write_bytes(b"x")
+    assert sha256_of(folder) != before

@@ -52,15 +52,23 @@ def source_frames() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return images, state, target, action * FPS
 
 
-def write(out: Path) -> bool:
-    """Write the test flight through DatasetWriter; whether it used the recording encoder."""
+def write(out: Path, *, reused_buffer: bool = False, handed_over: bool = False) -> bool:
+    """Write the test flight through DatasetWriter; whether it used the recording encoder.
+
+    ``reused_buffer``: every image goes through one array the caller overwrites (a camera driver's
+    buffer); else each is an array of its own. ``handed_over``: the writer's ``frames_handed_over``."""
     images, state, target, action = source_frames()
-    with DatasetWriter(out, fps=FPS, height=HEIGHT, width=WIDTH, task="track the pad") as writer:
+    buffer = np.empty_like(images[0])
+    with DatasetWriter(out, fps=FPS, height=HEIGHT, width=WIDTH, task="track the pad",
+                       frames_handed_over=handed_over) as writer:
         fast = lerobot_compat.uses_recording_encoder(writer.dataset)
         row = 0
         for n in EPISODES:
             for _ in range(n):
-                writer.add_frame(images[row], state[row], target[row], action[row])
+                if reused_buffer:
+                    buffer[...] = images[row]
+                image = buffer if reused_buffer else images[row].copy()
+                writer.add_frame(image, state[row], target[row], action[row])
                 row += 1
             writer.end_episode()
         writer.commit(make_metadata(WIDTH, HEIGHT, FPS, list(EPISODES), target))
@@ -145,6 +153,17 @@ def test_both_paths_write_nearly_the_same_frames(both):
     assert per_frame.mean() < MEAN_PIXEL_DIFF and per_frame.max() < FRAME_PIXEL_DIFF, per_frame
     for frames in (fast, public):  # and each is the source, through a lossy codec
         assert np.abs(frames - source).mean() < MEAN_PIXEL_DIFF
+
+
+def test_a_reused_buffer_is_copied_and_handed_over_frames_are_queued_as_they_are(tmp_path):
+    """The recording encoder copies each image (the caller may overwrite it at once), unless the frames are
+    handed over (ingest's fresh decodes), which must write the same video bytes without the copies."""
+    videos = {}
+    for case in ("own", "reused", "handed_over"):
+        assert write(tmp_path / case, reused_buffer=case == "reused", handed_over=case == "handed_over")
+        videos[case] = [p.read_bytes() for p in sorted((tmp_path / case).glob("videos/**/*.mp4"))]
+    assert videos["reused"] == videos["own"] == videos["handed_over"]
+    assert len(videos["own"]) == 1 and len(videos["own"][0]) > 1000
 
 
 def test_writing_leaves_embed_images_as_it_was(both):

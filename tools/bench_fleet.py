@@ -5,7 +5,7 @@ angles at 50 Hz, a ROS2 bag with MCAP storage), each with its frames in another 
 own sha256 (the fleet ingest skips a flight it holds already). Then, each a fresh `flightrl` process
 timed by the wall clock, its whole process tree's RSS sampled while it runs:
 
-  (a) one flight            `flightrl ingest flight_00 --out DS`            → frames/s
+  (a) one flight            `flightrl ingest flight_00 --out DS`            → frames/s (median of --repeat)
   (b) the fleet             `flightrl ingest flights/ --out DS --jobs J`    → frames/s, ratio to (a) (target ≥ 1.7×)
   (c) memory                peak RSS of the tree for (a), for 2 flights with --jobs J (Ray's own
                             processes, the fixed cost), and for (b): the fleet must not grow with its size
@@ -102,6 +102,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0, help="length of each flight")
     parser.add_argument("--jobs", type=int, default=2, help="--jobs of the fleet ingest")
     parser.add_argument("--keep", metavar="DIR", help="work in DIR and keep the bags and datasets")
+    parser.add_argument("--repeat", type=int, default=3, help="runs of (a), the median taken")
     args = parser.parse_args()
     if not 2 <= args.flights <= DISTINCT_FRAMES:
         parser.error(f"--flights must be 2 to {DISTINCT_FRAMES} (each flight's frames in its own order)")
@@ -119,8 +120,14 @@ def main() -> None:
                 (small / f"flight_{k:02d}").symlink_to(flights / f"flight_{k:02d}")
         for ds in ("ds_one", "ds_two", "ds_fleet"):
             shutil.rmtree(work / ds, ignore_errors=True)
-        one, rss_one = measure("(a) one", [FLIGHTRL, "ingest", str(flights / "flight_00"), "--out",
-                                           str(work / "ds_one"), "--no-progress"], work, each)
+        os.sync()  # the fleet's bags just written (GBs) must not be flushing to disk during the first run
+        ones = []
+        for k in range(args.repeat):
+            shutil.rmtree(work / "ds_one", ignore_errors=True)
+            ones.append(measure(f"(a) one #{k + 1}", [FLIGHTRL, "ingest", str(flights / "flight_00"), "--out",
+                                                      str(work / "ds_one"), "--no-progress"], work, each))
+        one, rss_one = sorted(ones)[len(ones) // 2]
+        print(f"(a) one flight, median of {len(ones)}: {one:.1f} frames/s")
         _, rss_two = measure("(c) two", [FLIGHTRL, "ingest", str(small), "--out", str(work / "ds_two"),
                                          "--jobs", str(args.jobs), "--no-progress"], work, 2 * each)
         fleet, rss_fleet = measure("(b) fleet", [FLIGHTRL, "ingest", str(flights), "--out", str(work / "ds_fleet"),

@@ -183,11 +183,13 @@ def reset_checks() -> None:
 # --- creating a dataset ------------------------------------------------------------------------
 
 
-def create_dataset(*, root: Path, fps: int, streaming: bool, encoder_threads: int | None, **create_kwargs):
+def create_dataset(*, root: Path, fps: int, streaming: bool, encoder_threads: int | None, handed_over: bool = False,
+                   **create_kwargs):
     """``LeRobotDataset.create`` writing into ``root``, with the recording encoder where it can be used.
 
     ``streaming=False``, or a lerobot the recording encoder does not fit, gives lerobot's own
-    path: ``streaming_encoding=False``, video encoded at ``save_episode``.
+    path: ``streaming_encoding=False``, video encoded at ``save_episode``. ``handed_over``: the caller
+    never writes to an image after adding it, so the recording encoder queues it without a copy.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -200,6 +202,7 @@ def create_dataset(*, root: Path, fps: int, streaming: bool, encoder_threads: in
     dataset = create(True)
     problem = install_recording_encoder(dataset, fps, encoder_threads)
     if problem is None:
+        dataset.writer._streaming_encoder.handed_over = handed_over
         return dataset
     _warn_slower(f"{problem}, so lerobot {ENCODER_FALLBACK}")
     dataset.finalize()  # nothing written yet: start again on lerobot's path
@@ -261,6 +264,8 @@ def _recording_encoder_class():
 
     class RecordingEncoder(video_utils.StreamingVideoEncoder):
         thread_class = RecordingEncoderThread
+        handed_over = False
+        """Queue the caller's images as they are (it never writes to one again) instead of copies."""
         start_episode = _start_episode
         feed_frame = _feed_frame
     return RecordingEncoder
@@ -355,7 +360,8 @@ def _start_episode(self, video_keys, temp_dir, depth_video_keys=None) -> None:
 def _feed_frame(self, video_key: str, image: np.ndarray) -> None:
     """``RecordingEncoder.feed_frame``: wait for room in the queue rather than drop the frame."""
     thread = self._threads[video_key]
-    frame = np.ascontiguousarray(image, dtype=np.uint8).copy()  # the caller may reuse its buffer
+    as_is = self.handed_over and isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.flags.c_contiguous
+    frame = image if as_is else np.ascontiguousarray(image, dtype=np.uint8).copy()  # else the caller may reuse it
     while True:
         if not thread.is_alive():
             try:

@@ -66,12 +66,12 @@ class DatasetWriter:
     def __init__(self, out: str | Path, *, fps: float, height: int, width: int, repo_id: str | None = None,
                  task: str = "track the target", overwrite: bool = False, encoder=None,
                  streaming: bool = True, encoder_threads: int | None = None, lock: OutLock | None = None,
-                 aircraft: bool = False, flight_id: int | None = None):
+                 aircraft: bool = False, flight_id: int | None = None, frames_handed_over: bool = False):
         self.out = Path(out).resolve()
         self.aircraft = aircraft
+        """Write the optional ``observation.aircraft`` feature (every frame then passes one)."""
         self.flight_id = flight_id
         """Every frame's ``flight_id`` feature (None: a dataset without one, as written before issue 15)."""
-        """Write the optional ``observation.aircraft`` feature (every frame then passes one)."""
         self.fps = fps
         self.height, self.width = int(height), int(width)
         self.repo_id = repo_id or f"local/{self.out.name}"
@@ -80,6 +80,9 @@ class DatasetWriter:
         self.encoder = encoder
         self.streaming = streaming
         self.encoder_threads = encoder_threads
+        self.frames_handed_over = frames_handed_over
+        """The caller never writes to an image after ``add_frame`` (each is a fresh decode), so the video
+        encoder queues it without copying it (a 960×480 frame is 1.4 MB)."""
         self.tmp = partial_path(self.out)
         self.lock = lock
         """the caller's claim on ``out`` (`flightrl.ingest.pipeline.ingest` holds it from its first check)"""
@@ -107,6 +110,7 @@ class DatasetWriter:
                 robot_type="gimbal_camera", use_videos=True, video_backend=VIDEO_BACKEND,
                 rgb_encoder=self.encoder if self.encoder is not None else encoder_config(),
                 streaming=self.streaming, encoder_threads=self.encoder_threads,
+                handed_over=self.frames_handed_over,
             )
         except BaseException as err:
             self.__exit__(type(err), err, None)

@@ -65,18 +65,31 @@ class IngestResult:
 # --- small helpers ---------------------------------------------------------------------------
 
 
+_SHA256_SEEN: dict[tuple, str] = {}
+"""sha256s this process has computed, by path and every file's size and modification time: the fleet
+ingest asks for a flight's before ingesting it, and the ingest again for its metadata (a minute of
+960×480 video is ~150 MB to read twice)."""
+
+
 def sha256_of(path: str | Path) -> str:
     """sha256 of a file, or of a folder's files (relative names and contents, in sorted order)."""
     path = Path(path)
-    digest = hashlib.sha256()
     files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    stats = [file.stat() for file in files]
+    key = (str(path.resolve()), *((str(f), st.st_size, st.st_mtime_ns) for f, st in zip(files, stats, strict=True)))
+    if key in _SHA256_SEEN:
+        return _SHA256_SEEN[key]
+    digest = hashlib.sha256()
     for file in files:
         if path.is_dir():
             digest.update(str(file.relative_to(path)).encode() + b"\0")
         with file.open("rb") as f:
             while chunk := f.read(1 << 20):
                 digest.update(chunk)
-    return digest.hexdigest()
+    if len(_SHA256_SEEN) > 256:
+        _SHA256_SEEN.clear()
+    _SHA256_SEEN[key] = digest.hexdigest()
+    return _SHA256_SEEN[key]
 
 
 def decode_frame(record: ImageRecord, where: str) -> np.ndarray:
@@ -598,7 +611,8 @@ def write_dataset(src, source_path: Path, out: Path, camera: CameraPass, sync: S
     flight_id = flight_id_of(source.sha256)
     with DatasetWriter(out, fps=sync.fps, height=height, width=width, repo_id=options.repo_id, task=task,
                        overwrite=options.overwrite, lock=lock, aircraft=sync.aircraft is not None,
-                       flight_id=flight_id, encoder_threads=options.encoder_threads) as writer, \
+                       flight_id=flight_id, encoder_threads=options.encoder_threads,
+                       frames_handed_over=True) as writer, \
             _progress_bar(sync.num_frames, options.progress) as bar:
         if getattr(targets.detector, "one_target", False):  # --detector track: a pass over the flight first
             frames = in_row_order(read_images_again(*image_source(src, source_path, topics)), sync.frame_index)
