@@ -20,7 +20,7 @@ from gymnasium.utils.env_checker import check_env
 
 from flightrl.cli import main
 from flightrl.dataset.load import load_flight
-from flightrl.dataset.metadata import DetectionStats, combine
+from flightrl.dataset.metadata import DetectionStats, combine, pool_detection_stats
 from flightrl.env.config import make_config
 from flightrl.env.detection import DetectorNoise
 from flightrl.env.flights import FlightTable, parse_flight_weights
@@ -203,12 +203,16 @@ def test_eval_reports_all_flights_then_each(both, tmp_path):
     assert rc == 2 and "--held-out needs a --policy run" in text
 
 
-def test_a_flight_without_boxes_takes_the_pooled_detector_noise(both):
-    """A flight ingested with --detector none has no detection statistics to replay: it takes the dataset's."""
+def test_a_flight_without_boxes_takes_the_detector_noise_of_the_flights_with_boxes(both):
+    """A flight ingested with --detector none has no detection statistics to replay: it takes those of the
+    flights that have boxes, not the dataset's pooled ones, which count its frames as misses."""
     records = both.metadata.records()
     blind = dataclasses.replace(records[1], detector=dataclasses.replace(records[1].detector,
                                                                          stats=DetectionStats(frames=N)))
     flight = dataclasses.replace(both, metadata=combine([records[0], blind], both.metadata.episodes))
     table = FlightTable.build(make_config(flight), flight)
     assert table.noise[0] == DetectorNoise.from_stats(records[0].detector.stats)
-    assert table.noise[1] == DetectorNoise.from_stats(flight.metadata.detector.stats) != table.noise[0]
+    assert table.noise[1] == DetectorNoise.from_stats(pool_detection_stats([records[0].detector.stats]))
+    pooled = flight.metadata.detector.stats  # the blind flight's frames are half of its misses
+    assert pooled.miss_rate > 0.5 > records[0].detector.stats.miss_rate
+    assert table.noise[1] != DetectorNoise.from_stats(pooled)

@@ -116,7 +116,7 @@ class FlightTable:
         altitude = np.array([r.altitude_m if per_flight else c.altitude_m for r in records], dtype=np.float64)
         hfov = np.array([r.camera.hfov_deg if per_flight else c.hfov_deg for r in records], dtype=np.float64)
         stats = [None] if flight is None else [flight.metadata.detector.stats] if len(records) == 1 else \
-            [_detector_stats(r, flight.metadata) for r in records]
+            [_detector_stats(r, records) for r in records]
         noise = [DetectorNoise.from_stats(s, c.detection_noise) if s is not None else DetectorNoise() for s in stats]
         center = np.array([camera.aim_point(np.array([0.0, 0.0, a]), c.nominal_yaw_deg, c.nominal_pitch_deg)[0][:2]
                            for a in altitude], dtype=np.float64)
@@ -164,10 +164,17 @@ class FlightTable:
         return cdf
 
 
-def _detector_stats(record, dataset):
+def _detector_stats(record, records):
     """A flight's detection statistics; for a flight ingested without boxes (``--detector none``: nothing to
-    replay) the dataset's, pooled over the flights that have them."""
-    return record.detector.stats if record.detector.stats.visible_frames > 0 else dataset.detector.stats
+    replay) those of the flights that have boxes, pooled. Not the dataset's pooled statistics: they count the
+    blind flights' frames as misses (six blind flights of 25 made a 30% miss rate in 11-frame runs of the
+    7% in 2.5-frame runs the others saw, and a PID that lost the target)."""
+    from flightrl.dataset.metadata import pool_detection_stats
+
+    if record.detector.stats.visible_frames > 0:
+        return record.detector.stats
+    seen = [r.detector.stats for r in records if r.detector.stats.visible_frames > 0]
+    return pool_detection_stats(seen) if seen else record.detector.stats
 
 
 def choose(u, count: int, cdf: np.ndarray | None):
