@@ -216,3 +216,29 @@ def test_a_flight_without_boxes_takes_the_detector_noise_of_the_flights_with_box
     pooled = flight.metadata.detector.stats  # the blind flight's frames are half of its misses
     assert pooled.miss_rate > 0.5 > records[0].detector.stats.miss_rate
     assert table.noise[1] != DetectorNoise.from_stats(pooled)
+
+
+@pytest.mark.slow
+def test_a_saved_eval_episode_re_renders_with_its_own_flights_camera(both, tmp_path):
+    """`flightrl view RUN` re-renders saved eval episodes from the dataset: an episode of the high flight
+    (14 m, a 90° lens) must be drawn with that flight's camera and ground, as the env drew it live."""
+    from flightrl.viz.record import render_trace, rollout
+    from flightrl.viz.trace import EpisodeTrace
+
+    env = GimbalTrackEnv(both, render_mode="rgb_array", episode_steps=6, wind="none")
+    def flight_at(seed: int) -> int:
+        env.reset(seed=seed)
+        return int(both.episode_flights()[env.render_episode()])
+
+    high = next(s for s in range(50) if flight_at(s) == 1)
+    episode = rollout(env, lambda obs: np.full(2, 0.3), seed=high, render=True)
+    trace = episode.trace
+    assert trace.dataset_episode == env.render_episode() and both.episode_flights()[trace.dataset_episode] == 1
+    trace = EpisodeTrace.load(trace.save(tmp_path / "ep.npz"))  # as `flightrl view RUN` reads it back
+    frames = render_trace(trace, both, env.config.to_dict())
+    assert len(frames) == len(episode.frames)
+    for ours, live in zip(frames, episode.frames, strict=True):
+        np.testing.assert_array_equal(ours, live)
+    # the box drawn in the view is the high flight's (a 90° lens at 14 m), not the dataset's mean camera
+    low_view = dataclasses.replace(env.config, flight_geometry=False, hfov_deg=70.0, altitude_m=8.0)
+    assert not np.array_equal(render_trace(trace, both, low_view.to_dict())[0], frames[0])

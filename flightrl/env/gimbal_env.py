@@ -130,6 +130,10 @@ class GimbalTrackEnv(gymnasium.Env):
 
         return RenderState.of_sim(self._state, self.params.altitude, self.config.pad_size_m)
 
+    def render_episode(self) -> int:
+        """The dataset episode whose frames (and flight's camera) draw this episode's view."""
+        return render_episode(self.world, self._plan.episode if self._plan is not None else 0)
+
     @property
     def recorded_episode(self) -> int | None:
         """The dataset episode this episode replays (path ``recorded``), else None."""
@@ -138,7 +142,7 @@ class GimbalTrackEnv(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        episode = render_episode(self.world, self._plan.episode if self._plan is not None else 0)
+        episode = self.render_episode()
         if self._renderer is None or self._renderer_episode != episode:
             self._renderer, self._renderer_episode = scene_renderer(self.flight, self.config, episode), episode
         return self._renderer.render(self.render_state())
@@ -159,13 +163,18 @@ def render_episode(world: World, plan_episode) -> int:
     return int(plan_episode) if world.flights.count > 1 else 0
 
 
+def episode_camera(flight, config: EnvConfig, episode: int = 0) -> tuple[float, float]:
+    """(field of view in degrees, altitude in metres) an episode drawn from dataset episode ``episode`` flies
+    with: its own flight's where the config keeps each flight's geometry, else the config's."""
+    if config.flight_geometry and flight is not None:
+        record = flight.episode_record(episode)
+        return float(record.camera.hfov_deg), float(record.altitude_m)
+    return float(config.hfov_deg), float(config.altitude_m)
+
+
 def scene_renderer(flight, config: EnvConfig, episode: int = 0):
     """The renderer of the env's camera view (``render()``), its ground and target from dataset episode ``episode``."""
     from flightrl.env.render import SceneRenderer
 
-    c = config
-    if c.flight_geometry:  # the camera of the episode's own flight
-        record = flight.episode_record(episode)
-        return SceneRenderer(flight, c.width, c.height, record.camera.hfov_deg, altitude_m=record.altitude_m,
-                             episode=episode)
-    return SceneRenderer(flight, c.width, c.height, c.hfov_deg, altitude_m=c.altitude_m, episode=episode)
+    hfov_deg, altitude_m = episode_camera(flight, config, episode)
+    return SceneRenderer(flight, config.width, config.height, hfov_deg, altitude_m=altitude_m, episode=episode)

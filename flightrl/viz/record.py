@@ -17,6 +17,7 @@ loads the dataset). What other parts call:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import uuid
 from collections.abc import Callable, Iterable
@@ -104,9 +105,14 @@ def rollout(env, policy: Callable[[np.ndarray], np.ndarray], *, seed: int, rende
         if render:
             frames.append(env.render())
         done = terminated or truncated
-    c = env.unwrapped.config
-    trace = trace_from_infos(infos, width=c.width, height=c.height, fps=c.fps, hfov_deg=c.hfov_deg,
+    from flightrl.env.gimbal_env import episode_camera
+
+    base = env.unwrapped
+    c, episode = base.config, base.render_episode()
+    hfov_deg, _ = episode_camera(base.flight, c, episode)  # a fleet's episode: its own flight's camera
+    trace = trace_from_infos(infos, width=c.width, height=c.height, fps=c.fps, hfov_deg=hfov_deg,
                              rewards=rewards, target_size_m=c.pad_size_m)
+    trace.dataset_episode = episode
     return EvalEpisode(trace, frames)
 
 
@@ -205,11 +211,18 @@ def has_saved_episodes(run_dir: str | Path) -> bool:
 def render_trace(trace: EpisodeTrace, flight, env_config: dict) -> list[np.ndarray]:
     """The camera view of a saved env episode, re-synthesised from ``flight`` (a FlightData) as the env
     renders it; ``env_config`` is the env's resolved config as a dict (``EnvConfig.to_dict``)."""
-    from flightrl.env.render import RenderState, SceneRenderer
+    from flightrl.env.config import EnvConfig
+    from flightrl.env.gimbal_env import scene_renderer
+    from flightrl.env.render import RenderState
 
     c = env_config
-    renderer = SceneRenderer(flight, trace.width, trace.height, c["hfov_deg"], altitude_m=c["altitude_m"],
-                             episode=c.get("recorded_episode") or 0)
+    # The episode's own dataset episode (its flight's ground and camera); a trace saved before it was kept
+    # had one flight's, the recorded episode's or the first.
+    episode = trace.dataset_episode if trace.dataset_episode is not None else c.get("recorded_episode") or 0
+    known = {f.name for f in dataclasses.fields(EnvConfig)}  # a run saved by another version may hold others
+    config = EnvConfig.from_dict({k: v for k, v in {**c, "width": trace.width, "height": trace.height}.items()
+                                  if k in known})
+    renderer = scene_renderer(flight, config, int(episode))
     return [renderer.render(RenderState(cam_pos=trace.drone_pos[i], yaw_deg=float(trace.yaw_deg[i]),
                                         pitch_deg=float(trace.pitch_deg[i]), target_xy=trace.target_xy[i],
                                         target_size_m=c["pad_size_m"]))

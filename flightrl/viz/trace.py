@@ -68,6 +68,8 @@ class EpisodeTrace:
     """(T,) bool: target within the engage radius."""
     out_of_frame: np.ndarray | None = None
     """(T,) bool: the target left the image at this step."""
+    dataset_episode: int | None = None
+    """The dataset episode an env episode was drawn from (its flight's ground and camera), for re-rendering."""
     aircraft_deg: np.ndarray | None = None
     """(T, 3) aircraft roll, pitch, yaw (deg; flightrl's signs, yaw unwrapped): a dataset's optional
     ``observation.aircraft``."""
@@ -104,8 +106,9 @@ class EpisodeTrace:
         if unknown:
             raise DatasetError(f"not an episode trace (unknown arrays {unknown})", where=path,
                                fix="write it with EpisodeTrace.save")
-        for key in ("width", "height"):
-            values[key] = int(values[key])
+        for key in ("width", "height", "dataset_episode"):
+            if key in values:
+                values[key] = int(values[key])
         values["fps"] = float(values["fps"])
         return cls(**values)
 
