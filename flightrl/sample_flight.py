@@ -15,7 +15,10 @@ renders one. The scene follows docs/DESIGN.md exactly, so every value in the bag
   detector's latency through a first-order rate response. Its gain is that of a working tracker
   (the pad stays within ~10 px of the centre), because the recording is also the offline data
   `flightrl train` seeds its buffer with, and flight logs worth learning from come from gimbals
-  that tracked;
+  that tracked. Another **pilot** may fly instead (``SampleFlightConfig.pilot``, `make_pilot`):
+  ``pid-ff``, flightrl's PID+FF controller with saved gains on exactly the observation the offline
+  transitions rebuild from the recording (an expert demonstration whose actions a test can replay),
+  or ``poor``, a sluggish, noisy tracker (a mediocre one); the scene is the seed's whoever flies;
 - each camera frame is the ground texture warped through the pinhole homography of DESIGN.md
   (rendered at 2× and area-averaged, so far ground does not alias), plus a little sensor noise;
 - the onboard detector reports the true pad box with jitter, size noise, confidence 0.6–0.95,
@@ -55,8 +58,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from flightrl.agents.pid import PIDController, PIDGains
+from flightrl.dataset.metadata import GimbalInfo
+from flightrl.dataset.schema import TVIS
 from flightrl.env.camera import focal_px, ground_to_image_homography, project
-from flightrl.errors import ConfigError
+from flightrl.env.observation import observation
+from flightrl.errors import ConfigError, reason
 
 SAMPLE_VERSION = "v2"
 """Bump when the rendering changes, so cached sample flights are regenerated."""
@@ -72,6 +79,10 @@ TOPICS = {"image": IMAGE_TOPIC, "gimbal": GIMBAL_TOPIC, "command": COMMAND_TOPIC
 
 START_TIME_NS = 1_700_000_000 * 10**9
 """Recording clock at the first frame (a fixed epoch, so the bag is reproducible)."""
+
+PILOTS = ("tracker", "pid-ff", "poor")
+"""Who can fly the sample flight's gimbal (``SampleFlightConfig.pilot``); ``tracker`` is the default."""
+PILOT_FIELDS = ("pilot", "pilot_gains", "pilot_max_rate_dps", "poor_gain", "poor_noise_dps")
 
 
 
@@ -118,6 +129,7 @@ class SampleFlightConfig:
     it scored 601 m on validation (the tuned PID ~100) and seeding from it slowed learning (README)."""
     tracker_min_confidence: float = 0.5
     max_rate_dps: float = 60.0
+    """The tracker's command limit (the pid-ff pilot's is its output limit × pilot_max_rate_dps)."""
     rate_time_constant_s: float = 0.15
     """First-order lag of the gimbal's rate response to a command."""
     pitch_limits_deg: tuple[float, float] = (-110.0, 70.0)
@@ -138,6 +150,21 @@ class SampleFlightConfig:
     period: a fast onboard detector, done well before the next frame."""
     image_latency_s: float = 0.02
 
+    pilot: str = "tracker"
+    """Who commands the gimbal (`PILOTS`): ``tracker`` the onboard proportional law above; ``pid-ff`` flightrl's
+    PID+FF controller on the observation the dataset will hold, gains from ``pilot_gains``; ``poor`` a sluggish,
+    noisy tracker (a mediocre demonstrator, ``poor_gain`` and ``poor_noise_dps``)."""
+    pilot_gains: str | None = None
+    """pid-ff: a JSON file of PID gains: the pid.json of `flightrl train --controller pid-ff --out RUN`, a
+    cached one under ~/.cache/flightrl/pid/, or a bare `PIDGains` dict."""
+    pilot_max_rate_dps: float = GimbalInfo.max_rate_dps
+    """The rate of a pid-ff action of 1: what `flightrl ingest` records as the gimbal's maximum rate and divides
+    the commands by, so the dataset's action is the pilot's own (not ``max_rate_dps``, the tracker's clip)."""
+    poor_gain: float = 1.2
+    """The poor pilot's gain (1/s): v1's sluggish tracker, a fifth of ``tracker_gain``."""
+    poor_noise_dps: float = 4.0
+    """Std of the white noise on the poor pilot's commands (deg/s), drawn from its own stream of the seed."""
+
     texture_m_per_px: float = 0.04
     texture_size_m: float = 72.0
     supersample: int = 2
@@ -156,6 +183,14 @@ class SampleFlightConfig:
         if self.width < 32 or self.height < 32 or self.width % 2 or self.height % 2:
             raise ConfigError(f"image size {self.width}×{self.height} is not usable", where="--width/--height",
                               fix="use even sizes of at least 32 pixels (the video encoder needs even sizes)")
+        if self.pilot not in PILOTS:
+            raise ConfigError(f"unknown pilot {self.pilot!r}", where="--pilot", fix=f"choose one of: {', '.join(PILOTS)}")
+        if self.pilot == "pid-ff" and not self.pilot_gains:
+            raise ConfigError("the pid-ff pilot needs its gains", where="--gains",
+                              fix="pass --gains FILE: the pid.json of `flightrl train --controller pid-ff --out RUN`")
+        if self.pilot != "pid-ff" and self.pilot_gains:
+            raise ConfigError(f"only the pid-ff pilot flies on gains, not the {self.pilot} pilot", where="--gains",
+                              fix="add --pilot pid-ff, or leave out --gains")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -469,6 +504,148 @@ def detect(true_box: np.ndarray, visible: bool, noise: OnboardDetectorDraws, k: 
 
 
 # --------------------------------------------------------------------------------------------------
+# The pilots: what commands the gimbal at each camera frame
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class PilotView:
+    """What a pilot knows when it commands the gimbal at camera frame ``k``."""
+
+    k: int
+    boxes: list[tuple[np.ndarray, float]]
+    """This frame's detections (box cx, cy, w, h in pixels; confidence), as the bag logs them."""
+    yaw_deg: float
+    pitch_deg: float
+    """The gimbal angles at this frame, as published."""
+    command_t: np.ndarray
+    command_dps: np.ndarray
+    """The commands of the frames before this one and their stamps, (k,) and (k, 2)."""
+    frame_t: np.ndarray
+    """(k + 1,) times of the frames so far."""
+
+
+class TrackerPilot:
+    """The onboard proportional tracker (module docstring) on the most confident box above its threshold;
+    with ``noise`` ((N, 2) deg/s, one row a frame) added to each command, the poor pilot."""
+
+    def __init__(self, cfg: SampleFlightConfig, gain: float, noise: np.ndarray | None = None):
+        self.cfg, self.gain, self.noise = cfg, gain, noise
+        self.f = focal_px(cfg.width, cfg.hfov_deg)
+
+    def __call__(self, view: PilotView) -> np.ndarray:
+        cfg, f = self.cfg, self.f
+        tracked = [(c, b) for b, c in view.boxes if c >= cfg.tracker_min_confidence]
+        cmd = np.zeros(2)
+        if tracked:
+            best = max(tracked, key=lambda cb: cb[0])[1]
+            err_yaw = math.degrees(math.atan((best[0] - cfg.width / 2) / f))
+            err_pitch = math.degrees(math.atan((best[1] - cfg.height / 2) / f))
+            # DESIGN.md: right of centre → increase yaw; below centre → decrease pitch.
+            cmd = np.clip(self.gain * np.array([err_yaw, -err_pitch]), -cfg.max_rate_dps, cfg.max_rate_dps)
+        if self.noise is not None:
+            cmd = np.clip(cmd + self.noise[view.k], -cfg.max_rate_dps, cfg.max_rate_dps)
+        return cmd
+
+
+class PIDPilot:
+    """flightrl's PID(+FF) controller flying the gimbal on the observation the offline transitions will rebuild
+    from this recording (`flightrl.env.transitions`), frame by frame:
+
+    - the box is the one `flightrl ingest --detector log` will record: ingest's own target tracker on the
+      logged boxes, normalised by the image size, held while lost (zeros before the first sighting);
+    - the rates are the angle differences over one frame (0 at the first), over ``pilot_max_rate_dps``;
+    - the previous action is the dataset's action of the previous frame: ingest gives each frame the latest
+      command stamped at or before it, and a command answers its frame after the detector's latency, so this
+      is the command in force at the previous frame, not necessarily the last one issued.
+
+    Its action × ``pilot_max_rate_dps`` is the commanded rate; the dataset divides it back to the action.
+    """
+
+    def __init__(self, cfg: SampleFlightConfig, gains: PIDGains):
+        from flightrl.ingest.detect.tracker import TargetTracker
+
+        self.cfg = cfg
+        self.controller = PIDController(gains, dt=1.0 / cfg.fps)
+        self.target = TargetTracker()  # what TargetSource uses with no --target-class
+        self.held = np.zeros(4)
+        self.prev_angles: np.ndarray | None = None
+
+    def __call__(self, view: PilotView) -> np.ndarray:
+        cfg = self.cfg
+        row = self._target_row(view.boxes)
+        visible = bool(row[TVIS] > 0)
+        if visible:
+            self.held = row[:4].astype(np.float64)
+        angles = np.array([view.yaw_deg, view.pitch_deg])
+        rates = np.zeros(2) if self.prev_angles is None else (angles - self.prev_angles) * cfg.fps
+        self.prev_angles = angles
+        prev_action = self._recorded_action(view, view.k - 1)
+        obs = observation(2.0 * self.held[0] - 1.0, 2.0 * self.held[1] - 1.0, self.held[2], self.held[3], visible,
+                          view.yaw_deg, view.pitch_deg, rates[0], rates[1], prev_action[0], prev_action[1],
+                          pitch_limits_deg=cfg.pitch_limits_deg, max_rate_dps=cfg.pilot_max_rate_dps)
+        return self.controller.act(obs)[0].astype(np.float64) * cfg.pilot_max_rate_dps
+
+    def _target_row(self, boxes: list[tuple[np.ndarray, float]]) -> np.ndarray:
+        """The dataset's ``observation.target`` row of this frame (`flightrl.ingest.pipeline.TargetSource`)."""
+        from flightrl.ingest.pipeline import normalised_target, plausible_box
+        from flightrl.ingest.records import Box
+
+        size = (self.cfg.width, self.cfg.height)
+        logged = [Box(cx=float(b[0]), cy=float(b[1]), w=float(b[2]), h=float(b[3]), confidence=c, class_id=PAD_CLASS)
+                  for b, c in boxes]
+        return normalised_target(self.target.update([b for b in logged if plausible_box(b, size)], size), size)
+
+    def _recorded_action(self, view: PilotView, j: int) -> np.ndarray:
+        """The dataset's action at frame ``j``: the latest command stamped at or before it, in [−1, 1] (0 before)."""
+        if j < 0:
+            return np.zeros(2)
+        issued = np.flatnonzero(view.command_t <= view.frame_t[j] + 1e-9)  # ingest's sync rule (ingest.sync)
+        if not len(issued):
+            return np.zeros(2)
+        return np.clip(view.command_dps[issued[-1]] / self.cfg.pilot_max_rate_dps, -1.0, 1.0)
+
+
+def load_pilot_gains(path: str | os.PathLike) -> PIDGains:
+    """PID gains from a JSON file: a run's (or the tuning cache's) pid.json, whose ``gains`` they are, or a bare
+    `PIDGains` dict. Every way it can fail is one `ConfigError` naming the file and the fix."""
+    fix = "pass --gains FILE: the pid.json of `flightrl train --controller pid-ff --out RUN`"
+    try:
+        data = json.loads(Path(path).read_text())
+        gains = PIDGains.from_dict(data["gains"] if isinstance(data, dict) and "gains" in data else data)
+        _check_gains(gains)
+    except OSError as err:
+        raise ConfigError(f"the gains file cannot be read ({err.strerror or reason(err)})", where=path,
+                          fix=f"check the path, or {fix}") from err
+    except (ValueError, TypeError, KeyError, AttributeError) as err:
+        raise ConfigError(f"the gains file holds no PID gains ({reason(err)})", where=path, fix=fix) from err
+    return gains
+
+
+def _check_gains(gains: PIDGains) -> None:
+    """Two finite numbers a gain (yaw, pitch) and finite scalars, or the controller fails frames later, in numpy's
+    words (``ValueError`` naming the field)."""
+    for name in ("kp", "ki", "kd", "k_rate", "k_command"):
+        pair = getattr(gains, name)
+        if not (isinstance(pair, tuple) and len(pair) == 2 and all(math.isfinite(x) for x in pair)):
+            raise ValueError(f"{name} needs two finite numbers (yaw, pitch), not {pair!r}")
+    for name in ("derivative_tau_s", "output_limit", "servo_tau_s"):
+        value = getattr(gains, name)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+            raise ValueError(f"{name} needs a finite number of at least 0, not {value!r}")
+
+
+def make_pilot(cfg: SampleFlightConfig):
+    """The pilot ``cfg.pilot`` names: a callable from a `PilotView` to the commanded (yaw, pitch) rate, deg/s."""
+    if cfg.pilot == "pid-ff":
+        return PIDPilot(cfg, load_pilot_gains(cfg.pilot_gains))
+    if cfg.pilot == "poor":  # its own stream of the seed: the scene stays the one every pilot flies
+        noise = cfg.poor_noise_dps * np.random.default_rng([cfg.seed, 3]).standard_normal((cfg.frames, 2))
+        return TrackerPilot(cfg, cfg.poor_gain, noise)
+    return TrackerPilot(cfg, cfg.tracker_gain)
+
+
+# --------------------------------------------------------------------------------------------------
 # The flight: hover, pad, tracker and gimbal, simulated on the gimbal's clock
 # --------------------------------------------------------------------------------------------------
 
@@ -511,6 +688,7 @@ def simulate_flight(cfg: SampleFlightConfig) -> SimulatedFlight:
     pad_xy = pad_path(tick_t[frame_ticks], cfg, rng.uniform(0, 2 * np.pi, 2))
     pad_heading = float(rng.uniform(-30, 30))
     noise = draw_detector_noise(n, cfg, rng)
+    pilot = make_pilot(cfg)
 
     yaw, pitch = np.zeros(len(tick_t)), np.zeros(len(tick_t))
     # The flight starts with the camera aimed at the pad (the operator found it); then the tracker holds it.
@@ -537,15 +715,8 @@ def simulate_flight(cfg: SampleFlightConfig) -> SimulatedFlight:
             if found is not None:
                 pad_detection[k] = found
             detections.append(boxes)
-            # The onboard tracker follows the most confident box above its threshold.
-            tracked = [(c, b) for b, c in boxes if c >= cfg.tracker_min_confidence]
-            cmd = np.zeros(2)
-            if tracked:
-                best = max(tracked, key=lambda cb: cb[0])[1]
-                err_yaw = math.degrees(math.atan((best[0] - cfg.width / 2) / f))
-                err_pitch = math.degrees(math.atan((best[1] - cfg.height / 2) / f))
-                # DESIGN.md: right of centre → increase yaw; below centre → decrease pitch.
-                cmd = np.clip(cfg.tracker_gain * np.array([err_yaw, -err_pitch]), -cfg.max_rate_dps, cfg.max_rate_dps)
+            cmd = pilot(PilotView(k, boxes, yaw[tick], pitch[tick], command_t[:k], command[:k],
+                                  tick_t[frame_ticks[:k + 1]]))
             command_t[k], command[k] = tick_t[tick] + cfg.detector_latency_frames / cfg.fps, cmd
             pending.append((command_t[k], cmd))
         # Gimbal dynamics up to the next tick: the latest command whose latency has passed drives the rate.
@@ -755,7 +926,7 @@ def render_sample_flight(out_path: str | Path, *, seconds: float = SampleFlightC
         typestore = vision_msgs_typestore()
         write_ros2_bag(bag, flight_messages(cfg, sim, renderer, typestore), typestore, storage)
         truth = SampleTruth(
-            config=asdict(cfg), f_px=float(renderer.f_px), topics=dict(TOPICS),
+            config=truth_config(cfg), f_px=float(renderer.f_px), topics=dict(TOPICS),
             stamp_ns=START_TIME_NS + np.rint(sim.frame_t * 1e9).astype(np.int64),
             pad_box_px=sim.pad_box, pad_center_px=sim.pad_center, visible=sim.visible,
             detected=~np.isnan(sim.pad_detection[:, 0]), detection_box_px=sim.pad_detection,
@@ -764,6 +935,16 @@ def render_sample_flight(out_path: str | Path, *, seconds: float = SampleFlightC
         truth.save(bag / TRUTH_FILE)
         bag.rename(out_path)
     return truth
+
+
+def truth_config(cfg: SampleFlightConfig) -> dict:
+    """The config as the truth file records it. A tracker flight leaves out the pilot's fields, so it keeps the
+    bytes it had before pilots existed (the bag folder's sha256 is the dataset's flight id)."""
+    data = asdict(cfg)
+    if cfg.pilot == "tracker":
+        for name in PILOT_FIELDS:
+            del data[name]
+    return data
 
 
 def default_cache_dir() -> Path:
@@ -799,7 +980,8 @@ def sample_flight_path(cache_dir: str | Path | None = None, *, seconds: float = 
 
 __all__ = [
     "COMMAND_TOPIC", "DETECTIONS_TOPIC", "GIMBAL_TOPIC", "GROUND_STYLES", "IMAGE_TOPIC", "MSGTYPES", "PAD_CLASS",
-    "TOPICS", "TRUTH_FILE", "FrameRenderer", "GroundStyle", "OnboardDetectorDraws", "SampleFlightConfig",
-    "SampleTruth", "default_cache_dir", "draw_detector_noise", "flight_messages", "render_frames",
-    "render_sample_flight", "sample_flight_path", "simulate_flight", "vision_msgs_typestore", "write_ros2_bag",
+    "PILOTS", "TOPICS", "TRUTH_FILE", "FrameRenderer", "GroundStyle", "OnboardDetectorDraws", "PIDPilot",
+    "PilotView", "SampleFlightConfig", "SampleTruth", "TrackerPilot", "default_cache_dir", "draw_detector_noise",
+    "flight_messages", "load_pilot_gains", "make_pilot", "render_frames", "render_sample_flight",
+    "sample_flight_path", "simulate_flight", "truth_config", "vision_msgs_typestore", "write_ros2_bag",
 ]
