@@ -555,9 +555,9 @@ class PIDPilot:
     - the box is the one `flightrl ingest --detector log` will record: ingest's own target tracker on the
       logged boxes, normalised by the image size, held while lost (zeros before the first sighting);
     - the rates are the angle differences over one frame (0 at the first), over ``pilot_max_rate_dps``;
-    - the previous action is the dataset's action of the previous frame: ingest gives each frame the latest
-      command stamped at or before it, and a command answers its frame after the detector's latency, so this
-      is the command in force at the previous frame, not necessarily the last one issued.
+    - the previous action is the dataset's action of the previous frame: ingest gives each frame the command
+      in effect over the step that follows it (`flightrl.ingest.sync.command_time`), which, a command answering
+      its frame after the detector's 0.3 of a frame, is the one issued for the previous frame.
 
     Its action × ``pilot_max_rate_dps`` is the commanded rate; the dataset divides it back to the action.
     """
@@ -597,10 +597,12 @@ class PIDPilot:
         return normalised_target(self.target.update([b for b in logged if plausible_box(b, size)], size), size)
 
     def _recorded_action(self, view: PilotView, j: int) -> np.ndarray:
-        """The dataset's action at frame ``j``: the latest command stamped at or before it, in [−1, 1] (0 before)."""
+        """The dataset's action at frame ``j``: ingest's command for it, in [−1, 1] (0 before the first)."""
+        from flightrl.ingest.sync import command_time
+
         if j < 0:
             return np.zeros(2)
-        issued = np.flatnonzero(view.command_t <= view.frame_t[j] + 1e-9)  # ingest's sync rule (ingest.sync)
+        issued = np.flatnonzero(view.command_t <= command_time(view.frame_t[j], self.cfg.fps) + 1e-9)
         if not len(issued):
             return np.zeros(2)
         return np.clip(view.command_dps[issued[-1]] / self.cfg.pilot_max_rate_dps, -1.0, 1.0)

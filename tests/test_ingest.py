@@ -80,9 +80,10 @@ def test_ingest_each_bag_format_round_trips(tmp_path, flight, fmt):
     assert ds.fps == 10
     np.testing.assert_allclose(cols[schema.STATE], expected_angles(flight), atol=1e-3)
     np.testing.assert_allclose(cols[schema.TARGET], expected_targets(flight), atol=1e-5)
-    # Commands arrive 7 ms after each frame: frame i acts on command i−1, frame 0 has none yet.
+    # Commands arrive 7 ms after each frame, answering it: frame i's action is command i (the one in effect
+    # over the step frame i starts), not command i − 1 (still in effect at frame i's instant).
     rates = np.array(flight.rates_dps)
-    np.testing.assert_allclose(cols[schema.ACTION], np.vstack([[0.0, 0.0], rates[:-1]]), atol=1e-3)
+    np.testing.assert_allclose(cols[schema.ACTION], rates, atol=1e-3)
 
     # The pixels survive JPEG + H.264 (lossy: compare on average).
     image = ds[5][schema.IMAGE].numpy().transpose(1, 2, 0) * 255.0

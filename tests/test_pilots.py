@@ -82,14 +82,14 @@ def test_a_pid_ff_flight_records_the_controllers_actions_on_the_dataset_observat
         controller = PIDController(gains, dt=1.0 / flight.fps)
         return np.concatenate([controller.act(row[None]) for row in obs])
 
-    # Ingest gives each frame the latest command stamped at or before it, and the command answering frame k is
-    # stamped after the detector's latency: the dataset holds it at frame k + 1 (and nothing at frame 0).
+    # Ingest gives each frame the command in effect over the step that follows it: the one answering that
+    # frame (stamped 0.3 of a frame after it), so each observation row is paired with the pilot's action on it.
     recorded = flight.action / flight.metadata.gimbal.max_rate_dps
-    assert np.all(recorded[0] == 0) and np.abs(recorded).max() > 0.05
-    np.testing.assert_allclose(replay(GAINS)[:-1], recorded[1:], rtol=0, atol=1e-5)
+    assert np.abs(recorded).max() > 0.05
+    np.testing.assert_allclose(replay(GAINS), recorded, rtol=0, atol=1e-5)
     # Other gains give other actions: the comparison can fail.
     detuned = replace(GAINS, k_command=(0.0, 0.0))
-    assert np.abs(replay(detuned)[:-1] - recorded[1:]).max() > 1e-3
+    assert np.abs(replay(detuned) - recorded).max() > 1e-3
 
 
 def mean_pixel_error(truth: sf.SampleTruth) -> float:

@@ -91,16 +91,30 @@ def test_detections_same_frame_nearest_within_tolerance_or_none():
     assert s.dt_max_s == pytest.approx(0.03)
 
 
-def test_commands_nearest_previous_within_their_tolerance():
-    frames = np.arange(6) / 10
+def test_commands_in_effect_mid_step_within_their_tolerance():
+    frames = np.arange(7) / 10
     commands = [CommandRecord(t=0.05, yaw_rate_dps=10.0, pitch_rate_dps=-1.0),
-                CommandRecord(t=0.25, yaw_rate_dps=20.0, pitch_rate_dps=-2.0)]
+                CommandRecord(t=0.26, yaw_rate_dps=20.0, pitch_rate_dps=-2.0)]
     result = synchronize(frames, commands=commands, config=SyncConfig(fps=10, command_tolerance_s=0.1))
-    # t=0.0: none yet; 0.1, 0.2: first (age 0.05, 0.15 > 0.1 → stale); 0.3, 0.4: second; 0.5 stale.
-    assert result.command_valid.tolist() == [False, True, False, True, False, False]
-    np.testing.assert_allclose(result.command[:, 0], [0, 10, 0, 20, 0, 0])
+    # Each frame t takes the latest command at or before t + 0.05 (the middle of its step), if at most 0.1 s
+    # old: 0.0 and 0.1 the first (ages 0, 0.1); 0.2 none yet of the second (0.26 > 0.25) and the first is 0.2
+    # old: stale; 0.3 the second (age 0.09); 0.4 on stale; nothing is missing (a command exists before each).
+    assert result.command_valid.tolist() == [True, True, False, True, False, False, False]
+    np.testing.assert_allclose(result.command[:, 0], [10, 10, 0, 20, 0, 0, 0])
     s = result.streams["command"]
-    assert (s.matched, s.stale, s.missing) == (2, 3, 1)
+    assert (s.matched, s.stale, s.missing) == (3, 4, 0)
+
+
+def test_each_frame_gets_the_command_that_answers_it():
+    """An onboard tracker sees frame k and commands 0.3 of a frame later: row k's action is that command,
+    not the answer to frame k − 1 (the one still in effect at frame k's instant)."""
+    fps = 15
+    frames = np.arange(20) / fps
+    commands = [CommandRecord(t=t + 0.3 / fps, yaw_rate_dps=float(k), pitch_rate_dps=-float(k))
+                for k, t in enumerate(frames)]
+    result = synchronize(frames, commands=commands, config=SyncConfig(fps=fps))
+    assert result.command_valid.all()
+    np.testing.assert_array_equal(result.command[:, 0], np.arange(20))
 
 
 def test_report_numbers_for_a_constructed_case():

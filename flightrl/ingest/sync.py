@@ -14,8 +14,12 @@ what the other streams said at that moment:
   that 179° → −179° passes through 180°, not through 0°;
 - **aircraft** (where the source has the aircraft's attitude): roll, pitch, yaw interpolated the
   same way (yaw unwrapped, like the gimbal's);
-- **command**: the latest command at or before the frame, if no older than its tolerance
-  (a rate command is a set-point held until the next one);
+- **command**: the command in effect for most of the step that follows the frame: the latest one
+  at or before the frame's time plus half a dataset period, if no older than its tolerance (a rate
+  command is a set-point held until the next one). A tracker commands after it sees a frame (the
+  sample flight's 0.3 of a frame later), so this pairs each observation with what was done about it,
+  as the env's step and the offline transitions pair them; the latest command at or before the
+  frame itself would be the answer to the frame before;
 - **detections**: the detection of the same camera frame (stamps within 1 ms), else the nearest
   one within the tolerance; otherwise the tick has none.
 
@@ -195,6 +199,11 @@ def match_aircraft(aircraft: Sequence[AttitudeRecord], frame_time: np.ndarray, t
     return values, stream_report(len(a), dt, matched, stale=inside)
 
 
+def command_time(frame_time, fps: float):
+    """When a frame's command is read: the middle of the step the frame starts (module docstring)."""
+    return frame_time + 0.5 / fps
+
+
 def synchronize(image_times: Sequence[float] | np.ndarray, *, gimbal: Sequence[GimbalRecord] = (),
                 commands: Sequence[CommandRecord] = (), detections: Sequence[DetectionRecord] = (),
                 aircraft: Sequence[AttitudeRecord] = (), config: SyncConfig | None = None,
@@ -248,9 +257,10 @@ def synchronize(image_times: Sequence[float] | np.ndarray, *, gimbal: Sequence[G
         if cmd_tol is None:
             rate = median_rate(ct)
             cmd_tol = max(tolerance, 1.5 / rate) if rate > 0 else tolerance
-        prev = previous_index(ct, frame_time + 1e-9)
+        during = command_time(frame_time, fps)
+        prev = previous_index(ct, during + 1e-9)
         has_prev = prev >= 0
-        age = np.where(has_prev, frame_time - ct[np.maximum(prev, 0)], np.nan)
+        age = np.where(has_prev, during - ct[np.maximum(prev, 0)], np.nan)
         command_valid = has_prev & (age <= cmd_tol + 1e-9)
         command = np.where(command_valid[:, None], rates[np.maximum(prev, 0)], 0.0)
         streams["command"] = stream_report(len(c), age, command_valid, stale=has_prev)
