@@ -81,8 +81,11 @@ def flightrl_run(args, work: Path, seed: int, algo: str, agent_changes: dict, **
 
 
 def offline_dataset(flight, cfg: TrainConfig):
-    """flightrl's offline buffer (policy inputs, 1-step) as a d3rlpy MDPDataset: each episode's rows, then its
-    last next-observation as a closing row (d3rlpy takes the next observation from the following row)."""
+    """flightrl's offline buffer (policy inputs, 1-step) as a d3rlpy MDPDataset with the same transitions.
+
+    d3rlpy takes a transition's next observation from the following row: an episode cut short (a timeout)
+    gets its last next-observation as a closing row marked ``timeouts`` (no transition starts there); an
+    episode that ended (``terminated``) has its last row marked ``terminals`` (no next observation needed)."""
     from d3rlpy.dataset import MDPDataset
 
     from flightrl.train.loop import offline_buffer
@@ -95,13 +98,13 @@ def offline_dataset(flight, cfg: TrainConfig):
     rows = {"observations": [], "actions": [], "rewards": [], "terminals": [], "timeouts": []}
     start = 0
     for end in np.flatnonzero(done):
-        k = end + 1 - start
-        rows["observations"] += [obs[start:end + 1], nxt[end:end + 1]]
-        rows["actions"] += [act[start:end + 1], np.zeros((1, act.shape[1]), act.dtype)]
-        rows["rewards"] += [rew[start:end + 1], np.zeros(1, rew.dtype)]
-        terminal = bool(terminated[end])
-        rows["terminals"] += [np.zeros(k, bool), np.array([terminal])]
-        rows["timeouts"] += [np.zeros(k, bool), np.array([not terminal])]
+        k, ended = end + 1 - start, bool(terminated[end])
+        closing = 0 if ended else 1
+        rows["observations"] += [obs[start:end + 1], nxt[end:end + closing]]
+        rows["actions"] += [act[start:end + 1], np.zeros((closing, act.shape[1]), act.dtype)]
+        rows["rewards"] += [rew[start:end + 1], np.zeros(closing, rew.dtype)]
+        rows["terminals"] += [np.arange(k) == k - 1 if ended else np.zeros(k + 1, bool)]
+        rows["timeouts"] += [np.zeros(k, bool) if ended else np.arange(k + 1) == k]
         start = end + 1
     cat = {key: np.concatenate(parts) for key, parts in rows.items()}
     return MDPDataset(cat["observations"].astype(np.float32), cat["actions"].astype(np.float32),

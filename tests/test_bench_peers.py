@@ -1,0 +1,52 @@
+"""tools/bench_peers.py: d3rlpy learns from exactly the transitions flightrl's offline learners do.
+
+Runs only where d3rlpy is installed (the peers are optional: tools/bench_peers.py says how)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("d3rlpy")
+
+REPO = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("bench_peers", REPO / "tools" / "bench_peers.py")
+peers = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(peers)
+
+
+def test_the_mdp_dataset_holds_flightrls_transitions(tmp_path):
+    from flightrl.dataset.load import open_flight
+    from flightrl.env.observation import OBS_NAMES
+    from flightrl.env.policy_input import policy_input_dim
+    from flightrl.train.config import TrainConfig
+    from flightrl.train.loop import offline_buffer
+    from tests.factory import make_dataset
+
+    flight = open_flight(make_dataset(tmp_path / "ds", episodes=(30, 20)))
+    cfg = TrainConfig(dataset=str(flight.root), out="unused")
+    ours = offline_buffer(flight, dataclasses.replace(cfg, n_step=1), policy_input_dim(len(OBS_NAMES), True))
+    n = len(ours)
+    data = peers.offline_dataset(flight, cfg)
+    assert data.transition_count == n
+    obs, next_obs, action, reward, terminal = [], [], [], [], []
+    for ep in data.episodes:
+        steps = ep.transition_count
+        obs.append(ep.observations[:steps])
+        # a terminated episode's last transition has no next observation (zeros, never bootstrapped from)
+        following = ep.observations[1:steps + 1]
+        next_obs.append(np.concatenate([following, np.zeros((steps - len(following), following.shape[1]))]))
+        action.append(ep.actions[:steps])
+        reward.append(ep.rewards[:steps, 0])
+        terminal.append(np.arange(steps) == steps - 1 if ep.terminated else np.zeros(steps, bool))
+    obs, next_obs, action, reward, terminal = map(np.concatenate, (obs, next_obs, action, reward, terminal))
+    np.testing.assert_array_equal(obs, ours.obs[:n, 0])
+    np.testing.assert_array_equal(action, ours.action[:n, 0])
+    np.testing.assert_array_equal(reward, ours.reward[:n, 0])
+    np.testing.assert_array_equal(terminal, ours.terminated[:n, 0])
+    live = ~ours.terminated[:n, 0]
+    np.testing.assert_array_equal(next_obs[live], ours.next_obs[:n, 0][live])
