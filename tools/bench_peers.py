@@ -74,7 +74,8 @@ def flightrl_run(args, work: Path, seed: int, algo: str, agent_changes: dict, **
     cfg = TrainConfig(dataset=str(args.dataset), out=str(work / f"{algo}-{'-'.join(map(str, agent_changes.values()))}"
                                                       f"-s{seed}"), seed=seed, algo=algo, env_seed_offset=100_000,
                       **loop)
-    cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **agent_changes))
+    cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **agent_changes),
+                              env=dataclasses.replace(cfg.env, **args.env_set))
     start = time.perf_counter()
     train(cfg, progress=False)
     return Path(cfg.out), time.perf_counter() - start
@@ -135,6 +136,7 @@ def d3rlpy_algo(name: str, cfg: TrainConfig, seed: int):
 def offline_rows(args, flight, work: Path, seed: int) -> list[dict]:
     rows, controllers = [], {}
     base = TrainConfig(dataset=str(args.dataset), out="unused")
+    base = dataclasses.replace(base, env=dataclasses.replace(base.env, **args.env_set))
     env_config = None
     for name, (algo, changes) in OFFLINE.items():
         run, wall = flightrl_run(args, work, seed, algo, changes, offline_only=True, steps=args.updates,
@@ -222,6 +224,21 @@ def sb3_td3(flight, env_config, steps: int, seed: int):
     return model, time.perf_counter() - start
 
 
+def env_changes(items: list[str], parser) -> dict:
+    """``FIELD=VALUE`` items as EnvConfig changes, each value of its field's default's type."""
+    from flightrl.env.config import EnvConfig
+
+    defaults, changes = EnvConfig(), {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if not hasattr(defaults, name) or not value:
+            parser.error(f"--env-set {item!r}: expected FIELD=VALUE with an EnvConfig field")
+        kind = type(getattr(defaults, name))
+        changes[name] = value.lower() in ("1", "true", "yes") if kind is bool else \
+            kind(value) if kind in (int, float) else value
+    return changes
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", type=Path, required=True, help="a flightrl dataset (flightrl ingest)")
@@ -231,10 +248,14 @@ def main() -> None:
     p.add_argument("--paths", nargs="+", default=["square", "circle", "figure8"])
     p.add_argument("--wind", default="continuous")
     p.add_argument("--episodes", type=int, default=10, help="test episodes per path (seeds 0 …)")
+    p.add_argument("--env-set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="an EnvConfig field for every learner's training and test env, e.g. response_tau_s=0.15 "
+                        "(the sample-flight renderer's gimbal lag)")
     p.add_argument("--skip-offline", action="store_true")
     p.add_argument("--skip-d3rlpy", action="store_true")
     p.add_argument("--skip-sb3", action="store_true")
     args = p.parse_args()
+    args.env_set = env_changes(args.env_set, p)
     flight = open_flight(args.dataset)
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_peers_") as tmp:
@@ -243,7 +264,8 @@ def main() -> None:
                 rows += offline_rows(args, flight, Path(tmp), seed)
             if args.online_steps:
                 rows += online_rows(args, flight, Path(tmp), seed)
-    print(f"\n{args.dataset}: wind {args.wind}, {args.episodes} test episodes per path (seeds 0…), total error per "
+    changed = "".join(f", {k}={v}" for k, v in args.env_set.items())
+    print(f"\n{args.dataset}{changed}: wind {args.wind}, {args.episodes} test episodes per path (seeds 0…), total error per "
           f"episode (m, mean ± 95% CI); offline {args.updates} updates, online {args.online_steps} env steps")
     print(f"| learner | seed | {' | '.join(args.paths)} | wall (s) | updates/s |")
     print(f"|---|---|{'---|' * len(args.paths)}---|---|")
