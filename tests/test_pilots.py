@@ -20,6 +20,9 @@ from flightrl.errors import ConfigError
 from tests.conftest import REPO
 
 SHORT = sf.SampleFlightConfig(seconds=6.0, fps=10, width=160, height=80, seed=3)
+FLOWN = replace(SHORT, seconds=15.0)
+"""The flights the pilots fly: long enough for a sluggish pilot to fall behind (at 6 s the poor pilot's error was
+only 1.5–1.6× the experts')."""
 GAINS = PIDGains(kp=(2.0, 1.2), ki=(0.3, 0.3), kd=(0.03, 0.03), k_rate=(0.2, 0.2), k_command=(-0.2, -0.2),
                  servo_tau_s=0.15)
 """Hand-set PID+FF gains of a working tracker (kp 2 on the normalised error is about the tracker's gain of 6 on
@@ -38,7 +41,7 @@ def flights(tmp_path_factory) -> dict[str, tuple[Path, sf.SampleTruth]]:
     gains.write_text(json.dumps({"controller": "pid-ff", "gains": GAINS.to_dict()}))  # `flightrl train`'s layout
     out = {}
     for pilot in sf.PILOTS:
-        cfg = replace(SHORT, pilot=pilot, pilot_gains=str(gains) if pilot == "pid-ff" else None)
+        cfg = replace(FLOWN, pilot=pilot, pilot_gains=str(gains) if pilot == "pid-ff" else None)
         out[pilot] = root / pilot, sf.render_sample_flight(root / pilot, config=cfg)
     return out
 
@@ -71,12 +74,12 @@ def test_a_pid_ff_flight_records_the_controllers_actions_on_the_dataset_observat
     capsys.readouterr()
     flight = open_flight(tmp_path / "ds")
     # The pilot's action is the commanded rate over the rate ingest records as the gimbal's maximum.
-    assert flight.metadata.gimbal.max_rate_dps == SHORT.pilot_max_rate_dps
-    assert (flight.metadata.gimbal.pitch_min_deg, flight.metadata.gimbal.pitch_max_deg) == SHORT.pitch_limits_deg
-    assert flight.num_episodes == 1 and len(flight.action) == SHORT.frames
+    assert flight.metadata.gimbal.max_rate_dps == FLOWN.pilot_max_rate_dps
+    assert (flight.metadata.gimbal.pitch_min_deg, flight.metadata.gimbal.pitch_max_deg) == FLOWN.pitch_limits_deg
+    assert flight.num_episodes == 1 and len(flight.action) == FLOWN.frames
     data = transitions_from_dataset(tmp_path / "ds")
     obs = np.concatenate([data["obs"], data["next_obs"][-1:]])  # one row a frame
-    assert len(obs) == SHORT.frames
+    assert len(obs) == FLOWN.frames
 
     def replay(gains: PIDGains) -> np.ndarray:
         controller = PIDController(gains, dt=1.0 / flight.fps)
@@ -93,14 +96,15 @@ def test_a_pid_ff_flight_records_the_controllers_actions_on_the_dataset_observat
 
 
 def mean_pixel_error(truth: sf.SampleTruth) -> float:
-    """Mean distance of the recorded (detected) pad boxes' centres from the image centre, px."""
+    """Mean distance of the pad's true centre from the image centre, px (not the detected boxes': their
+    jitter is a floor every pilot shares, which at 160×80 is most of an expert's error)."""
     centre = np.array([truth.config["width"], truth.config["height"]]) / 2
-    return float(np.nanmean(np.hypot(*(truth.detection_box_px[:, :2] - centre).T)))
+    return float(np.nanmean(np.hypot(*(np.asarray(truth.pad_center_px)[:, :2] - centre).T)))
 
 
 def test_the_poor_pilot_tracks_worse_than_the_experts_but_still_tracks(flights):
     errors = {pilot: mean_pixel_error(truth) for pilot, (_, truth) in flights.items()}
-    assert errors["poor"] > 1.5 * max(errors["tracker"], errors["pid-ff"]), errors
+    assert errors["poor"] > 1.5 * max(errors["tracker"], errors["pid-ff"]), errors  # measured 2.3×
     poor = flights["poor"][1]
     assert poor.visible.mean() > 0.9 and poor.detected.mean() > 0.8  # it still keeps the pad in view
 
