@@ -30,8 +30,30 @@ def test_the_mdp_dataset_holds_flightrls_transitions(tmp_path):
     flight = open_flight(make_dataset(tmp_path / "ds", episodes=(30, 20)))
     cfg = TrainConfig(dataset=str(flight.root), out="unused")
     ours = offline_buffer(flight, dataclasses.replace(cfg, n_step=1), policy_input_dim(len(OBS_NAMES), True))
+    assert_same_transitions(peers.offline_dataset(flight, cfg), ours)
+
+
+def test_an_episode_that_ended_keeps_its_terminal_transition():
+    """The recording has no terminal step (no engage or frame exit ends it); a hand-built buffer does."""
+    from flightrl.agents.buffers import ReplayBuffer
+
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(16, 3, 2)
+    obs = rng.normal(size=(9, 3)).astype(np.float32)
+    terminated, truncated = np.zeros(8, bool), np.zeros(8, bool)
+    terminated[4], truncated[7] = True, True  # an episode that ended at its 5th step, then one cut short
+    nxt = obs[1:].copy()
+    nxt[4] = rng.normal(size=3)  # what the ended episode's last step saw: never bootstrapped from
+    buffer.extend(obs[:8], rng.uniform(-1, 1, (8, 2)).astype(np.float32), rng.normal(size=8).astype(np.float32),
+                  nxt, terminated, truncated)
+    data = peers.mdp_dataset(buffer)
+    assert [ep.terminated for ep in data.episodes] == [True, False]
+    assert_same_transitions(data, buffer)
+
+
+def assert_same_transitions(data, ours) -> None:
+    """d3rlpy's transitions, episode by episode, equal the flightrl buffer's rows."""
     n = len(ours)
-    data = peers.offline_dataset(flight, cfg)
     assert data.transition_count == n
     obs, next_obs, action, reward, terminal = [], [], [], [], []
     for ep in data.episodes:

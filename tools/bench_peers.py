@@ -82,16 +82,21 @@ def flightrl_run(args, work: Path, seed: int, algo: str, agent_changes: dict, **
 
 
 def offline_dataset(flight, cfg: TrainConfig):
-    """flightrl's offline buffer (policy inputs, 1-step) as a d3rlpy MDPDataset with the same transitions.
+    """flightrl's offline buffer (policy inputs, 1-step) as a d3rlpy MDPDataset with the same transitions."""
+    from flightrl.train.loop import offline_buffer
+
+    return mdp_dataset(offline_buffer(flight, dataclasses.replace(cfg, n_step=1),
+                                      policy_input_dim(len(OBS_NAMES), True)))
+
+
+def mdp_dataset(buffer):
+    """A one-stream flightrl ReplayBuffer as a d3rlpy MDPDataset with the same transitions.
 
     d3rlpy takes a transition's next observation from the following row: an episode cut short (a timeout)
     gets its last next-observation as a closing row marked ``timeouts`` (no transition starts there); an
     episode that ended (``terminated``) has its last row marked ``terminals`` (no next observation needed)."""
     from d3rlpy.dataset import MDPDataset
 
-    from flightrl.train.loop import offline_buffer
-
-    buffer = offline_buffer(flight, dataclasses.replace(cfg, n_step=1), policy_input_dim(len(OBS_NAMES), True))
     n = len(buffer)  # one stream: rows × 1
     obs, act, rew, nxt, terminated = (a[:n, 0] for a in (buffer.obs, buffer.action, buffer.reward, buffer.next_obs,
                                                          buffer.terminated))

@@ -32,6 +32,14 @@ def _key(result: dict) -> tuple:
     return result["wind"], result["path"], result["seed"], result.get("flights", "")
 
 
+def comparison(ours: np.ndarray, theirs: np.ndarray, **labels) -> dict:
+    """One row: the controller's mean per episode, the baseline's, their ratio and the paired difference ± CI."""
+    diff = ours - theirs
+    return {**labels, "value": float(ours.mean()), "baseline": float(theirs.mean()),
+            "ratio": float(ours.mean() / theirs.mean()), "diff": float(diff.mean()),
+            "diff_ci95": ci95_half_width(diff), "episodes": int(ours.size)}
+
+
 def paired_rows(results: list[dict], baseline: str, metric: str, label: str = "") -> list[dict]:
     """One row per non-baseline result: its mean, the baseline's, ratio and the paired difference ± CI."""
     base = {_key(r): r for r in results if r["controller"] == baseline}
@@ -44,12 +52,8 @@ def paired_rows(results: list[dict], baseline: str, metric: str, label: str = ""
         theirs = np.asarray(base[key]["per_episode"][metric], np.float64)
         if ours.shape != theirs.shape:
             raise SystemExit(f"{label}: {r['controller']} has {ours.size} episodes, {baseline} {theirs.size}")
-        diff = ours - theirs
-        rows.append({"file": label, "wind": r["wind"], "path": r["path"], "flights": r.get("flights", ""),
-                     "controller": r["controller"],
-                     "value": float(ours.mean()), "baseline": float(theirs.mean()),
-                     "ratio": float(ours.mean() / theirs.mean()), "diff": float(diff.mean()),
-                     "diff_ci95": ci95_half_width(diff), "episodes": int(ours.size)})
+        rows.append(comparison(ours, theirs, file=label, wind=r["wind"], path=r["path"],
+                               flights=r.get("flights", ""), controller=r["controller"]))
     return rows
 
 
@@ -70,11 +74,8 @@ def pooled_rows(results: list[dict], baseline: str, metric: str, label: str = ""
             continue
         ours = np.concatenate([np.asarray(r["per_episode"][metric], np.float64) for r in runs])
         theirs = np.concatenate([np.asarray(base[_key(r)]["per_episode"][metric], np.float64) for r in runs])
-        diff = ours - theirs
-        rows.append({"file": label, "wind": wind, "path": path, "flights": f"{len(runs)} flights pooled",
-                     "controller": controller, "value": float(ours.mean()), "baseline": float(theirs.mean()),
-                     "ratio": float(ours.mean() / theirs.mean()), "diff": float(diff.mean()),
-                     "diff_ci95": ci95_half_width(diff), "episodes": int(ours.size)})
+        rows.append(comparison(ours, theirs, file=label, wind=wind, path=path, flights=f"{len(runs)} flights pooled",
+                               controller=controller))
     return rows
 
 

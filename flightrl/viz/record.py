@@ -111,8 +111,7 @@ def rollout(env, policy: Callable[[np.ndarray], np.ndarray], *, seed: int, rende
     c, episode = base.config, base.render_episode()
     hfov_deg, _ = episode_camera(base.flight, c, episode)  # a fleet's episode: its own flight's camera
     trace = trace_from_infos(infos, width=c.width, height=c.height, fps=c.fps, hfov_deg=hfov_deg,
-                             rewards=rewards, target_size_m=c.pad_size_m)
-    trace.dataset_episode = episode
+                             rewards=rewards, target_size_m=c.pad_size_m, dataset_episode=episode)
     return EvalEpisode(trace, frames)
 
 

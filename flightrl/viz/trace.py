@@ -146,7 +146,7 @@ def target_box_px(target_xy, cam_pos, yaw_deg, pitch_deg, *, width: int, height:
 
 
 def trace_from_infos(infos: list[dict] | dict, *, width: int, height: int, fps: float, hfov_deg: float,
-                     rewards=None, target_size_m: float = 1.0) -> EpisodeTrace:
+                     rewards=None, target_size_m: float = 1.0, dataset_episode: int | None = None) -> EpisodeTrace:
     """An env episode as a trace.
 
     ``infos``: the info dicts of ``reset`` then of every ``step`` (a list of dicts, or a dict of
@@ -187,7 +187,7 @@ def trace_from_infos(infos: list[dict] | dict, *, width: int, height: int, fps: 
         command_dps=(np.zeros((n, 2)) if command is None else command.astype(np.float64)),
         box_px=box, visible=inside, aim_xy=aim_xy.astype(np.float64), target_xy=target_xy.astype(np.float64),
         pixel_error=pixel_error, reward=reward, wind_force=None if wind is None else wind.astype(np.float64),
-        drone_pos=drone_pos.astype(np.float64), **flags,
+        drone_pos=drone_pos.astype(np.float64), dataset_episode=dataset_episode, **flags,
     )
 
 
