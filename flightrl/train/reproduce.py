@@ -4,13 +4,14 @@ Reading order:
 
 1. `Budget` and `BUDGETS`: how long each trial trains and how many test episodes it runs;
 2. `matrix`: the trials. ``pid`` tunes the PID baseline (`flightrl train --controller pid`'s CMA-ES search;
-   tables made before it ran the older random-refine search); ``rlc01`` … ``rlc08`` train DDPG under no
+   tables made before it ran the older random-refine search) and ``pid-ff`` the strongest classical
+   baseline, the same PID with feed-forward (``--controller pid-ff``; the paper had no such row); ``rlc01`` … ``rlc08`` train DDPG under no
    wind / continuous wind × reward modes 1-4 (paper Table 5); ``rlc09`` … ``rlc12`` continue from
    the best of those (transfer learning, paper Table 10) with modes 5-7;
 3. `run_trial`: one trial, in a Ray worker: train (or tune), then evaluate the result on every test
    condition (`TESTS`, `GENERALISATION`, and `FIDELITY_TESTS` where the dataset holds its measured
    disturbance) on identical seeds, and write ``done.json`` last;
-4. `reproduce`: the driver. Stage 1 runs ``pid`` and RLc 1-8 in parallel, `choose_transfer_bases`
+4. `reproduce`: the driver. Stage 1 runs ``pid``, ``pid-ff`` and RLc 1-8 in parallel, `choose_transfer_bases`
    picks the models to transfer from, stage 2 runs RLc 9-12, then `write_tables` and `write_plots`
    turn the trials' ``results.json`` into the paper's Tables 6-8 and 11-13 (markdown, CSV, PNG) with
    the paper's numbers beside ours, and ``report.md`` says whether the paper's outcome held.
@@ -67,6 +68,9 @@ def generalisation_tests(root) -> tuple[tuple[str, str], ...]:
     from flightrl.dataset.disturbance import MODEL_FILE
 
     return GENERALISATION + (FIDELITY_TESTS if (Path(root) / MODEL_FILE).is_file() else ())
+CLASSICAL = {"pid": "PID", "pid-ff": "PID+FF"}
+"""The classical trials and their labels: the paper's baseline, and the same PID with feed-forward (the
+strongest classical baseline, issue 16: every learned model is also compared against it)."""
 TEST_SEED = 50_000
 """First test seed (env i gets TEST_SEED + i): never a training (0…), tuning (2024…) or validation (10⁶) seed."""
 
@@ -119,9 +123,9 @@ class TrialSpec:
     """One Ray task: train (or tune) one controller, then test it."""
 
     name: str
-    """folder name under OUT/trials: 'pid' or 'rlc01' … 'rlc12'"""
+    """folder name under OUT/trials: 'pid', 'pid-ff' or 'rlc01' … 'rlc12'"""
     controller: str
-    """'pid' or 'ddpg'"""
+    """'pid', 'pid-ff' or 'ddpg'"""
     wind: str = "continuous"
     """training wind"""
     reward_mode: str = "4"
@@ -141,8 +145,8 @@ def rlc_name(number: int) -> str:
 
 
 def base_matrix(budget: Budget, seed: int = 0) -> list[TrialSpec]:
-    """Stage 1: the tuned PID and RLc 1-8 (paper Table 5)."""
-    trials = [TrialSpec("pid", "pid", seed=seed)]
+    """Stage 1: the tuned PID, the tuned PID+FF and RLc 1-8 (paper Table 5)."""
+    trials = [TrialSpec(name, name, seed=seed) for name in CLASSICAL]
     for number in range(1, 9):
         wind, mode = paper.MODELS[number]
         trials.append(TrialSpec(rlc_name(number), "ddpg", wind, mode, number, steps=budget.train_steps, seed=seed))
@@ -219,7 +223,7 @@ def test_env_config(flight, budget: Budget, wind: str, path: str):
 
 
 def controller_label(spec: TrialSpec) -> str:
-    return "PID" if spec.controller == "pid" else f"RLc {spec.rlc}"
+    return CLASSICAL.get(spec.controller, f"RLc {spec.rlc}")
 
 
 def run_trial(spec: dict[str, Any], out: str, dataset: str, budget_name: str) -> dict[str, Any]:
@@ -373,7 +377,7 @@ def reproduce(cfg: ReproduceConfig, *, trial_fn: Callable = run_trial, log: Call
     started_ray = start_ray(cfg.address, cfg.num_cpus, fix=f"{RAY_FIX}; finished trials are kept")
     try:
         base = base_matrix(budget, cfg.seed)
-        log(f"stage 1: PID and RLc 1-8 ({budget.train_steps} env steps each, budget {budget.name})")
+        log(f"stage 1: PID, PID+FF and RLc 1-8 ({budget.train_steps} env steps each, budget {budget.name})")
         finished, failed = run_trials(base, cfg, trial_fn, log)
         results = read_results(out)
         bases = choose_transfer_bases(rlc_totals(results))
@@ -430,14 +434,14 @@ TABLE_COLUMNS = ("controller", "trained_wind", "reward_mode", "x_total_error_m",
 
 
 def table_rows(results, wind: str, path: str, numbers) -> list[dict[str, Any]]:
-    """PID, then each RLc in ``numbers`` that finished: our metrics and the paper's (their units)."""
+    """PID, PID+FF, then each RLc in ``numbers`` that finished: our metrics and the paper's (their units)."""
     rows = []
-    for key, name in [("pid", "pid")] + [(str(n), rlc_name(n)) for n in numbers]:
+    for key, name in [(c, c) for c in CLASSICAL] + [(str(n), rlc_name(n)) for n in numbers]:
         found = find_row(results.get(name, []), wind, path)
         if found is None:
             continue
         theirs = paper.paper_row(wind, key) if path == "square" and wind in INTERFERENCES else None
-        trained_wind, mode = ("continuous", "-") if key == "pid" else paper.MODELS[int(key)]
+        trained_wind, mode = ("continuous", "-") if key in CLASSICAL else paper.MODELS[int(key)]
         rows.append({"controller": found["controller"], "trained_wind": trained_wind, "reward_mode": mode,
                      **{k: found[k] for k in TABLE_COLUMNS[3:11]},
                      "paper_x_total_error": theirs[0] if theirs else None,
@@ -512,16 +516,16 @@ def write_tables(results, folder: Path, budget: Budget) -> list[Path]:
 
 
 def write_plots(out: Path, results) -> list[Path]:
-    """X/Y response (episode 0, same seed for every controller) per table: PID and that table's RLc."""
+    """X/Y response (episode 0, same seed for every controller) per table: PID, PID+FF and that table's RLc."""
     from flightrl.train.plots import plot_response
 
     files = []
     for stem, title, wind, numbers in table_specs():
         rollouts = {}
-        for name in ["pid"] + [rlc_name(n) for n in numbers]:
+        for name in [*CLASSICAL] + [rlc_name(n) for n in numbers]:
             path = out / TRIALS_DIR / name / "rollouts" / f"{wind}_square.npz"
             if name in results and path.is_file():
-                rollouts["PID" if name == "pid" else f"RLc {int(name[3:])}"] = load_rollout(path)
+                rollouts[CLASSICAL.get(name) or f"RLc {int(name[3:])}"] = load_rollout(path)
         if rollouts:
             files.append(plot_response(rollouts, out / "plots" / f"{stem}_response.png",
                                        title=f"{title.split(':')[0]}: X and Y response, {wind} interference"))
@@ -529,18 +533,20 @@ def write_plots(out: Path, results) -> list[Path]:
     for wind, o in compare_outcome(results).items():
         if o["winner"] is None:
             continue
-        best = rlc_name(o["best_rl"])
-        rollouts = {"PID": load_rollout(out / TRIALS_DIR / "pid" / "rollouts" / f"{wind}_square.npz"),
-                    f"RLc {o['best_rl']} (best RL)": load_rollout(out / TRIALS_DIR / best / "rollouts" / f"{wind}_square.npz")}
+        trials = {label: name for name, label in CLASSICAL.items() if name in results}
+        trials[f"RLc {o['best_rl']} (best RL)"] = rlc_name(o["best_rl"])
+        rollouts = {label: load_rollout(out / TRIALS_DIR / name / "rollouts" / f"{wind}_square.npz")
+                    for label, name in trials.items()}
         files.append(plot_response(rollouts, out / "plots" / f"pid_vs_best_rl_{wind}_response.png",
-                                   title=f"PID against the best RL model, {wind} interference, square path"))
+                                   title=f"PID and PID+FF against the best RL model, {wind} interference, square path"))
     return files
 
 
 def compare_outcome(results) -> dict[str, dict[str, Any]]:
-    """Per interference: PID's total, the best RL model's, who won, and whether that is the paper's winner."""
+    """Per interference: PID's total, the best RL model's, who won, and whether that is the paper's winner;
+    and where PID+FF ran, its total and the best RL model's ratio to it (the strongest classical baseline)."""
     outcome = {}
-    pid_rows = results.get("pid", [])
+    pid_rows, pid_ff_rows = results.get("pid", []), results.get("pid-ff", [])
     totals = rlc_totals(results)
     for wind in INTERFERENCES:
         pid_row = find_row(pid_rows, wind, "square")
@@ -553,6 +559,10 @@ def compare_outcome(results) -> dict[str, dict[str, Any]]:
         outcome[wind] = {"pid_total_error_m": pid_row["total_error_m"], "best_rl": best,
                          "best_rl_total_error_m": rl[best], "winner": winner, "paper_winner": paper.OUTCOME[wind],
                          "agrees": winner == paper.OUTCOME[wind]}
+        pid_ff_row = find_row(pid_ff_rows, wind, "square")
+        if pid_ff_row is not None:
+            outcome[wind] |= {"pid_ff_total_error_m": pid_ff_row["total_error_m"],
+                              "best_rl_over_pid_ff": rl[best] / pid_ff_row["total_error_m"]}
     return outcome
 
 
@@ -561,14 +571,17 @@ def write_report(out: Path, cfg: ReproduceConfig, budget: Budget, results, bases
              f"Dataset `{cfg.dataset}`, budget `{budget.name}` (RLc 1-8: {budget.train_steps} env steps, RLc 9-12: "
              f"{budget.transfer_steps} more; {budget.test_episodes} test episodes per condition).", "",
              "## Outcome against the paper", "",
-             "| interference | PID total (m) | best RL | best RL total (m) | winner | paper's winner | agrees |",
-             "|---|---|---|---|---|---|---|"]
+             "| interference | PID total (m) | best RL | best RL total (m) | winner | paper's winner | agrees "
+             "| PID+FF total (m) | best RL ÷ PID+FF |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for wind, o in outcome.items():
         if o["winner"] is None:
-            lines.append(f"| {wind} | – | – | – | – | {o['paper_winner']} | – |")
+            lines.append(f"| {wind} | – | – | – | – | {o['paper_winner']} | – | – | – |")
             continue
+        ff = (f"{o['pid_ff_total_error_m']:.1f} | {o['best_rl_over_pid_ff']:.2f}" if "pid_ff_total_error_m" in o
+              else "– | –")
         lines.append(f"| {wind} | {o['pid_total_error_m']:.1f} | RLc {o['best_rl']} | {o['best_rl_total_error_m']:.1f} "
-                     f"| {o['winner'].upper()} | {o['paper_winner'].upper()} | {'yes' if o['agrees'] else 'no'} |")
+                     f"| {o['winner'].upper()} | {o['paper_winner'].upper()} | {'yes' if o['agrees'] else 'no'} | {ff} |")
     lines += ["", "## Transfer learning bases", "",
               "Rule (the paper's, §4.6): within each training wind, rank RLc by the sum of their total errors over "
               "Tables 6-8; RLc 9/11 (mode 5) start from the best, RLc 10 (mode 7) / RLc 12 (mode 6) from the second "
