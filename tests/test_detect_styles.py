@@ -115,3 +115,28 @@ def test_small_h_pads_are_found():
             frame, box = render_scene(ground, params, np.random.default_rng(seed))
             found += max((iou(b, box) for b in detector.detect_one(frame)), default=0.0) >= 0.5
     assert found >= 9
+
+
+def _found_on_ground(styles, size: float, tilt: float) -> int:
+    """How many of 6 clear views per style (yaw 20–145°) of a ``size``-pixel pad ``tilt``° off
+    vertical on the pad tests' textured ground are found (IoU ≥ 0.5)."""
+    from flightrl.ingest.detect.pad import PadDetector
+    from tests.test_detect_pad import background, iou
+
+    ground = background(np.random.default_rng(3), 960, 480)
+    detector, found = PadDetector(threads=1), 0
+    for style in styles:
+        for seed in range(6):
+            params = SceneParams(style, size, 20.0 + 25 * seed, tilt, 8.0, (300.0 + 60 * seed, 240.0), 1.0, 1.0, 0.0,
+                                 0.0, 0.0, 0.0, 1.0, 90)
+            frame, box = render_scene(ground, params, np.random.default_rng(seed))
+            found += max((iou(b, box) for b in detector.detect_one(frame)), default=0.0) >= 0.5
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("size", "tilt"), [(40.0, 10.0), (60.0, 40.0)])
+def test_small_and_tilted_platforms_are_found_whole(size, tilt):
+    """Plain platforms with a thin centre mark, found as a pad-shaped blob with a centred hole
+    (``pad_nested.py``): before it 2 of these 12 at each pose, with it 7 (40 px) and 8 (60 px, 40°)."""
+    assert _found_on_ground(("platform_square", "platform_disc"), size, tilt) >= 6

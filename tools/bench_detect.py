@@ -216,7 +216,8 @@ def time_track() -> tuple[float, float]:
     return len(frames) / (time.perf_counter() - wall), len(frames) / (time.process_time() - cpu)
 
 
-PAD_MODULES = ("pad", "pad_outline", "platform", "fiducial")
+PAD_MODULES = ("pad", "pad_outline", "pad_nested", "platform", "fiducial")
+"""The pad detector's own modules (a revision may lack the newer ones)."""
 
 
 def baseline_pad_detector(rev: str, folder: Path):
@@ -232,8 +233,11 @@ def baseline_pad_detector(rev: str, folder: Path):
     (package / "__init__.py").write_text("")
     own = "|".join(PAD_MODULES)
     for name in PAD_MODULES:
-        text = subprocess.run(["git", "show", f"{rev}:flightrl/ingest/detect/{name}.py"], cwd=repo, check=True,
-                              capture_output=True, text=True).stdout
+        shown = subprocess.run(["git", "show", f"{rev}:flightrl/ingest/detect/{name}.py"], cwd=repo,
+                               capture_output=True, text=True)
+        if shown.returncode:
+            continue  # a module newer than ``rev``
+        text = shown.stdout
         text = re.sub(rf"flightrl\.ingest\.detect\.({own})\b", r"baseline_pad.\1", text)
         (package / f"{name}.py").write_text(text)
     sys.path.insert(0, str(folder))

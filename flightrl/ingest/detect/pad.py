@@ -22,8 +22,13 @@ A pad is found by its central mark, then measured by its outline:
    the mark's colour. Its bounds are the box. An H without such an outline (an H on a disc of
    the ground's colour) gets a disc ``pad_to_h`` times its height, through the H's own
    perspective; a fiducial without one, the marker plus a one-cell margin.
-4. **Confidence**: H 0.55 + 0.45 × H score with an outline, 0.6 × score without; a decoded
-   marker 0.9; a platform 0.5 + 0.4 × mark score. Boxes below ``conf`` are dropped, overlapping
+4. **Whole pads** (``pad_nested.py``), from the same masks and one more at a quarter of the
+   reduced size: a convex, compact blob with a centred hole (the pad, and its mark of the
+   other polarity, whatever the mark's shape), its colours checked at full resolution (a plain
+   pad, a contrasting mark, distinct from the ground). This finds the small and the plain
+   pads whose mark is too thin to outline; the blob is the box.
+5. **Confidence**: H 0.55 + 0.45 × H score with an outline, 0.6 × score without; a decoded
+   marker 0.9; a platform 0.5 + 0.4 × mark score; a whole pad 0.5 + 0.3 × mark contrast. Boxes below ``conf`` are dropped, overlapping
    ones merged (the most confident kept). Class ``landing_pad``.
 
 The measured limits are in the README (recall against size and tilt on the labelled set of
@@ -38,6 +43,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
+from flightrl.ingest.detect.pad_nested import NestedPad, nested_pads, pad_box
 from flightrl.ingest.detect.pad_outline import ellipse_box
 from flightrl.ingest.detect.platform import cross_score, ring_score
 from flightrl.ingest.detect.yolo import cpu_threads
@@ -142,10 +148,13 @@ class PadDetector:
         block = _odd(max(15, smooth.shape[1] // 16))  # neighbourhood ≈ a mid-sized pad
         marks: list[Mark] = []
         quads: list[np.ndarray] = []
-        # Two levels: the reduced copy, and one half its size for marks too wide for the
-        # neighbourhood there (the mean inside a wide post is the post's own brightness).
+        nested: list[NestedPad] = []
+        # Three levels: the reduced copy, one half its size for marks too wide for the
+        # neighbourhood there (the mean inside a wide post is the post's own brightness), and
+        # a quarter, where only whole pads are looked for (the largest, as blobs with a hole).
         coarse = cv2.resize(smooth, (smooth.shape[1] // 2, smooth.shape[0] // 2), interpolation=cv2.INTER_AREA)
-        for level, scale, min_side in ((smooth, factor, 3), (coarse, 2 * factor, 10)):
+        coarsest = cv2.resize(coarse, (coarse.shape[1] // 2, coarse.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        for level, scale, min_side in ((smooth, factor, 3), (coarse, 2 * factor, 10), (coarsest, 4 * factor, 0)):
             for polarity in (1, -1):
                 mask = cv2.adaptiveThreshold(level, 255, cv2.ADAPTIVE_THRESH_MEAN_C,
                                              cv2.THRESH_BINARY if polarity > 0 else cv2.THRESH_BINARY_INV, block,
@@ -153,13 +162,16 @@ class PadDetector:
                 # Every outline, holes too (CCOMP): the H lies inside a white rim, i.e. in a hole
                 # of another blob, and a ring is a blob with one hole.
                 contours, tree = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-                marks.extend(self._marks(contours, tree, mask, image, scale, polarity,
-                                         quads if polarity < 0 else None, min_side))
+                nested.extend(nested_pads(contours, tree, mask.shape[0] // 2, scale, polarity))
+                if min_side:
+                    marks.extend(self._marks(contours, tree, mask, image, scale, polarity,
+                                             quads if polarity < 0 else None, min_side))
         if cfg.fiducials and quads:
             from flightrl.ingest.detect.fiducial import fiducial_marks
 
             marks.extend(fiducial_marks(image, quads))
         found = [self._pad_box(image, mark) for mark in _distinct(marks)]
+        found += [_nested_box(image, pad) for pad in nested]
         return _suppress_overlaps([b for b in found if b is not None and b.confidence >= cfg.conf], cfg.max_pads)
 
     # --- 1 + 2: coarse search for marks ---------------------------------------------------------
@@ -323,6 +335,19 @@ FALLBACK_CONFIDENCE = 0.45
 reported only when asked for (on the labelled set they were mostly texture, not pads)."""
 H_WIDTH = 0.82
 """A typical H's width / height (the fallback's assumption across the posts)."""
+
+
+def _nested_box(image: np.ndarray, pad: NestedPad) -> Box | None:
+    """A pad found whole (``pad_nested.py``) as a box, or None where its colours fail."""
+    found = pad_box(image, pad)
+    if found is None:
+        return None
+    x0, y0, x1, y1, score = found
+    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, NESTED_CONFIDENCE + 0.3 * score, PAD_CLASS)
+
+
+NESTED_CONFIDENCE = 0.5
+"""A pad found whole scores this plus 0.3 × its mark's contrast (of 200 grey levels)."""
 
 
 def _to_full(contour: np.ndarray, factor: int) -> np.ndarray:
