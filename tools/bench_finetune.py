@@ -14,6 +14,13 @@ count, wall time and best validation are printed apart.
 
     .venv/bin/python tools/bench_finetune.py --jobs 2                                 # seeds 0-2, IQL -> TD3
     .venv/bin/python tools/bench_finetune.py --jobs 2 --offline-algo td3bc --finetune-algo td3bc
+    # issue 16's figure: from an expert recording (flown by PID+FF) to PID+FF's own validation error, 5 seeds
+    .venv/bin/python tools/bench_finetune.py --dataset EXPERT --env-set response_tau_s=0.15 --threshold pid-ff \
+        --offline-algo bc --seeds 5 --jobs 2 --online-max-steps 200000
+
+``--threshold pid-ff`` is the tuned PID+FF's validation error in the same conditions (its gains from the cache
+`flightrl eval --controller pid-ff` uses, tuned on the training conditions). A run that never gets there counts
+as infinitely many steps (shown as ">limit"), so a median over such runs is a bound, not a figure.
 """
 
 from __future__ import annotations
@@ -30,18 +37,31 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tools.bench_sample_efficiency import sample_dataset, shown, steps_to_thresholds  # noqa: E402
+from tools.bench_sample_efficiency import (  # noqa: E402
+    baseline_validation_error,
+    bench_env,
+    env_changes,
+    sample_dataset,
+    shown,
+    steps_to_thresholds,
+)
+
+OFFLINE = {"bc": ("td3bc", {"td3bc_alpha": 0.0}), "td3bc": ("td3bc", {}), "iql": ("iql", {}), "ddpg": ("ddpg", {})}
+"""--offline-algo → (flightrl --algo, AgentConfig changes): ``bc`` is TD3+BC with α 0, behaviour cloning."""
 
 
-def offline_run(dataset: Path, seed: int, algo: str, updates: int, work: Path) -> tuple[Path, float, float]:
+def offline_run(dataset: Path, seed: int, algo: str, updates: int, work: Path,
+                env_set: dict | None = None) -> tuple[Path, float, float]:
     """Train ``algo`` on the recording alone: (run folder, best validation error, wall s)."""
     from flightrl.agents.config import AgentConfig
-    from flightrl.train.config import TrainConfig, training_env
+    from flightrl.train.config import TrainConfig
     from flightrl.train.train import train
 
     out = work / f"offline_{algo}_seed{seed}"
-    cfg = TrainConfig(dataset=str(dataset), out=str(out), algo=algo, offline_only=True, steps=updates, seed=seed,
-                      eval_every=1000, checkpoint_every=updates, env=training_env(), agent=AgentConfig())
+    flightrl_algo, agent_changes = OFFLINE[algo]
+    cfg = TrainConfig(dataset=str(dataset), out=str(out), algo=flightrl_algo, offline_only=True, steps=updates,
+                      seed=seed, eval_every=1000, checkpoint_every=updates, env=bench_env(env_set),
+                      agent=AgentConfig(**agent_changes))
     start = time.perf_counter()
     result = train(cfg, progress=False)
     return out, result.best_eval["total_error_m"], time.perf_counter() - start
@@ -49,9 +69,11 @@ def offline_run(dataset: Path, seed: int, algo: str, updates: int, work: Path) -
 
 def finetune_arm(dataset: Path, seed: int, args: argparse.Namespace, thresholds: list[float], work: Path):
     """The offline run, then its finetuning: (offline (best, wall), (reached, best, wall))."""
-    source, offline_best, offline_wall = offline_run(dataset, seed, args.offline_algo, args.offline_updates, work)
+    source, offline_best, offline_wall = offline_run(dataset, seed, args.offline_algo, args.offline_updates, work,
+                                                     args.env_set)
     online = steps_to_thresholds(dataset, seed, args.offline_ratio, thresholds, args.max_steps, args.eval_every, work,
-                                 label="_finetune", algo=args.finetune_algo, finetune=True, init=str(source))
+                                 label="_finetune", env_set=args.env_set, algo=args.finetune_algo, finetune=True,
+                                 init=str(source))
     return (offline_best, offline_wall), online
 
 
@@ -60,18 +82,31 @@ def main() -> int:
     p.add_argument("--dataset", type=Path, default=None, help="a flightrl dataset (default: the sample flight)")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument("--threshold", type=float, default=110.0, help="validation total error per episode (m) to reach")
+    p.add_argument("--threshold", default="110",
+                   help="validation total error per episode (m) to reach, or a tuned baseline's name (pid-ff, pid): "
+                        "its own validation error in the same conditions (tuned on the training conditions, cached)")
     p.add_argument("--also", type=float, nargs="*", default=[150.0], help="looser thresholds, from the same runs")
-    p.add_argument("--offline-algo", default="iql", choices=("ddpg", "td3bc", "iql"))
+    p.add_argument("--offline-algo", default="iql", choices=tuple(OFFLINE))
     p.add_argument("--offline-updates", type=int, default=5000)
     p.add_argument("--finetune-algo", default="ddpg", choices=("ddpg", "td3bc", "iql"))
     p.add_argument("--offline-ratio", type=float, default=0.5, help="the recording's share while finetuning")
     p.add_argument("--max-steps", type=int, default=40_000)
     p.add_argument("--eval-every", type=int, default=2_500)
+    p.add_argument("--online-max-steps", type=int, default=None,
+                   help="the online-only arm's limit (default: --max-steps); it usually needs more")
+    p.add_argument("--env-set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="change an EnvConfig field of the training, validation and baseline conditions "
+                        "(e.g. response_tau_s=0.15, the sample-flight renderer's gimbal lag)")
     p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each (one torch thread each)")
     args = p.parse_args()
+    args.env_set = env_changes(args.env_set, p)
     dataset = args.dataset or sample_dataset()
-    thresholds = sorted({args.threshold, *(t for t in args.also if t > args.threshold)}, reverse=True)
+    try:
+        threshold = float(args.threshold)
+    except ValueError:
+        threshold = baseline_validation_error(dataset, args.env_set, args.threshold)
+    thresholds = sorted({threshold, *(t for t in args.also if t > threshold)}, reverse=True)
+    online_max = args.online_max_steps or args.max_steps
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     results: dict[str, list[dict[float, float]]] = {"finetune": [], "online only": []}
     with tempfile.TemporaryDirectory(prefix="bench_finetune_") as tmp, \
@@ -80,8 +115,8 @@ def main() -> int:
         futures = {}
         for seed in seeds:
             futures[pool.submit(finetune_arm, dataset, seed, args, thresholds, work)] = (seed, "finetune")
-            futures[pool.submit(steps_to_thresholds, dataset, seed, 0.0, thresholds, args.max_steps, args.eval_every,
-                                work)] = (seed, "online only")
+            futures[pool.submit(steps_to_thresholds, dataset, seed, 0.0, thresholds, online_max, args.eval_every,
+                                work, env_set=args.env_set)] = (seed, "online only")
         for future in concurrent.futures.as_completed(futures):
             seed, label = futures[future]
             outcome = future.result()
@@ -92,11 +127,14 @@ def main() -> int:
                           f"{offline_best:.1f} m ({offline_wall:.0f} s); then ")
             reached, best, wall = outcome
             results[label].append(reached)
-            steps = ", ".join(f"< {t:g} m: {shown(reached[t], args.max_steps)}" for t in thresholds)
+            limit = args.max_steps if label == "finetune" else online_max
+            steps = ", ".join(f"< {t:g} m: {shown(reached[t], limit)}" for t in thresholds)
             print(f"seed {seed} {label:11s} {prefix}env steps to {steps} (best {best:.1f} m, {wall:.0f} s)", flush=True)
     print(f"over seeds {seeds.start}-{seeds.stop - 1} ({args.offline_algo} offline, {args.finetune_algo} finetune):")
     for t in thresholds:
         medians = {label: statistics.median(sorted(r[t] for r in runs)) for label, runs in results.items() if runs}
+        for label, runs in results.items():
+            print(f"  < {t:g} m {label:11s} env steps, sorted: {', '.join(f'{x:.0f}' for x in sorted(r[t] for r in runs))}")
         ratio = medians["finetune"] / medians["online only"] if math.isfinite(medians["online only"]) else math.nan
         print(f"  < {t:g} m median env steps: finetune {medians['finetune']:.0f}, online only "
               f"{medians['online only']:.0f}, ratio {ratio:.2f}")

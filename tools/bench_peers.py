@@ -41,6 +41,7 @@ from flightrl.train import evaluate as ev  # noqa: E402
 from flightrl.train.config import TrainConfig  # noqa: E402
 from flightrl.train.controllers import PolicyController, load_run_controller, run_env_config  # noqa: E402
 from flightrl.train.run_dir import read_config  # noqa: E402
+from tools.bench_sample_efficiency import env_changes  # noqa: E402
 
 OFFLINE = {"bc": ("td3bc", {"td3bc_alpha": 0.0}), "td3bc": ("td3bc", {}), "iql": ("iql", {})}
 """Offline learner → (flightrl --algo, AgentConfig changes)."""
@@ -227,21 +228,6 @@ def sb3_td3(flight, env_config, steps: int, seed: int):
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
     return model, time.perf_counter() - start
-
-
-def env_changes(items: list[str], parser) -> dict:
-    """``FIELD=VALUE`` items as EnvConfig changes, each value of its field's default's type."""
-    from flightrl.env.config import EnvConfig
-
-    defaults, changes = EnvConfig(), {}
-    for item in items:
-        name, _, value = item.partition("=")
-        if not hasattr(defaults, name) or not value:
-            parser.error(f"--env-set {item!r}: expected FIELD=VALUE with an EnvConfig field")
-        kind = type(getattr(defaults, name))
-        changes[name] = value.lower() in ("1", "true", "yes") if kind is bool else \
-            kind(value) if kind in (int, float) else value
-    return changes
 
 
 def main() -> None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import contextlib
+import dataclasses
 import math
 import multiprocessing
 import statistics
@@ -51,14 +52,56 @@ def sample_dataset() -> Path:
     return SAMPLE_DS
 
 
+def env_changes(items: list[str], parser) -> dict:
+    """``--env-set FIELD=VALUE`` items as EnvConfig changes, each value of its field's default's type."""
+    from flightrl.env.config import EnvConfig
+
+    defaults, changes = EnvConfig(), {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if not hasattr(defaults, name) or not value:
+            parser.error(f"--env-set {item!r}: expected FIELD=VALUE with an EnvConfig field")
+        kind = type(getattr(defaults, name))
+        changes[name] = value.lower() in ("1", "true", "yes") if kind is bool else \
+            kind(value) if kind in (int, float) else value
+    return changes
+
+
+def bench_env(env_set: dict | None = None):
+    """`flightrl train`'s training conditions with ``--env-set``'s changes."""
+    return dataclasses.replace(training_env(), **(env_set or {}))
+
+
+def baseline_validation_error(dataset: Path, env_set: dict | None = None, kind: str = "pid-ff") -> float:
+    """The validation total error of the tuned baseline ``kind`` (`flightrl eval --controller`'s, from the
+    same cache) on the validation seeds a `flightrl train` run with these conditions is measured on: the
+    threshold "reach the baseline's error" means."""
+    from flightrl.dataset.load import open_flight
+    from flightrl.train.controllers import make_controller
+    from flightrl.train.evaluate import eval_env_config, evaluate
+    from flightrl.train.tuning import baseline_search, tuned_gains
+
+    flight, cfg = open_flight(dataset), TrainConfig(dataset=str(dataset), env=bench_env(env_set))
+    search, feedforward = baseline_search(kind)
+    result, cache, _ = tuned_gains(flight, cfg.env, search, feedforward=feedforward)
+    val_config = eval_env_config(flight, cfg.env)
+    controller = make_controller(kind, val_config, cfg.eval_episodes, pid_gains=result.gains)
+    (row,), _ = evaluate(flight, val_config, {kind: controller}, episodes=cfg.eval_episodes, seed=cfg.eval_seed)
+    print(f"{kind} (gains {cache}): validation total error {row['total_error_m']:.1f} m per episode "
+          f"({cfg.eval_episodes} episodes from seed {cfg.eval_seed})", flush=True)
+    return row["total_error_m"]
+
+
 def steps_to_thresholds(dataset: Path, seed: int, offline_ratio: float, thresholds: list[float], max_steps: int,
-                        eval_every: int, work: Path, label: str = "", **changes) -> tuple[dict[float, float], float, float]:
+                        eval_every: int, work: Path, label: str = "", env_set: dict | None = None,
+                        **changes) -> tuple[dict[float, float], float, float]:
     """({threshold: env steps until the validation total error first fell below it (inf if never)},
     best error seen, wall s). The run stops once the lowest threshold is reached. ``changes``: other
-    `TrainConfig` fields (``algo``, ``finetune``, ``init``: tools/bench_finetune.py), ``label`` names the run."""
+    `TrainConfig` fields (``algo``, ``finetune``, ``init``: tools/bench_finetune.py), ``label`` names the run,
+    ``env_set`` changes the training (and so validation) conditions."""
     cfg = TrainConfig(dataset=str(dataset), out=str(work / f"seed{seed}_offline{offline_ratio}{label}"), steps=max_steps,
                       seed=seed, eval_every=eval_every, checkpoint_every=max_steps, offline_ratio=offline_ratio,
-                      env=training_env(), **changes)
+                      env=bench_env(env_set), **changes)
     best = math.inf
     reached = dict.fromkeys(thresholds, math.inf)
 
