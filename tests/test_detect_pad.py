@@ -278,3 +278,48 @@ def test_few_false_pads_on_a_real_coastline_flight():
     )
     assert frames == 362
     assert false_frames <= 0.02 * frames  # measured: 0 of 362 (0.0 %) at the default settings
+
+
+# --- around an H without an outline: a ring, or a plain pad ---------------------------------------
+
+
+def _h_on(ground: np.ndarray, ring: bool, plain: bool, degrees: float = 30.0, squash: float = 0.75):
+    """``ground`` with a light H (48 px tall, posts turned ``degrees``, foreshortened ``squash``
+    across them) and optionally a ring 1.9 H heights wide or a plain dark disc around it: (grey
+    image, H outline, centre, post axis, height, width)."""
+    image = ground.copy()
+    angle = math.radians(degrees)
+    axis = np.array([math.cos(angle), math.sin(angle)])
+    across = np.array([-axis[1], axis[0]])
+    centre = np.array([160.0, 120.0])
+    height, width = 48.0, 48.0 * 0.82 * squash
+
+    def place(u, v):  # (along the posts, across) in H heights and widths → image pixels
+        return centre + np.outer(u * height, axis) + np.outer(v * width, across)
+
+    theta = np.linspace(0, 2 * math.pi, 96, endpoint=False)
+    if plain:
+        cv2.fillPoly(image, [np.round(place(np.cos(theta), np.sin(theta) / 0.82)).astype(np.int32)], 60)
+    if ring:
+        for k in (0.9, 0.95):
+            cv2.polylines(image, [np.round(place(k * np.cos(theta), k * np.sin(theta) / 0.82)).astype(np.int32)],
+                          True, 230, 3)
+    template = h_template(64).reshape(-1, 2) / 64 - 0.5  # x across, y along the posts
+    outline = place(template[:, 1], template[:, 0]).astype(np.float32)
+    cv2.fillPoly(image, [np.round(outline).astype(np.int32)], 230)
+    return image, outline.reshape(-1, 1, 2), centre, axis, height, width / 0.82
+
+
+def test_a_ring_around_an_h_is_measured_and_texture_is_not_plain():
+    from flightrl.ingest.detect.pad_ring import plain_around, ring_diameter
+
+    rng = np.random.default_rng(5)
+    texture = cv2.resize(rng.integers(40, 200, (30, 40)).astype(np.uint8), (320, 240), interpolation=cv2.INTER_NEAREST)
+    image, _, centre, axis, height, width = _h_on(texture, ring=True, plain=False)
+    diameter = ring_diameter(image, centre, axis, height, width, 1)
+    assert diameter is not None and 1.8 <= diameter <= 2.15, diameter
+    bare, *_ = _h_on(texture, ring=False, plain=False)
+    assert ring_diameter(bare, centre, axis, height, width, 1) is None
+    assert not plain_around(bare, centre, axis, height, width, 230.0)
+    on_pad, *_ = _h_on(texture, ring=False, plain=True)
+    assert plain_around(on_pad, centre, axis, height, width, 230.0)

@@ -45,6 +45,8 @@ import numpy as np
 
 from flightrl.ingest.detect.pad_nested import NestedPad, nested_pads, pad_box
 from flightrl.ingest.detect.pad_outline import ellipse_box
+from flightrl.ingest.detect.pad_ring import SCALES as RING_SCALES
+from flightrl.ingest.detect.pad_ring import plain_around, ring_diameter
 from flightrl.ingest.detect.platform import cross_score, ring_score
 from flightrl.ingest.detect.yolo import cpu_threads
 from flightrl.ingest.records import Box
@@ -308,23 +310,49 @@ class PadDetector:
             return _fiducial_box(mark)
         if mark.kind != "h":
             return None
-        return self._h_fallback(mark)
+        return self._h_fallback(image, mark)
 
-    def _h_fallback(self, mark: Mark) -> Box:
-        """No outline: a disc ``pad_to_h`` times the H's height, seen through the H's perspective.
+    def _h_fallback(self, image: np.ndarray, mark: Mark) -> Box:
+        """No outline: a disc through the H's perspective, as wide as a ring of the H's colour
+        around it (``pad_ring.py``; a painted helipad) or else ``pad_to_h`` times its height.
 
         The H's minimum-area rectangle gives its height along the posts and its width across;
-        the disc spans ``pad_to_h`` heights along the posts and as many (typical) widths across.
+        the disc spans that many heights along the posts and as many (typical) widths across.
+        Only a ringed H scores as a pad with an outline; the others stay below ``conf``.
         """
         (cx, cy), (rw, rh), degrees = cv2.minAreaRect(cv2.convexHull(mark.contour))
         angle = math.radians(degrees)
         along = abs(math.cos(angle) * mark.axis[0] + math.sin(angle) * mark.axis[1])  # rect width ∥ posts?
         height, width = (rw, rh) if along > 0.707 else (rh, rw)
-        a = self.config.pad_to_h * height / 2
-        b = self.config.pad_to_h * width / H_WIDTH / 2
+        diameter, confidence = self.config.pad_to_h, FALLBACK_CONFIDENCE * mark.score
+        if mark.score >= MIN_H_SCORE:
+            ringed = _ring_around(image, mark, (cx, cy), height, width / H_WIDTH)
+            if ringed is not None:
+                diameter, confidence = ringed, 0.55 + 0.45 * mark.score
         post_angle = math.atan2(mark.axis[1], mark.axis[0])
-        x0, y0, x1, y1 = ellipse_box(cx + 0.5, cy + 0.5, a, b, post_angle)
-        return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, FALLBACK_CONFIDENCE * mark.score, PAD_CLASS)
+        x0, y0, x1, y1 = ellipse_box(cx + 0.5, cy + 0.5, diameter * height / 2, diameter * width / H_WIDTH / 2,
+                                     post_angle)
+        return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, confidence, PAD_CLASS)
+
+
+def _ring_around(image: np.ndarray, mark: Mark, centre, height: float, width: float) -> float | None:
+    """The diameter (in H heights) of a ring of the H's colour around it (the H is lighter than
+    the ground around it, or darker, and so is the ring), or ``PLAIN_PAD_TO_H`` where the pad
+    just around the H is plain; None if neither."""
+    reach = int(max(height, width) * (float(RING_SCALES[-1]) / 2 + 0.5)) + 2
+    x0, y0 = max(int(centre[0]) - reach, 0), max(int(centre[1]) - reach, 0)
+    gray = _gray(image[y0 : int(centre[1]) + reach, x0 : int(centre[0]) + reach])
+    inside = np.zeros(gray.shape, np.uint8)
+    cv2.fillPoly(inside, [np.round(mark.contour.reshape(-1, 2) - [x0, y0]).astype(np.int32)], 1)
+    if not inside.any():
+        return None
+    h_level = cv2.mean(gray, inside)[0]
+    polarity = 1 if h_level > float(np.median(gray)) else -1
+    at = (centre[0] - x0, centre[1] - y0)
+    ring = ring_diameter(gray, at, mark.axis, height, width, polarity)
+    if ring is None and mark.score >= MIN_PLAIN_H_SCORE and plain_around(gray, at, mark.axis, height, width, h_level):
+        return PLAIN_PAD_TO_H
+    return ring
 
 
 MIN_H_SCORE = 0.15
@@ -333,6 +361,10 @@ rocks and surf)."""
 FALLBACK_CONFIDENCE = 0.45
 """An H without a pad outline scores at most this: below the default ``conf``, so such boxes are
 reported only when asked for (on the labelled set they were mostly texture, not pads)."""
+MIN_PLAIN_H_SCORE = 0.45
+"""Least H score for an H on a plain pad without an outline to count as a pad."""
+PLAIN_PAD_TO_H = 1.9
+"""Pad diameter / H height of a plain pad around an H whose outline was not found."""
 H_WIDTH = 0.82
 """A typical H's width / height (the fallback's assumption across the posts)."""
 

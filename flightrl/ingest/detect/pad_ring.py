@@ -1,0 +1,79 @@
+"""Around an H without a found pad outline: a ring of its colour, or a plain pad, by sampling.
+
+An H whose pad has no plain outline (a helipad painted on grass or concrete; a pad whose rim
+touches the ground's colour) is still a pad when a ring of the H's own colour surrounds it,
+concentric, at about the pad's radius. The ring is looked for along the ellipses through the
+H's own perspective (``H``'s height along its posts, its width across, as the fallback disc of
+``pad.py`` uses): the grey level is sampled at ``ANGLES`` angles on each of the ellipses of
+``SCALES`` (diameter / H height), and a ring is the scale where the samples stand out — in the
+H's polarity — from both the ellipse ``GAP`` further in and the one ``GAP`` further out, by
+``MIN_CONTRAST`` grey levels or more, at ``MIN_COVER`` of the angles or more (a ring may be
+broken by glare or worn paint, not half missing). Its outer edge is the pad's.
+
+Without a ring, the H is a pad's when the ellipses just outside it (``PLAIN_SCALES``) are
+plain — their samples' median absolute deviation at most ``MAX_PLAIN_SPREAD`` of their
+contrast with the H, that contrast ``MIN_PLAIN_CONTRAST`` or more: a pad whose outline could
+not be grown (its colour runs into the ground's somewhere), not an H-shaped patch of texture.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+SCALES = np.linspace(1.3, 2.8, 31)
+"""Ring diameters tried, in H heights (painted helipads: 1.6–2.2)."""
+GAP = 0.3
+"""How far (in H heights of diameter) the ground is sampled either side of the ring."""
+ANGLES = 48
+MIN_CONTRAST = 12.0
+MIN_COVER = 0.65
+
+
+def ring_diameter(gray: np.ndarray, centre, axis, height: float, width: float, polarity: int) -> float | None:
+    """The outer diameter (in H heights) of a ring of polarity ``polarity`` (+1 lighter than the
+    ground, -1 darker) around an H at ``centre`` (full-resolution pixel indices) with posts along
+    unit vector ``axis``, ``height`` long and ``width`` across; None if there is none."""
+    scales = np.concatenate([SCALES - GAP, SCALES, SCALES + GAP])
+    profile = _sample(gray, centre, axis, height, width, scales).reshape(3, len(SCALES), ANGLES)
+    inner, ring, outer = polarity * profile[0], polarity * profile[1], polarity * profile[2]
+    stands_out = (ring - np.maximum(inner, outer)) >= MIN_CONTRAST
+    cover = stands_out.mean(axis=1)
+    best = int(np.argmax(cover))
+    if cover[best] < MIN_COVER:
+        return None
+    last = best  # the ring's outer edge: the largest scale still standing out as well
+    while last + 1 < len(SCALES) and cover[last + 1] >= MIN_COVER:
+        last += 1
+    return float(SCALES[last] + GAP / 3)
+
+
+def _sample(gray: np.ndarray, centre, axis, height: float, width: float, scales: np.ndarray) -> np.ndarray:
+    """Grey levels (len(scales) × ANGLES, bilinear) on ellipses of diameters ``scales`` × the H's
+    height along ``axis`` and × its width across."""
+    theta = np.linspace(0, 2 * math.pi, ANGLES, endpoint=False)
+    along, across = np.cos(theta), np.sin(theta)
+    ax, ay = axis
+    radii = scales[:, None] / 2
+    u = radii * height * along  # along the posts
+    v = radii * width * across
+    xs = (centre[0] + u * ax - v * ay).astype(np.float32)
+    ys = (centre[1] + u * ay + v * ax).astype(np.float32)
+    return cv2.remap(gray, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+
+
+PLAIN_SCALES = np.array([1.5, 1.65])
+"""Ellipses sampled for a plain pad around an H (its corners reach ~1.35 H heights across)."""
+MAX_PLAIN_SPREAD = 0.1
+MIN_PLAIN_CONTRAST = 50.0
+
+
+def plain_around(gray: np.ndarray, centre, axis, height: float, width: float, h_level: float) -> bool:
+    """Whether the pad around an H (grey level ``h_level``; geometry as ``ring_diameter``) is plain."""
+    samples = _sample(gray, centre, axis, height, width, PLAIN_SCALES).ravel()
+    level = float(np.median(samples))
+    contrast = abs(level - h_level)
+    spread = float(np.median(np.abs(samples - level)))
+    return contrast >= MIN_PLAIN_CONTRAST and spread <= MAX_PLAIN_SPREAD * contrast
