@@ -323,3 +323,28 @@ def test_a_ring_around_an_h_is_measured_and_texture_is_not_plain():
     assert not plain_around(bare, centre, axis, height, width, 230.0)
     on_pad, *_ = _h_on(texture, ring=False, plain=True)
     assert plain_around(on_pad, centre, axis, height, width, 230.0)
+
+
+def _ringed_pad_frame(light: bool, degrees: float) -> tuple[np.ndarray, np.ndarray]:
+    """(RGB frame, true box) of a 120-px square pad with a ring at 0.38 of its width around an H
+    (half its width, turned ``degrees``): a white H and ring on a dark square, or dark ones on a
+    light square with the H's corners touching the ring."""
+    frame = np.full((240, 320, 3), (120, 105, 90), np.uint8)
+    pad, ink = ((235, 235, 230), (30, 30, 30)) if light else ((35, 45, 90), (240, 240, 240))
+    cv2.rectangle(frame, (100, 60), (219, 179), pad, -1)
+    cv2.circle(frame, (160, 120), 45, ink, 4)
+    rotation = cv2.getRotationMatrix2D((0, 0), degrees, 1.0)[:, :2]
+    scale = 80 if light else 60  # the light pad's H reaches the ring
+    outline = (h_template(1).reshape(-1, 2) - 0.5) * [scale * 0.8, scale] @ rotation.T + [160, 120]
+    cv2.fillPoly(frame, [np.round(outline * 16).astype(np.int32)], ink, cv2.LINE_AA, 4)
+    return frame, np.array([160.0, 120.0, 120.0, 120.0])
+
+
+@pytest.mark.parametrize("light", [False, True])
+def test_a_pad_with_a_ring_around_its_h_is_boxed_to_its_edge(light):
+    """The ring is printed on the pad: the pad's colour goes on past it (a dark square: found
+    before too), and an H that touches its ring is cut free of it (a light square: no pad was
+    found before ``_h_in_ring``)."""
+    frame, box = _ringed_pad_frame(light, 35.0)
+    boxes = PadDetector(threads=1).detect_one(frame)
+    assert max((iou(b, box) for b in boxes), default=0.0) >= 0.5, boxes

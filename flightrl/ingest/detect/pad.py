@@ -204,6 +204,8 @@ class PadDetector:
                 mark = None if solid else self._judge(_to_full(contour, factor), holes.get(i), factor)
                 if mark is None and min(w, h) >= 12 and not solid:  # an opening leaves a solid blob solid
                     mark = self._h_in_opened(mask, (x, y, w, h), factor)
+                if mark is None and min(w, h) >= 12 and i in holes and area > 0.9 * hull_area:
+                    mark = self._h_in_ring(mask, contour, (x, y, w, h), factor)
                 if mark is None and factor > 1 and max(w, h) < 24:
                     small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # thin strokes: look closer
                     if i in holes:  # a small pad whose mark is its hole: a dark H on a light square
@@ -292,6 +294,25 @@ class PadDetector:
         marks = [_h_mark(_to_full(c, factor)) for c in contours if cv2.contourArea(c) >= self.config.min_blob_px]
         marks = [m for m in marks if m is not None]
         return max(marks, key=lambda m: m.score) if marks else None
+
+    def _h_in_ring(self, mask: np.ndarray, contour: np.ndarray, rect: tuple[int, int, int, int],
+                   factor: int) -> Mark | None:
+        """The H inside a ring it touches (None if none): a disc-like blob with holes (the gaps
+        between the H and the ring), its outline filled, shrunk past the ring's width (a few
+        hundredths of its size on printed pads) and cut from the blob, leaves the H alone."""
+        x, y, w, h = rect
+        window = mask[y : y + h, x : x + w]
+        filled = np.zeros_like(window)
+        cv2.drawContours(filled, [contour], -1, 255, -1, offset=(-x, -y))
+        for share in RING_CUTS:
+            r = int(share * max(w, h)) + 1
+            inner = cv2.erode(filled, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) & window
+            contours, _ = cv2.findContours(inner, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x, y))
+            marks = [m for c in contours if cv2.contourArea(c) >= self.config.min_blob_px
+                     and (m := _h_mark(_to_full(c, factor))) is not None]
+            if marks:
+                return max(marks, key=lambda m: m.score)
+        return None
 
     # --- 3 + 4: the pad around the mark, at full resolution --------------------------------------
 
@@ -400,6 +421,8 @@ NESTED_AREA = 0.05
 """Smallest outline (of the blob's box area) tried as an H nested in a small blob's window."""
 MAX_NESTED = 3
 """Most such outlines judged per window."""
+RING_CUTS = (0.05, 0.09)
+"""Widths (of a ringed blob's size) cut from its edge to free an H that touches its ring."""
 
 
 def _inner_mark(hole: np.ndarray, area: float) -> list[tuple[float, tuple[int, int, int, int]]]:

@@ -19,6 +19,9 @@ import numpy as np
 _LAB_BLUR = (3, 3)
 WORK_MARK_PX = 24.0
 """Marks larger than this (√ hull area, pixels) are measured on a copy reduced to it."""
+MIN_BEYOND_GROWTH = 1.15
+"""Least growth (of the area) of the pad's colour past a rim for the rim to count as printed on
+the pad (a pad's ring at 0.38 of its width grows by 1.2–2 to its edge)."""
 
 
 def _window(image_shape, cx: float, cy: float, half: float) -> tuple[int, int, int, int]:
@@ -123,7 +126,7 @@ def _beyond_rim(similar: np.ndarray, outline: np.ndarray, rim: int, centre, mark
     region = (labels == labels[inside > 0].max()).astype(np.uint8)
     if region[0].any() or region[-1].any() or region[:, 0].any() or region[:, -1].any():
         return None
-    if region.sum() < 1.3 * inside.sum():
+    if region.sum() < MIN_BEYOND_GROWTH * inside.sum():
         return None  # nothing of note beyond the rim
     return _convex_outline(region, centre, mark_size, min_ratio, max_ratio)
 
