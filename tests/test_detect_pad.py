@@ -348,3 +348,18 @@ def test_a_pad_with_a_ring_around_its_h_is_boxed_to_its_edge(light):
     frame, box = _ringed_pad_frame(light, 35.0)
     boxes = PadDetector(threads=1).detect_one(frame)
     assert max((iou(b, box) for b in boxes), default=0.0) >= 0.5, boxes
+
+
+def test_a_plain_pad_is_measured_along_rays_even_where_its_colour_runs_into_the_ground():
+    from flightrl.ingest.detect.pad_ring import radial_extent
+
+    frame = np.full((240, 320, 3), (90, 110, 70), np.uint8)
+    cv2.circle(frame, (160, 120), 60, (235, 235, 230), -1)
+    cv2.rectangle(frame, (215, 112), (319, 128), (235, 235, 230), -1)  # a path of the pad's colour
+    cv2.line(frame, (140, 120), (180, 120), (30, 30, 30), 5)  # the centre cross
+    cv2.line(frame, (160, 100), (160, 140), (30, 30, 30), 5)
+    x0, y0, x1, y1 = radial_extent(frame, (160.0, 120.0), 22.0)
+    assert abs(x0 - 100) <= 5 and abs(x1 - 221) <= 5 and abs(y0 - 60) <= 5 and abs(y1 - 181) <= 5
+    rng = np.random.default_rng(0)
+    frame[:] = rng.integers(0, 255, (240, 320, 1), np.uint8)  # texture: no plain pad
+    assert radial_extent(frame, (160.0, 120.0), 22.0) is None

@@ -46,7 +46,7 @@ import numpy as np
 from flightrl.ingest.detect.pad_nested import NestedPad, nested_pads, pad_box
 from flightrl.ingest.detect.pad_outline import ellipse_box
 from flightrl.ingest.detect.pad_ring import SCALES as RING_SCALES
-from flightrl.ingest.detect.pad_ring import plain_around, ring_diameter
+from flightrl.ingest.detect.pad_ring import plain_around, radial_extent, ring_diameter
 from flightrl.ingest.detect.platform import cross_score, ring_score
 from flightrl.ingest.detect.yolo import cpu_threads
 from flightrl.ingest.records import Box
@@ -330,16 +330,17 @@ class PadDetector:
         if mark.kind == "fiducial":
             return _fiducial_box(mark)
         if mark.kind != "h":
-            return None
+            return _platform_along_rays(image, mark)
         return self._h_fallback(image, mark)
 
     def _h_fallback(self, image: np.ndarray, mark: Mark) -> Box:
         """No outline: a disc through the H's perspective, as wide as a ring of the H's colour
-        around it (``pad_ring.py``; a painted helipad) or else ``pad_to_h`` times its height.
+        around it (``pad_ring.py``; a painted helipad) or else ``pad_to_h`` times its height;
+        or, where the pad just around the H is plain, that pad measured along rays.
 
         The H's minimum-area rectangle gives its height along the posts and its width across;
         the disc spans that many heights along the posts and as many (typical) widths across.
-        Only a ringed H scores as a pad with an outline; the others stay below ``conf``.
+        Only a ringed H or one on a plain pad scores as a pad; the others stay below ``conf``.
         """
         (cx, cy), (rw, rh), degrees = cv2.minAreaRect(cv2.convexHull(mark.contour))
         angle = math.radians(degrees)
@@ -347,33 +348,45 @@ class PadDetector:
         height, width = (rw, rh) if along > 0.707 else (rh, rw)
         diameter, confidence = self.config.pad_to_h, FALLBACK_CONFIDENCE * mark.score
         if mark.score >= MIN_H_SCORE:
-            ringed = _ring_around(image, mark, (cx, cy), height, width / H_WIDTH)
-            if ringed is not None:
-                diameter, confidence = ringed, 0.55 + 0.45 * mark.score
+            gray, at, h_level, polarity = _around(image, mark, (cx, cy), max(height, width))
+            ring = ring_diameter(gray, at, mark.axis, height, width / H_WIDTH, polarity) if gray is not None else None
+            if ring is not None:
+                diameter, confidence = ring, 0.55 + 0.45 * mark.score
+            elif mark.score >= MIN_PLAIN_H_SCORE and gray is not None and plain_around(
+                    gray, at, mark.axis, height, width / H_WIDTH, h_level):
+                confidence = 0.55 + 0.45 * mark.score
+                rays = radial_extent(image, (cx, cy), H_REACH * max(height, width), min_ratio=1.2)
+                if rays is not None:
+                    x0, y0, x1, y1 = rays
+                    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, confidence, PAD_CLASS)
         post_angle = math.atan2(mark.axis[1], mark.axis[0])
         x0, y0, x1, y1 = ellipse_box(cx + 0.5, cy + 0.5, diameter * height / 2, diameter * width / H_WIDTH / 2,
                                      post_angle)
         return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, confidence, PAD_CLASS)
 
 
-def _ring_around(image: np.ndarray, mark: Mark, centre, height: float, width: float) -> float | None:
-    """The diameter (in H heights) of a ring of the H's colour around it (the H is lighter than
-    the ground around it, or darker, and so is the ring), or ``PLAIN_PAD_TO_H`` where the pad
-    just around the H is plain; None if neither."""
-    reach = int(max(height, width) * (float(RING_SCALES[-1]) / 2 + 0.5)) + 2
+def _platform_along_rays(image: np.ndarray, mark: Mark) -> Box | None:
+    """A platform's centre mark without a grown outline: the plain pad around it measured along
+    rays (``pad_ring.radial_extent``; its colour may run into the ground's in a few places)."""
+    found = radial_extent(image, mark.centre, mark.size / 2)
+    if found is None:
+        return None
+    x0, y0, x1, y1 = found
+    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, 0.5 + 0.4 * mark.score, PAD_CLASS)
+
+
+def _around(image: np.ndarray, mark: Mark, centre, size: float):
+    """(grey window around an H, the H's centre in it, its grey level, its polarity: +1 lighter
+    than its surroundings, -1 darker); a None window where the H's outline is off it."""
+    reach = int(size * (float(RING_SCALES[-1]) / 2 + 0.5)) + 2
     x0, y0 = max(int(centre[0]) - reach, 0), max(int(centre[1]) - reach, 0)
     gray = _gray(image[y0 : int(centre[1]) + reach, x0 : int(centre[0]) + reach])
     inside = np.zeros(gray.shape, np.uint8)
     cv2.fillPoly(inside, [np.round(mark.contour.reshape(-1, 2) - [x0, y0]).astype(np.int32)], 1)
     if not inside.any():
-        return None
+        return None, None, 0.0, 0
     h_level = cv2.mean(gray, inside)[0]
-    polarity = 1 if h_level > float(np.median(gray)) else -1
-    at = (centre[0] - x0, centre[1] - y0)
-    ring = ring_diameter(gray, at, mark.axis, height, width, polarity)
-    if ring is None and mark.score >= MIN_PLAIN_H_SCORE and plain_around(gray, at, mark.axis, height, width, h_level):
-        return PLAIN_PAD_TO_H
-    return ring
+    return gray, (centre[0] - x0, centre[1] - y0), h_level, 1 if h_level > float(np.median(gray)) else -1
 
 
 MIN_H_SCORE = 0.15
@@ -384,7 +397,8 @@ FALLBACK_CONFIDENCE = 0.45
 reported only when asked for (on the labelled set they were mostly texture, not pads)."""
 MIN_PLAIN_H_SCORE = 0.45
 """Least H score for an H on a plain pad without an outline to count as a pad."""
-PLAIN_PAD_TO_H = 1.9
+H_REACH = 0.6
+"""Where rays from an H's centre start, in H sizes: clear of its corners."""
 """Pad diameter / H height of a plain pad around an H whose outline was not found."""
 H_WIDTH = 0.82
 """A typical H's width / height (the fallback's assumption across the posts)."""

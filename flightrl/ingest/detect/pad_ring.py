@@ -77,3 +77,58 @@ def plain_around(gray: np.ndarray, centre, axis, height: float, width: float, h_
     contrast = abs(level - h_level)
     spread = float(np.median(np.abs(samples - level)))
     return contrast >= MIN_PLAIN_CONTRAST and spread <= MAX_PLAIN_SPREAD * contrast
+
+
+RAYS = 32
+RAY_STEPS = np.linspace(1.15, 4.0, 39)
+"""Radii sampled along each ray, in mark radii (a platform's mark is 0.3–0.45 of its width)."""
+MIN_RAYS = 0.8
+"""Least share of the rays that must leave the pad's colour inside the reach (no leak)."""
+MIN_RADIAL_RATIO = 1.6
+"""Least pad radius, in mark radii, of a pad measured along rays."""
+MAX_PAD_SPREAD = 10.0
+MIN_EDGE_CONTRAST = 25.0
+
+
+def radial_extent(image: np.ndarray, centre, radius: float,
+                  min_ratio: float = MIN_RADIAL_RATIO) -> tuple[float, float, float, float] | None:
+    """(x0, y0, x1, y1) of the plain pad around a mark of ``radius`` (pixels) at ``centre``
+    (pixel indices of ``image``, RGB), found along ``RAYS`` rays: the pad's colour is the median
+    just outside the mark, each ray ends where two samples in a row leave it, and the box bounds
+    the ends of the rays that agree with their median. None where the pad is not plain, the
+    rays run out of reach (the pad's colour is the ground's), the pad is under ``min_ratio``
+    mark radii, or the ground does not contrast."""
+    reach = int(radius * RAY_STEPS[-1]) + 3
+    x0, y0 = max(int(centre[0]) - reach, 0), max(int(centre[1]) - reach, 0)
+    window = image[y0 : int(centre[1]) + reach + 1, x0 : int(centre[0]) + reach + 1]
+    lab = cv2.cvtColor(window, cv2.COLOR_RGB2Lab) if window.ndim == 3 else window
+    theta = np.linspace(0, 2 * math.pi, RAYS, endpoint=False)
+    radii = radius * RAY_STEPS[:, None]
+    xs = (centre[0] - x0 + radii * np.cos(theta)).astype(np.float32)
+    ys = (centre[1] - y0 + radii * np.sin(theta)).astype(np.float32)
+    samples = cv2.remap(lab, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    samples = samples.reshape(len(RAY_STEPS), RAYS, -1)
+    pad = np.median(samples[:3].reshape(-1, samples.shape[-1]), axis=0)
+    distance = np.linalg.norm(samples - pad, axis=-1)
+    spread = float(np.median(distance[:3]))
+    if spread > MAX_PAD_SPREAD:
+        return None
+    off = distance > max(10.0, 6 + 4 * spread)
+    leaves = off[2:-1] & off[3:]  # two in a row, from the third sample on
+    left = leaves.any(axis=0)
+    if left.mean() < MIN_RAYS:
+        return None
+    end = np.argmax(leaves, axis=0) + 2  # the last sample on the pad, per ray
+    ground = distance[np.minimum(end + 2, len(RAY_STEPS) - 1), np.arange(RAYS)][left]
+    if float(np.median(ground)) < MIN_EDGE_CONTRAST:
+        return None
+    edge = (RAY_STEPS[end] + RAY_STEPS[end + 1]) / 2
+    typical = float(np.median(edge[left]))
+    if typical < min_ratio:
+        return None
+    kept = left & (edge > 0.7 * typical) & (edge < 1.4 * typical)
+    if kept.mean() < MIN_RAYS:
+        return None
+    px = centre[0] + radius * edge[kept] * np.cos(theta[kept])
+    py = centre[1] + radius * edge[kept] * np.sin(theta[kept])
+    return float(px.min()) + 0.5, float(py.min()) + 0.5, float(px.max()) + 0.5, float(py.max()) + 0.5
