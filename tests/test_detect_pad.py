@@ -363,3 +363,14 @@ def test_a_plain_pad_is_measured_along_rays_even_where_its_colour_runs_into_the_
     rng = np.random.default_rng(0)
     frame[:] = rng.integers(0, 255, (240, 320, 1), np.uint8)  # texture: no plain pad
     assert radial_extent(frame, (160.0, 120.0), 22.0) is None
+
+
+def test_small_blobs_are_looked_at_closer_marks_first():
+    """A small H (12 px) ranks before specks of texture of about its size (an L, a T, a wedge)."""
+    from flightrl.ingest.detect.pad import _small_rank
+
+    h = outline(np.round(h_template(12).reshape(-1, 2)))
+    specks = ([(0, 0), (4, 0), (4, 6), (10, 6), (10, 10), (0, 10)], [(0, 0), (12, 0), (0, 12)],
+              [(0, 0), (12, 0), (12, 4), (8, 4), (8, 12), (4, 12), (4, 4), (0, 4)])
+    for speck in map(outline, specks):
+        assert _small_rank(h, cv2.contourArea(h)) < _small_rank(speck, cv2.contourArea(speck))

@@ -182,7 +182,6 @@ class PadDetector:
                quads: list | None, min_side: int) -> list[Mark]:
         cfg = self.config
         max_side = mask.shape[0] // 2
-        counts = cv2.integral(mask // 255)
         holes = _Holes(contours, tree)
         marks, small, inner = [], [], []
         for i, contour in enumerate(contours):
@@ -207,19 +206,19 @@ class PadDetector:
                 if mark is None and min(w, h) >= 12 and i in holes and area > 0.9 * hull_area:
                     mark = self._h_in_ring(mask, contour, (x, y, w, h), factor)
                 if mark is None and factor > 1 and max(w, h) < 24:
-                    small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # thin strokes: look closer
+                    small.append((_small_rank(contour, area), (x, y, w, h)))  # thin strokes: look closer
                     if i in holes:  # a small pad whose mark is its hole: a dark H on a light square
                         inner.extend(_inner_mark(holes.get(i), area))
             elif i in holes or area < 0.9 * hull_area:  # notched (an H, a cross) or a hole (a ring)
-                small.append((_surround_fill(counts, x, y, w, h), (x, y, w, h)))  # too small to judge here
+                small.append((_small_rank(contour, area), (x, y, w, h)))  # too small to judge here
                 mark = None
             else:
                 mark = None
             if mark is not None:
                 marks.append(mark)
-        # The small ones are judged again at full resolution, the most isolated first (a mark
-        # sits on a plain pad; texture has more blobs all round), a bounded number per frame.
-        small = sorted(c for c in small if c[0] <= MAX_SURROUND_FILL)[:MAX_SMALL]
+        # The small ones are judged again at full resolution, the likeliest marks first, a
+        # bounded number per frame.
+        small = sorted(small)[:MAX_SMALL]
         marks.extend(m for _, rect in small if (m := self._at_full(image, rect, factor, polarity)) is not None)
         inner = sorted(inner)[:MAX_INNER]  # the holes nearest a mark's share of its pad first
         marks.extend(m for _, rect in inner if (m := self._at_full(image, rect, factor, -polarity)) is not None)
@@ -423,10 +422,6 @@ def _to_full(contour: np.ndarray, factor: int) -> np.ndarray:
     return points if factor == 1 else (points + 0.5) * factor - 0.5
 
 
-SURROUND = 0.2
-"""The band checked around a candidate mark, as a fraction of its size on each side."""
-MAX_SURROUND_FILL = 0.25
-"""Most of that band the mask may cover: a mark's pad around it is plain."""
 MAX_SMALL = 8
 """Most small blobs per level and polarity judged again at full resolution."""
 MAX_INNER = 2
@@ -449,16 +444,12 @@ def _inner_mark(hole: np.ndarray, area: float) -> list[tuple[float, tuple[int, i
     return [(abs(share - 0.25), (x, y, w, h))]
 
 
-def _surround_fill(counts: np.ndarray, x: int, y: int, w: int, h: int) -> float:
-    """The fraction of the band around a blob's box the mask covers (``counts``: the mask's
-    integral image, 0/1 values); a mark on a plain pad has little there."""
-    g = max(1, int(SURROUND * max(w, h)))
-    x0, y0 = max(x - g, 0), max(y - g, 0)
-    x1, y1 = min(x + w + g, counts.shape[1] - 1), min(y + h + g, counts.shape[0] - 1)
-    outer = counts[y1, x1] - counts[y0, x1] - counts[y1, x0] + counts[y0, x0]
-    inner = counts[y + h, x + w] - counts[y, x + w] - counts[y + h, x] + counts[y, x]
-    band = (x1 - x0) * (y1 - y0) - w * h
-    return float(outer - inner) / band if band > 0 else 1.0
+def _small_rank(contour: np.ndarray, area: float) -> float:
+    """Rank of a small blob for a closer look (lower first): the marks (H, cross, ring) are
+    point-symmetric and larger than most specks of texture. On the labelled set's seed 1 the
+    8 first per mask held 88% of the blobs that were a pad's mark (ranked by how plain the
+    band around each was, as before: 44%)."""
+    return -(point_symmetry(contour) + 0.1 * math.log(max(area, 1.0)))
 
 
 def _is_quad(hull: np.ndarray) -> bool:
