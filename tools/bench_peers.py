@@ -139,12 +139,19 @@ def d3rlpy_algo(name: str, cfg: TrainConfig, seed: int):
                      value_encoder_factory=enc).create(device="cpu:0")
 
 
+def offline_learners(args) -> dict[str, tuple[str, dict]]:
+    """`OFFLINE`, only ``--learners``, with TD3+BC's α from ``--td3bc-alpha``."""
+    alpha = {"td3bc": {"td3bc_alpha": args.td3bc_alpha}}
+    return {name: (algo, changes | alpha.get(name, {})) for name, (algo, changes) in OFFLINE.items()
+            if name in args.learners}
+
+
 def offline_rows(args, flight, work: Path, seed: int) -> list[dict]:
-    rows, controllers = [], {}
+    rows, controllers, learners = [], {}, offline_learners(args)
     base = TrainConfig(dataset=str(args.dataset), out="unused")
     base = dataclasses.replace(base, env=dataclasses.replace(base.env, **args.env_set))
     env_config = None
-    for name, (algo, changes) in OFFLINE.items():
+    for name, (algo, changes) in learners.items():
         run, wall = flightrl_run(args, work, seed, algo, changes, offline_only=True, steps=args.updates,
                                  eval_every=args.updates, checkpoint_every=args.updates)
         env_config = env_config or run_env_config(read_config(run))
@@ -153,9 +160,8 @@ def offline_rows(args, flight, work: Path, seed: int) -> list[dict]:
     if not args.skip_d3rlpy:
         cfg = dataclasses.replace(base, env=env_config)
         data = offline_dataset(flight, cfg)
-        for name in OFFLINE:
-            algo = d3rlpy_algo(name, dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **OFFLINE[name][1])),
-                               seed)
+        for name, (_, changes) in learners.items():
+            algo = d3rlpy_algo(name, dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **changes)), seed)
             start = time.perf_counter()
             algo.fit(data, n_steps=args.updates, n_steps_per_epoch=args.updates, show_progress=False,
                      save_interval=args.updates + 1, experiment_name=f"peers_{name}_{seed}", with_timestamp=False,
@@ -242,6 +248,11 @@ def main() -> None:
     p.add_argument("--env-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="an EnvConfig field for every learner's training and test env, e.g. response_tau_s=0.15 "
                         "(the sample-flight renderer's gimbal lag)")
+    p.add_argument("--learners", nargs="+", default=list(OFFLINE), choices=list(OFFLINE),
+                   help="the offline learners to run (each in flightrl and in d3rlpy)")
+    p.add_argument("--td3bc-alpha", type=float, default=2.5,
+                   help="TD3+BC's α in both libraries (2.5: the paper's; the recorded actions here use a small part of "
+                        "the action range, where smaller values keep the cloning term in charge)")
     p.add_argument("--skip-offline", action="store_true")
     p.add_argument("--skip-d3rlpy", action="store_true")
     p.add_argument("--skip-sb3", action="store_true")
@@ -257,7 +268,8 @@ def main() -> None:
                 rows += online_rows(args, flight, Path(tmp), seed)
     changed = "".join(f", {k}={v}" for k, v in args.env_set.items())
     print(f"\n{args.dataset}{changed}: wind {args.wind}, {args.episodes} test episodes per path (seeds 0…), total error per "
-          f"episode (m, mean ± 95% CI); offline {args.updates} updates, online {args.online_steps} env steps")
+          f"episode (m, mean ± 95% CI); offline {args.updates} updates (TD3+BC α {args.td3bc_alpha:g}), online "
+          f"{args.online_steps} env steps")
     print(f"| learner | seed | {' | '.join(args.paths)} | wall (s) | updates/s |")
     print(f"|---|---|{'---|' * len(args.paths)}---|---|")
     for r in rows:

@@ -1,7 +1,7 @@
 """`flightrl demo`: the main job, end to end, on the embedded sample flight.
 
-    sample flight (ROS2 MCAP bag) → ingest → validate → train DDPG, tune PID → eval both on the same
-    seeds → export the actor to ONNX → rerun recordings
+    sample flight (ROS2 MCAP bag) → ingest → validate → train DDPG, tune PID and PID+FF → eval all three
+    on the same seeds → export the actor to ONNX → rerun recordings
 
 The sample flight (``flightrl.sample_flight``) is rendered once into the cache and reused. The core
 (sample, ingest, validate) must work; every later step runs through its own ``flightrl`` sub-command,
@@ -26,7 +26,7 @@ HELP = "run the whole pipeline on the embedded sample flight (ingest, validate, 
 DESCRIPTION = (
     "The main job, end to end, on the embedded sample flight: render the sample flight (a ROS2 bag "
     "with MCAP storage, kept in a cache), ingest it into a LeRobot dataset, validate it, record it for "
-    "rerun, train DDPG and tune a PID on it, evaluate both on the same seeds, and export the actor to "
+    "rerun, train DDPG and tune a PID and a PID+FF on it, evaluate all three on the same seeds, and export the actor to "
     "ONNX. Each later step runs its own `flightrl` sub-command and is skipped, with the reason, while "
     "that sub-command is not built. Everything lands under --out; demo_summary.json lists it."
 )
@@ -183,7 +183,7 @@ def run(args) -> int:
     steps.append(run_command("view dataset", ["view", ds, "--out", str(recording)], [recording], debug=debug))
     if args.data_only:
         return finish(out, steps)
-    ddpg, pid = runs / "ddpg", runs / "pid"
+    ddpg, pid, pid_ff = runs / "ddpg", runs / "pid", runs / "pid_ff"
     seed = str(args.seed)
     train = ["--dataset", ds, "--seed", seed, "--eval-every", str(budget.eval_every),
              "--eval-episodes", str(budget.train_eval_episodes), "--no-progress"]
@@ -193,11 +193,15 @@ def run(args) -> int:
                                             *train], [ddpg, episode_rrd], debug=debug))
     steps.append(run_command("tune PID", ["train", "--out", str(pid), "--controller", "pid", *train], [pid],
                              debug=debug))
+    # The strongest classical baseline: the same PID plus feed-forward (README, "The strongest classical baseline").
+    steps.append(run_command("tune PID+FF", ["train", "--out", str(pid_ff), "--controller", "pid-ff", *train],
+                             [pid_ff], debug=debug))
 
-    # Both controllers in one evaluation: identical seeds, path and wind sequence (SPEC §10).
-    controllers = [arg for run_dir in (ddpg, pid) if run_dir.exists() for arg in ("--policy", str(run_dir))]
-    if not pid.exists():
-        controllers += ["--controller", "pid"]  # eval tunes its own PID baseline
+    # All controllers in one evaluation: identical seeds, path and wind sequence (SPEC §10).
+    controllers = [arg for run_dir in (ddpg, pid, pid_ff) if run_dir.exists() for arg in ("--policy", str(run_dir))]
+    for kind, run_dir in (("pid", pid), ("pid-ff", pid_ff)):
+        if not run_dir.exists():
+            controllers += ["--controller", kind]  # eval tunes its own baseline
     eval_json, plots = out / "eval.json", out / "plots"
     evaluation = ["eval", *controllers, "--dataset", ds, "--wind", budget.eval_wind, "--path", budget.eval_path,
                   "--episodes", str(budget.eval_episodes), "--seed", seed, "--json", str(eval_json), "--plots", str(plots)]
