@@ -374,16 +374,3 @@ def test_small_blobs_are_looked_at_closer_marks_first():
               [(0, 0), (12, 0), (12, 4), (8, 4), (8, 12), (4, 12), (4, 4), (0, 4)])
     for speck in map(outline, specks):
         assert _small_rank(h, cv2.contourArea(h)) < _small_rank(speck, cv2.contourArea(speck))
-
-
-def test_a_small_h_across_a_light_gradient_is_outlined_at_full_resolution():
-    """Otsu's one threshold splits a window across a gradient of the ground; the local
-    threshold tried next still outlines the H (24 px tall, 50 grey levels above the ground)."""
-    ramp = np.linspace(50, 190, 120, dtype=np.float32)
-    ground = np.tile(ramp, (120, 1)) + ramp[:, None] * 0.3
-    h = np.zeros((120, 120), np.uint8)
-    cv2.fillPoly(h, [np.round(h_template(24).reshape(-1, 2) + 48).astype(np.int32)], 1)
-    image = np.clip(ground + 50 * h, 0, 255).astype(np.uint8)
-    image = np.repeat(image[..., None], 3, axis=2)
-    mark = PadDetector()._at_full(image, (24, 24, 12, 12), 2, 1)
-    assert mark is not None and mark.kind == "h"

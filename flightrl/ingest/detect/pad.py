@@ -239,10 +239,8 @@ class PadDetector:
         return Mark("ring", contour, score) if score > 0.3 else None
 
     def _at_full(self, image: np.ndarray, rect, factor: int, polarity: int) -> Mark | None:
-        """A small blob of the reduced image, outlined again at full resolution in a window around
-        it (twice upsampled when tiny) and judged there: Otsu's threshold first, and where that
-        finds no H, each pixel against its neighbourhood's mean (a window across a shadow's or
-        a light gradient's edge has no one threshold)."""
+        """A small blob of the reduced image, outlined again at full resolution (Otsu in a window
+        around it, twice upsampled when tiny) and judged there."""
         x, y, w, h = (v * factor for v in rect)
         pad = max(w, h) // 2 + 2
         x0, y0 = max(x - pad, 0), max(y - pad, 0)
@@ -251,24 +249,14 @@ class PadDetector:
         if up > 1:
             window = cv2.resize(window, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC)
         kind = cv2.THRESH_BINARY if polarity > 0 else cv2.THRESH_BINARY_INV
-        centre = ((x + w / 2 - x0) * up, (y + h / 2 - y0) * up)
         _, binary = cv2.threshold(window, 0, 255, kind | cv2.THRESH_OTSU)
-        mark = self._in_window(binary, (x0, y0), up, centre, w * h * up * up)
-        if mark is not None and mark.kind == "h":
-            return mark
-        block = _odd(max(7, int(LOCAL_BLOCK * max(w, h) * up)))
-        local = cv2.adaptiveThreshold(window, 255, cv2.ADAPTIVE_THRESH_MEAN_C, kind, block, -polarity * LOCAL_CONTRAST)
-        again = self._in_window(local, (x0, y0), up, centre, w * h * up * up)
-        return again if again is not None and again.kind == "h" else mark
-
-    def _in_window(self, binary: np.ndarray, origin, up: int, centre, blob_area: float) -> Mark | None:
-        """The mark among the outlines of a window's binary image (``up`` times the image's
-        scale, at ``origin`` in it) around ``centre``: an H if any, else the blob's own mark."""
         contours, tree = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
         holes = _Holes(contours, tree)
+        centre = ((x + w / 2 - x0) * up, (y + h / 2 - y0) * up)
         # The outer outlines around the blob's centre, largest first (a hole around the centre lies
         # inside its blob, which is larger). The blob itself is the largest; when that is no H,
         # the smaller ones are tried too: an H inside a ring it touched in the reduced mask.
+        blob_area = w * h * up * up
         around = []
         for k in np.flatnonzero(tree[0][:, 3] < 0).tolist() if tree is not None else ():
             area = cv2.contourArea(contours[k])
@@ -276,18 +264,17 @@ class PadDetector:
                                                                           False) >= 0:
                 around.append((area, k))
         around.sort(key=lambda a: -a[0])  # stable: equal areas keep their order
-        to_image = np.float32(origin)
+        to_image = np.float32([x0, y0])
 
         def judged(k: int) -> Mark | None:
             hole = holes.get(k)
             return self._judge((contours[k].astype(np.float32) + 0.5) / up - 0.5 + to_image,
                                None if hole is None else ((hole.astype(np.float32) + 0.5) / up - 0.5 + to_image), 1)
 
-        whole = bool(around) and around[0][0] >= 0.25 * blob_area
-        blob = judged(around[0][1]) if whole else None
+        blob = judged(around[0][1]) if around and around[0][0] >= 0.25 * blob_area else None
         if blob is not None and blob.kind == "h":
             return blob
-        for _, k in around[1 if whole else 0 :][:MAX_NESTED]:
+        for _, k in around[1 if blob is not None or (around and around[0][0] >= 0.25 * blob_area) else 0:][:MAX_NESTED]:
             mark = judged(k)
             if mark is not None and mark.kind == "h":
                 return mark
@@ -443,10 +430,6 @@ NESTED_AREA = 0.05
 """Smallest outline (of the blob's box area) tried as an H nested in a small blob's window."""
 MAX_NESTED = 3
 """Most such outlines judged per window."""
-LOCAL_BLOCK = 0.6
-"""Neighbourhood of the second, local threshold of a small blob's window, of the blob's size."""
-LOCAL_CONTRAST = 8.0
-"""Grey levels a mark stands above (or below) that neighbourhood's mean."""
 RING_CUTS = (0.05, 0.09)
 """Widths (of a ringed blob's size) cut from its edge to free an H that touches its ring."""
 
