@@ -201,7 +201,7 @@ class PadDetector:
             solid = area > 0.85 * hull_area and i not in holes
             if max(w, h) >= 12 or factor == 1:
                 mark = None if solid else self._judge(_to_full(contour, factor), holes.get(i), factor)
-                if mark is None and min(w, h) >= 12 and not solid:  # an opening leaves a solid blob solid
+                if mark is None and min(w, h) >= 12 and i in holes:  # an H joined to its ring encloses holes
                     mark = self._h_in_opened(mask, (x, y, w, h), factor)
                 if mark is None and min(w, h) >= 12 and i in holes and area > 0.9 * hull_area:
                     mark = self._h_in_ring(mask, contour, (x, y, w, h), factor)
