@@ -10,26 +10,31 @@ A pad is found by its central mark, then measured by its outline:
    from each other, of similar depth, reaching ~0.38 across, solidity ~0.58; rotation- and
    scale-invariant, tolerant of perspective. Blobs too small to judge in the reduced copy are
    cut out again at full resolution and judged there (with the smaller outlines around their
-   centre when the blob is no H: an H that touched its ring), and so is the hole of a small
+   centre when the blob is no H: an H that touched its ring), the most point-symmetric and
+   largest first (``_small_rank``), a bounded number per mask; and so is the hole of a small
    pad's blob, as a mark of the other polarity (a dark H on a light square is the hole of the
-   square's blob). Only outlines of the right size reach any test, their boxes found for all at
-   once; one convexity-defect pass decides whether the H and cross tests run, and solid blobs
+   square's blob). An H joined to the ring around it is freed by an opening, or by cutting the
+   ringed blob's edge away (``_h_in_ring``). Only outlines of the right size reach any test;
+   one convexity-defect pass decides whether the H and cross tests run, and solid blobs
    without a hole skip them. A **fiducial** (``fiducial.py``): a dark
    quadrilateral decoded as an ArUco or AprilTag marker of OpenCV's dictionaries. A **centre
    mark** (``platform.py``): a cross, an X or a ring, for plain platforms.
 3. **Outline** (``pad_outline.py``) at full resolution: the uniform region around the mark,
    grown over the pad's colour, convex, centred, 1.3–3.6 times the mark's size, plus a rim of
-   the mark's colour. Its bounds are the box. An H without such an outline (an H on a disc of
-   the ground's colour) gets a disc ``pad_to_h`` times its height, through the H's own
-   perspective; a fiducial without one, the marker plus a one-cell margin.
+   the mark's colour (and the pad's colour beyond a ring printed on it). Its bounds are the
+   box. Without such an outline (``pad_ring.py``): an H inside a ring of its own colour (a
+   painted helipad) gets the ring's disc, through the H's own perspective; an H on a plain pad,
+   or a platform's mark, gets the pad measured along rays from it; any other H a disc
+   ``pad_to_h`` times its height, below ``conf``; a fiducial, the marker plus a one-cell margin.
 4. **Whole pads** (``pad_nested.py``), from the same masks and one more at a quarter of the
    reduced size: a convex, compact blob with a centred hole (the pad, and its mark of the
    other polarity, whatever the mark's shape), its colours checked at full resolution (a plain
    pad, a contrasting mark, distinct from the ground). This finds the small and the plain
    pads whose mark is too thin to outline; the blob is the box.
-5. **Confidence**: H 0.55 + 0.45 × H score with an outline, 0.6 × score without; a decoded
-   marker 0.9; a platform 0.5 + 0.4 × mark score; a whole pad 0.5 + 0.3 × mark contrast. Boxes below ``conf`` are dropped, overlapping
-   ones merged (the most confident kept). Class ``landing_pad``.
+5. **Confidence**: an H with an outline, a ring or a plain pad around it 0.55 + 0.45 × H
+   score, other H's 0.45 × score; a decoded marker 0.95 (0.9 without an outline); a platform
+   0.5 + 0.4 × mark score; a whole pad 0.5 + 0.3 × mark contrast. Boxes below ``conf`` are
+   dropped, overlapping ones merged (the most confident kept). Class ``landing_pad``.
 
 The measured limits are in the README (recall against size and tilt on the labelled set of
 ``tools/pad_testset.py``).

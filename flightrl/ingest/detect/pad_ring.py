@@ -1,4 +1,4 @@
-"""Around an H without a found pad outline: a ring of its colour, or a plain pad, by sampling.
+"""Around a mark without a grown pad outline: a ring of its colour, or a plain pad, by sampling.
 
 An H whose pad has no plain outline (a helipad painted on grass or concrete; a pad whose rim
 touches the ground's colour) is still a pad when a ring of the H's own colour surrounds it,
@@ -14,6 +14,11 @@ Without a ring, the H is a pad's when the ellipses just outside it (``PLAIN_SCAL
 plain — their samples' median absolute deviation at most ``MAX_PLAIN_SPREAD`` of their
 contrast with the H, that contrast ``MIN_PLAIN_CONTRAST`` or more: a pad whose outline could
 not be grown (its colour runs into the ground's somewhere), not an H-shaped patch of texture.
+
+Such a plain pad (around an H, or a platform's centre mark) is measured along ``RAYS`` rays
+from the mark (``radial_extent``): each ends where it leaves the pad's colour, the rays that
+disagree with the others' median are dropped (where the pad's colour runs into the ground's),
+and the ends of the rest bound the pad.
 """
 
 from __future__ import annotations
