@@ -351,7 +351,7 @@ class PadDetector:
         along = abs(math.cos(angle) * mark.axis[0] + math.sin(angle) * mark.axis[1])  # rect width ∥ posts?
         height, width = (rw, rh) if along > 0.707 else (rh, rw)
         diameter, confidence = self.config.pad_to_h, FALLBACK_CONFIDENCE * mark.score
-        if mark.score >= MIN_H_SCORE:
+        if mark.score >= MIN_RINGED_H_SCORE:
             gray, at, h_level, polarity = _around(image, mark, (cx, cy), max(height, width))
             ring = ring_diameter(gray, at, mark.axis, height, width / H_WIDTH, polarity) if gray is not None else None
             if ring is not None:
@@ -399,6 +399,9 @@ rocks and surf)."""
 FALLBACK_CONFIDENCE = 0.45
 """An H without a pad outline scores at most this: below the default ``conf``, so such boxes are
 reported only when asked for (on the labelled set they were mostly texture, not pads)."""
+MIN_RINGED_H_SCORE = 0.05
+"""Least H score for an H inside a ring of its colour to count as a pad (a ring is strong
+evidence; a painted H on rough ground outlines raggedly and scores low)."""
 MIN_PLAIN_H_SCORE = 0.45
 """Least H score for an H on a plain pad without an outline to count as a pad."""
 H_REACH = 0.6
