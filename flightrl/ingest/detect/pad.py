@@ -211,11 +211,11 @@ class PadDetector:
                 if mark is None and min(w, h) >= 12 and i in holes and area > 0.9 * hull_area:
                     mark = self._h_in_ring(mask, contour, (x, y, w, h), factor)
                 if mark is None and factor > 1 and max(w, h) < 24:
-                    small.append((_small_rank(contour, area), (x, y, w, h)))  # thin strokes: look closer
+                    small.append((area, contour, (x, y, w, h)))  # thin strokes: look closer
                     if i in holes:  # a small pad whose mark is its hole: a dark H on a light square
                         inner.extend(_inner_mark(holes.get(i), area))
             elif i in holes or area < 0.9 * hull_area:  # notched (an H, a cross) or a hole (a ring)
-                small.append((_small_rank(contour, area), (x, y, w, h)))  # too small to judge here
+                small.append((area, contour, (x, y, w, h)))  # too small to judge here
                 mark = None
             else:
                 mark = None
@@ -223,7 +223,8 @@ class PadDetector:
                 marks.append(mark)
         # The small ones are judged again at full resolution, the likeliest marks first, a
         # bounded number per frame.
-        small = sorted(small)[:MAX_SMALL]
+        largest = sorted(small, key=lambda c: -c[0])[:MAX_RANKED]  # ranking costs: the largest only
+        small = sorted((_small_rank(contour, area), rect) for area, contour, rect in largest)[:MAX_SMALL]
         marks.extend(m for _, rect in small if (m := self._at_full(image, rect, factor, polarity)) is not None)
         inner = sorted(inner)[:MAX_INNER]  # the holes nearest a mark's share of its pad first
         marks.extend(m for _, rect in inner if (m := self._at_full(image, rect, factor, -polarity)) is not None)
@@ -432,6 +433,8 @@ def _to_full(contour: np.ndarray, factor: int) -> np.ndarray:
 
 MAX_SMALL = 8
 """Most small blobs per level and polarity judged again at full resolution."""
+MAX_RANKED = 24
+"""Most small blobs per level and polarity ranked for that (the largest)."""
 MAX_INNER = 2
 """Most holes of small blobs per level and polarity judged again at full resolution as marks."""
 NESTED_AREA = 0.05
