@@ -37,6 +37,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tools.bench_peers import OFFLINE as PEER_LEARNERS  # noqa: E402
 from tools.bench_sample_efficiency import (  # noqa: E402
     baseline_validation_error,
     bench_env,
@@ -46,8 +47,9 @@ from tools.bench_sample_efficiency import (  # noqa: E402
     steps_to_thresholds,
 )
 
-OFFLINE = {"bc": ("td3bc", {"td3bc_alpha": 0.0}), "td3bc": ("td3bc", {}), "iql": ("iql", {}), "ddpg": ("ddpg", {})}
-"""--offline-algo → (flightrl --algo, AgentConfig changes): ``bc`` is TD3+BC with α 0, behaviour cloning."""
+OFFLINE = PEER_LEARNERS | {"ddpg": ("ddpg", {})}
+"""--offline-algo → (flightrl --algo, AgentConfig changes): bench_peers' learners (``bc`` is TD3+BC with α 0,
+behaviour cloning) and plain DDPG."""
 
 
 def offline_run(dataset: Path, seed: int, algo: str, updates: int, work: Path,

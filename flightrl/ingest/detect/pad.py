@@ -331,7 +331,7 @@ class PadDetector:
             (x0, y0, x1, y1), _ = found
             h = 0.55 + 0.45 * mark.score if mark.score >= MIN_H_SCORE else FALLBACK_CONFIDENCE * mark.score
             confidence = {"h": h, "fiducial": 0.95}.get(mark.kind, 0.5 + 0.4 * mark.score)
-            return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, confidence, PAD_CLASS)
+            return _pad(x0, y0, x1, y1, confidence)
         if mark.kind == "fiducial":
             return _fiducial_box(mark)
         if mark.kind != "h":
@@ -362,22 +362,17 @@ class PadDetector:
                 confidence = 0.55 + 0.45 * mark.score
                 rays = radial_extent(image, (cx, cy), H_REACH * max(height, width), min_ratio=1.2)
                 if rays is not None:
-                    x0, y0, x1, y1 = rays
-                    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, confidence, PAD_CLASS)
+                    return _pad(*rays, confidence)
         post_angle = math.atan2(mark.axis[1], mark.axis[0])
-        x0, y0, x1, y1 = ellipse_box(cx + 0.5, cy + 0.5, diameter * height / 2, diameter * width / H_WIDTH / 2,
-                                     post_angle)
-        return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, confidence, PAD_CLASS)
+        corners = ellipse_box(cx + 0.5, cy + 0.5, diameter * height / 2, diameter * width / H_WIDTH / 2, post_angle)
+        return _pad(*corners, confidence)
 
 
 def _platform_along_rays(image: np.ndarray, mark: Mark) -> Box | None:
     """A platform's centre mark without a grown outline: the plain pad around it measured along
     rays (``pad_ring.radial_extent``; its colour may run into the ground's in a few places)."""
     found = radial_extent(image, mark.centre, mark.size / 2)
-    if found is None:
-        return None
-    x0, y0, x1, y1 = found
-    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, 0.5 + 0.4 * mark.score, PAD_CLASS)
+    return None if found is None else _pad(*found, 0.5 + 0.4 * mark.score)
 
 
 def _around(image: np.ndarray, mark: Mark, centre, size: float):
@@ -407,9 +402,13 @@ MIN_PLAIN_H_SCORE = 0.45
 """Least H score for an H on a plain pad without an outline to count as a pad."""
 H_REACH = 0.6
 """Where rays from an H's centre start, in H sizes: clear of its corners."""
-"""Pad diameter / H height of a plain pad around an H whose outline was not found."""
 H_WIDTH = 0.82
 """A typical H's width / height (the fallback's assumption across the posts)."""
+
+
+def _pad(x0: float, y0: float, x1: float, y1: float, confidence: float) -> Box:
+    """A pad's box from its corners (continuous full-resolution pixels)."""
+    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, confidence, PAD_CLASS)
 
 
 def _nested_box(image: np.ndarray, pad: NestedPad) -> Box | None:
@@ -417,8 +416,8 @@ def _nested_box(image: np.ndarray, pad: NestedPad) -> Box | None:
     found = pad_box(image, pad)
     if found is None:
         return None
-    x0, y0, x1, y1, score = found
-    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, NESTED_CONFIDENCE + 0.3 * score, PAD_CLASS)
+    *corners, score = found
+    return _pad(*corners, NESTED_CONFIDENCE + 0.3 * score)
 
 
 NESTED_CONFIDENCE = 0.5
@@ -520,7 +519,7 @@ def _fiducial_box(mark: Mark) -> Box:
     centre = points.mean(0)
     grown = centre + (points - centre) * (mark.axis[0] + 2) / mark.axis[0]
     (x0, y0), (x1, y1) = grown.min(0), grown.max(0)
-    return Box((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, 0.9, PAD_CLASS)
+    return _pad(x0, y0, x1, y1, 0.9)
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
