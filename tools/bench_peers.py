@@ -209,12 +209,12 @@ def sb3_td3(flight, env_config, steps: int, seed: int):
     from stable_baselines3.common.noise import NormalActionNoise
 
     from flightrl.env.gimbal_env import GimbalTrackEnv
-    from flightrl.env.policy_input import ObservationHistory
+    from flightrl.env.policy_input import PolicyInput
 
-    class PolicyInput(gymnasium.ObservationWrapper):
+    class FlightrlInput(gymnasium.ObservationWrapper):
         def __init__(self, env):
             super().__init__(env)
-            self.history = ObservationHistory(True)
+            self.history = PolicyInput(True)
             dim = policy_input_dim(env.observation_space.shape[0], True)
             self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (dim,), np.float32)
 
@@ -225,7 +225,7 @@ def sb3_td3(flight, env_config, steps: int, seed: int):
         def observation(self, obs):
             return self.history.advance(obs[None], np.zeros(1, bool))[0]
 
-    env = PolicyInput(GimbalTrackEnv(flight, config=env_config))
+    env = FlightrlInput(GimbalTrackEnv(flight, config=env_config))
     env.reset(seed=100_000 + seed)
     cfg = TrainConfig(dataset="", out="")
     model = TD3("MlpPolicy", env, gamma=cfg.gamma, batch_size=cfg.batch_size, learning_starts=cfg.learning_starts,

@@ -4,7 +4,8 @@ HELP = "export a trained actor as ONNX (and numpy weights) for onboard computers
 DESCRIPTION = (
     "Export the actor of RUN_DIR's best policy (RUN_DIR/best/, or --checkpoint latest): as ONNX (opset 17, "
     "any batch size; input `obs` (batch, obs_dim) float32: 15 policy inputs for a run with obs_delta, "
-    "else the 11 observations; output `action` (batch, 2) in [-1, 1]) and optionally as numpy weights "
+    "else the 11 observations, and 4 more with policy_memory (flightrl.env.policy_input.PolicyInput builds "
+    "them step by step); output `action` (batch, 2) in [-1, 1]) and optionally as numpy weights "
     "that flightrl.train.export.NumpyPolicy runs without torch. The ONNX file is checked against torch."
 )
 
@@ -31,7 +32,23 @@ def run(args) -> int:
     if args.npz:
         print(f"wrote {export_numpy(agent, args.npz)}")
     _say_if_residual(args.run_dir)
+    _say_if_memory(args.run_dir)
     return 0
+
+
+def _say_if_memory(run_dir) -> None:
+    """A --policy-memory actor's last 4 inputs are filter states: onboard they must be run beside it."""
+    from flightrl.train import run_dir as names
+
+    if not names.config_path(run_dir).is_file():
+        return
+    cfg = names.read_config(run_dir)
+    if cfg.get("policy_memory", False):
+        env = cfg["env"]
+        print(f"note: this policy has memory inputs: onboard, build each input with "
+              f"flightrl.env.policy_input.PolicyInput(obs_delta={bool(cfg.get('obs_delta', False))}, "
+              f"MemorySpec(dt=1/{env['fps']:g}, servo_tau_s={env['response_tau_s']:g})): start(obs) at the first "
+              "frame, then advance(obs, new_episode) every frame")
 
 
 def _say_if_residual(run_dir) -> None:

@@ -89,6 +89,10 @@ class TrainConfig:
     """with --residual: how far the actor may move the baseline's command (a share of the gimbal's maximum rate)"""
     obs_delta: bool = True
     """give the policy the magnified image error and its change per step too (15 inputs instead of 11)"""
+    policy_memory: bool = False
+    """give the policy 4 more inputs: a leaky integral of the image error and the commanded rate through the
+    gimbal's lag (`flightrl.env.policy_input.MemorySpec`), the state a PID+FF keeps: what cloning a PID+FF's
+    recordings needs (README, offline RL)"""
 
     # --- replay and the learning schedule (the loop) ---
     gamma: float = field(default=0.95, metadata={"range": "(0, 1]"})
@@ -144,6 +148,13 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         """A saved config of this version or of version 1 (upgraded); a newer one is a ConfigError."""
         return configs.from_dict(cls, upgrade(data), where=CONFIG_FILE, ignore=("config_version",))
+
+    def input_memory(self):
+        """The policy input's memory filters (`flightrl.env.policy_input.MemorySpec` on the resolved env's time step
+        and gimbal lag), or None without ``policy_memory``."""
+        from flightrl.env.policy_input import MemorySpec
+
+        return MemorySpec.for_env(self.env) if self.policy_memory else None
 
     def check(self) -> None:
         """Refuse settings the loop cannot run, naming the flag."""

@@ -18,7 +18,7 @@ import numpy as np
 
 from flightrl.agents.pid import IBVSController, IBVSGains, PIDController, PIDGains
 from flightrl.env.config import EnvConfig
-from flightrl.env.policy_input import ObservationHistory, policy_input_dim
+from flightrl.env.policy_input import MemorySpec, PolicyInput, policy_input_dim
 from flightrl.errors import CheckpointError, ConfigError
 from flightrl.train import run_dir as names
 from flightrl.train.tuning import PID_BASELINES
@@ -42,9 +42,10 @@ class PolicyController:
     is; `evaluate` copies it into each result, so ``eval --json`` and the table name it.
     """
 
-    def __init__(self, agent, obs_delta: bool, source: dict[str, Any] | None = None):
+    def __init__(self, agent, obs_delta: bool, source: dict[str, Any] | None = None, *,
+                 memory: MemorySpec | None = None):
         self.agent = agent
-        self.history = ObservationHistory(obs_delta)
+        self.history = PolicyInput(obs_delta, memory)
         self.source = dict(source or {})
         self._fresh: np.ndarray | None = None  # envs whose next observation starts an episode; None: all
 
@@ -86,9 +87,12 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
         from flightrl.env.observation import OBS_NAMES
         from flightrl.train.export import load_saved_actor
 
-        obs_delta = bool(cfg.get("obs_delta", False))
-        actor, which, step = load_saved_actor(run_dir, checkpoint, obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta))
-        policy = PolicyController(actor, obs_delta, {"checkpoint": which, "checkpoint_step": step})
+        obs_delta, memory = bool(cfg.get("obs_delta", False)), bool(cfg.get("policy_memory", False))
+        actor, which, step = load_saved_actor(run_dir, checkpoint,
+                                              obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta, memory))
+        # the memory filters run on the run's own time step and gimbal lag: they are part of the policy
+        spec = MemorySpec.for_env(run_env_config(cfg)) if memory else None
+        policy = PolicyController(actor, obs_delta, {"checkpoint": which, "checkpoint_step": step}, memory=spec)
         if cfg.get("residual", "none") == "none":
             return policy
         from flightrl.train.residual import ResidualController

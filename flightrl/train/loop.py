@@ -141,7 +141,7 @@ def offline_buffer(flight, cfg: TrainConfig, obs_dim: int, base=None):
     """The recorded flight as one replay stream (with the observation change when ``obs_delta``); with a
     residual ``base`` (PIDGains), its actions are the residuals on top of that base (`residual_actions`)."""
     from flightrl.agents.buffers import ReplayBuffer
-    from flightrl.env.policy_input import with_delta
+    from flightrl.env.policy_input import recorded_inputs
     from flightrl.env.transitions import transitions_from_dataset
 
     try:
@@ -155,11 +155,8 @@ def offline_buffer(flight, cfg: TrainConfig, obs_dim: int, base=None):
 
         action = residual_actions(obs, action, tr["episode"], base, cfg.env.dt, cfg.residual_scale)
     episode_end = np.r_[tr["episode"][1:] != tr["episode"][:-1], True]
-    if cfg.obs_delta:
-        # Transitions of an episode are consecutive: the observation before obs[i] is obs[i − 1].
-        first = np.r_[True, episode_end[:-1]]
-        prev = np.where(first[:, None], obs, np.roll(obs, 1, axis=0))
-        obs, next_obs = with_delta(obs, prev), with_delta(next_obs, obs)
+    # Transitions of an episode are consecutive: the observation before obs[i] is obs[i − 1].
+    obs, next_obs = recorded_inputs(obs, next_obs, np.r_[True, episode_end[:-1]], cfg.obs_delta, cfg.input_memory())
     buffer = ReplayBuffer(max(len(obs), 1), obs_dim, 2, n_step=cfg.n_step, gamma=cfg.gamma, seed=cfg.seed + 1)
     buffer.extend(obs, action, tr["reward"], next_obs, tr["terminated"], tr["truncated"] | episode_end)
     return buffer
@@ -242,7 +239,7 @@ class TrainingRun:
         from flightrl.agents.pid import PIDController
         from flightrl.agents.registry import make_agent
         from flightrl.env.observation import OBS_NAMES
-        from flightrl.env.policy_input import ObservationHistory, policy_input_dim
+        from flightrl.env.policy_input import PolicyInput, policy_input_dim
         from flightrl.env.vector_env import GimbalTrackVectorEnv
         from flightrl.train import residual
         from flightrl.train.evaluate import eval_env_config
@@ -251,7 +248,7 @@ class TrainingRun:
         self.offline_only = cfg.offline_only
         # An online run steps num_envs envs per vector step; an offline-only run makes one update per step.
         self.run_dir, self.n = Path(cfg.out), 1 if self.offline_only else cfg.num_envs
-        self.obs_dim = policy_input_dim(len(OBS_NAMES), cfg.obs_delta)
+        self.obs_dim = policy_input_dim(len(OBS_NAMES), cfg.obs_delta, cfg.policy_memory)
         self.agent = make_agent(cfg.algo, self.obs_dim, 2, cfg.agent)
         # --residual: the envs take the actor's correction on top of the tuned baseline (`flightrl.train.residual`)
         self.base = None if cfg.residual == "none" else residual.base_gains(cfg, flight, self.run_dir, resume)
@@ -259,7 +256,7 @@ class TrainingRun:
         if self.base is not None:
             self.envs = residual.ResidualVectorEnv(self.envs, PIDController(self.base, cfg.env.dt, self.n),
                                                    cfg.residual_scale)
-        self.history = ObservationHistory(cfg.obs_delta)
+        self.history = PolicyInput(cfg.obs_delta, cfg.input_memory())
         self.val_config = eval_env_config(flight, cfg.env)
         self.total_vsteps = math.ceil(cfg.steps / self.n)
         self.ckpt_vsteps = max(1, cfg.checkpoint_every // self.n)
@@ -334,7 +331,7 @@ class TrainingRun:
         self.x = None
         if self.envs is not None:
             self.envs.load_state_dict(decode(loop["env"]))
-            self.history.prev = np.array(loop["prev_obs"], dtype=np.float32)
+            self.history.load_state_dict(loop.get("input", {"prev_obs": loop.get("prev_obs")}))
             self.x = np.array(loop["x"], dtype=np.float32)
         self.stats.load_state_dict(loop["episodes"])
 
@@ -379,7 +376,7 @@ class TrainingRun:
         from flightrl.train.controllers import PolicyController
         from flightrl.train.evaluate import evaluate
 
-        controller = PolicyController(self.agent, self.cfg.obs_delta)
+        controller = PolicyController(self.agent, self.cfg.obs_delta, memory=self.cfg.input_memory())
         if self.base is not None:
             from flightrl.train.residual import ResidualController
 
@@ -420,7 +417,7 @@ class TrainingRun:
         """A checkpoint of everything above: `--resume` continues from it exactly."""
         from flightrl.train.checkpoint import save_checkpoint
 
-        loop = {} if self.envs is None else {"env": encode(self.envs.state_dict()), "prev_obs": self.history.prev.tolist(),
+        loop = {} if self.envs is None else {"env": encode(self.envs.state_dict()), "input": self.history.state_dict(),
                                              "x": self.x.tolist()}
         loop["episodes"] = self.stats.state_dict()
         buffers = {"online": self.online} | ({"offline": self.offline} if self.offline is not None else {})
