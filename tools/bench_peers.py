@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flightrl.dataset.load import open_flight  # noqa: E402
+from flightrl.env.flights import parse_flight_weights  # noqa: E402
 from flightrl.env.observation import OBS_NAMES  # noqa: E402
 from flightrl.env.policy_input import policy_input_dim  # noqa: E402
 from flightrl.train import evaluate as ev  # noqa: E402
@@ -74,7 +75,7 @@ def flightrl_run(args, work: Path, seed: int, algo: str, agent_changes: dict, **
 
     cfg = TrainConfig(dataset=str(args.dataset), out=str(work / f"{algo}-{'-'.join(map(str, agent_changes.values()))}"
                                                       f"-s{seed}"), seed=seed, algo=algo, env_seed_offset=100_000,
-                      **loop)
+                      policy_memory=args.policy_memory, **loop)
     cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **agent_changes),
                               env=dataclasses.replace(cfg.env, **args.env_set))
     start = time.perf_counter()
@@ -87,7 +88,7 @@ def offline_dataset(flight, cfg: TrainConfig):
     from flightrl.train.loop import offline_buffer
 
     return mdp_dataset(offline_buffer(flight, dataclasses.replace(cfg, n_step=1),
-                                      policy_input_dim(len(OBS_NAMES), True)))
+                                      policy_input_dim(len(OBS_NAMES), True, cfg.policy_memory)))
 
 
 def mdp_dataset(buffer):
@@ -148,7 +149,7 @@ def offline_learners(args) -> dict[str, tuple[str, dict]]:
 
 def offline_rows(args, flight, work: Path, seed: int) -> list[dict]:
     rows, controllers, learners = [], {}, offline_learners(args)
-    base = TrainConfig(dataset=str(args.dataset), out="unused")
+    base = TrainConfig(dataset=str(args.dataset), out="unused", policy_memory=args.policy_memory)
     base = dataclasses.replace(base, env=dataclasses.replace(base.env, **args.env_set))
     env_config = None
     for name, (algo, changes) in learners.items():
@@ -167,8 +168,11 @@ def offline_rows(args, flight, work: Path, seed: int) -> list[dict]:
                      save_interval=args.updates + 1, experiment_name=f"peers_{name}_{seed}", with_timestamp=False,
                      logger_adapter=_quiet_logger())
             wall = time.perf_counter() - start
-            controllers[f"d3rlpy {name}"] = PolicyController(Predictor(algo.predict), True)
+            controllers[f"d3rlpy {name}"] = PolicyController(Predictor(algo.predict), True, memory=cfg.input_memory())
             rows.append({"learner": f"d3rlpy {name}", "wall_s": wall, "updates_s": args.updates / wall})
+    if args.reference:  # the recording's own pilot, say, on the same test seeds
+        controllers[f"reference {args.reference.name}"] = load_run_controller(args.reference, args.episodes, env_config)
+        rows.append({"learner": f"reference {args.reference.name}"})
     scores = test_scores(flight, env_config, controllers, args)
     return [{**r, "seed": seed, **scores[r["learner"]]} for r in rows]
 
@@ -253,11 +257,19 @@ def main() -> None:
     p.add_argument("--td3bc-alpha", type=float, default=2.5,
                    help="TD3+BC's α in both libraries (2.5: the paper's; the recorded actions here use a small part of "
                         "the action range, where smaller values keep the cloning term in charge)")
+    p.add_argument("--flights", default=None, metavar="A,B",
+                   help="learn from and test on these flights of a many-flight dataset only (`flightrl train --flights`)")
+    p.add_argument("--policy-memory", action="store_true",
+                   help="every offline learner gets the memory inputs (`flightrl train --policy-memory`)")
+    p.add_argument("--reference", type=Path, default=None, metavar="RUN",
+                   help="also test this run (e.g. the PID+FF that flew the recording) on the same seeds, offline")
     p.add_argument("--skip-offline", action="store_true")
     p.add_argument("--skip-d3rlpy", action="store_true")
     p.add_argument("--skip-sb3", action="store_true")
     args = p.parse_args()
     args.env_set = env_changes(args.env_set, p)
+    if args.flights:
+        args.env_set["flight_weights"] = parse_flight_weights(args.flights, None, None)
     flight = open_flight(args.dataset)
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_peers_") as tmp:
@@ -266,15 +278,17 @@ def main() -> None:
                 rows += offline_rows(args, flight, Path(tmp), seed)
             if args.online_steps:
                 rows += online_rows(args, flight, Path(tmp), seed)
-    changed = "".join(f", {k}={v}" for k, v in args.env_set.items())
+    changed = "".join(f", {k}={v}" for k, v in args.env_set.items() if k != "flight_weights")
+    changed += f", flights {args.flights}" if args.flights else ""
+    changed += ", memory inputs" if args.policy_memory else ""
     print(f"\n{args.dataset}{changed}: wind {args.wind}, {args.episodes} test episodes per path (seeds 0…), total error per "
           f"episode (m, mean ± 95% CI); offline {args.updates} updates (TD3+BC α {args.td3bc_alpha:g}), online "
           f"{args.online_steps} env steps")
     print(f"| learner | seed | {' | '.join(args.paths)} | wall (s) | updates/s |")
     print(f"|---|---|{'---|' * len(args.paths)}---|---|")
     for r in rows:
-        print(f"| {r['learner']} | {r['seed']} | {' | '.join(r.get(path, '-') for path in args.paths)} | "
-              f"{r['wall_s']:.0f} | {r['updates_s']:.0f} |")
+        speed = f"{r['wall_s']:.0f} | {r['updates_s']:.0f}" if "wall_s" in r else "- | -"
+        print(f"| {r['learner']} | {r['seed']} | {' | '.join(r.get(path, '-') for path in args.paths)} | {speed} |")
 
 
 if __name__ == "__main__":

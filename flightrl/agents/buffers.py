@@ -40,6 +40,7 @@ class Batch:
     next_obs: np.ndarray  # (B, obs_dim) observation after the last summed step
     discount: np.ndarray  # (B,) γ^k, or 0 where the episode terminated within the k steps
     n_offline: int = 0  # the first n_offline rows are recorded transitions (`MixedSampler`)
+    return_to_go: np.ndarray | None = None  # (n_offline,) the recorded rows' Monte Carlo returns (Cal-QL), if asked
 
     ARRAYS = ("obs", "action", "reward", "next_obs", "discount")
 
@@ -50,7 +51,7 @@ class Batch:
     def concat(*batches: Batch) -> Batch:
         """One batch made of several, in order; its ``n_offline`` is the first one's (put a recorded part first)."""
         return Batch(**{name: np.concatenate([getattr(b, name) for b in batches]) for name in Batch.ARRAYS},
-                     n_offline=batches[0].n_offline)
+                     n_offline=batches[0].n_offline, return_to_go=batches[0].return_to_go)
 
 
 class ReplayBuffer:
@@ -77,6 +78,7 @@ class ReplayBuffer:
         self.pos = 0  # the row written next
         self.full = False
         self.rng = np.random.default_rng(seed)
+        self._returns: tuple[tuple[int, bool], np.ndarray] | None = None  # (written state, returns_to_go())
 
     @property
     def capacity(self) -> int:
@@ -141,8 +143,27 @@ class ReplayBuffer:
 
     # ---- sampling ------------------------------------------------------------------------
 
-    def sample(self, batch_size: int) -> Batch:
-        """``batch_size`` transitions drawn uniformly (with replacement), n-step returns assembled."""
+    def returns_to_go(self) -> np.ndarray:
+        """(rows, num_envs) each stored transition's discounted return to the end of its episode (the
+        terminated or truncated row), 1-step rewards, γ the buffer's: G_t = r_t + γ·G_{t+1} within an episode.
+        An episode still running (or cut by the ring) is summed to its newest row. Cached until the next write:
+        for a recorded flight, computed once."""
+        state = (self.pos, self.full)
+        if self._returns is None or self._returns[0] != state:
+            stored = self.rows if self.full else self.pos
+            order = (self.pos + np.arange(stored)) % self.rows if self.full else np.arange(stored)
+            returns = np.zeros((self.rows, self.num_envs), np.float64)
+            after = np.zeros(self.num_envs)  # G of the row after, 0 past an episode's end
+            for row in order[::-1]:
+                ends = self.terminated[row] | self.truncated[row]
+                after = self.reward[row] + self.gamma * np.where(ends, 0.0, after)
+                returns[row] = after
+            self._returns = (state, returns.astype(np.float32))
+        return self._returns[1]
+
+    def sample(self, batch_size: int, *, with_returns: bool = False) -> Batch:
+        """``batch_size`` transitions drawn uniformly (with replacement), n-step returns assembled; with
+        ``with_returns`` also their `returns_to_go` (as ``Batch.return_to_go``)."""
         if len(self) == 0:
             raise ConfigError("cannot sample from an empty replay buffer", where="ReplayBuffer.sample",
                               fix="add transitions first (or wait for learning_starts)")
@@ -155,7 +176,11 @@ class ReplayBuffer:
         else:
             raise ConfigError("the replay buffer holds (almost) no valid transitions", where="ReplayBuffer.sample",
                               fix="pass valid=False only for autoreset steps")
-        return self.gather(flat // self.num_envs, flat % self.num_envs)
+        rows, envs = flat // self.num_envs, flat % self.num_envs
+        batch = self.gather(rows, envs)
+        if with_returns:
+            batch.return_to_go = self.returns_to_go()[rows, envs]
+        return batch
 
     def gather(self, rows: np.ndarray, envs: np.ndarray) -> Batch:
         """The n-step transitions starting at (rows, envs).
@@ -232,17 +257,19 @@ class MixedSampler:
     """Batches mixing recorded flights (offline) with fresh experience (online), as in RLPD.
 
     ``round(ratio * B)`` transitions come from the offline buffer and the rest from the online
-    one, so the proportion is exact in every batch. With ``decay_steps > 0`` the ratio falls
+    one, so the proportion is exact in every batch. With ``offline_returns`` the recorded rows come with their
+    Monte Carlo returns (``Batch.return_to_go``; Cal-QL's lower bound). With ``decay_steps > 0`` the ratio falls
     linearly from ``offline_ratio`` at step 0 to 0 at ``decay_steps``.
     """
 
     def __init__(self, offline: ReplayBuffer | None, online: ReplayBuffer, offline_ratio: float = 0.5,
-                 decay_steps: int = 0):
+                 decay_steps: int = 0, *, offline_returns: bool = False):
         if not 0.0 <= offline_ratio <= 1.0:
             raise ConfigError(f"offline_ratio must be in [0, 1], got {offline_ratio}", where="--offline-ratio",
                               fix="use 0 for online only, 1 for offline only")
         self.offline, self.online = offline, online
         self.offline_ratio, self.decay_steps = offline_ratio, decay_steps
+        self.offline_returns = offline_returns  # the recorded rows carry their return_to_go (Cal-QL)
 
     def ratio(self, step: int) -> float:
         """The share of offline transitions at ``step`` (0 when there is no offline data)."""
@@ -264,7 +291,7 @@ class MixedSampler:
         n_offline, n_online = self.split(batch_size, step)
         parts = []
         if n_offline:
-            parts.append(replace(self.offline.sample(n_offline), n_offline=n_offline))
+            parts.append(replace(self.offline.sample(n_offline, with_returns=self.offline_returns), n_offline=n_offline))
         if n_online:
             parts.append(self.online.sample(n_online))
         return parts[0] if len(parts) == 1 else Batch.concat(*parts)

@@ -16,9 +16,9 @@ from flightrl import configs
 from flightrl.errors import ConfigError
 
 NOISES = ("gaussian", "ou")
-ALGOS = ("ddpg", "td3bc", "iql")
+ALGOS = ("ddpg", "td3bc", "iql", "calql")
 """the learning algorithms (``flightrl train --algo``): DDPG/TD3 (`flightrl.agents.ddpg`), TD3+BC
-(`flightrl.agents.td3bc`) and IQL (`flightrl.agents.iql`)"""
+(`flightrl.agents.td3bc`), IQL (`flightrl.agents.iql`) and Cal-QL (`flightrl.agents.calql`)"""
 
 # Keys a version-1 config (before the split) kept in the agent's config; the loop reads them now.
 LOOP_KEYS_OF_V1 = ("gamma", "batch_size", "buffer_size", "learning_starts", "n_step", "utd_ratio", "offline_ratio",
@@ -69,6 +69,17 @@ class AgentConfig:
     """IQL: inverse temperature of the advantage weights exp(β·(Q − V)) on the actor's imitation (0 = plain cloning)"""
     iql_max_weight: float = field(default=100.0, metadata={"range": "(0, inf)"})
     """IQL: the advantage weights are clipped at this"""
+    cql_alpha: float = field(default=5.0, metadata={"range": "[0, inf)"})
+    """Cal-QL (--algo calql): weight of the conservative term, logsumexp_a Q(s, a) − Q(s, a_recorded), in the
+    critic's loss (Nakamoto et al. 2023: 5; 0 = TD3 with a deterministic actor)"""
+    cql_samples: int = field(default=4, metadata={"range": "[1, inf)"})
+    """Cal-QL: actions sampled per state for the logsumexp, from each of three proposals (uniform, around π(s),
+    around π(s')); the authors' 10 makes an update 2.5× as long on the CPU (133 against 52 ms, batch 256)"""
+    cql_sigma: float = field(default=0.2, metadata={"range": "(0, inf)"})
+    """Cal-QL: the spread of the actions sampled around the deterministic actor's, in units of the action scale"""
+    calql_bound: bool = True
+    """Cal-QL: the sampled actions' Q values are raised to the recorded row's Monte Carlo return before the
+    logsumexp, so the critic is pushed down only below the recorded behaviour's value (off: plain CQL)"""
     seed: int = field(default=0, metadata={"range": "[0, inf)"})
     """seeds network init, exploration noise and TD3 target noise (``flightrl train`` sets it from --seed)"""
     device: str = "cpu"

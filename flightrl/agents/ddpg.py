@@ -124,6 +124,8 @@ class DDPGAgent:
     NETWORKS = ("actor", "critic", "actor_target", "critic_target")
     """the modules saved, restored and transferred by ``--init``"""
     OPTIMIZERS = ("actor_optimizer", "critic_optimizer")
+    WANTS_RETURNS = False
+    """whether ``update`` reads the recorded rows' Monte Carlo returns (``Batch.return_to_go``; Cal-QL does)"""
 
     def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig | None = None, *,
                  action_low: float = -1.0, action_high: float = 1.0):
@@ -218,11 +220,15 @@ class DDPGAgent:
             target_q = torch.addcmul(reward, discount, next_q)  # reward + discount * next_q
         q = self.critic(obs, action)  # (num_q, B)
         critic_loss = F.mse_loss(q, target_q.expand_as(q)) * q.shape[0]  # sum over heads, mean over batch
+        metrics: dict[str, torch.Tensor] = {}
+        penalty = self.critic_penalty(obs, next_obs, q, batch, metrics)
+        if penalty is not None:
+            critic_loss = critic_loss + penalty
         torch_ops.zero_grad(self.critic_optimizer)
         critic_loss.backward()
         torch_ops.adam_step(self.critic_optimizer)
         self.counters.updates += 1
-        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
+        metrics |= {"critic_loss": critic_loss.detach(), "q_mean": q.detach().mean()}
 
         # ---- actor (delayed): maximise Q1(s, π(s)) (and imitate the pilot where the critic prefers it),
         # or only imitate the pilot during the warm start ----
@@ -241,6 +247,11 @@ class DDPGAgent:
             self.counters.actor_updates += 1
             self.soft_update_targets()
         return metrics
+
+    def critic_penalty(self, obs: torch.Tensor, next_obs: torch.Tensor, q: torch.Tensor, batch: Batch,
+                       metrics: dict[str, torch.Tensor]) -> torch.Tensor | None:
+        """A term added to the critic's loss (None: none). Cal-QL's conservative term (`flightrl.agents.calql`)."""
+        return None
 
     def actor_objective(self, obs: torch.Tensor, action: torch.Tensor, pi: torch.Tensor, n_offline: int,
                         metrics: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from flightrl.agents.calql import CalQLAgent
 from flightrl.agents.config import AgentConfig
 from flightrl.agents.ddpg import DDPGAgent
 from flightrl.agents.iql import IQLAgent
 from flightrl.agents.td3bc import TD3BCAgent
 from flightrl.errors import CheckpointError
 
-AGENTS: dict[str, type[DDPGAgent]] = {"ddpg": DDPGAgent, "td3bc": TD3BCAgent, "iql": IQLAgent}
+AGENTS: dict[str, type[DDPGAgent]] = {"ddpg": DDPGAgent, "td3bc": TD3BCAgent, "iql": IQLAgent, "calql": CalQLAgent}
 """the classes of `flightrl.agents.config.ALGOS`, in its order (a test holds them equal)"""
 
 

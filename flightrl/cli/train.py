@@ -24,12 +24,12 @@ DESCRIPTION = (
     "which eval and export use by default; pid.json for PID); `flightrl eval --policy RUN_DIR` "
     "evaluates either. Defaults are the README's core result: reward mode 4, continuous wind, "
     "training on the square path (circle and figure8 stay unseen for evaluation). Offline RL: "
-    "--algo td3bc|iql --offline-only learns from the recorded transitions alone (no env step; the replay env "
+    "--algo td3bc|iql|calql --offline-only learns from the recorded transitions alone (no env step; the replay env "
     "only validates), and --finetune --init OFFLINE_RUN continues such a run online."
 )
 SECTIONS = (
     Section("env", "replay environment (defaults from the dataset where none)", skip=("extra",)),
-    Section("agent", "agent (DDPG/TD3; TD3+BC and IQL with --algo)", skip=("seed",)),  # the run's --seed seeds the agent too
+    Section("agent", "agent (DDPG/TD3; TD3+BC, IQL and Cal-QL with --algo)", skip=("seed",)),  # the run's --seed seeds the agent too
     Section("tuning", "PID gain search (--controller pid | pid-ff)", prefix="tuning-"),
 )
 

@@ -62,8 +62,9 @@ class TrainConfig:
     """ddpg: train a policy; pid: search PID gains on the same conditions (CMA-ES, --tuning-*); pid-ff: the same
     PID plus feed-forward of the measured gimbal rate and the commanded rate (disturbance rejection)"""
     algo: str = field(default="ddpg", metadata={"choices": ALGOS})
-    """how the policy learns: ddpg (DDPG with the TD3 options, the README's results), td3bc (TD3+BC) or iql
-    (Implicit Q-Learning): offline RL algorithms, for --offline-only and --finetune"""
+    """how the policy learns: ddpg (DDPG with the TD3 options, the README's results), td3bc (TD3+BC), iql
+    (Implicit Q-Learning) or calql (Cal-QL, calibrated conservative Q-learning): offline RL algorithms, for
+    --offline-only and --finetune"""
     offline_only: bool = False
     """learn from the dataset's recorded transitions alone: no env step is taken (the replay env only validates),
     and --steps, --eval-every and --checkpoint-every count gradient updates"""

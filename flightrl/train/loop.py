@@ -41,7 +41,7 @@ class MetricsLog:
     """
 
     COLUMNS = ("env_step", "updates", "episodes", "return_mean", "episode_length", "tracking_error_m",
-               "critic_loss", "actor_loss", "q_mean", "bc_loss", "bc_accepted", "value_loss", "updates_per_s",
+               "critic_loss", "actor_loss", "q_mean", "bc_loss", "bc_accepted", "value_loss", "cql_gap", "updates_per_s",
                "env_steps_per_s",
                "eval_total_error_m", "eval_mean_pixel_error", "eval_engaged_fraction", "best_total_error_m", "wall_s",
                "cpu_s")
@@ -277,7 +277,7 @@ class TrainingRun:
         else:
             self._start()
         ratio, decay = (1.0, 0) if self.offline_only else (cfg.offline_ratio, cfg.offline_ratio_decay_steps)
-        self.sampler = MixedSampler(self.offline, self.online, ratio, decay)
+        self.sampler = MixedSampler(self.offline, self.online, ratio, decay, offline_returns=self.agent.WANTS_RETURNS)
         if self.offline_only:  # its rows' env_step is 0: a resume keeps the rows up to the checkpoint's update
             self.log = MetricsLog(self.run_dir, self.agent.counters.updates if resume else None, "updates")
         else:

@@ -17,7 +17,8 @@ as ``RUN_DIR/config.json``), then `train` and `_train_ddpg`, the loop, top to bo
    eval`` and ``export`` take by default: DDPG's learning curve is not monotone); every
    ``checkpoint_every``: a checkpoint `--resume` continues exactly from.
 
-``--algo td3bc|iql`` swaps the agent (`flightrl.agents.td3bc`, `flightrl.agents.iql`; the same loop).
+``--algo td3bc|iql|calql`` swaps the agent (`flightrl.agents.td3bc`, `flightrl.agents.iql`, `flightrl.agents.calql`; the same
+loop).
 ``--offline-only`` runs `_train_offline` instead: updates on recorded batches alone, no env step (the
 replay env only validates, on the same seeds, into the same ``best/``). ``--finetune --init RUN`` then
 continues that run online in `_train_ddpg`, its warm-up acting with the offline policy (WSRL).
