@@ -229,9 +229,10 @@ def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path):
 
 
 @pytest.mark.slow
-def test_cli_pid_run_writes_gains_that_eval_accepts(dataset, tmp_path, capsys):
+def test_cli_pid_run_writes_gains_that_eval_accepts(dataset, tmp_path, capsys, monkeypatch):
     from flightrl.train.tuning import TuningConfig
 
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # train shares eval's tuning cache: this test's own
     out = tmp_path / "pid"
     cfg = small_config(dataset, out, controller="pid",
                        tuning=TuningConfig(episodes=2, episode_steps=30, random_samples=3, refine_rounds=1))

@@ -97,6 +97,29 @@ def test_pid_ff_starts_from_the_tuned_pid_and_is_never_worse(flight, train_env):
 
 
 @pytest.mark.slow
+def test_pid_ff_after_pid_runs_the_pid_stage_once_and_finds_the_same_gains(flight, train_env, tmp_path, monkeypatch):
+    scored = []
+    scorer = tn.PopulationScorer.__call__
+
+    def counted(self, candidates):
+        scored.append(len(candidates))
+        return scorer(self, candidates)
+
+    fresh = tn.tune_pid(flight, train_env, TINY, feedforward=True)  # from scratch, both stages
+    monkeypatch.setattr(tn.PopulationScorer, "__call__", counted)
+    pid, _, cached = tn.tuned_gains(flight, train_env, TINY, cache_dir=tmp_path)
+    assert not cached and sum(scored) == 1 + 48
+    scored.clear()
+    ff, path, cached = tn.tuned_gains(flight, train_env, TINY, cache_dir=tmp_path, feedforward=True)
+    assert not cached and sum(scored) == 48  # the feed-forward stage only: the PID stage came from the cache
+    assert ff.gains == fresh.gains and ff.total_error_m == fresh.total_error_m and ff.history == fresh.history
+    assert ff.evaluations == fresh.evaluations == 1 + 2 * 48 and ff.untuned_error_m == pid.untuned_error_m
+    scored.clear()
+    assert tn.tuned_gains(flight, train_env, TINY, cache_dir=tmp_path, feedforward=True)[0].gains == ff.gains
+    assert scored == []  # and a second PID+FF request is the cache's
+
+
+@pytest.mark.slow
 def test_the_legacy_search_is_kept(flight, train_env):
     legacy = tn.TuningConfig(method="random-refine", episodes=2, episode_steps=40, random_samples=4, refine_rounds=1)
     result = tn.tune_pid(flight, train_env, legacy)
@@ -147,10 +170,12 @@ def test_tuning_never_scores_test_or_validation_seeds(flight, train_env, monkeyp
 
 
 @pytest.mark.slow
-def test_pid_ff_run_folder_round_trip(dataset, flight, train_env, tmp_path, capsys):
+def test_pid_ff_run_folder_round_trip(dataset, flight, train_env, tmp_path, capsys, monkeypatch):
     """`flightrl train --controller pid-ff` writes pid.json that says so; eval loads it with its feed-forward."""
     from flightrl.cli import main
     from flightrl.train.controllers import load_run_controller
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # train shares eval's tuning cache: this test's own
 
     out = tmp_path / "pidff"
     code = main(["train", "--dataset", str(dataset), "--out", str(out), "--controller", "pid-ff", "--no-progress",
@@ -164,6 +189,12 @@ def test_pid_ff_run_folder_round_trip(dataset, flight, train_env, tmp_path, caps
     assert isinstance(controller, PIDController) and controller.gains == PIDGains.from_dict(saved["gains"])
     code = main(["eval", "--policy", str(out), "--dataset", str(dataset), "--episodes", "2", "--episode-steps", "20"])
     assert code == 0 and "pid-ff:pidff" in capsys.readouterr().out
+    again = tmp_path / "again"  # the same search again: taken from the cache, the same gains
+    assert main(["train", "--dataset", str(dataset), "--out", str(again), "--controller", "pid-ff", "--no-progress",
+                 "--tuning-episodes", "2", "--tuning-episode-steps", "40", "--tuning-budget", "16",
+                 "--tuning-population", "8"]) == 0
+    assert "taken from" in capsys.readouterr().out
+    assert json.loads((again / "pid.json").read_text())["gains"] == saved["gains"]
 
 
 def test_an_old_pid_json_still_loads(tmp_path):

@@ -147,7 +147,7 @@ def _finish(run, env_steps: int) -> TrainResult:
 def _tune(cfg: TrainConfig, flight, progress: bool) -> TrainResult:
     """``--controller pid|pid-ff``: the gain search of `flightrl.train.tuning` on the training conditions, its
     result and budget in ``RUN_DIR/pid.json``."""
-    from flightrl.train.tuning import save_tuning, tune_pid
+    from flightrl.train.tuning import save_tuning, tuned_gains
 
     feedforward = cfg.controller == "pid-ff"
     start = time.perf_counter()
@@ -157,8 +157,11 @@ def _tune(cfg: TrainConfig, flight, progress: bool) -> TrainResult:
         bar.update(done - bar.n)
         bar.set_postfix(best_total_error_m=f"{best:.1f}")
 
-    result = tune_pid(flight, cfg.env, cfg.tuning, feedforward=feedforward, progress=report)
+    # the cache `flightrl eval --controller` shares: a search already run (PID+FF's PID stage too) is not run again
+    result, cache, cached = tuned_gains(flight, cfg.env, cfg.tuning, feedforward=feedforward, progress=report)
     bar.close()
+    if cached:
+        print(f"{cfg.controller}: the search of these conditions was done before; its result is taken from {cache}")
     save_tuning(names.pid_path(cfg.out), result, cfg.env, cfg.tuning)
     return TrainResult(Path(cfg.out), 0, result.evaluations, time.perf_counter() - start,
                        {"total_error_m": result.total_error_m, "untuned_error_m": result.untuned_error_m,

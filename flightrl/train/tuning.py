@@ -333,12 +333,14 @@ class CMAES:
 
 
 def tune_pid(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, *, feedforward: bool = False,
-             progress=None) -> TuningResult:
+             progress=None, pid_stage: TuningResult | None = None) -> TuningResult:
     """Search PID gains for ``env_config``'s training conditions (see the module docstring).
 
     ``flight``: a FlightData (or dataset folder); ``env_config``: a resolved EnvConfig (its wind and
     path are the conditions). ``feedforward``: search the feed-forward gains too (CMA-ES only).
-    ``progress``: optional callable(done, total, best_error).
+    ``progress``: optional callable(done, total, best_error). ``pid_stage``: with ``feedforward``, the result
+    of the same search without it (e.g. cached): the PID stage is taken from it, not run again. The stages
+    are deterministic, so the result is the one a search from scratch finds (tested).
     """
     from flightrl.dataset.load import open_flight
 
@@ -349,9 +351,10 @@ def tune_pid(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, 
                           fix="use --tuning-method cma with --controller pid-ff")
     flight = open_flight(flight)
     score_all = PopulationScorer(flight, scoring_config(flight, env_config, tuning), tuning)
-    history: list[dict[str, Any]] = []
+    reuse = feedforward and pid_stage is not None and tuning.method == "cma"
+    history: list[dict[str, Any]] = list(pid_stage.history) if reuse else []
     total = tuning.planned_evaluations(feedforward)
-    started = time.perf_counter()
+    started = time.perf_counter() - (pid_stage.wall_s if reuse else 0.0)
 
     def evaluate(candidates: list[PIDGains], stage: str) -> np.ndarray:
         errors = score_all(candidates)
@@ -361,9 +364,13 @@ def tune_pid(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, 
             progress(len(history), total, min(h["total_error_m"] for h in history))
         return errors
 
-    untuned = float(evaluate([PIDGains()], "default")[0])
+    if reuse:
+        untuned, gains, best = pid_stage.untuned_error_m, pid_stage.gains, pid_stage.total_error_m
+    else:
+        untuned = float(evaluate([PIDGains()], "default")[0])
     if tuning.method == "cma":
-        gains, best = _cma_search(evaluate, tuning, SPACE, np.full(len(SPACE), 0.5), SIGMA0, "cma")
+        if not reuse:
+            gains, best = _cma_search(evaluate, tuning, SPACE, np.full(len(SPACE), 0.5), SIGMA0, "cma")
         if feedforward:  # from the tuned PID, no feed-forward yet; the servo model is the env's gimbal
             space = SPACE + FEEDFORWARD_SPACE
             start = np.array([c.unit(c.of(gains)) for c in space])
@@ -473,7 +480,10 @@ def cache_path(flight, env_config: EnvConfig, tuning: TuningConfig, cache_dir: s
 def tuned_gains(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, *,
                 cache_dir: str | os.PathLike | None = None, feedforward: bool = False,
                 progress=None) -> tuple[TuningResult, Path, bool]:
-    """Cached tuned gains, or a fresh search saved to the cache: (result, cache file, was_cached)."""
+    """Cached tuned gains, or a fresh search saved to the cache: (result, cache file, was_cached).
+
+    A PID+FF search (``feedforward``, CMA-ES) starts from the plain PID search of the same conditions, itself
+    taken from the cache (or run and cached first), so tuning PID and then PID+FF runs the PID stage once."""
     tuning = tuning or TuningConfig()
     path = cache_path(flight, env_config, tuning, cache_dir, feedforward=feedforward)
     if path.is_file():
@@ -481,6 +491,9 @@ def tuned_gains(flight, env_config: EnvConfig, tuning: TuningConfig | None = Non
             return load_tuning(path), path, True
         except (ValueError, KeyError, TypeError):
             pass  # a damaged cache entry: tune again
-    result = tune_pid(flight, env_config, tuning, feedforward=feedforward, progress=progress)
+    pid_stage = None
+    if feedforward and tuning.method == "cma":
+        pid_stage, _, _ = tuned_gains(flight, env_config, tuning, cache_dir=cache_dir, progress=progress)
+    result = tune_pid(flight, env_config, tuning, feedforward=feedforward, progress=progress, pid_stage=pid_stage)
     save_tuning(path, result, env_config, tuning)
     return result, path, False
