@@ -1,7 +1,8 @@
 """flightrl's learners beside two outside libraries, on the same data, env and budget (issue 16 item 4).
 
 Offline (no env step while learning): flightrl's TD3+BC, IQL and behaviour cloning (`flightrl train --algo
-... --offline-only`) and d3rlpy's TD3+BC, IQL and BC, all on the same transitions (flightrl's offline buffer:
+... --offline-only`; Cal-QL with ``--learners ... calql``) and d3rlpy's TD3+BC, IQL and BC (and CalQL), all on the
+same transitions (flightrl's offline buffer:
 `transitions_from_dataset` with the policy input of `flightrl.env.policy_input`, handed to d3rlpy as an
 MDPDataset), the same number of gradient updates, batch size, discount and hidden layers. Online: flightrl's
 DDPG (`flightrl train`'s defaults) and Stable-Baselines3's TD3 on the same replay env (the same policy input
@@ -44,7 +45,7 @@ from flightrl.train.controllers import PolicyController, load_run_controller, ru
 from flightrl.train.run_dir import read_config  # noqa: E402
 from tools.bench_sample_efficiency import env_changes  # noqa: E402
 
-OFFLINE = {"bc": ("td3bc", {"td3bc_alpha": 0.0}), "td3bc": ("td3bc", {}), "iql": ("iql", {})}
+OFFLINE = {"bc": ("td3bc", {"td3bc_alpha": 0.0}), "td3bc": ("td3bc", {}), "iql": ("iql", {}), "calql": ("calql", {})}
 """Offline learner → (flightrl --algo, AgentConfig changes)."""
 
 
@@ -122,7 +123,7 @@ def mdp_dataset(buffer):
 def d3rlpy_algo(name: str, cfg: TrainConfig, seed: int):
     """d3rlpy's counterpart of flightrl's ``name``, with flightrl's batch, discount, hidden layers and rates."""
     import d3rlpy
-    from d3rlpy.algos import BCConfig, IQLConfig, TD3PlusBCConfig
+    from d3rlpy.algos import BCConfig, CalQLConfig, IQLConfig, TD3PlusBCConfig
     from d3rlpy.models.encoders import VectorEncoderFactory
 
     d3rlpy.seed(seed)
@@ -132,6 +133,9 @@ def d3rlpy_algo(name: str, cfg: TrainConfig, seed: int):
         return BCConfig(batch_size=cfg.batch_size, learning_rate=a.actor_lr, encoder_factory=enc).create(device="cpu:0")
     common = dict(batch_size=cfg.batch_size, gamma=cfg.gamma, actor_learning_rate=a.actor_lr,
                   critic_learning_rate=a.critic_lr, actor_encoder_factory=enc, critic_encoder_factory=enc, tau=a.tau)
+    if name == "calql":  # d3rlpy's actor is SAC's (a tanh-Gaussian), flightrl's deterministic (flightrl.agents.calql)
+        return CalQLConfig(**common, conservative_weight=a.cql_alpha, n_action_samples=a.cql_samples
+                           ).create(device="cpu:0")
     if name == "td3bc":
         return TD3PlusBCConfig(**common, alpha=a.td3bc_alpha, target_smoothing_sigma=a.policy_noise,
                                target_smoothing_clip=a.noise_clip, update_actor_interval=a.policy_delay
@@ -252,7 +256,7 @@ def main() -> None:
     p.add_argument("--env-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="an EnvConfig field for every learner's training and test env, e.g. response_tau_s=0.15 "
                         "(the sample-flight renderer's gimbal lag)")
-    p.add_argument("--learners", nargs="+", default=list(OFFLINE), choices=list(OFFLINE),
+    p.add_argument("--learners", nargs="+", default=["bc", "td3bc", "iql"], choices=list(OFFLINE),
                    help="the offline learners to run (each in flightrl and in d3rlpy)")
     p.add_argument("--td3bc-alpha", type=float, default=2.5,
                    help="TD3+BC's α in both libraries (2.5: the paper's; the recorded actions here use a small part of "
