@@ -47,9 +47,27 @@ def test_returns_to_go_are_discounted_sums_to_each_episode_end():
     ring.extend(np.zeros((2, 3)), np.zeros((2, 2)), np.array([2.0, 4.0], np.float32), np.zeros((2, 3)),
                 np.zeros(2, bool), np.array([False, True]))
     assert ring.pos == 2 and ring.returns_to_go()[:, 0].tolist() == [2 + 0.5 * 4, 4, 1]
-    batch = MixedSampler(buf, ReplayBuffer(1, 3, 2), 1.0, offline_returns=True).sample(64)
+    batch = MixedSampler(buf, ReplayBuffer(1, 3, 2), 1.0, returns=True).sample(64)
     assert batch.n_offline == 64 and set(batch.return_to_go.tolist()) <= set(buf.returns_to_go()[:, 0].tolist())
     assert MixedSampler(buf, ReplayBuffer(1, 3, 2), 1.0).sample(8).return_to_go is None  # only when asked
+
+
+def test_online_returns_appear_when_each_envs_episode_ends_and_survive_a_save(tmp_path):
+    online = ReplayBuffer(12, 3, 2, num_envs=2, gamma=0.5)
+    zeros = np.zeros((2, 3))
+    for t, (r, done) in enumerate([((1, 10), (False, False)), ((2, 20), (True, False)), ((4, 40), (False, True))]):
+        online.add_batch(zeros, np.zeros((2, 2)), np.array(r, np.float32), zeros, np.zeros(2, bool), np.array(done))
+        if t == 0:
+            assert np.isnan(online.returns_to_go()[:1]).all()  # both episodes still running: no return yet
+    g = online.returns_to_go()
+    assert g[:2, 0].tolist() == [1 + 0.5 * 2, 2] and np.isnan(g[2, 0])  # env 0: ended at t=1, a new one runs
+    assert g[:3, 1].tolist() == [10 + 0.5 * 20 + 0.25 * 40, 20 + 0.5 * 40, 40]  # env 1: ended at t=2
+    loaded = ReplayBuffer.load(online.save(tmp_path / "b.npz"))
+    assert np.array_equal(loaded.returns_to_go(), g, equal_nan=True)
+    assert np.array_equal(loaded.episode_start, online.episode_start)
+    online.sample(4)  # plain sampling is unchanged
+    mixed = MixedSampler(stream([1, 1], ends=[1], obs_dim=3), online, 0.5, returns=True).sample(8)
+    assert mixed.n_offline == 4 and mixed.return_to_go.shape == (8,)
 
 
 def test_conservative_gap_is_the_importance_sampled_logsumexp():
@@ -71,7 +89,7 @@ def penalty_with(agent: CalQLAgent, batch: Batch) -> float:
         return float(twin.critic_penalty(obs, next_obs, twin.critic(obs, torch.as_tensor(batch.action)), batch, {}))
 
 
-def test_the_bound_raises_only_policy_samples_of_recorded_rows():
+def test_the_bound_raises_only_policy_samples_of_rows_with_a_return():
     rng = np.random.default_rng(0)
     b = 32
     batch = Batch(obs=rng.normal(size=(b, 5)).astype(np.float32), action=rng.uniform(-1, 1, (b, 2)).astype(np.float32),
@@ -82,13 +100,15 @@ def test_the_bound_raises_only_policy_samples_of_recorded_rows():
     low = penalty_with(agent, Batch(**{**batch.__dict__, "return_to_go": np.full(b, -1e3, np.float32)}))
     assert low == pytest.approx(plain)  # a bound below every Q changes nothing
     high = penalty_with(agent, Batch(**{**batch.__dict__, "return_to_go": np.full(b, 50.0, np.float32)}))
-    # the 16 recorded rows' policy samples (2N of 3N) now count 50: logsumexp ≈ 50 + log(2N/3N) − their density
+    # the policy samples (2N of 3N) now count 50: logsumexp ≈ 50 + log(2N/3N) − their density
     assert high > plain + 20
     unbounded = CalQLAgent(5, 2, AgentConfig(hidden=(16, 16), cql_alpha=1.0, calql_bound=False))
     assert penalty_with(unbounded, Batch(**{**batch.__dict__, "return_to_go": np.full(b, 50.0, np.float32)})) == \
         pytest.approx(penalty_with(unbounded, batch))  # calql_bound off: plain CQL whatever the returns
-    none_recorded = Batch(**{**batch.__dict__, "n_offline": 0, "return_to_go": np.full(b, 50.0, np.float32)})
-    assert penalty_with(agent, none_recorded) == pytest.approx(plain)  # online rows have no bound
+    running = Batch(**{**batch.__dict__, "return_to_go": np.full(b, np.nan, np.float32)})
+    assert penalty_with(agent, running) == pytest.approx(plain)  # rows whose episode still runs have no bound
+    half = np.where(np.arange(b) < 16, 50.0, np.nan).astype(np.float32)
+    assert plain < penalty_with(agent, Batch(**{**batch.__dict__, "return_to_go": half})) < high
 
 
 def test_the_conservative_term_pushes_unseen_actions_below_the_recorded_ones():
@@ -99,7 +119,7 @@ def test_the_conservative_term_pushes_unseen_actions_below_the_recorded_ones():
     buf.extend(np.ones((k, 3)), np.full((k, 2), 0.5), np.ones(k, np.float32), np.ones((k, 3)), np.zeros(k, bool),
                np.arange(k) == k - 1)
     agent = CalQLAgent(3, 2, AgentConfig(hidden=(32, 32), cql_alpha=1.0, critic_lr=1e-3, actor_lr=1e-4))
-    sampler = MixedSampler(buf, ReplayBuffer(1, 3, 2), 1.0, offline_returns=True)
+    sampler = MixedSampler(buf, ReplayBuffer(1, 3, 2), 1.0, returns=True)
     for _ in range(400):
         agent.update(sampler.sample(64))
     with torch.no_grad():

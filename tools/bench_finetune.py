@@ -75,7 +75,9 @@ def finetune_arm(dataset: Path, seed: int, args: argparse.Namespace, thresholds:
                                                      args.env_set, args.policy_memory)
     online = steps_to_thresholds(dataset, seed, args.offline_ratio, thresholds, args.max_steps, args.eval_every, work,
                                  label="_finetune", env_set=args.env_set, algo=args.finetune_algo, finetune=True,
-                                 init=str(source), policy_memory=args.policy_memory)
+                                 init=str(source), policy_memory=args.policy_memory,
+                                 **({} if args.offline_ratio_decay_steps is None else
+                                    {"offline_ratio_decay_steps": args.offline_ratio_decay_steps}))
     return (offline_best, offline_wall), online
 
 
@@ -90,8 +92,11 @@ def main() -> int:
     p.add_argument("--also", type=float, nargs="*", default=[150.0], help="looser thresholds, from the same runs")
     p.add_argument("--offline-algo", default="iql", choices=tuple(OFFLINE))
     p.add_argument("--offline-updates", type=int, default=5000)
-    p.add_argument("--finetune-algo", default="ddpg", choices=("ddpg", "td3bc", "iql"))
+    p.add_argument("--finetune-algo", default="ddpg", choices=("ddpg", "td3bc", "iql", "calql"))
     p.add_argument("--offline-ratio", type=float, default=0.5, help="the recording's share while finetuning")
+    p.add_argument("--offline-ratio-decay-steps", type=int, default=None,
+                   help="finetuning: env steps over which that share falls to 0 (0: kept, as Cal-QL's paper does; "
+                        "default: flightrl train's)")
     p.add_argument("--max-steps", type=int, default=40_000)
     p.add_argument("--eval-every", type=int, default=2_500)
     p.add_argument("--online-max-steps", type=int, default=None,

@@ -40,7 +40,7 @@ class Batch:
     next_obs: np.ndarray  # (B, obs_dim) observation after the last summed step
     discount: np.ndarray  # (B,) γ^k, or 0 where the episode terminated within the k steps
     n_offline: int = 0  # the first n_offline rows are recorded transitions (`MixedSampler`)
-    return_to_go: np.ndarray | None = None  # (n_offline,) the recorded rows' Monte Carlo returns (Cal-QL), if asked
+    return_to_go: np.ndarray | None = None  # (B,) each row's Monte Carlo return (Cal-QL), NaN while its episode runs
 
     ARRAYS = ("obs", "action", "reward", "next_obs", "discount")
 
@@ -50,8 +50,11 @@ class Batch:
     @staticmethod
     def concat(*batches: Batch) -> Batch:
         """One batch made of several, in order; its ``n_offline`` is the first one's (put a recorded part first)."""
+        returns = None
+        if all(b.return_to_go is not None for b in batches):
+            returns = np.concatenate([b.return_to_go for b in batches])
         return Batch(**{name: np.concatenate([getattr(b, name) for b in batches]) for name in Batch.ARRAYS},
-                     n_offline=batches[0].n_offline, return_to_go=batches[0].return_to_go)
+                     n_offline=batches[0].n_offline, return_to_go=returns)
 
 
 class ReplayBuffer:
@@ -78,7 +81,10 @@ class ReplayBuffer:
         self.pos = 0  # the row written next
         self.full = False
         self.rng = np.random.default_rng(seed)
-        self._returns: tuple[tuple[int, bool], np.ndarray] | None = None  # (written state, returns_to_go())
+        # Each row's discounted return to its episode's end, filled in when the episode ends (NaN until then),
+        # and the row each stream's running episode started at.
+        self.returns = np.full(shape, np.nan, np.float32)
+        self.episode_start = np.zeros(num_envs, np.int64)
 
     @property
     def capacity(self) -> int:
@@ -132,9 +138,22 @@ class ReplayBuffer:
         self.next_obs[rows] = next_obs
         self.terminated[rows] = terminated
         self.truncated[rows] = truncated
+        self.returns[rows] = np.nan
         end = self.pos + len(rows)
         self.full = self.full or end >= self.rows
         self.pos = end % self.rows
+        for row in np.asarray(rows).reshape(-1):
+            self._close_episodes(int(row), self.terminated[row] | self.truncated[row])
+
+    def _close_episodes(self, row: int, ended: np.ndarray) -> None:
+        """Fill in the returns of the episodes that ended at ``row`` (per stream), back to their first row."""
+        for env in np.flatnonzero(ended):
+            length = (row - self.episode_start[env]) % self.rows + 1
+            after = 0.0
+            for r in (row - np.arange(length)) % self.rows:  # newest first: G_t = r_t + γ·G_{t+1}
+                after = float(self.reward[r, env]) + self.gamma * after
+                self.returns[r, env] = after
+            self.episode_start[env] = (row + 1) % self.rows
 
     def _require_single_stream(self, method: str) -> None:
         if self.num_envs != 1:
@@ -144,22 +163,19 @@ class ReplayBuffer:
     # ---- sampling ------------------------------------------------------------------------
 
     def returns_to_go(self) -> np.ndarray:
-        """(rows, num_envs) each stored transition's discounted return to the end of its episode (the
-        terminated or truncated row), 1-step rewards, γ the buffer's: G_t = r_t + γ·G_{t+1} within an episode.
-        An episode still running (or cut by the ring) is summed to its newest row. Cached until the next write:
-        for a recorded flight, computed once."""
-        state = (self.pos, self.full)
-        if self._returns is None or self._returns[0] != state:
-            stored = self.rows if self.full else self.pos
-            order = (self.pos + np.arange(stored)) % self.rows if self.full else np.arange(stored)
-            returns = np.zeros((self.rows, self.num_envs), np.float64)
-            after = np.zeros(self.num_envs)  # G of the row after, 0 past an episode's end
-            for row in order[::-1]:
-                ends = self.terminated[row] | self.truncated[row]
-                after = self.reward[row] + self.gamma * np.where(ends, 0.0, after)
-                returns[row] = after
-            self._returns = (state, returns.astype(np.float32))
-        return self._returns[1]
+        """(rows, num_envs) each stored transition's discounted return to the end of its episode (its terminated
+        or truncated row), 1-step rewards, γ the buffer's: G_t = r_t + γ·G_{t+1} within an episode; NaN for the
+        rows of an episode still running. Kept up to date as episodes end (each is summed once)."""
+        return self.returns
+
+    def _rebuild_returns(self) -> None:
+        """`returns` and `episode_start` from the stored rows (after `load`): the numbers writing them made (a
+        return depends only on the rows after it, so an episode whose first rows the ring overwrote sums the same)."""
+        stored = self.rows if self.full else self.pos
+        self.returns[:] = np.nan
+        self.episode_start[:] = self.pos if self.full else 0
+        for row in (self.pos + np.arange(stored)) % self.rows if self.full else np.arange(stored):
+            self._close_episodes(int(row), self.terminated[row] | self.truncated[row])
 
     def sample(self, batch_size: int, *, with_returns: bool = False) -> Batch:
         """``batch_size`` transitions drawn uniformly (with replacement), n-step returns assembled; with
@@ -239,6 +255,7 @@ class ReplayBuffer:
             if not 0 <= buf.pos < max(buf.rows, 1):
                 raise ValueError(f"position {buf.pos} is outside its {buf.rows} rows")
             buf.rng.bit_generator.state = meta["rng"]
+            buf._rebuild_returns()
         except CheckpointError:
             raise
         except Exception as err:  # noqa: BLE001 - truncated zip, bad JSON, wrong shapes: all "damaged"
@@ -257,19 +274,19 @@ class MixedSampler:
     """Batches mixing recorded flights (offline) with fresh experience (online), as in RLPD.
 
     ``round(ratio * B)`` transitions come from the offline buffer and the rest from the online
-    one, so the proportion is exact in every batch. With ``offline_returns`` the recorded rows come with their
-    Monte Carlo returns (``Batch.return_to_go``; Cal-QL's lower bound). With ``decay_steps > 0`` the ratio falls
+    one, so the proportion is exact in every batch. With ``returns`` the rows come with their Monte Carlo
+    returns (``Batch.return_to_go``, NaN for an online episode still running; Cal-QL's lower bound). With ``decay_steps > 0`` the ratio falls
     linearly from ``offline_ratio`` at step 0 to 0 at ``decay_steps``.
     """
 
     def __init__(self, offline: ReplayBuffer | None, online: ReplayBuffer, offline_ratio: float = 0.5,
-                 decay_steps: int = 0, *, offline_returns: bool = False):
+                 decay_steps: int = 0, *, returns: bool = False):
         if not 0.0 <= offline_ratio <= 1.0:
             raise ConfigError(f"offline_ratio must be in [0, 1], got {offline_ratio}", where="--offline-ratio",
                               fix="use 0 for online only, 1 for offline only")
         self.offline, self.online = offline, online
         self.offline_ratio, self.decay_steps = offline_ratio, decay_steps
-        self.offline_returns = offline_returns  # the recorded rows carry their return_to_go (Cal-QL)
+        self.returns = returns  # every row carries its return_to_go (Cal-QL)
 
     def ratio(self, step: int) -> float:
         """The share of offline transitions at ``step`` (0 when there is no offline data)."""
@@ -291,7 +308,7 @@ class MixedSampler:
         n_offline, n_online = self.split(batch_size, step)
         parts = []
         if n_offline:
-            parts.append(replace(self.offline.sample(n_offline, with_returns=self.offline_returns), n_offline=n_offline))
+            parts.append(replace(self.offline.sample(n_offline, with_returns=self.returns), n_offline=n_offline))
         if n_online:
-            parts.append(self.online.sample(n_online))
+            parts.append(self.online.sample(n_online, with_returns=self.returns))
         return parts[0] if len(parts) == 1 else Batch.concat(*parts)

@@ -3,13 +3,13 @@ Fine-Tuning"): conservative Q-learning (CQL, Kumar et al. 2020) whose push-down 
 behaviour's own value, so that the critic stays on the scale of real returns and fine-tuning online does not
 first have to unlearn an over-pessimistic critic.
 
-One critic update on a batch (s, a, r, s', d) whose first K rows are recorded, with Monte Carlo returns G(s, a)
-of those rows (the discounted sum of the recording's rewards to its episode's end:
-`flightrl.agents.buffers.ReplayBuffer.returns_to_go`), N = ``cql_samples``, A action components::
+One critic update on a batch (s, a, r, s', d) with the Monte Carlo return G(s, a) of each row (the discounted
+sum of the rewards that followed, to its episode's end: `flightrl.agents.buffers.ReplayBuffer.returns_to_go`),
+N = ``cql_samples``, A action components::
 
     TD      L_TD  = Σ_i mean (r + d · min_j Q̄_j(s', π̄(s') + ε) − Q_i(s, a))²        (TD3's, `DDPGAgent`)
     sample  a_u ~ U[−1, 1]^A,  a_π ~ N(π(s), σ²),  a_π' ~ N(π(s'), σ²)      N of each, σ = ``cql_sigma``
-    bound   Q_i(s, a_π) ← max(Q_i(s, a_π), G),  Q_i(s, a_π') ← max(Q_i(s, a_π'), G)   (recorded rows; Cal-QL)
+    bound   Q_i(s, a_π) ← max(Q_i(s, a_π), G),  Q_i(s, a_π') ← max(Q_i(s, a_π'), G)   (Cal-QL)
     gap     g_i   = log Σ exp(Q_i(s, a_x) − log p(a_x)) − log 3N − Q_i(s, a)       over the 3N samples
     loss    L_Q   = L_TD + α · Σ_i mean g_i                                        (α = ``cql_alpha``)
 
@@ -18,8 +18,8 @@ sample), as in the authors' code (the constant log 3N, which changes no gradient
 Q values), whose actor is a tanh-Gaussian. flightrl's actors are deterministic (they
 export and evaluate as DDPG's do): the Gaussian of fixed spread ``cql_sigma`` around π plays that policy's part,
 and the actor maximises Q1(s, π(s)) (TD3's actor; no entropy term, no cloning term). Without the bound
-(``calql_bound`` off) this is CQL. Online (``--finetune``) the same update goes on; the online rows have no
-Monte Carlo return here (their episodes are still being flown), so the bound applies to the recorded rows only.
+(``calql_bound`` off) this is CQL. Online (``--finetune``) the same update goes on, as the paper's does: an
+online row gets its return once its episode has ended; until then it has none and is not bounded.
 """
 
 from __future__ import annotations
@@ -70,10 +70,10 @@ class CalQLAgent(DDPGAgent):
         actions = torch.cat([uniform, around], dim=1)  # (B, 3N, A)
         states = obs[:, None].expand(b, 3 * n, obs.shape[-1])
         q_samples = self.critic(states.reshape(b * 3 * n, -1), actions.reshape(b * 3 * n, a)).reshape(-1, b, 3 * n)
-        if cfg.calql_bound and batch.return_to_go is not None and batch.n_offline:
-            # Cal-QL: a policy action's Q counts at least the recorded behaviour's return (recorded rows only)
-            bound = torch.full((b,), -torch.inf, device=self.device)
-            bound[:batch.n_offline] = torch.as_tensor(batch.return_to_go[:batch.n_offline], device=self.device)
+        if cfg.calql_bound and batch.return_to_go is not None:
+            # Cal-QL: a policy action's Q counts at least the return the data's own behaviour got from there
+            # (none for a row whose episode is still running: NaN)
+            bound = torch.as_tensor(batch.return_to_go, device=self.device).nan_to_num(nan=-torch.inf)
             policy = torch.arange(3 * n, device=self.device) >= n  # the samples around π(s) and π(s')
             q_samples = torch.where(policy, torch.maximum(q_samples, bound[None, :, None]), q_samples)
         gap = conservative_gap(q, q_samples, log_density)

@@ -74,7 +74,7 @@ class AgentConfig:
     critic's loss (Nakamoto et al. 2023: 5; 0 = TD3 with a deterministic actor)"""
     cql_samples: int = field(default=4, metadata={"range": "[1, inf)"})
     """Cal-QL: actions sampled per state for the logsumexp, from each of three proposals (uniform, around π(s),
-    around π(s')); the authors' 10 makes an update 2.5× as long on the CPU (133 against 52 ms, batch 256)"""
+    around π(s')); the authors' 10 makes an update about 2.5× as long on the CPU (the critic's batch grows with it)"""
     cql_sigma: float = field(default=0.2, metadata={"range": "(0, inf)"})
     """Cal-QL: the spread of the actions sampled around the deterministic actor's, in units of the action scale"""
     calql_bound: bool = True

@@ -277,7 +277,7 @@ class TrainingRun:
         else:
             self._start()
         ratio, decay = (1.0, 0) if self.offline_only else (cfg.offline_ratio, cfg.offline_ratio_decay_steps)
-        self.sampler = MixedSampler(self.offline, self.online, ratio, decay, offline_returns=self.agent.WANTS_RETURNS)
+        self.sampler = MixedSampler(self.offline, self.online, ratio, decay, returns=self.agent.WANTS_RETURNS)
         if self.offline_only:  # its rows' env_step is 0: a resume keeps the rows up to the checkpoint's update
             self.log = MetricsLog(self.run_dir, self.agent.counters.updates if resume else None, "updates")
         else:
