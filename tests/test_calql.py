@@ -17,16 +17,8 @@ from flightrl.agents.calql import CalQLAgent, conservative_gap, gaussian_log_den
 from flightrl.agents.config import AgentConfig
 from flightrl.cli import main
 from flightrl.train.train import train
-from tests.test_offline import offline_config
-from tests.test_train import actor_weights, best_policy, same_weights, small_config
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+from tests.test_offline import offline_config, one_thread  # noqa: F401 - one_thread: autouse fixture
+from tests.test_train import actor_weights, best_policy, killed_then_resumed, same_weights, small_config
 
 
 def stream(rewards, ends, gamma=0.5, capacity=None, obs_dim=3) -> ReplayBuffer:
@@ -156,17 +148,7 @@ def test_a_killed_calql_run_resumes_to_the_same_weights_and_finetunes(dataset, t
     full = tmp_path / "full"
     train(offline_config(dataset, full, algo="calql"), progress=False)
     out = tmp_path / "killed"
-
-    class Killed(Exception):
-        pass
-
-    def kill(state):
-        if state["step"] >= 50:
-            raise Killed
-
-    with pytest.raises(Killed):
-        train(offline_config(dataset, out, algo="calql"), progress=False, callback=kill)
-    train(offline_config(dataset, out, algo="calql"), resume=True, progress=False)
+    killed_then_resumed(offline_config(dataset, out, algo="calql"), "step", 50)
     assert same_weights(actor_weights(out), actor_weights(full))
     tuned = tmp_path / "finetuned"
     result = train(small_config(dataset, tuned, algo="calql", finetune=True, init=str(full), steps=80), progress=False)

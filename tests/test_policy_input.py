@@ -8,7 +8,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from flightrl.cli import main
 from flightrl.env.policy_input import (
@@ -22,7 +21,8 @@ from flightrl.env.policy_input import (
     recorded_inputs,
 )
 from flightrl.train.train import train
-from tests.test_train import actor_weights, same_weights, small_config
+from tests.test_offline import one_thread  # noqa: F401 - autouse fixture: one torch thread
+from tests.test_train import actor_weights, killed_then_resumed, same_weights, small_config
 
 SPEC = MemorySpec(dt=1 / 15, servo_tau_s=0.15)
 
@@ -119,14 +119,6 @@ def dataset(tmp_path_factory):
     return make_dataset(tmp_path_factory.mktemp("memory") / "ds")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def test_an_offline_run_with_memory_clones_evaluates_and_exports(dataset, tmp_path, capsys):
     out = tmp_path / "bc"
     code = main(["train", "--dataset", str(dataset), "--out", str(out), "--algo", "td3bc", "--td3bc-alpha", "0",
@@ -154,17 +146,7 @@ def test_an_online_run_with_memory_resumes_to_the_same_weights(dataset, tmp_path
     full = tmp_path / "full"
     train(small_config(dataset, full, **cfg), progress=False)
     out = tmp_path / "killed"
-
-    class Killed(Exception):
-        pass
-
-    def kill(state):
-        if state["env_step"] >= 100:
-            raise Killed
-
-    with pytest.raises(Killed):
-        train(small_config(dataset, out, **cfg), progress=False, callback=kill)
-    train(small_config(dataset, out, **cfg), resume=True, progress=False)
+    killed_then_resumed(small_config(dataset, out, **cfg), "env_step", 100)
     assert same_weights(actor_weights(out), actor_weights(full))
     # the saved loop state holds the filters: without them the resumed inputs (and weights) would differ
     from flightrl.train.checkpoint import load_checkpoint

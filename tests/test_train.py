@@ -34,6 +34,22 @@ def small_config(dataset, out, **changes) -> TrainConfig:
     return dataclasses.replace(base, **changes)
 
 
+def killed_then_resumed(cfg: TrainConfig, counter: str, at: int) -> None:
+    """Train ``cfg``, kill it once the callback's ``counter`` ("env_step", or "step": updates offline) reaches
+    ``at``, then resume it to the end: what an uninterrupted run of ``cfg`` must equal."""
+
+    class Killed(Exception):
+        pass
+
+    def kill(state):
+        if state[counter] >= at:
+            raise Killed
+
+    with pytest.raises(Killed):
+        train(cfg, progress=False, callback=kill)
+    train(cfg, resume=True, progress=False)
+
+
 def read_metrics(run_dir) -> list[dict]:
     with open(run_dir / "metrics.csv", newline="") as f:
         return list(csv.DictReader(f))
