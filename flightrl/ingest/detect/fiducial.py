@@ -114,7 +114,10 @@ def fiducial_marks(image: np.ndarray, quads: list[np.ndarray]):
         tried.append((cx, cy, side))
         if any(cv2.pointPolygonTest(m.contour, (cx, cy), False) >= 0 for m in marks):
             continue  # a window inside a marker already decoded
-        margin = side // 3 + 4
+        # a window three markers wide: the quadrilateral is often the marker's dark part alone, and the decoder needs
+        # the whole marker and its light quiet zone (a third of a side each way decoded 82% of the labelled set's
+        # fiducial pads of ≥ 30 px, seed 0; a whole side, 88%)
+        margin = side + 4
         x0, y0 = max(x - margin, 0), max(y - margin, 0)
         window = image[y0 : y + h + margin, x0 : x + w + margin]
         window = cv2.cvtColor(window, cv2.COLOR_RGB2GRAY) if window.ndim == 3 else window
