@@ -200,6 +200,22 @@ def test_behaviour_cloning_warm_start_imitates_the_offline_actions():
     assert "bc_loss" not in agent.update(offline.sample(128))  # warm start over: plain DDPG
 
 
+def test_critic_only_updates_hold_the_actor_and_move_the_critics_target():
+    agent = DDPGAgent(3, 2, AgentConfig(hidden=(16, 16), critic_only_updates=6, policy_delay=2))
+    rng = np.random.default_rng(0)
+    actor, actor_target = ([p.detach().clone() for p in net.parameters()] for net in (agent.actor, agent.actor_target))
+    critic_target = [p.detach().clone() for p in agent.critic_target.parameters()]
+    for _ in range(6):
+        assert "actor_loss" not in agent.update(small_batch(rng))
+    assert all(torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters(), strict=True))
+    assert all(torch.equal(a, b) for a, b in zip(actor_target, agent.actor_target.parameters(), strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(critic_target, agent.critic_target.parameters(), strict=True))
+    assert agent.counters.actor_updates == 0
+    agent.update(small_batch(rng))  # update 7: odd, no actor step (policy_delay 2)
+    assert "actor_loss" in agent.update(small_batch(rng))  # update 8: the actor learns from here on
+    assert not all(torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters(), strict=True))
+
+
 def test_q_filter_keeps_only_rows_where_the_recorded_action_is_valued_higher():
     pi = torch.tensor([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
     recorded = torch.tensor([[1.0, 0.0], [0.0, 2.0], [1.0, 1.0]])

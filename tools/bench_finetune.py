@@ -73,11 +73,13 @@ def finetune_arm(dataset: Path, seed: int, args: argparse.Namespace, thresholds:
     """The offline run, then its finetuning: (offline (best, wall), (reached, best, wall))."""
     source, offline_best, offline_wall = offline_run(dataset, seed, args.offline_algo, args.offline_updates, work,
                                                      args.env_set, args.policy_memory)
+    from flightrl.agents.config import AgentConfig
+
+    changes = {} if args.offline_ratio_decay_steps is None else {"offline_ratio_decay_steps": args.offline_ratio_decay_steps}
     online = steps_to_thresholds(dataset, seed, args.offline_ratio, thresholds, args.max_steps, args.eval_every, work,
                                  label="_finetune", env_set=args.env_set, algo=args.finetune_algo, finetune=True,
                                  init=str(source), policy_memory=args.policy_memory,
-                                 **({} if args.offline_ratio_decay_steps is None else
-                                    {"offline_ratio_decay_steps": args.offline_ratio_decay_steps}))
+                                 agent=AgentConfig(critic_only_updates=args.critic_only_updates), **changes)
     return (offline_best, offline_wall), online
 
 
@@ -104,6 +106,10 @@ def main() -> int:
     p.add_argument("--env-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="change an EnvConfig field of the training, validation and baseline conditions "
                         "(e.g. response_tau_s=0.15, the sample-flight renderer's gimbal lag)")
+    p.add_argument("--critic-only-updates", type=int, default=0,
+                   help="finetuning: the first this many updates train the critic alone (AgentConfig.critic_only_updates)")
+    p.add_argument("--arms", nargs="+", default=["finetune", "online only"], choices=["finetune", "online only"],
+                   help="the arms to run (e.g. only finetune, to compare with an earlier run's online-only steps)")
     p.add_argument("--flights", default=None, metavar="A,B",
                    help="train, validate and tune the baseline on these flights of a many-flight dataset only")
     p.add_argument("--policy-memory", action="store_true", help="both arms' policies get the memory inputs")
@@ -128,9 +134,11 @@ def main() -> int:
         work = Path(tmp)
         futures = {}
         for seed in seeds:
-            futures[pool.submit(finetune_arm, dataset, seed, args, thresholds, work)] = (seed, "finetune")
-            futures[pool.submit(steps_to_thresholds, dataset, seed, 0.0, thresholds, online_max, args.eval_every,
-                                work, env_set=args.env_set, policy_memory=args.policy_memory)] = (seed, "online only")
+            if "finetune" in args.arms:
+                futures[pool.submit(finetune_arm, dataset, seed, args, thresholds, work)] = (seed, "finetune")
+            if "online only" in args.arms:
+                futures[pool.submit(steps_to_thresholds, dataset, seed, 0.0, thresholds, online_max, args.eval_every,
+                                    work, env_set=args.env_set, policy_memory=args.policy_memory)] = (seed, "online only")
         for future in concurrent.futures.as_completed(futures):
             seed, label = futures[future]
             outcome = future.result()
@@ -148,10 +156,12 @@ def main() -> int:
     for t in thresholds:
         medians = {label: statistics.median(sorted(r[t] for r in runs)) for label, runs in results.items() if runs}
         for label, runs in results.items():
-            print(f"  < {t:g} m {label:11s} env steps, sorted: {', '.join(f'{x:.0f}' for x in sorted(r[t] for r in runs))}")
-        ratio = medians["finetune"] / medians["online only"] if math.isfinite(medians["online only"]) else math.nan
-        print(f"  < {t:g} m median env steps: finetune {medians['finetune']:.0f}, online only "
-              f"{medians['online only']:.0f}, ratio {ratio:.2f}")
+            if runs:
+                sorted_steps = ", ".join(f"{x:.0f}" for x in sorted(r[t] for r in runs))
+                print(f"  < {t:g} m {label:11s} env steps, sorted: {sorted_steps}; median {medians[label]:.0f}")
+        if len(medians) == 2 and math.isfinite(medians["online only"]):
+            print(f"  < {t:g} m ratio of the medians (finetune / online only): "
+                  f"{medians['finetune'] / medians['online only']:.2f}")
     return 0
 
 

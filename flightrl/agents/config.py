@@ -55,6 +55,9 @@ class AgentConfig:
     """LayerNorm in the critic's hidden layers (RLPD: stable with offline data and several updates per step)"""
     bc_warmstart_steps: int = field(default=0, metadata={"range": "[0, inf)"})
     """the first this many updates train the actor by plain behaviour cloning of the recorded actions"""
+    critic_only_updates: int = field(default=0, metadata={"range": "[0, inf)"})
+    """the first this many updates (after any warm start) train the critic alone, the actor and its target held: for
+    --finetune, so that the critic learns the offline policy's value from its own flying before the actor climbs it"""
     bc_weight: float = field(default=1.0, metadata={"range": "[0, inf)"})
     """Q-filtered behaviour cloning (Nair et al. 2018): the actor also imitates each recorded row of its
     batch whose action the critic values above its own, weighted by this times the batch's mean |Q| (TD3+BC's

@@ -148,6 +148,7 @@ class DDPGAgent:
         self._online_params = [*self.actor.parameters(), *self.critic.parameters()]
         self._target_params = [*self.actor_target.parameters(), *self.critic_target.parameters()]
         self._actor_params = list(self.actor.parameters())
+        self._critic_target_pair = (list(self.critic_target.parameters()), list(self.critic.parameters()))
         # Randomness the agent owns, saved in its state: exploration (numpy) and TD3 target noise (torch).
         self.rng = np.random.default_rng(config.seed)
         self.torch_rng = torch.Generator(device=self.device).manual_seed(config.seed)
@@ -233,6 +234,10 @@ class DDPGAgent:
         # ---- actor (delayed): maximise Q1(s, π(s)) (and imitate the pilot where the critic prefers it),
         # or only imitate the pilot during the warm start ----
         warm = self.counters.updates <= cfg.bc_warmstart_steps
+        if not warm and self.counters.updates <= cfg.bc_warmstart_steps + cfg.critic_only_updates:
+            if self.counters.updates % cfg.policy_delay == 0:  # the critic's target follows it; the actor waits
+                torch_ops.lerp_(*self._critic_target_pair, cfg.tau)
+            return metrics
         if warm or self.counters.updates % cfg.policy_delay == 0:
             pi = self.actor(obs)
             if warm:
