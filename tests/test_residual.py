@@ -145,8 +145,10 @@ def test_a_residual_run_starts_at_the_baseline_resumes_exactly_and_evaluates(dat
     result = train(config(full), progress=False)
     saved = json.loads((full / "pid.json").read_text())
     assert saved["controller"] == "pid-ff" and len(saved["gains"]["k_rate"]) == len(saved["gains"]["k_command"]) == 2
-    [cached] = cache.rglob("pid-*.json")  # tuned once, cached for eval's --controller pid-ff: the same gains
-    assert json.loads(cached.read_text())["gains"] == saved["gains"]
+    # tuned once, cached for eval's --controller pid-ff: the same gains (and the PID stage it started from, cached too)
+    cached = {json.loads(path.read_text())["feedforward"]: path for path in cache.rglob("pid-*.json")}
+    assert sorted(cached) == [False, True]
+    assert json.loads(cached[True].read_text())["gains"] == saved["gains"]
     # Before learning starts the actor outputs 0: the run flies the baseline.
     gains = PIDGains.from_dict(saved["gains"])
     cfg = resolve(config(full), open_flight(dataset))
