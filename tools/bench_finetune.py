@@ -79,7 +79,8 @@ def finetune_arm(dataset: Path, seed: int, args: argparse.Namespace, thresholds:
     online = steps_to_thresholds(dataset, seed, args.offline_ratio, thresholds, args.max_steps, args.eval_every, work,
                                  label="_finetune", env_set=args.env_set, algo=args.finetune_algo, finetune=True,
                                  init=str(source), policy_memory=args.policy_memory,
-                                 agent=AgentConfig(critic_only_updates=args.critic_only_updates), **changes)
+                                 agent=AgentConfig(critic_only_updates=args.critic_only_updates, **args.finetune_set),
+                                 **changes)
     return (offline_best, offline_wall), online
 
 
@@ -108,6 +109,8 @@ def main() -> int:
                         "(e.g. response_tau_s=0.15, the sample-flight renderer's gimbal lag)")
     p.add_argument("--critic-only-updates", type=int, default=0,
                    help="finetuning: the first this many updates train the critic alone (AgentConfig.critic_only_updates)")
+    p.add_argument("--finetune-set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="an AgentConfig field of the finetuning agent, e.g. cql_alpha=0.5")
     p.add_argument("--arms", nargs="+", default=["finetune", "online only"], choices=["finetune", "online only"],
                    help="the arms to run (e.g. only finetune, to compare with an earlier run's online-only steps)")
     p.add_argument("--flights", default=None, metavar="A,B",
@@ -116,6 +119,9 @@ def main() -> int:
     p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each (one torch thread each)")
     args = p.parse_args()
     args.env_set = env_changes(args.env_set, p)
+    from flightrl.agents.config import AgentConfig
+
+    args.finetune_set = env_changes(args.finetune_set, p, AgentConfig(), "--finetune-set")
     if args.flights:
         from flightrl.env.flights import parse_flight_weights
 

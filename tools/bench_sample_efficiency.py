@@ -52,15 +52,16 @@ def sample_dataset() -> Path:
     return SAMPLE_DS
 
 
-def env_changes(items: list[str], parser) -> dict:
-    """``--env-set FIELD=VALUE`` items as EnvConfig changes, each value of its field's default's type."""
+def env_changes(items: list[str], parser, defaults=None, flag: str = "--env-set") -> dict:
+    """``--env-set FIELD=VALUE`` items as EnvConfig changes (or changes of ``defaults``' dataclass), each value of its
+    field's default's type."""
     from flightrl.env.config import EnvConfig
 
-    defaults, changes = EnvConfig(), {}
+    defaults, changes = defaults if defaults is not None else EnvConfig(), {}
     for item in items:
         name, _, value = item.partition("=")
         if not hasattr(defaults, name) or not value:
-            parser.error(f"--env-set {item!r}: expected FIELD=VALUE with an EnvConfig field")
+            parser.error(f"{flag} {item!r}: expected FIELD=VALUE with a {type(defaults).__name__} field")
         kind = type(getattr(defaults, name))
         changes[name] = value.lower() in ("1", "true", "yes") if kind is bool else \
             kind(value) if kind in (int, float) else value
