@@ -33,14 +33,14 @@ def stream(rewards, ends, gamma=0.5, capacity=None, obs_dim=3) -> ReplayBuffer:
 
 def test_returns_to_go_are_discounted_sums_to_each_episode_end():
     buf = stream([1, 2, 4, 8, 16], ends=[2, 4])  # episodes [1, 2, 4] and [8, 16], γ 0.5
-    assert buf.returns_to_go()[:, 0].tolist() == [1 + 0.5 * 2 + 0.25 * 4, 2 + 0.5 * 4, 4, 8 + 0.5 * 16, 16]
+    assert buf.returns_to_go[:, 0].tolist() == [1 + 0.5 * 2 + 0.25 * 4, 2 + 0.5 * 4, 4, 8 + 0.5 * 16, 16]
     # a ring that has wrapped: the oldest row sits at pos, and the sums still run in time order
     ring = stream([1, 1, 1], ends=[2], capacity=3)
     ring.extend(np.zeros((2, 3)), np.zeros((2, 2)), np.array([2.0, 4.0], np.float32), np.zeros((2, 3)),
                 np.zeros(2, bool), np.array([False, True]))
-    assert ring.pos == 2 and ring.returns_to_go()[:, 0].tolist() == [2 + 0.5 * 4, 4, 1]
+    assert ring.pos == 2 and ring.returns_to_go[:, 0].tolist() == [2 + 0.5 * 4, 4, 1]
     batch = MixedSampler(buf, ReplayBuffer(1, 3, 2), 1.0, returns=True).sample(64)
-    assert batch.n_offline == 64 and set(batch.return_to_go.tolist()) <= set(buf.returns_to_go()[:, 0].tolist())
+    assert batch.n_offline == 64 and set(batch.return_to_go.tolist()) <= set(buf.returns_to_go[:, 0].tolist())
     assert MixedSampler(buf, ReplayBuffer(1, 3, 2), 1.0).sample(8).return_to_go is None  # only when asked
 
 
@@ -50,12 +50,12 @@ def test_online_returns_appear_when_each_envs_episode_ends_and_survive_a_save(tm
     for t, (r, done) in enumerate([((1, 10), (False, False)), ((2, 20), (True, False)), ((4, 40), (False, True))]):
         online.add_batch(zeros, np.zeros((2, 2)), np.array(r, np.float32), zeros, np.zeros(2, bool), np.array(done))
         if t == 0:
-            assert np.isnan(online.returns_to_go()[:1]).all()  # both episodes still running: no return yet
-    g = online.returns_to_go()
+            assert np.isnan(online.returns_to_go[:1]).all()  # both episodes still running: no return yet
+    g = online.returns_to_go
     assert g[:2, 0].tolist() == [1 + 0.5 * 2, 2] and np.isnan(g[2, 0])  # env 0: ended at t=1, a new one runs
     assert g[:3, 1].tolist() == [10 + 0.5 * 20 + 0.25 * 40, 20 + 0.5 * 40, 40]  # env 1: ended at t=2
     loaded = ReplayBuffer.load(online.save(tmp_path / "b.npz"))
-    assert np.array_equal(loaded.returns_to_go(), g, equal_nan=True)
+    assert np.array_equal(loaded.returns_to_go, g, equal_nan=True)
     assert np.array_equal(loaded.episode_start, online.episode_start)
     online.sample(4)  # plain sampling is unchanged
     mixed = MixedSampler(stream([1, 1], ends=[1], obs_dim=3), online, 0.5, returns=True).sample(8)

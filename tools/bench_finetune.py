@@ -41,7 +41,7 @@ from tools.bench_peers import OFFLINE as PEER_LEARNERS  # noqa: E402
 from tools.bench_sample_efficiency import (  # noqa: E402
     baseline_validation_error,
     bench_env,
-    env_changes,
+    field_changes,
     sample_dataset,
     shown,
     steps_to_thresholds,
@@ -118,10 +118,10 @@ def main() -> int:
     p.add_argument("--policy-memory", action="store_true", help="both arms' policies get the memory inputs")
     p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each (one torch thread each)")
     args = p.parse_args()
-    args.env_set = env_changes(args.env_set, p)
+    args.env_set = field_changes(args.env_set, p)
     from flightrl.agents.config import AgentConfig
 
-    args.finetune_set = env_changes(args.finetune_set, p, AgentConfig(), "--finetune-set")
+    args.finetune_set = field_changes(args.finetune_set, p, AgentConfig(), "--finetune-set")
     if args.flights:
         from flightrl.env.flights import parse_flight_weights
 

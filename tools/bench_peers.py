@@ -43,7 +43,7 @@ from flightrl.train import evaluate as ev  # noqa: E402
 from flightrl.train.config import TrainConfig  # noqa: E402
 from flightrl.train.controllers import PolicyController, load_run_controller, run_env_config  # noqa: E402
 from flightrl.train.run_dir import read_config  # noqa: E402
-from tools.bench_sample_efficiency import env_changes  # noqa: E402
+from tools.bench_sample_efficiency import field_changes  # noqa: E402
 
 OFFLINE = {"bc": ("td3bc", {"td3bc_alpha": 0.0}), "td3bc": ("td3bc", {}), "iql": ("iql", {}), "calql": ("calql", {})}
 """Offline learner → (flightrl --algo, AgentConfig changes)."""
@@ -271,7 +271,7 @@ def main() -> None:
     p.add_argument("--skip-d3rlpy", action="store_true")
     p.add_argument("--skip-sb3", action="store_true")
     args = p.parse_args()
-    args.env_set = env_changes(args.env_set, p)
+    args.env_set = field_changes(args.env_set, p)
     if args.flights:
         args.env_set["flight_weights"] = parse_flight_weights(args.flights, None, None)
     flight = open_flight(args.dataset)

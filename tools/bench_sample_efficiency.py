@@ -52,9 +52,9 @@ def sample_dataset() -> Path:
     return SAMPLE_DS
 
 
-def env_changes(items: list[str], parser, defaults=None, flag: str = "--env-set") -> dict:
-    """``--env-set FIELD=VALUE`` items as EnvConfig changes (or changes of ``defaults``' dataclass), each value of its
-    field's default's type."""
+def field_changes(items: list[str], parser, defaults=None, flag: str = "--env-set") -> dict:
+    """``FIELD=VALUE`` items (``--env-set``, ``--finetune-set``) as changes of ``defaults``' dataclass (EnvConfig when
+    None), each value of its field's default's type."""
     from flightrl.env.config import EnvConfig
 
     defaults, changes = defaults if defaults is not None else EnvConfig(), {}

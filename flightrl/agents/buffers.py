@@ -81,9 +81,10 @@ class ReplayBuffer:
         self.pos = 0  # the row written next
         self.full = False
         self.rng = np.random.default_rng(seed)
-        # Each row's discounted return to its episode's end, filled in when the episode ends (NaN until then),
-        # and the row each stream's running episode started at.
-        self.returns = np.full(shape, np.nan, np.float32)
+        # Each row's discounted return to the end of its episode (its terminated or truncated row; 1-step rewards,
+        # the buffer's γ: G_t = r_t + γ·G_{t+1}), filled in once, when the episode ends: NaN while it runs.
+        # Cal-QL's lower bound. And the row each stream's running episode started at.
+        self.returns_to_go = np.full(shape, np.nan, np.float32)
         self.episode_start = np.zeros(num_envs, np.int64)
 
     @property
@@ -138,12 +139,17 @@ class ReplayBuffer:
         self.next_obs[rows] = next_obs
         self.terminated[rows] = terminated
         self.truncated[rows] = truncated
-        self.returns[rows] = np.nan
+        self.returns_to_go[rows] = np.nan
         end = self.pos + len(rows)
         self.full = self.full or end >= self.rows
         self.pos = end % self.rows
-        for row in np.asarray(rows).reshape(-1):
-            self._close_episodes(int(row), self.terminated[row] | self.truncated[row])
+        self._close_episodes_in(np.asarray(rows).reshape(-1))
+
+    def _close_episodes_in(self, rows: np.ndarray) -> None:
+        """`_close_episodes` at each of ``rows`` (in order) where an episode ended."""
+        ended = self.terminated[rows] | self.truncated[rows]
+        for row, flags in zip(rows[ended.any(axis=1)], ended[ended.any(axis=1)], strict=True):
+            self._close_episodes(int(row), flags)
 
     def _close_episodes(self, row: int, ended: np.ndarray) -> None:
         """Fill in the returns of the episodes that ended at ``row`` (per stream), back to their first row."""
@@ -152,7 +158,7 @@ class ReplayBuffer:
             after = 0.0
             for r in (row - np.arange(length)) % self.rows:  # newest first: G_t = r_t + γ·G_{t+1}
                 after = float(self.reward[r, env]) + self.gamma * after
-                self.returns[r, env] = after
+                self.returns_to_go[r, env] = after
             self.episode_start[env] = (row + 1) % self.rows
 
     def _require_single_stream(self, method: str) -> None:
@@ -162,24 +168,17 @@ class ReplayBuffer:
 
     # ---- sampling ------------------------------------------------------------------------
 
-    def returns_to_go(self) -> np.ndarray:
-        """(rows, num_envs) each stored transition's discounted return to the end of its episode (its terminated
-        or truncated row), 1-step rewards, γ the buffer's: G_t = r_t + γ·G_{t+1} within an episode; NaN for the
-        rows of an episode still running. Kept up to date as episodes end (each is summed once)."""
-        return self.returns
-
     def _rebuild_returns(self) -> None:
         """`returns` and `episode_start` from the stored rows (after `load`): the numbers writing them made (a
         return depends only on the rows after it, so an episode whose first rows the ring overwrote sums the same)."""
         stored = self.rows if self.full else self.pos
-        self.returns[:] = np.nan
+        self.returns_to_go[:] = np.nan
         self.episode_start[:] = self.pos if self.full else 0
-        for row in (self.pos + np.arange(stored)) % self.rows if self.full else np.arange(stored):
-            self._close_episodes(int(row), self.terminated[row] | self.truncated[row])
+        self._close_episodes_in((self.pos + np.arange(stored)) % self.rows if self.full else np.arange(stored))
 
     def sample(self, batch_size: int, *, with_returns: bool = False) -> Batch:
         """``batch_size`` transitions drawn uniformly (with replacement), n-step returns assembled; with
-        ``with_returns`` also their `returns_to_go` (as ``Batch.return_to_go``)."""
+        ``with_returns`` also their ``returns_to_go`` (as ``Batch.return_to_go``)."""
         if len(self) == 0:
             raise ConfigError("cannot sample from an empty replay buffer", where="ReplayBuffer.sample",
                               fix="add transitions first (or wait for learning_starts)")
@@ -195,7 +194,7 @@ class ReplayBuffer:
         rows, envs = flat // self.num_envs, flat % self.num_envs
         batch = self.gather(rows, envs)
         if with_returns:
-            batch.return_to_go = self.returns_to_go()[rows, envs]
+            batch.return_to_go = self.returns_to_go[rows, envs]
         return batch
 
     def gather(self, rows: np.ndarray, envs: np.ndarray) -> Batch:

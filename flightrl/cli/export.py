@@ -31,34 +31,25 @@ def run(args) -> int:
           f"max |onnx - torch| = {error:.1e}")
     if args.npz:
         print(f"wrote {export_numpy(agent, args.npz)}")
-    _say_if_residual(args.run_dir)
-    _say_if_memory(args.run_dir)
+    _onboard_notes(args.run_dir)
     return 0
 
 
-def _say_if_memory(run_dir) -> None:
-    """A --policy-memory actor's last 4 inputs are filter states: onboard they must be run beside it."""
+def _onboard_notes(run_dir) -> None:
+    """What the actor needs beside it onboard: a --residual actor is a correction on top of its baseline; a
+    --policy-memory actor's last 4 inputs are filter states the caller keeps."""
     from flightrl.train import run_dir as names
 
-    if not names.config_path(run_dir).is_file():
-        return
-    cfg = names.read_config(run_dir)
-    if cfg.get("policy_memory", False):
-        env = cfg["env"]
-        print(f"note: this policy has memory inputs: onboard, build each input with "
-              f"flightrl.env.policy_input.PolicyInput(obs_delta={bool(cfg.get('obs_delta', False))}, "
-              f"MemorySpec(dt=1/{env['fps']:g}, servo_tau_s={env['response_tau_s']:g})): start(obs) at the first "
-              "frame, then advance(obs, new_episode) every frame")
-
-
-def _say_if_residual(run_dir) -> None:
-    """A --residual run's actor is a correction: onboard it needs the baseline beside it."""
-    from flightrl.train import run_dir as names
-
-    if not names.config_path(run_dir).is_file():  # a bare checkpoint folder: nothing says it is a residual
+    if not names.config_path(run_dir).is_file():  # a bare checkpoint folder: nothing says either
         return
     cfg = names.read_config(run_dir)
     if cfg.get("residual", "none") != "none":
         print(f"note: this is a residual policy: onboard, command = clip({cfg['residual']}(obs) + "
               f"{cfg['residual_scale']} x action, -1, 1), the {cfg['residual']} gains in {names.pid_path(run_dir)} "
               "(flightrl.agents.pid.PIDController runs them)")
+    if cfg.get("policy_memory", False):
+        env = cfg["env"]
+        print(f"note: this policy has memory inputs: onboard, build each input with "
+              f"flightrl.env.policy_input.PolicyInput(obs_delta={bool(cfg.get('obs_delta', False))}, "
+              f"MemorySpec(dt=1/{env['fps']:g}, servo_tau_s={env['response_tau_s']:g})): start(obs) at the first "
+              "frame, then advance(obs, new_episode) every frame")

@@ -351,7 +351,8 @@ def tune_pid(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, 
                           fix="use --tuning-method cma with --controller pid-ff")
     flight = open_flight(flight)
     score_all = PopulationScorer(flight, scoring_config(flight, env_config, tuning), tuning)
-    reuse = feedforward and pid_stage is not None and tuning.method == "cma"
+    # The PID stage's own result is reusable unless the hand-set gains beat it (then its CMA-ES best is not kept).
+    reuse = feedforward and pid_stage is not None and pid_stage.total_error_m < pid_stage.untuned_error_m
     history: list[dict[str, Any]] = list(pid_stage.history) if reuse else []
     total = tuning.planned_evaluations(feedforward)
     started = time.perf_counter() - (pid_stage.wall_s if reuse else 0.0)
@@ -368,18 +369,15 @@ def tune_pid(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, 
         untuned, gains, best = pid_stage.untuned_error_m, pid_stage.gains, pid_stage.total_error_m
     else:
         untuned = float(evaluate([PIDGains()], "default")[0])
-    if tuning.method == "cma":
-        if not reuse:
-            gains, best = _cma_search(evaluate, tuning, SPACE, np.full(len(SPACE), 0.5), SIGMA0, "cma")
-        if feedforward:  # from the tuned PID, no feed-forward yet; the servo model is the env's gimbal
-            space = SPACE + FEEDFORWARD_SPACE
-            start = np.array([c.unit(c.of(gains)) for c in space])
-            ff_gains, ff_best = _cma_search(evaluate, tuning, space, start, SIGMA0_FEEDFORWARD, "cma-ff",
-                                            {"servo_tau_s": env_config.response_tau_s})
-            if ff_best < best:
-                gains, best = ff_gains, ff_best
-    else:
-        gains, best = _random_refine(evaluate, tuning, untuned)
+        gains, best = (_cma_search(evaluate, tuning, SPACE, np.full(len(SPACE), 0.5), SIGMA0, "cma")
+                       if tuning.method == "cma" else _random_refine(evaluate, tuning, untuned))
+    if feedforward:  # from the tuned PID, no feed-forward yet; the servo model is the env's gimbal
+        space = SPACE + FEEDFORWARD_SPACE
+        start = np.array([c.unit(c.of(gains)) for c in space])
+        ff_gains, ff_best = _cma_search(evaluate, tuning, space, start, SIGMA0_FEEDFORWARD, "cma-ff",
+                                        {"servo_tau_s": env_config.response_tau_s})
+        if ff_best < best:
+            gains, best = ff_gains, ff_best
     if untuned <= best:
         gains, best = PIDGains(), untuned
     return TuningResult(gains=gains, total_error_m=best, untuned_error_m=untuned, evaluations=len(history),
