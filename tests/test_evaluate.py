@@ -52,7 +52,7 @@ def square_config(flight, **overrides):
 
 def test_identical_seeds_give_every_controller_the_same_disturbances(flight):
     cfg = square_config(flight)
-    pid = ev.rollout(flight, cfg, ctl.make_controller("pid", cfg, 3, pid_gains=PIDGains()), episodes=3, seed=5)
+    pid = ev.rollout(flight, cfg, ctl.make_controller("pid", cfg, 3, gains=PIDGains()), episodes=3, seed=5)
     ibvs = ev.rollout(flight, cfg, ctl.make_controller("ibvs", cfg, 3), episodes=3, seed=5)
     assert np.array_equal(pid.wind_force, ibvs.wind_force)
     assert np.array_equal(pid.target_xy, ibvs.target_xy)

@@ -1,6 +1,7 @@
 """The policy input (flightrl.env.policy_input): the memory filters are a leaky, bounded error integral and the
-servo model of the commanded rate; a recording's inputs are exactly those the step-by-step builder makes from the
-same observations; a --policy-memory run trains, resumes, evaluates and exports with 19 inputs."""
+servo model of the commanded rate; a recording's inputs (memory and drift observer) are exactly those the
+step-by-step builder makes from the same observations; a --policy-memory (--policy-drift) run trains, resumes,
+evaluates and exports with 19 (23) inputs. The drift observer against the env's true drift: tests/test_oracle.py."""
 
 from __future__ import annotations
 
@@ -11,9 +12,11 @@ import pytest
 
 from flightrl.cli import main
 from flightrl.env.policy_input import (
+    DRIFT_INPUTS,
     INTEGRAL_GAIN,
     INTEGRAL_TAU_S,
     MEMORY_INPUTS,
+    DriftSpec,
     MemorySpec,
     PolicyInput,
     memory_update,
@@ -25,6 +28,8 @@ from tests.test_offline import one_thread  # noqa: F401 - autouse fixture: one t
 from tests.test_train import actor_weights, killed_then_resumed, same_weights, small_config
 
 SPEC = MemorySpec(dt=1 / 15, servo_tau_s=0.15)
+DRIFT = DriftSpec(dt=1 / 15, servo_tau_s=0.15, max_rate_change=0.8, max_rate_dps=120.0, jitter_gain=1.0, mass_kg=1.5,
+                  stiffness=15.0, damping=9.5, substeps=1)
 
 
 def observations(n: int, seed: int = 0) -> np.ndarray:
@@ -67,8 +72,9 @@ def test_the_commanded_rate_follows_the_gimbals_lag():
     assert instant[0, 0] == pytest.approx(0.8)  # no lag: the command itself
 
 
-@pytest.mark.parametrize("obs_delta", [True, False])
-def test_recorded_inputs_are_what_the_step_by_step_builder_makes(obs_delta):
+@pytest.mark.parametrize("obs_delta, memory, drift", [(True, SPEC, None), (False, SPEC, None), (True, SPEC, DRIFT),
+                                                      (False, None, DRIFT)])
+def test_recorded_inputs_are_what_the_step_by_step_builder_makes(obs_delta, memory, drift):
     # Three recorded episodes of unequal length, as transitions_from_dataset lays them out.
     lengths = [7, 12, 4]
     obs = observations(sum(lengths) + len(lengths))
@@ -78,30 +84,32 @@ def test_recorded_inputs_are_what_the_step_by_step_builder_makes(obs_delta):
         rows.append(obs[at:at + n]), next_rows.append(obs[at + 1:at + n + 1]), first.append(np.arange(n) == 0)
         at += n + 1
     o, no, f = np.concatenate(rows), np.concatenate(next_rows), np.concatenate(first)
-    x, next_x = recorded_inputs(o, no, f, obs_delta, SPEC)
-    assert x.shape == next_x.shape == (len(o), policy_input_dim(11, obs_delta, memory=True))
+    x, next_x = recorded_inputs(o, no, f, obs_delta, memory, drift)
+    assert x.shape == next_x.shape == (len(o), policy_input_dim(11, obs_delta, memory is not None, drift is not None))
     expected, expected_next = [], []
     for ep_obs, ep_next in zip(rows, next_rows, strict=True):
-        builder = PolicyInput(obs_delta, SPEC)
+        builder = PolicyInput(obs_delta, memory, drift)
         for i in range(len(ep_obs)):
             expected.append(builder.start(ep_obs[:1])[0] if i == 0 else builder.advance(ep_obs[i:i + 1], [False])[0])
             expected_next.append(builder.peek(ep_next[i:i + 1])[0])
     assert np.allclose(x, np.array(expected), atol=1e-6)
     assert np.allclose(next_x, np.array(expected_next), atol=1e-6)
-    assert np.abs(x[:, -MEMORY_INPUTS:]).max() <= 1.0
+    extra = (MEMORY_INPUTS if memory else 0) + (DRIFT_INPUTS if drift else 0)
+    assert np.abs(x[:, -extra:]).max() <= 1.0 and np.abs(x[:, -extra:]).max() > 0.0
     plain, plain_next = recorded_inputs(o, no, f, obs_delta)  # without memory: the first inputs, unchanged
-    assert np.array_equal(plain, x[:, :-MEMORY_INPUTS]) and np.array_equal(plain_next, next_x[:, :-MEMORY_INPUTS])
+    assert np.array_equal(plain, x[:, :-extra]) and np.array_equal(plain_next, next_x[:, :-extra])
 
 
-def test_a_new_episode_forgets_only_its_own_env_and_a_saved_state_continues_exactly():
+@pytest.mark.parametrize("drift", [None, DRIFT])
+def test_a_new_episode_forgets_only_its_own_env_and_a_saved_state_continues_exactly(drift):
     obs = observations(30, seed=1).reshape(10, 3, 11)
-    builder = PolicyInput(True, SPEC)
+    builder = PolicyInput(True, SPEC, drift)
     builder.start(obs[0])
     for t in range(1, 5):
         builder.advance(obs[t], np.zeros(3, bool))
-    copy = PolicyInput(True, SPEC)
+    copy = PolicyInput(True, SPEC, drift)
     copy.load_state_dict(json.loads(json.dumps(builder.state_dict())))
-    fresh = PolicyInput(True, SPEC)
+    fresh = PolicyInput(True, SPEC, drift)
     fresh.start(obs[5])
     new = np.array([False, True, False])
     x, x_copy = builder.advance(obs[5], new), copy.advance(obs[5], new)
@@ -119,14 +127,15 @@ def dataset(tmp_path_factory):
     return make_dataset(tmp_path_factory.mktemp("memory") / "ds")
 
 
-def test_an_offline_run_with_memory_clones_evaluates_and_exports(dataset, tmp_path, capsys):
+@pytest.mark.parametrize("drift", [False, True])
+def test_an_offline_run_with_memory_clones_evaluates_and_exports(dataset, tmp_path, capsys, drift):
     out = tmp_path / "bc"
     code = main(["train", "--dataset", str(dataset), "--out", str(out), "--algo", "td3bc", "--td3bc-alpha", "0",
                  "--offline-only", "--policy-memory", "--steps", "20", "--eval-every", "10", "--eval-episodes", "1",
-                 "--hidden", "8", "8", "--batch-size", "16", "--no-progress"])
+                 "--hidden", "8", "8", "--batch-size", "16", "--no-progress", *(["--policy-drift"] if drift else [])])
     assert code == 0
     saved = json.loads((out / "config.json").read_text())
-    assert saved["policy_memory"] is True
+    assert saved["policy_memory"] is True and saved["policy_drift"] is drift
     from flightrl.env.config import EnvConfig
     from flightrl.train.controllers import PolicyController, load_run_controller
 
@@ -137,12 +146,16 @@ def test_an_offline_run_with_memory_clones_evaluates_and_exports(dataset, tmp_pa
     code = main(["export", str(out), "--onnx", str(tmp_path / "actor.onnx")])
     assert code == 0
     said = capsys.readouterr().out
-    assert f"obs {policy_input_dim(11, True, memory=True)} -> action 2" in said and "PolicyInput(obs_delta=True" in said
+    assert f"obs {policy_input_dim(11, True, memory=True, drift=drift)} -> action 2" in said
+    assert "PolicyInput(obs_delta=True" in said and ("DriftSpec" in said) is drift
+    assert (controller.history.drift_spec == DriftSpec.for_env(EnvConfig.from_dict(saved["env"]))) if drift else \
+        controller.history.drift_spec is None
 
 
 @pytest.mark.slow
-def test_an_online_run_with_memory_resumes_to_the_same_weights(dataset, tmp_path):
-    cfg = dict(policy_memory=True, steps=120, checkpoint_every=40, eval_every=40)
+@pytest.mark.parametrize("drift", [False, True])
+def test_an_online_run_with_memory_resumes_to_the_same_weights(dataset, tmp_path, drift):
+    cfg = dict(policy_memory=True, policy_drift=drift, steps=120, checkpoint_every=40, eval_every=40)
     full = tmp_path / "full"
     train(small_config(dataset, full, **cfg), progress=False)
     out = tmp_path / "killed"

@@ -86,7 +86,7 @@ def baseline_validation_error(dataset: Path, env_set: dict | None = None, kind: 
     search, feedforward = baseline_search(kind)
     result, cache, _ = tuned_gains(flight, cfg.env, search, feedforward=feedforward)
     val_config = eval_env_config(flight, cfg.env)
-    controller = make_controller(kind, val_config, cfg.eval_episodes, pid_gains=result.gains)
+    controller = make_controller(kind, val_config, cfg.eval_episodes, gains=result.gains)
     (row,), _ = evaluate(flight, val_config, {kind: controller}, episodes=cfg.eval_episodes, seed=cfg.eval_seed)
     print(f"{kind} (gains {cache}): validation total error {row['total_error_m']:.1f} m per episode "
           f"({cfg.eval_episodes} episodes from seed {cfg.eval_seed})", flush=True)

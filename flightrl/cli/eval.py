@@ -29,7 +29,9 @@ def add_arguments(p):
                         "checkpoint, where training stopped")
     p.add_argument("--controller", action="append", default=[], choices=BASELINES,
                    help="a baseline without a run folder (pid, pid-ff, pid-legacy: tuned on the training conditions "
-                        "and cached; ibvs); repeat for several")
+                        "and cached; kalman: the model-based tracker, a drift observer, a Kalman filter on the target and a one-step "
+                        "aim, its 3 numbers tuned the same way; ibvs; oracle: a lower bound, not a controller, it reads the replay world's true state and "
+                        "aims one step ahead, so only the wind's next random draw is unknown to it); repeat for several")
     p.add_argument("--dataset", required=True, metavar="DATASET_DIR")
     p.add_argument("--wind", action="append", default=None,
                    help="none | single | continuous | mixed | recorded | fitted (the last two: the dataset's measured "
@@ -67,7 +69,7 @@ def run(args) -> int:
 
     if not args.policy and not args.controller:
         raise ConfigError("nothing to evaluate", where="flightrl eval",
-                          fix="pass --policy RUN_DIR and/or --controller pid|pid-ff|pid-legacy|ibvs")
+                          fix="pass --policy RUN_DIR and/or --controller pid|pid-ff|pid-legacy|kalman|ibvs|oracle")
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {args.episodes}", where="--episodes", fix="give a positive number")
     detector = _perception_detector(args)
@@ -202,16 +204,22 @@ def _controllers(args, flight, base, env_config) -> dict:
             name += "'"
         controllers[name] = ctl.load_run_controller(run_dir, args.episodes, env_config, checkpoint=args.checkpoint)
     for kind in dict.fromkeys(args.controller):
-        gains = _tuned_baseline(kind, flight, base) if kind in PID_BASELINES else None
-        controllers[kind] = ctl.make_controller(kind, env_config, args.episodes, pid_gains=gains)
+        gains = _tuned_baseline(kind, flight, base) if kind in (*PID_BASELINES, "kalman") else None
+        controllers[kind] = ctl.make_controller(kind, env_config, args.episodes, gains=gains)
     return controllers
 
 
 def _tuned_baseline(kind: str, flight, base):
-    """A PID baseline's gains, tuned on the training conditions ``base`` (or read from the cache)."""
+    """A PID baseline's gains or the tracker's numbers, tuned on the training conditions ``base`` (or read from
+    the cache)."""
     from flightrl.train.tuning import baseline_search, tuned_gains
 
-    tuning, feedforward = baseline_search(kind)
-    result, cache, cached = tuned_gains(flight, base, tuning, feedforward=feedforward)
+    if kind == "kalman":
+        from flightrl.train.tracker_tuning import tuned_tracker
+
+        result, cache, cached = tuned_tracker(flight, base)
+    else:
+        tuning, feedforward = baseline_search(kind)
+        result, cache, cached = tuned_gains(flight, base, tuning, feedforward=feedforward)
     print(f"{kind} gains {'from the cache' if cached else 'tuned'} ({cache}): {result.summary()}")
     return result.gains

@@ -4,8 +4,8 @@ HELP = "export a trained actor as ONNX (and numpy weights) for onboard computers
 DESCRIPTION = (
     "Export the actor of RUN_DIR's best policy (RUN_DIR/best/, or --checkpoint latest): as ONNX (opset 17, "
     "any batch size; input `obs` (batch, obs_dim) float32: 15 policy inputs for a run with obs_delta, "
-    "else the 11 observations, and 4 more with policy_memory (flightrl.env.policy_input.PolicyInput builds "
-    "them step by step); output `action` (batch, 2) in [-1, 1]) and optionally as numpy weights "
+    "else the 11 observations, 4 more with policy_memory, 4 more with policy_drift (flightrl.env.policy_input."
+    "PolicyInput builds them step by step); output `action` (batch, 2) in [-1, 1]) and optionally as numpy weights "
     "that flightrl.train.export.NumpyPolicy runs without torch. The ONNX file is checked against torch."
 )
 
@@ -47,9 +47,15 @@ def _onboard_notes(run_dir) -> None:
         print(f"note: this is a residual policy: onboard, command = clip({cfg['residual']}(obs) + "
               f"{cfg['residual_scale']} x action, -1, 1), the {cfg['residual']} gains in {names.pid_path(run_dir)} "
               "(flightrl.agents.pid.PIDController runs them)")
-    if cfg.get("policy_memory", False):
+    memory, drift = cfg.get("policy_memory", False), cfg.get("policy_drift", False)
+    if memory or drift:
         env = cfg["env"]
+        specs = [f"obs_delta={bool(cfg.get('obs_delta', False))}"]
+        if memory:
+            specs.append(f"MemorySpec(dt=1/{env['fps']:g}, servo_tau_s={env['response_tau_s']:g})")
+        if drift:
+            specs.append("drift=DriftSpec.for_env(EnvConfig.from_dict(config.json's \"env\")); its model of the "
+                         "position hold and the jitter gain must be the aircraft's")
         print(f"note: this policy has memory inputs: onboard, build each input with "
-              f"flightrl.env.policy_input.PolicyInput(obs_delta={bool(cfg.get('obs_delta', False))}, "
-              f"MemorySpec(dt=1/{env['fps']:g}, servo_tau_s={env['response_tau_s']:g})): start(obs) at the first "
+              f"flightrl.env.policy_input.PolicyInput({', '.join(specs)}): start(obs) at the first "
               "frame, then advance(obs, new_episode) every frame")

@@ -3,7 +3,8 @@
 A DDPG run with ``obs_delta`` (the default) feeds its actor the 11 observations
 (`flightrl.env.observation`) followed by the image error magnified and its change since the
 previous step (15 values; docs/DESIGN.md). With ``policy_memory`` four more follow (19 values): the
-state a PID+FF keeps and a single observation cannot show (`MemorySpec`). The same functions build
+state a PID+FF keeps and a single observation cannot show (`MemorySpec`). With ``policy_drift`` four more
+(23 values): the airframe's drift in the wind, observed through the gimbal's jitter (`DriftSpec`). The same functions build
 the input in the training loop, in evaluation, for the recorded transitions and for an exported
 actor's users (`PolicyInput`, `recorded_inputs`).
 """
@@ -32,6 +33,19 @@ MEMORY_INPUTS = 4
 INTEGRAL_TAU_S = 3.0
 INTEGRAL_GAIN = 10.0
 ERR, VISIBLE, PREV_COMMAND = [0, 1], 4, [9, 10]
+
+
+# The drift inputs (``policy_drift``): the airframe's drift from its hover point and its rate, estimated from
+# the observation. The wind that pushes the airframe also shakes the gimbal (`flightrl.env.wind`): the rate
+# the gimbal turned at that it was not told to (the measured rate minus the servo model's) is the force times
+# the jitter gain, and the position hold's spring turns that force into the drift, which moves the camera
+# and shows in the image only later. A full-state oracle that knows the drift scores 0.69× PID+FF's error;
+# without it, 0.95× (README, "How low can the error go"). ×4 brings 0.25 m of drift (a steady 4 N) and ×2
+# 0.5 m/s to the input's full scale; continuous wind's drift has a std of 0.045 m and 0.16 m/s.
+DRIFT_INPUTS = 4
+DRIFT_GAIN = 4.0
+DRIFT_RATE_GAIN = 2.0
+MEASURED_RATE, PITCH = [7, 8], 6
 
 
 def with_delta(obs: np.ndarray, prev_obs: np.ndarray) -> np.ndarray:
@@ -83,31 +97,107 @@ def memory_update(integral: np.ndarray, commanded: np.ndarray, obs: np.ndarray, 
     return integral, commanded
 
 
+@dataclass(frozen=True)
+class DriftSpec:
+    """The drift observer's model, from the run's env config: the gimbal's servo (first-order lag ``servo_tau_s``,
+    rate change per step at most ``max_rate_change``, both in the observation's rate unit, a share of the
+    maximum rate ``max_rate_dps``), its jitter per newton (``jitter_gain``, deg/s per N; 0: no force to
+    observe) and the position hold (``mass_kg``, ``stiffness``, ``damping``, integrated as
+    `flightrl.env.wind.hover_step` in ``substeps`` per step of ``dt``)."""
+
+    dt: float
+    servo_tau_s: float
+    max_rate_change: float
+    max_rate_dps: float
+    jitter_gain: float
+    mass_kg: float
+    stiffness: float
+    damping: float
+    substeps: int
+
+    @classmethod
+    def for_env(cls, env_config) -> DriftSpec:
+        from flightrl.env import disturbance, wind
+
+        c = env_config
+        # wind recorded | fitted: the shake is the camera's own, no force pushes the airframe (`sim.advance`)
+        gain = 0.0 if disturbance.is_disturbance(c.wind) else float(c.gimbal_jitter_dps_per_n)
+        return cls(dt=float(c.dt), servo_tau_s=float(c.response_tau_s),
+                   max_rate_change=float(c.max_accel_dps2 * c.dt / c.max_rate_dps), max_rate_dps=float(c.max_rate_dps),
+                   jitter_gain=gain, mass_kg=float(c.drone_mass_kg), stiffness=float(c.hold_stiffness_n_per_m),
+                   damping=float(c.hold_damping_n_s_per_m), substeps=wind.hover_substeps(c.dt))
+
+
+DRIFT_STATE = 6
+"""The observer's state per env: the servo model's rate (yaw, pitch), then x, x rate, y, y rate (m, m/s)."""
+
+
+def drift_update(state: np.ndarray, obs: np.ndarray, spec: DriftSpec) -> np.ndarray:
+    """The observer's state (N, ``DRIFT_STATE``) after observation ``obs`` (N, 11). Pure: returns a new array.
+
+    The servo model is `flightrl.env.gimbal.gimbal_step`'s, acceleration limit included (a lag alone
+    misreads every large step of the command as jitter)."""
+    from flightrl.env.gimbal import response_alpha
+    from flightrl.env.wind import hover_step
+
+    out = np.zeros_like(state)
+    step = np.clip(response_alpha(spec.dt, spec.servo_tau_s) * (obs[:, PREV_COMMAND] - state[:, :2]),
+                   -spec.max_rate_change, spec.max_rate_change)
+    servo = state[:, :2] + step
+    # at a pitch stop the motor stalls (its rate drops to 0) and the measured rate says nothing of the wind
+    at_stop = np.abs(obs[:, PITCH]) >= 1.0
+    servo[:, 1] = np.where(at_stop, 0.0, servo[:, 1])
+    out[:, :2] = servo
+    if spec.jitter_gain == 0.0:
+        return out
+    # yaw jitter comes from the east force, pitch jitter from the north force (`wind.jitter_rates`); a measured
+    # rate at the observation's bound (±max rate) is clipped and tells nothing either
+    measured = obs[:, MEASURED_RATE]
+    force = (measured - servo) * (spec.max_rate_dps / spec.jitter_gain)
+    force = np.where((np.abs(measured) >= 1.0) | np.c_[np.zeros_like(at_stop), at_stop], 0.0, force)
+    for axis in (0, 1):
+        pos, vel = state[:, 2 + 2 * axis], state[:, 3 + 2 * axis]
+        for _ in range(spec.substeps):
+            pos, vel = hover_step(pos, vel, force[:, axis], dt=spec.dt / spec.substeps, mass=spec.mass_kg,
+                                  stiffness=spec.stiffness, damping=spec.damping)
+        out[:, 2 + 2 * axis], out[:, 3 + 2 * axis] = pos, vel
+    return out
+
+
+def drift_inputs(state: np.ndarray) -> np.ndarray:
+    """The four drift inputs (N, 4): position ×``DRIFT_GAIN`` and rate ×``DRIFT_RATE_GAIN``, clipped to ±1."""
+    gains = np.array([DRIFT_GAIN, DRIFT_RATE_GAIN, DRIFT_GAIN, DRIFT_RATE_GAIN])
+    return np.clip(state[:, 2:] * gains, -1.0, 1.0).astype(np.float32)
+
+
 def memory_inputs(integral: np.ndarray, commanded: np.ndarray) -> np.ndarray:
     """The four memory inputs (N, 4): the integral ×``INTEGRAL_GAIN`` (within ±1 by its bound), the modelled rate."""
     return np.concatenate([INTEGRAL_GAIN * integral, commanded], axis=-1).astype(np.float32)
 
 
 class PolicyInput:
-    """Builds each env's policy input step by step: keeps the previous observation (``obs_delta``) and the
-    memory filters' state (``memory``, a MemorySpec, or None for none)."""
+    """Builds each env's policy input step by step: keeps the previous observation (``obs_delta``), the
+    memory filters' state (``memory``, a MemorySpec, or None for none) and the drift observer's (``drift``, a
+    DriftSpec, or None)."""
 
-    def __init__(self, obs_delta: bool, memory: MemorySpec | None = None):
-        self.enabled, self.memory = obs_delta, memory
+    def __init__(self, obs_delta: bool, memory: MemorySpec | None = None, drift: DriftSpec | None = None):
+        self.enabled, self.memory, self.drift_spec = obs_delta, memory, drift
         self.prev: np.ndarray | None = None
         self.integral: np.ndarray | None = None
         self.commanded: np.ndarray | None = None
+        self.drift: np.ndarray | None = None
 
     def start(self, obs: np.ndarray) -> np.ndarray:
         """The input at an episode start (every env): no change yet, empty memory."""
         obs = np.asarray(obs, dtype=np.float32)
         self.prev = obs.copy()
         self.integral, self.commanded = np.zeros((len(obs), 2)), np.zeros((len(obs), 2))
+        self.drift = np.zeros((len(obs), DRIFT_STATE))
         return self._store(obs, self.prev)
 
     def peek(self, obs: np.ndarray) -> np.ndarray:
         """The input for ``obs`` following the stored state, without storing it."""
-        return self._build(obs, self.prev, self.integral, self.commanded)[0]
+        return self._build(obs, self.prev, self.integral, self.commanded, self.drift)[0]
 
     def advance(self, obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
         """The input for this step's ``obs``; envs in ``new_episode`` start afresh (obs is a reset one)."""
@@ -115,56 +205,78 @@ class PolicyInput:
         prev = np.where(new[:, None], obs, self.prev)
         if self.memory is not None:
             self.integral[new], self.commanded[new] = 0.0, 0.0
+        if self.drift_spec is not None:
+            self.drift[new] = 0.0
         return self._store(obs, prev)
 
     def _store(self, obs, prev) -> np.ndarray:
-        x, self.integral, self.commanded = self._build(obs, prev, self.integral, self.commanded)
+        x, self.integral, self.commanded, self.drift = self._build(obs, prev, self.integral, self.commanded,
+                                                                   self.drift)
         self.prev = np.array(obs, dtype=np.float32)
         return x
 
-    def _build(self, obs, prev, integral, commanded):
+    def _build(self, obs, prev, integral, commanded, drift):
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
-        x = with_delta(obs, prev) if self.enabled else obs
-        if self.memory is None:
-            return x, integral, commanded
-        integral, commanded = memory_update(integral, commanded, obs, self.memory)
-        return np.concatenate([x, memory_inputs(integral, commanded)], axis=-1), integral, commanded
+        parts = [with_delta(obs, prev) if self.enabled else obs]
+        if self.memory is not None:
+            integral, commanded = memory_update(integral, commanded, obs, self.memory)
+            parts.append(memory_inputs(integral, commanded))
+        if self.drift_spec is not None:
+            drift = drift_update(drift, obs, self.drift_spec)
+            parts.append(drift_inputs(drift))
+        x = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=-1)
+        return x, integral, commanded, drift
 
     def state_dict(self) -> dict[str, list]:
         """What a resumed training run needs to build the next input exactly (lists: JSON)."""
         state = {"prev_obs": self.prev.tolist()}
         if self.memory is not None:
             state |= {"integral": self.integral.tolist(), "commanded": self.commanded.tolist()}
+        if self.drift_spec is not None:
+            state["drift"] = self.drift.tolist()
         return state
 
     def load_state_dict(self, state: dict[str, list]) -> None:
         self.prev = np.array(state["prev_obs"], dtype=np.float32)
         if self.memory is not None:
             self.integral, self.commanded = np.array(state["integral"]), np.array(state["commanded"])
+        if self.drift_spec is not None:
+            self.drift = np.array(state["drift"])
 
 
 def recorded_inputs(obs: np.ndarray, next_obs: np.ndarray, first: np.ndarray, obs_delta: bool,
-                    memory: MemorySpec | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    memory: MemorySpec | None = None, drift: DriftSpec | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """The policy inputs of recorded transitions (rows of consecutive episodes; ``first`` marks each episode's
     first row): exactly what `PolicyInput` builds stepping through the same observations."""
     first = np.asarray(first, bool)
     prev = np.where(first[:, None], obs, np.roll(obs, 1, axis=0))
     x = with_delta(obs, prev) if obs_delta else np.asarray(obs, dtype=np.float32)
     next_x = with_delta(next_obs, obs) if obs_delta else np.asarray(next_obs, dtype=np.float32)
-    if memory is None:
+    if memory is None and drift is None:
         return x, next_x
     # The filters run along each episode; all episodes advance together, one row position at a time.
     start = np.maximum.accumulate(np.where(first, np.arange(len(obs)), 0))
     position = np.arange(len(obs)) - start
-    integral, commanded = np.zeros((len(obs), 2)), np.zeros((len(obs), 2))
+    integral, commanded, est = np.zeros((len(obs), 2)), np.zeros((len(obs), 2)), np.zeros((len(obs), DRIFT_STATE))
     for t in range(int(position.max(initial=-1)) + 1):
         rows = np.flatnonzero(position == t)
-        before = (np.zeros((len(rows), 2)),) * 2 if t == 0 else (integral[rows - 1], commanded[rows - 1])
-        integral[rows], commanded[rows] = memory_update(*before, obs[rows], memory)
-    after_next = memory_update(integral, commanded, np.asarray(next_obs), memory)
-    return (np.concatenate([x, memory_inputs(integral, commanded)], axis=-1),
-            np.concatenate([next_x, memory_inputs(*after_next)], axis=-1))
+        if memory is not None:
+            before = (np.zeros((len(rows), 2)),) * 2 if t == 0 else (integral[rows - 1], commanded[rows - 1])
+            integral[rows], commanded[rows] = memory_update(*before, obs[rows], memory)
+        if drift is not None:
+            est[rows] = drift_update(np.zeros((len(rows), DRIFT_STATE)) if t == 0 else est[rows - 1], obs[rows], drift)
+    next_obs = np.asarray(next_obs)
+    x, next_x = [x], [next_x]
+    if memory is not None:
+        x.append(memory_inputs(integral, commanded))
+        next_x.append(memory_inputs(*memory_update(integral, commanded, next_obs, memory)))
+    if drift is not None:
+        x.append(drift_inputs(est))
+        next_x.append(drift_inputs(drift_update(est, next_obs, drift)))
+    return np.concatenate(x, axis=-1), np.concatenate(next_x, axis=-1)
 
 
-def policy_input_dim(obs_dim: int, obs_delta: bool, memory: bool = False) -> int:
-    return obs_dim + (EXTRA_INPUTS if obs_delta else 0) + (MEMORY_INPUTS if memory else 0)
+def policy_input_dim(obs_dim: int, obs_delta: bool, memory: bool = False, drift: bool = False) -> int:
+    return obs_dim + (EXTRA_INPUTS if obs_delta else 0) + (MEMORY_INPUTS if memory else 0) + \
+        (DRIFT_INPUTS if drift else 0)

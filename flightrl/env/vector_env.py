@@ -17,6 +17,8 @@ Every step is a real transition (none is spent on resetting).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
@@ -30,7 +32,17 @@ from flightrl.env.gimbal_env import recorded_episode, render_episode, resolve_co
 from flightrl.env.mathops import ARRAY
 from flightrl.env.metrics import pixel_error
 from flightrl.env.observation import OBS_HIGH, OBS_LOW
-from flightrl.env.sim import Plan, SimState, World, advance, initial_state, observe, sense
+from flightrl.env.sim import Plan, SimParams, SimState, World, advance, initial_state, observe, sense
+
+
+class Privileged(NamedTuple):
+    """What the world is, not what the camera sees: for bounds (`flightrl.agents.oracle`), never for a policy."""
+
+    state: SimState
+    params: SimParams
+    world: World
+    keys: np.ndarray
+    plan: Plan
 
 
 class GimbalTrackVectorEnv(VectorEnv):
@@ -127,6 +139,14 @@ class GimbalTrackVectorEnv(VectorEnv):
     def recorded_episode(self, i: int) -> int | None:
         """The dataset episode env ``i``'s episode replays (path ``recorded``), else None."""
         return recorded_episode(self.world, None if self._plan is None else self._plan.episode[i])
+
+    def privileged(self) -> Privileged:
+        """The envs' true state, parameters, world and episode keys and plans (live, not copies)."""
+        if self._state is None:
+            from flightrl.errors import ConfigError
+
+            raise ConfigError("the vector env has not been reset", where="privileged", fix="call reset() first")
+        return Privileged(self._state, self.params, self.world, self._keys, self._plan)
 
     # -- exact resume ------------------------------------------------------------------------------------
 

@@ -94,6 +94,10 @@ class TrainConfig:
     """give the policy 4 more inputs: a leaky integral of the image error and the commanded rate through the
     gimbal's lag (`flightrl.env.policy_input.MemorySpec`), the state a PID+FF keeps: what cloning a PID+FF's
     recordings needs (README, offline RL)"""
+    policy_drift: bool = False
+    """4 more inputs: the airframe's drift in the wind and its rate, estimated from the
+    gimbal's jitter through the position hold's model (`flightrl.env.policy_input.DriftSpec`): what separates
+    PID+FF from the full-state oracle (README, "How low can the error go")"""
 
     # --- replay and the learning schedule (the loop) ---
     gamma: float = field(default=0.95, metadata={"range": "(0, 1]"})
@@ -156,6 +160,13 @@ class TrainConfig:
         from flightrl.env.policy_input import MemorySpec
 
         return MemorySpec.for_env(self.env) if self.policy_memory else None
+
+    def input_drift(self):
+        """The policy input's drift observer (`flightrl.env.policy_input.DriftSpec` of the resolved env), or None
+        without ``policy_drift``."""
+        from flightrl.env.policy_input import DriftSpec
+
+        return DriftSpec.for_env(self.env) if self.policy_drift else None
 
     def check(self) -> None:
         """Refuse settings the loop cannot run, naming the flag."""

@@ -18,13 +18,15 @@ import numpy as np
 
 from flightrl.agents.pid import IBVSController, IBVSGains, PIDController, PIDGains
 from flightrl.env.config import EnvConfig
-from flightrl.env.policy_input import MemorySpec, PolicyInput, policy_input_dim
+from flightrl.env.policy_input import DriftSpec, MemorySpec, PolicyInput, policy_input_dim
 from flightrl.errors import CheckpointError, ConfigError
 from flightrl.train import run_dir as names
 from flightrl.train.tuning import PID_BASELINES
 
-BASELINES = (*PID_BASELINES, "ibvs")
-"""Baselines by name: the tuned PIDs (`flightrl.train.tuning.PID_BASELINES`: pid, pid-ff, pid-legacy) and IBVS."""
+BASELINES = (*PID_BASELINES, "kalman", "ibvs", "oracle")
+"""Baselines by name: the tuned PIDs (`flightrl.train.tuning.PID_BASELINES`: pid, pid-ff, pid-legacy), the tuned
+model-based tracker (`flightrl.agents.tracker`: drift observer, Kalman filter, one-step aim), IBVS, and the
+full-state oracle (`flightrl.agents.oracle`: a bound that reads the world's true state, not a controller)."""
 
 
 class Controller(Protocol):
@@ -43,9 +45,9 @@ class PolicyController:
     """
 
     def __init__(self, agent, obs_delta: bool, source: dict[str, Any] | None = None, *,
-                 memory: MemorySpec | None = None):
+                 memory: MemorySpec | None = None, drift: DriftSpec | None = None):
         self.agent = agent
-        self.history = PolicyInput(obs_delta, memory)
+        self.history = PolicyInput(obs_delta, memory, drift)
         self.source = dict(source or {})
         self._fresh: np.ndarray | None = None  # envs whose next observation starts an episode; None: all
 
@@ -88,11 +90,14 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
         from flightrl.train.export import load_saved_actor
 
         obs_delta, memory = bool(cfg.get("obs_delta", False)), bool(cfg.get("policy_memory", False))
+        drift = bool(cfg.get("policy_drift", False))
         actor, which, step = load_saved_actor(run_dir, checkpoint,
-                                              obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta, memory))
-        # the memory filters run on the run's own time step and gimbal lag: they are part of the policy
-        spec = MemorySpec.for_env(run_env_config(cfg)) if memory else None
-        policy = PolicyController(actor, obs_delta, {"checkpoint": which, "checkpoint_step": step}, memory=spec)
+                                              obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta, memory, drift))
+        # the memory filters and the drift observer run on the run's own env model: they are part of the policy
+        trained_in = run_env_config(cfg)
+        policy = PolicyController(actor, obs_delta, {"checkpoint": which, "checkpoint_step": step},
+                                  memory=MemorySpec.for_env(trained_in) if memory else None,
+                                  drift=DriftSpec.for_env(trained_in) if drift else None)
         if cfg.get("residual", "none") == "none":
             return policy
         from flightrl.train.residual import ResidualController
@@ -112,13 +117,22 @@ def _saved_gains(run_dir: Path, kind: str) -> PIDGains:
     return PIDGains.from_dict(json.loads(path.read_text())["gains"])
 
 
-def make_controller(kind: str, env_config: EnvConfig, num_envs: int, *, pid_gains: PIDGains | None = None) -> Controller:
-    """A baseline by name: a tuned PID of `PID_BASELINES` (needs ``pid_gains``) or 'ibvs'."""
+def make_controller(kind: str, env_config: EnvConfig, num_envs: int, *, gains=None) -> Controller:
+    """A baseline by name: a tuned PID of `PID_BASELINES` (``gains``: its PIDGains), the tuned ``kalman`` tracker
+    (``gains``: its TrackerGains), ``ibvs`` or the ``oracle``."""
+    if kind in (*PID_BASELINES, "kalman") and gains is None:
+        raise ConfigError(f"the {kind} baseline needs its tuned gains", where=f"--controller {kind}",
+                          fix="tune them first (flightrl.train.tuning.tuned_gains, tracker_tuning.tuned_tracker)")
     if kind in PID_BASELINES:
-        if pid_gains is None:
-            raise ConfigError("the PID baseline needs gains", where=f"--controller {kind}",
-                              fix="tune them first (flightrl.train.tuning.tuned_gains)")
-        return PIDController(pid_gains, env_config.dt, num_envs)
+        return PIDController(gains, env_config.dt, num_envs)
+    if kind == "kalman":
+        from flightrl.agents.tracker import KalmanTracker, TrackerModel
+
+        return KalmanTracker(gains, TrackerModel.for_env(env_config), num_envs)
     if kind == "ibvs":
         return IBVSController(IBVSGains.for_env(env_config), num_envs)
+    if kind == "oracle":
+        from flightrl.agents.oracle import FullStateOracle
+
+        return FullStateOracle()
     raise ConfigError(f"unknown controller {kind!r}", where="--controller", fix=f"choose one of: {', '.join(BASELINES)}")

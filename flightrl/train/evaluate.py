@@ -81,6 +81,8 @@ def rollout(flight, env_config: EnvConfig, controller: Controller, *, episodes: 
     from flightrl.env.vector_env import GimbalTrackVectorEnv
 
     envs = GimbalTrackVectorEnv(episodes, flight, config=env_config)
+    if hasattr(controller, "attach"):  # a bound that reads the world's true state (`flightrl.agents.oracle`)
+        controller.attach(envs)
     steps = int(steps or env_config.episode_steps)
     keys = ("target_xy", "aim_xy", "aim_error_m", "pixel_error", "engaged", "out_of_frame", "command_dps",
             "wind_force")

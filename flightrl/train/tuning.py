@@ -184,10 +184,12 @@ def scoring_config(flight, env_config: EnvConfig, tuning: TuningConfig) -> EnvCo
 class PopulationScorer:
     """Scores many gain sets in one vector env: env j runs candidate j // episodes on tuning seed
     ``seed + j % episodes``, so every candidate meets the same episodes. Returns the mean total error (m) per
-    episode of each candidate. The vector env is built once per size and reset for every call."""
+    episode of each candidate. The vector env is built once per size and reset for every call.
+    ``controller_for(per_env_gains, cfg)``: the batched controller of those gains (default: the PID)."""
 
-    def __init__(self, flight, cfg: EnvConfig, tuning: TuningConfig):
+    def __init__(self, flight, cfg: EnvConfig, tuning: TuningConfig, controller_for=None):
         self.flight, self.cfg, self.tuning = flight, cfg, tuning
+        self.controller_for = controller_for or (lambda gains, c: PIDController(gains, c.dt, len(gains)))
         self._envs: dict[int, Any] = {}
 
     def __call__(self, candidates: list[PIDGains]) -> np.ndarray:
@@ -198,7 +200,7 @@ class PopulationScorer:
         if n not in self._envs:
             self._envs[n] = GimbalTrackVectorEnv(n, self.flight, config=self.cfg)
         envs = self._envs[n]
-        controller = PIDController([g for g in candidates for _ in range(episodes)], self.cfg.dt, n)
+        controller = self.controller_for([g for g in candidates for _ in range(episodes)], self.cfg)
         obs, _ = envs.reset(seed=[self.tuning.seed + j % episodes for j in range(n)])
         total = np.zeros(n)
         for _ in range(self.cfg.episode_steps):  # nothing ends early: every env ends at the last step
@@ -369,13 +371,15 @@ def tune_pid(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, 
         untuned, gains, best = pid_stage.untuned_error_m, pid_stage.gains, pid_stage.total_error_m
     else:
         untuned = float(evaluate([PIDGains()], "default")[0])
-        gains, best = (_cma_search(evaluate, tuning, SPACE, np.full(len(SPACE), 0.5), SIGMA0, "cma")
+        gains, best = (cma_search(evaluate, tuning, lambda u: gains_at(u, SPACE), np.full(len(SPACE), 0.5), SIGMA0,
+                                  "cma")
                        if tuning.method == "cma" else _random_refine(evaluate, tuning, untuned))
     if feedforward:  # from the tuned PID, no feed-forward yet; the servo model is the env's gimbal
         space = SPACE + FEEDFORWARD_SPACE
         start = np.array([c.unit(c.of(gains)) for c in space])
-        ff_gains, ff_best = _cma_search(evaluate, tuning, space, start, SIGMA0_FEEDFORWARD, "cma-ff",
-                                        {"servo_tau_s": env_config.response_tau_s})
+        fixed = {"servo_tau_s": env_config.response_tau_s}
+        ff_gains, ff_best = cma_search(evaluate, tuning, lambda u: gains_at(u, space, fixed), start,
+                                       SIGMA0_FEEDFORWARD, "cma-ff")
         if ff_best < best:
             gains, best = ff_gains, ff_best
     if untuned <= best:
@@ -385,17 +389,17 @@ def tune_pid(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, 
                         wall_s=time.perf_counter() - started)
 
 
-def _cma_search(evaluate, tuning: TuningConfig, space: tuple[Coordinate, ...], start: np.ndarray, sigma0: float,
-                stage: str, fixed: dict[str, Any] | None = None) -> tuple[PIDGains, float]:
-    """One CMA-ES run in the unit box of ``space`` from ``start``: ``budget`` candidates (whole generations).
-    A point outside the box is scored where it is clipped to, the value told to CMA-ES growing with its
-    distance from the box, so the search is drawn back inside. Returns the best candidate and its error."""
+def cma_search(evaluate, tuning: TuningConfig, decode, start: np.ndarray, sigma0: float, stage: str):
+    """One CMA-ES run in the unit box from ``start``: ``budget`` candidates (whole generations), each box point
+    made a candidate by ``decode(u)`` and scored by ``evaluate(candidates, stage)``. A point outside the box is
+    scored where it is clipped to, the value told to CMA-ES growing with its distance from the box, so the
+    search is drawn back inside. Returns the best candidate and its error."""
     es = CMAES(start, sigma0, tuning.population, tuning.search_seed)
-    best_gains, best = PIDGains(), math.inf
+    best_gains, best = None, math.inf
     for generation in range(tuning.generations()):
         points = es.ask()
         inside = np.clip(points, 0.0, 1.0)
-        candidates = [gains_at(u, space, fixed) for u in inside]
+        candidates = [decode(u) for u in inside]
         errors = evaluate(candidates, f"{stage} {generation}")
         es.tell(points, errors * (1.0 + np.sum((points - inside) ** 2, axis=1)))
         i = int(np.argmin(errors))
@@ -464,15 +468,17 @@ def load_tuning(path: str | os.PathLike) -> TuningResult:
 
 
 def cache_path(flight, env_config: EnvConfig, tuning: TuningConfig, cache_dir: str | os.PathLike | None = None, *,
-               feedforward: bool = False) -> Path:
+               feedforward: bool = False, controller: str = "pid") -> Path:
     """Where tuned gains for this dataset, these conditions and this search (with or without feed-forward) are
-    cached."""
+    cached; ``controller``: whose (pid, or the model-based tracker's ``kalman``)."""
     base = Path(cache_dir) if cache_dir is not None else \
         Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "flightrl" / "pid"
     meta = json.dumps(dataclasses.asdict(flight.metadata), sort_keys=True, default=str)
-    key = json.dumps({"meta": meta, "env": env_config.to_dict(), "tuning": tuning.to_dict(),
-                      "feedforward": feedforward}, sort_keys=True, default=str)
-    return base / f"pid-{hashlib.sha256(key.encode()).hexdigest()[:16]}.json"
+    key = {"meta": meta, "env": env_config.to_dict(), "tuning": tuning.to_dict(), "feedforward": feedforward}
+    if controller != "pid":  # the PID's keys stay what they were: its cached searches stay valid
+        key["controller"] = controller
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return base / f"{controller}-{digest}.json"
 
 
 def tuned_gains(flight, env_config: EnvConfig, tuning: TuningConfig | None = None, *,

@@ -1,0 +1,98 @@
+"""The full-state oracle (flightrl.agents.oracle) and the drift observer (flightrl.env.policy_input.DriftSpec).
+
+The oracle reads the replay world's true state: with no wind it aims the camera exactly at the target one step
+ahead (nothing is left unknown), under wind it keeps only the error of the wind's next draw and beats the
+observation's controllers. The drift observer recovers, from the observation alone, the airframe's drift that
+the oracle reads from the state."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from flightrl.agents.oracle import FullStateOracle
+from flightrl.agents.pid import PIDController, PIDGains
+from flightrl.cli import main
+from flightrl.env.config import EnvConfig
+from flightrl.env.policy_input import DriftSpec, PolicyInput
+from flightrl.env.vector_env import GimbalTrackVectorEnv
+from flightrl.errors import ConfigError
+from flightrl.train.evaluate import eval_env_config, rollout
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from tests.factory import make_dataset
+
+    return make_dataset(tmp_path_factory.mktemp("oracle") / "ds", fps=15)
+
+
+def config(dataset, **overrides) -> EnvConfig:
+    from flightrl.dataset.load import open_flight
+
+    return eval_env_config(open_flight(dataset), EnvConfig(), **{"path": "circle", "response_tau_s": 0.15,
+                                                                 **overrides})
+
+
+def test_without_wind_the_oracle_aims_at_the_target_itself(dataset):
+    r = rollout(dataset, config(dataset, wind="none"), FullStateOracle(), episodes=3, seed=0)
+    settled = np.hypot(*np.moveaxis(r.aim_error_m[:, 30:], -1, 0))  # after turning from the nominal pose
+    assert settled.max() < 1e-3
+    windy = rollout(dataset, config(dataset, wind="continuous"), FullStateOracle(), episodes=3, seed=0)
+    assert np.abs(windy.aim_error_m[:, 30:]).mean() > 10 * np.abs(r.aim_error_m[:, 30:]).mean()
+
+
+def test_the_oracle_beats_the_observation_controllers_on_the_same_seeds(dataset, tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    code = main(["eval", "--controller", "ibvs", "--controller", "oracle", "--dataset", str(dataset), "--path",
+                 "circle", "--wind", "continuous", "--episodes", "3", "--json", str(out)])
+    assert code == 0
+    rows = {row["controller"]: row for row in json.loads(out.read_text())}
+    assert rows["oracle"]["total_error_m"] < 0.8 * rows["ibvs"]["total_error_m"]
+    assert rows["oracle"]["privileged"] == "true state"
+    assert "oracle" in capsys.readouterr().out
+
+
+def test_the_oracle_needs_the_env():
+    with pytest.raises(ConfigError, match="true state"):
+        FullStateOracle().act(np.zeros((1, 11), np.float32))
+
+
+def test_an_env_shows_no_privileged_state_before_reset(dataset):
+    with pytest.raises(ConfigError, match="reset"):
+        GimbalTrackVectorEnv(2, dataset, config=config(dataset)).privileged()
+
+
+@pytest.mark.parametrize("wind", ["continuous", "mixed"])
+def test_the_drift_observer_recovers_the_airframes_drift_from_the_observation(dataset, wind):
+    cfg = config(dataset, wind=wind, path="square", response_tau_s=0.05)  # a fast servo: its acceleration limit binds
+    envs = GimbalTrackVectorEnv(4, dataset, config=cfg)
+    obs, _ = envs.reset(seed=0)
+    inputs = PolicyInput(True, drift=DriftSpec.for_env(cfg))
+    inputs.start(obs)
+    pid = PIDController(PIDGains(), cfg.dt, 4)
+    estimate, truth = [], []
+    for t in range(300):
+        # tracking, then large reversals: the servo's acceleration limit binds and the pitch reaches its stops
+        reversal = np.where((t // 6) % 2 == 0, 0.8, -0.8)  # below full scale: the measured rate is not clipped
+        obs, *_ = envs.step(pid.act(obs) if t < 150 else np.full((4, 2), reversal))
+        inputs.advance(obs, np.zeros(4, bool))
+        s = envs.privileged().state
+        estimate.append(inputs.drift[:, 2:].copy())
+        truth.append(np.stack([s.dx, s.vx, s.dy, s.vy], -1))
+    estimate, truth = np.array(estimate), np.array(truth)
+    rms = np.sqrt(((estimate - truth) ** 2).mean(axis=(0, 1)))
+    assert (rms < 0.05 * truth.std(axis=(0, 1))).all(), rms / truth.std(axis=(0, 1))
+
+
+def test_wind_from_the_recording_pushes_no_airframe(dataset):
+    cfg = config(dataset)
+    cfg.wind = "recorded"
+    spec = DriftSpec.for_env(cfg)
+    assert spec.jitter_gain == 0.0
+    obs = np.random.default_rng(0).uniform(-0.5, 0.5, (3, 11)).astype(np.float32)
+    inputs = PolicyInput(False, drift=spec)
+    x = inputs.start(obs)
+    assert x.shape == (3, 15) and np.all(x[:, -4:] == 0.0)
