@@ -14,7 +14,7 @@ from flightrl.env.config import make_config
 from flightrl.env.vector_env import GimbalTrackVectorEnv
 from flightrl.errors import ConfigError
 from flightrl.train.config import TrainConfig
-from flightrl.train.residual import ResidualController, ResidualVectorEnv, combine, residual_actions
+from flightrl.train.residual import Baseline, ResidualController, ResidualVectorEnv, combine, residual_actions
 from flightrl.train.train import train
 from flightrl.train.tuning import TuningConfig
 from tests.test_train import actor_weights, read_metrics, same_weights, small_config
@@ -102,11 +102,11 @@ def test_recorded_actions_become_the_residuals_that_reproduce_them():
             base.reset()
         base_actions.append(base.act(obs[i : i + 1])[0])
     recorded = np.clip(np.array(base_actions) + rng.uniform(-0.2, 0.2, (40, 2)), -1, 1)
-    residual = residual_actions(obs, recorded, episode, GAINS, 1 / 30, scale=0.5)
+    residual = residual_actions(obs, recorded, episode, PIDController(GAINS, 1 / 30, 1), scale=0.5)
     inside = np.abs(recorded - np.array(base_actions)) < 0.5  # within the scale: exact after the clip too
     np.testing.assert_allclose((np.array(base_actions) + 0.5 * residual)[inside], recorded[inside], atol=1e-5)
     # the base restarts with the second episode: read as one episode, the residuals there differ
-    as_one = residual_actions(obs, recorded, np.zeros(40, int), GAINS, 1 / 30, scale=0.5)
+    as_one = residual_actions(obs, recorded, np.zeros(40, int), PIDController(GAINS, 1 / 30, 1), scale=0.5)
     np.testing.assert_array_equal(as_one[:20], residual[:20])
     assert not np.allclose(as_one[20:], residual[20:])
 
@@ -115,7 +115,8 @@ def test_residual_controller_with_a_zero_policy_scores_as_the_pid(env_flight):
     from flightrl.train.evaluate import evaluate
 
     cfg = make_config(env_flight, episode_steps=60, wind="continuous", path="square")
-    controllers = {"pid": PIDController(GAINS, cfg.dt, 3), "res": ResidualController(ZeroPolicy(), GAINS, cfg.dt, 0.3)}
+    controllers = {"pid": PIDController(GAINS, cfg.dt, 3),
+                   "res": ResidualController(ZeroPolicy(), Baseline("pid", GAINS), cfg, 0.3)}
     results, _ = evaluate(env_flight, cfg, controllers, episodes=3, seed=5)
     assert results[0]["total_error_m"] == results[1]["total_error_m"]
 
@@ -183,3 +184,46 @@ def test_a_residual_run_starts_at_the_baseline_resumes_exactly_and_evaluates(dat
     assert code == 0 and "ddpg:full" in capsys.readouterr().out
     assert main(["export", str(full), "--onnx", str(tmp_path / "a.onnx")]) == 0
     assert "residual policy" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_residual_run_on_the_tracker_starts_at_it_resumes_exactly_and_evaluates(dataset, tmp_path, cache,
+                                                                                   monkeypatch, capsys):
+    from flightrl.agents.tracker import KalmanTracker, TrackerGains, TrackerModel
+    from flightrl.cli import main
+    from flightrl.dataset.load import open_flight
+    from flightrl.train import tracker_tuning
+    from flightrl.train.config import resolve
+    from flightrl.train.evaluate import eval_env_config, evaluate
+
+    monkeypatch.setattr(tracker_tuning, "tracker_search", lambda: TINY_SEARCH)
+
+    def config(out, **kw):
+        return small_config(dataset, out, residual="kalman", learning_starts=120, **kw)
+
+    full = tmp_path / "full"
+    result = train(config(full), progress=False)
+    saved = json.loads((full / "pid.json").read_text())
+    assert saved["controller"] == "kalman" and [p.name for p in cache.rglob("kalman-*.json")]
+    flight = open_flight(dataset)
+    val = eval_env_config(flight, resolve(config(full), flight).env)
+    tracker = KalmanTracker(TrackerGains.from_dict(saved["gains"]), TrackerModel.for_env(val), 2)
+    base_score = evaluate(flight, val, {"kalman": tracker}, episodes=2, seed=config(full).eval_seed)[0][0]
+    first = next(r for r in read_metrics(full) if r["eval_total_error_m"])
+    assert int(first["env_step"]) == 0 and float(first["eval_total_error_m"]) == pytest.approx(base_score["total_error_m"])
+    assert result.best_eval["total_error_m"] <= base_score["total_error_m"]
+
+    class Killed(Exception):
+        pass
+
+    def kill(state):
+        if state["env_step"] >= 200:
+            raise Killed
+
+    out = tmp_path / "killed"
+    with pytest.raises(Killed):
+        train(config(out), progress=False, callback=kill)
+    train(config(out), resume=True, progress=False)  # the tracker's filter and drift observer are in the snapshot
+    assert same_weights(actor_weights(out), actor_weights(full))
+    code = main(["eval", "--policy", str(full), "--dataset", str(dataset), "--episodes", "2", "--episode-steps", "20"])
+    assert code == 0 and "ddpg:full" in capsys.readouterr().out

@@ -1,165 +1,146 @@
-"""The one-target tracker on constructed box sequences, and the detection statistics."""
+"""The model-based tracker (flightrl.agents.tracker) and its search (flightrl.train.tracker_tuning).
+
+The detection back on the ground is exactly the projected point; the Kalman filter learns a constant velocity
+and coasts through misses; a population of trackers flies as the same trackers one by one; the search never
+returns worse than the hand-set numbers, is cached, and `flightrl eval --controller kalman` flies it."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
 
-from flightrl.dataset import schema
-from flightrl.ingest.detect import TargetTracker, detection_stats
-from flightrl.ingest.detect.stats import run_lengths
-from flightrl.ingest.detect.tracker import target_rows, track_boxes
-from flightrl.ingest.records import Box
+from flightrl.agents.tracker import KalmanTracker, TrackerGains, TrackerModel, detected_ground_point
+from flightrl.cli import main
+from flightrl.env.config import EnvConfig
+from flightrl.env.detection import target_in_image
+from flightrl.env.geometry import gimbal_pose
+from flightrl.env.observation import observation
+from flightrl.train import tracker_tuning as tt
+from flightrl.train.evaluate import eval_env_config, rollout, summarize
+from flightrl.train.tuning import TuningConfig
 
-SIZE = (960, 480)
-
-
-def moving_target(n: int, *, start=(200.0, 240.0), velocity=(6.0, 1.5), size=(60.0, 50.0), cls="pad"):
-    return [
-        Box(start[0] + velocity[0] * i, start[1] + velocity[1] * i, *size, confidence=0.8, class_id=cls)
-        for i in range(n)
-    ]
+TINY = TuningConfig(episodes=2, episode_steps=60, budget=32, population=8)
 
 
-def test_keeps_identity_across_a_gap_of_ten_missed_frames():
-    truth = moving_target(40)
-    # A decoy elsewhere all along; the target itself is missed on frames 15..24.
-    decoy = [Box(800.0, 100.0, 60.0, 50.0, confidence=0.7, class_id="pad")] * 40
-    frames = [[t, d] if not 15 <= i < 25 else [d] for i, (t, d) in enumerate(zip(truth, decoy, strict=True))]
-    out = track_boxes(frames, SIZE, TargetTracker(max_missed=30))
-    assert all(out[i] is None for i in range(15, 25))  # None while lost, never the decoy
-    assert all(out[i] == truth[i] for i in [*range(15), *range(25, 40)])
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from tests.factory import make_dataset
+
+    return make_dataset(tmp_path_factory.mktemp("tracker") / "ds", fps=15)
 
 
-def test_a_gap_longer_than_max_missed_acquires_a_new_target():
-    truth = moving_target(30)
-    other = Box(800.0, 100.0, 60.0, 50.0, confidence=0.9, class_id="pad")
-    frames = [[t] for t in truth[:10]] + [[] for _ in range(6)] + [[other]] * 5
-    out = track_boxes(frames, SIZE, TargetTracker(max_missed=5))
-    assert out[:10] == truth[:10] and out[10:16] == [None] * 6
-    assert out[16:] == [other] * 5  # the old target is gone: the next box starts a new one
-    # With a longer tolerance the same far-away box is not taken for the old target.
-    out = track_boxes(frames, SIZE, TargetTracker(max_missed=30))
-    assert out[16:] == [None] * 5
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    return tmp_path / "cache"
 
 
-def test_smaller_more_confident_distractor_does_not_steal_the_identity():
-    truth = moving_target(30)
-    frames = []
-    for i, t in enumerate(truth):
-        boxes = [t]
-        if i >= 5:  # a smaller, more confident box appears close by, then crosses the target
-            boxes.insert(
-                0, Box(t.cx + 80 - 8 * (i - 5), t.cy + 10, 35.0, 30.0, confidence=0.99, class_id="pad")
-            )
-        frames.append(boxes)
-    out = track_boxes(frames, SIZE)
-    assert out == truth
+def env_config(dataset, **overrides) -> EnvConfig:
+    from flightrl.dataset.load import open_flight
+
+    return eval_env_config(open_flight(dataset), EnvConfig(), **{"path": "circle", "wind": "continuous", **overrides})
 
 
-def test_prediction_beats_a_same_size_box_at_the_old_position():
-    # The target moves fast; a same-size decoy sits where the target was 3 frames ago.
-    truth = moving_target(20, velocity=(25.0, 0.0))
-    frames = [[t] for t in truth[:8]]
-    for t in truth[8:]:
-        frames.append([Box(truth[5].cx, truth[5].cy, t.w, t.h, confidence=0.95, class_id="pad"), t])
-    assert track_boxes(frames, SIZE) == truth
+def obs_of(tx, ty, cam, yaw, pitch, m: TrackerModel, visible=1.0) -> np.ndarray:
+    """The observation a camera at ``cam`` (x, y) with this pose has of the ground point (tx, ty), no noise."""
+    pose = gimbal_pose(yaw, pitch)
+    u, v, _, _, _, _ = target_in_image(tx, ty, cam[:, 0], cam[:, 1], m.altitude_m, pose, 0.5, m.f_px, m.width,
+                                       m.height)
+    zero = np.zeros_like(yaw)
+    return observation(2 * u / m.width - 1, 2 * v / m.height - 1, zero + 0.1, zero + 0.1, zero + visible, yaw, pitch,
+                       zero, zero, zero, zero, pitch_limits_deg=m.pitch_limits_deg, max_rate_dps=m.max_rate_dps)
 
 
-def test_target_class_is_chosen_over_a_more_confident_other_class():
-    person = moving_target(10, start=(500.0, 200.0), cls="person")
-    pad = moving_target(10, cls="pad")
-    frames = [[Box(p.cx, p.cy, p.w, p.h, 0.95, p.class_id), q] for p, q in zip(person, pad, strict=True)]
-    assert track_boxes(frames, SIZE, TargetTracker(target_class="pad")) == pad
-    assert track_boxes(frames, SIZE, TargetTracker()) == [
-        Box(p.cx, p.cy, p.w, p.h, 0.95, "person") for p in person
-    ]
-    # Without any box of the class, nothing is tracked.
-    assert track_boxes([[b] for b in person], SIZE, TargetTracker(target_class="pad")) == [None] * 10
+def test_the_detection_back_on_the_ground_is_the_target(dataset):
+    m = TrackerModel.for_env(env_config(dataset))
+    rng = np.random.default_rng(0)
+    n = 50
+    yaw, pitch = rng.uniform(-170, 170, n), rng.uniform(-80, -35, n)
+    cam = rng.uniform(-0.3, 0.3, (n, 2))
+    # points near where the camera looks, so that they are in the image
+    reach = m.altitude_m / np.tan(np.radians(-pitch))
+    tx = cam[:, 0] + reach * np.sin(np.radians(yaw)) + rng.uniform(-0.5, 0.5, n)
+    ty = cam[:, 1] + reach * np.cos(np.radians(yaw)) + rng.uniform(-0.5, 0.5, n)
+    ground, (yaw_seen, pitch_seen) = detected_ground_point(obs_of(tx, ty, cam, yaw, pitch, m), cam, m)
+    assert np.allclose(ground, np.c_[tx, ty], atol=2e-3)  # float32 observation: mm on the ground
+    assert np.allclose(yaw_seen, yaw, atol=1e-3) and np.allclose(pitch_seen, pitch, atol=1e-3)
 
 
-def test_a_one_frame_false_detection_at_the_start_is_replaced():
-    truth = moving_target(20)
-    ghost = Box(850.0, 60.0, 30.0, 30.0, confidence=0.3, class_id="pad")
-    frames = [[ghost]] + [[t] for t in truth[1:]]
-    out = track_boxes(frames, SIZE)
-    assert out[0] == ghost  # online, the first frame cannot know better
-    assert out[1:] == truth[1:]  # but the unconfirmed pick gives way at its first miss
-    # Once confirmed, the identity holds: the same far box later is not taken.
-    frames = [[t] for t in truth[:10]] + [[ghost]] * 5
-    assert track_boxes(frames, SIZE)[10:] == [None] * 5
+def test_the_filter_learns_a_constant_velocity_and_coasts_through_misses(dataset):
+    m = TrackerModel.for_env(env_config(dataset, wind="none"))
+    tracker = KalmanTracker(TrackerGains(accel_noise=0.1, detection_noise_m=0.03), m, 1)
+    z = np.zeros((1, 2))
+    for k in range(200):  # a target at 0.8 m/s east, 0.3 m/s north, seen without noise
+        tracker._filter(z + np.array([[0.8, 0.3]]) * k * m.dt, np.array([True]))
+    assert np.allclose(tracker.vel, [[0.8, 0.3]], atol=1e-3)
+    before = tracker.pos.copy()
+    tracker._filter(z, np.array([False]))  # missed: the filter only predicts (the held detection is ignored)
+    assert np.allclose(tracker.pos, before + tracker.vel * m.dt)
 
 
-def test_reset_starts_a_new_episode():
-    tracker = TargetTracker()
-    first, second = moving_target(5), moving_target(5, start=(800.0, 100.0), size=(20.0, 20.0))
-    assert [tracker.update([b], SIZE) for b in first] == first
-    assert tracker.update([second[0]], SIZE) is None  # far away and much smaller: not the target
-    tracker.reset()
-    assert [tracker.update([b], SIZE) for b in second] == second
+def test_a_population_flies_as_its_members_one_by_one(dataset):
+    cfg = env_config(dataset, episode_steps=80)
+    m = TrackerModel.for_env(cfg)
+    members = [TrackerGains(), TrackerGains(accel_noise=2.0, detection_noise_m=0.1, aim_gain=0.8)]
+    together = rollout(dataset, cfg, KalmanTracker(members, m, 2), episodes=2, seed=7)
+    for i, gains in enumerate(members):
+        alone = rollout(dataset, cfg, KalmanTracker(gains, m, 2), episodes=2, seed=7)
+        assert np.allclose(together.aim_error_m[i], alone.aim_error_m[i])
+    assert not np.allclose(together.aim_error_m[0], together.aim_error_m[1])
 
 
-def test_target_rows_follow_the_schema():
-    rows = target_rows([Box(480.0, 120.0, 96.0, 48.0, 0.7), None], SIZE)
-    assert rows.shape == (2, len(schema.TARGET_NAMES))
-    np.testing.assert_allclose(rows[0, [schema.TX, schema.TY, schema.TW, schema.TH]], [0.5, 0.25, 0.1, 0.1])
-    assert rows[0, schema.TCONF] == pytest.approx(0.7) and rows[0, schema.TVIS] == 1
-    assert not rows[1].any()
+def test_a_saved_tracker_continues_exactly(dataset):
+    cfg = env_config(dataset, episode_steps=60)
+    m = TrackerModel.for_env(cfg)
+    from flightrl.env.vector_env import GimbalTrackVectorEnv
+
+    envs = GimbalTrackVectorEnv(3, dataset, config=cfg)
+    obs, _ = envs.reset(seed=3)
+    tracker = KalmanTracker(TrackerGains(), m, 3)
+    for _ in range(20):
+        obs, *_ = envs.step(tracker.act(obs))
+    copy = KalmanTracker(TrackerGains(), m, 3)
+    copy.load_state_dict(tracker.state_dict())
+    for _ in range(10):
+        a = tracker.act(obs)
+        assert np.array_equal(a, copy.act(obs))
+        obs, *_ = envs.step(a)
 
 
-# --- detection statistics ------------------------------------------------------------------------
+def test_the_search_is_never_worse_than_the_hand_set_numbers_and_is_cached(dataset, cache):
+    cfg = env_config(dataset, path="square")
+    first, path, cached = tt.tuned_tracker(dataset, cfg, TINY)
+    assert not cached and path.is_file() and path.name.startswith("kalman-")
+    assert first.total_error_m <= first.untuned_error_m and first.evaluations == 33
+    again, _, cached = tt.tuned_tracker(dataset, cfg, TINY)
+    assert cached and again.gains == first.gains
+    from flightrl.dataset.load import open_flight
+    from flightrl.train.tuning import cache_path
+
+    assert cache_path(open_flight(dataset), cfg, TINY) != path  # the PID's search of the same conditions: its own file
 
 
-def synthetic_target(n=4000, sigma=0.004, seed=0):
-    rng = np.random.default_rng(seed)
-    t = np.arange(n)
-    target = np.zeros((n, 6))
-    target[:, schema.TX] = 0.5 + 0.3 * np.sin(t / 80) + rng.normal(0, sigma, n)
-    target[:, schema.TY] = 0.5 + 0.2 * np.cos(t / 60) + rng.normal(0, sigma, n)
-    target[:, schema.TW] = rng.normal(0.1, 0.01, n)
-    target[:, schema.TH] = rng.normal(0.2, 0.02, n)
-    target[:, schema.TCONF] = rng.uniform(0.5, 0.9, n)
-    target[:, schema.TVIS] = 1
-    return target
+def test_eval_flies_the_tuned_tracker_beside_the_baselines(dataset, cache, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(tt, "TRACKER_BUDGET", 16)
+    monkeypatch.setattr(tt, "tracker_search", lambda: TuningConfig(episodes=2, episode_steps=60, budget=16,
+                                                                   population=8))
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--controller", "ibvs", "--controller", "kalman", "--dataset", str(dataset), "--path",
+                 "circle", "--episodes", "3", "--json", str(out)]) == 0
+    rows = {row["controller"]: row for row in json.loads(out.read_text())}
+    assert rows["kalman"]["total_error_m"] < rows["ibvs"]["total_error_m"]
+    assert "kalman gains tuned" in capsys.readouterr().out
 
 
-def hide(target, frames):
-    target[frames] = 0
-    return target
+def test_the_tracker_beats_a_blind_one_under_wind(dataset):
+    """Its drift observer is worth something: the same tracker told there is no jitter to read does worse."""
+    import dataclasses
 
-
-def test_stats_measure_jitter_sizes_and_confidence():
-    target = synthetic_target(sigma=0.004)
-    stats = detection_stats(target)
-    assert stats.frames == stats.visible_frames == 4000 and stats.miss_rate == 0
-    assert stats.center_jitter == pytest.approx(0.004, rel=0.1)  # motion removed, noise kept
-    assert stats.box_width_mean == pytest.approx(0.1, abs=0.002)
-    assert stats.box_width_std == pytest.approx(0.01, rel=0.1)
-    assert stats.box_height_std == pytest.approx(0.02, rel=0.1)
-    assert stats.confidence_mean == pytest.approx(0.7, abs=0.01)
-    assert stats.confidence_std == pytest.approx(0.4 / np.sqrt(12), rel=0.1)
-    assert detection_stats(synthetic_target(sigma=0.0)).center_jitter < 1e-4  # smooth motion only
-
-
-def test_stats_count_misses_and_runs_per_episode():
-    target = hide(synthetic_target(n=100), [*range(10, 13), 40, *range(95, 100)])
-    stats = detection_stats(target)
-    assert stats.visible_frames == 91 and stats.miss_rate == pytest.approx(0.09)
-    assert stats.mean_miss_run == pytest.approx((3 + 1 + 5) / 3)
-    # The same misses split by an episode boundary at frame 11: the first run is two runs.
-    split = detection_stats(target, episode_bounds=[(0, 11), (11, 100)])
-    assert split.mean_miss_run == pytest.approx((1 + 2 + 1 + 5) / 4)
-    # Invisible frames never enter the box statistics.
-    assert stats.box_width_mean == pytest.approx(target[target[:, schema.TVIS] > 0, schema.TW].mean())
-
-
-def test_stats_of_no_detections():
-    stats = detection_stats(np.zeros((50, 6)))
-    assert stats.miss_rate == 1 and stats.visible_frames == 0 and stats.mean_miss_run == 50
-    assert stats.center_jitter == 0 and stats.box_width_mean == 0
-    assert detection_stats(np.zeros((0, 6))).frames == 0
-
-
-def test_run_lengths():
-    assert run_lengths(np.array([1, 1, 0, 1, 0, 0, 0, 1, 1, 1], bool)).tolist() == [2, 1, 3]
-    assert run_lengths(np.zeros(4, bool)).tolist() == []
+    cfg = env_config(dataset, wind="mixed")
+    m = TrackerModel.for_env(cfg)
+    blind = dataclasses.replace(m, drift=dataclasses.replace(m.drift, jitter_gain=0.0))
+    seeing = summarize(rollout(dataset, cfg, KalmanTracker(TrackerGains(), m, 4), episodes=4, seed=0))
+    not_seeing = summarize(rollout(dataset, cfg, KalmanTracker(TrackerGains(), blind, 4), episodes=4, seed=0))
+    assert seeing["total_error_m"] < 0.95 * not_seeing["total_error_m"]

@@ -28,10 +28,11 @@ from flightrl.errors import ConfigError
 class FullStateOracle:
     """Batched actions in [−1, 1]² from the attached vector env's true state (`attach` before `act`)."""
 
-    source = {"privileged": "true state"}
-
-    def __init__(self):
-        self.envs = None
+    def __init__(self, knows_drift: bool = True):
+        self.envs, self.knows_drift = None, bool(knows_drift)
+        """False: the oracle takes the camera to be at its hover point (what a controller without a drift
+        estimate assumes): the share of the bound the drift is worth (`tools/bench_bounds.py`)."""
+        self.source = {"privileged": "true state" if knows_drift else "true state but the drift"}
 
     def attach(self, envs) -> None:
         """Read ``envs`` (a `GimbalTrackVectorEnv`) from now on; `flightrl.train.evaluate.rollout` calls it."""
@@ -49,7 +50,7 @@ class FullStateOracle:
         t_next = s.t + 1
         target = world.world.step_inputs(world.keys, world.plan, t_next)
         force = expected_force(world, t_next)
-        cam = predicted_drift(s, p, force)
+        cam = predicted_drift(s, p, force) if self.knows_drift else (s.dx * 0.0, s.dy * 0.0, p.altitude + s.dz * 0.0)
         yaw_goal, pitch_goal = look_at(np.stack(cam, -1), np.stack([target.target_x, target.target_y], -1))
         pitch_goal = np.clip(pitch_goal, p.pitch_min, p.pitch_max)
         if p.camera_disturbance:  # the recording's shake: assume it persists for one step

@@ -46,7 +46,8 @@ def _onboard_notes(run_dir) -> None:
     if cfg.get("residual", "none") != "none":
         print(f"note: this is a residual policy: onboard, command = clip({cfg['residual']}(obs) + "
               f"{cfg['residual_scale']} x action, -1, 1), the {cfg['residual']} gains in {names.pid_path(run_dir)} "
-              "(flightrl.agents.pid.PIDController runs them)")
+              f"({'flightrl.agents.tracker.KalmanTracker' if cfg['residual'] == 'kalman' else 'flightrl.agents.pid.PIDController'}"
+              " runs them)")
     memory, drift = cfg.get("policy_memory", False), cfg.get("policy_drift", False)
     if memory or drift:
         env = cfg["env"]

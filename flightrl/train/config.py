@@ -27,7 +27,7 @@ from flightrl.train.run_dir import CONFIG_FILE
 from flightrl.train.tuning import TuningConfig
 
 CONTROLLERS = ("ddpg", "pid", "pid-ff")
-RESIDUAL_BASES = ("none", "pid", "pid-ff")
+RESIDUAL_BASES = ("none", "pid", "pid-ff", "kalman")
 CONFIG_VERSION = 2
 """1: the DDPG config held the loop's settings too (``"ddpg"``); 2: ``"agent"`` plus the loop's at the top."""
 
@@ -84,7 +84,7 @@ class TrainConfig:
     """envs stepped together; each vector step makes utd_ratio updates"""
     residual: str = field(default="none", metadata={"choices": RESIDUAL_BASES})
     """learn a correction on top of a tuned baseline (residual RL, `flightrl.train.residual`): the gimbal gets the
-    baseline's command plus --residual-scale × the actor's. pid / pid-ff: the baseline flightrl eval
+    baseline's command plus --residual-scale × the actor's. pid / pid-ff / kalman: the baseline flightrl eval
     --controller compares against (tuned once on the training conditions, cached, saved as RUN_DIR/pid.json)"""
     residual_scale: float = field(default=0.3, metadata={"range": "(0, 2]"})
     """with --residual: how far the actor may move the baseline's command (a share of the gimbal's maximum rate)"""

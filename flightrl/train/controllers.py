@@ -103,18 +103,25 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
         from flightrl.train.residual import ResidualController
 
         # a correction on top of the baseline the run was trained with (its pid.json), on this env's time step
-        return ResidualController(policy, _saved_gains(run_dir, cfg["residual"]), env_config.dt, cfg["residual_scale"])
+        return ResidualController(policy, _saved_base(run_dir, cfg["residual"]), env_config, cfg["residual_scale"])
     raise CheckpointError(f"config.json names controller {kind!r}", where=names.config_path(run_dir),
                           fix="expected 'ddpg', 'pid' or 'pid-ff': pass a `flightrl train` run folder")
 
 
 def _saved_gains(run_dir: Path, kind: str) -> PIDGains:
-    """The tuned gains of a PID run, or the base of a residual run (``RUN_DIR/pid.json``)."""
+    """The tuned gains of a PID run (``RUN_DIR/pid.json``)."""
+    return _saved_base(run_dir, kind).gains
+
+
+def _saved_base(run_dir: Path, kind: str):
+    """The base of a residual run, or a PID run's own gains, from ``RUN_DIR/pid.json``."""
+    from flightrl.train.residual import Baseline
+
     path = names.pid_path(run_dir)
     if not path.is_file():
         raise CheckpointError("the run has no pid.json (its tuned gains)", where=run_dir,
                               fix=f"run `flightrl train --controller {kind}` (or the --residual run) again")
-    return PIDGains.from_dict(json.loads(path.read_text())["gains"])
+    return Baseline.from_saved(kind, json.loads(path.read_text()))
 
 
 def make_controller(kind: str, env_config: EnvConfig, num_envs: int, *, gains=None) -> Controller:

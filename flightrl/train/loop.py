@@ -139,7 +139,8 @@ class Window:
 
 def offline_buffer(flight, cfg: TrainConfig, obs_dim: int, base=None):
     """The recorded flight as one replay stream (with the observation change when ``obs_delta``); with a
-    residual ``base`` (PIDGains), its actions are the residuals on top of that base (`residual_actions`)."""
+    residual ``base`` (a `flightrl.train.residual.Baseline`), its actions are the residuals on top of that base
+    (`residual_actions`)."""
     from flightrl.agents.buffers import ReplayBuffer
     from flightrl.env.policy_input import recorded_inputs
     from flightrl.env.transitions import transitions_from_dataset
@@ -153,7 +154,7 @@ def offline_buffer(flight, cfg: TrainConfig, obs_dim: int, base=None):
     if base is not None:
         from flightrl.train.residual import residual_actions
 
-        action = residual_actions(obs, action, tr["episode"], base, cfg.env.dt, cfg.residual_scale)
+        action = residual_actions(obs, action, tr["episode"], base.controller(cfg.env, 1), cfg.residual_scale)
     episode_end = np.r_[tr["episode"][1:] != tr["episode"][:-1], True]
     # Transitions of an episode are consecutive: the observation before obs[i] is obs[i − 1].
     obs, next_obs = recorded_inputs(obs, next_obs, np.r_[True, episode_end[:-1]], cfg.obs_delta, cfg.input_memory(),
@@ -237,7 +238,6 @@ class TrainingRun:
 
     def __init__(self, cfg: TrainConfig, flight, *, resume: bool, progress: bool, callback=None):
         from flightrl.agents.buffers import MixedSampler
-        from flightrl.agents.pid import PIDController
         from flightrl.agents.registry import make_agent
         from flightrl.env.observation import OBS_NAMES
         from flightrl.env.policy_input import PolicyInput, policy_input_dim
@@ -252,11 +252,10 @@ class TrainingRun:
         self.obs_dim = policy_input_dim(len(OBS_NAMES), cfg.obs_delta, cfg.policy_memory, cfg.policy_drift)
         self.agent = make_agent(cfg.algo, self.obs_dim, 2, cfg.agent)
         # --residual: the envs take the actor's correction on top of the tuned baseline (`flightrl.train.residual`)
-        self.base = None if cfg.residual == "none" else residual.base_gains(cfg, flight, self.run_dir, resume)
+        self.base = None if cfg.residual == "none" else residual.base_of(cfg, flight, self.run_dir, resume)
         self.envs = None if self.offline_only else GimbalTrackVectorEnv(self.n, flight, config=cfg.env)
         if self.base is not None:
-            self.envs = residual.ResidualVectorEnv(self.envs, PIDController(self.base, cfg.env.dt, self.n),
-                                                   cfg.residual_scale)
+            self.envs = residual.ResidualVectorEnv(self.envs, self.base.controller(cfg.env, self.n), cfg.residual_scale)
         self.history = PolicyInput(cfg.obs_delta, cfg.input_memory(), cfg.input_drift())
         self.val_config = eval_env_config(flight, cfg.env)
         self.total_vsteps = math.ceil(cfg.steps / self.n)
@@ -382,7 +381,7 @@ class TrainingRun:
         if self.base is not None:
             from flightrl.train.residual import ResidualController
 
-            controller = ResidualController(controller, self.base, self.cfg.env.dt, self.cfg.residual_scale)
+            controller = ResidualController(controller, self.base, self.val_config, self.cfg.residual_scale)
         results, _ = evaluate(self.flight, self.val_config, {"ddpg": controller}, episodes=self.cfg.eval_episodes,
                               seed=self.cfg.eval_seed)
         return results[0]

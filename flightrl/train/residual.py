@@ -1,4 +1,5 @@
-"""Residual RL (issue 16): a learned correction on top of the tuned PID or PID + feed-forward.
+"""Residual RL (issue 16): a learned correction on top of a tuned classical controller: the PID, PID +
+feed-forward, or the model-based tracker (``kalman``, `flightrl.agents.tracker`).
 
 The gimbal is driven by ``clip(base(obs) + scale · a, −1, 1)``: ``base`` is the tuned classical
 controller, ``a ∈ [−1, 1]²`` the actor's action and ``scale`` (``--residual-scale``) how far the actor
@@ -13,17 +14,39 @@ Nothing in the agent, the buffers or the loop knows about it:
 - `residual_actions` turns a recording's actions into the residuals that would have produced them, so the
   recorded flight still seeds the buffer.
 
-The base's gains are the ones ``flightrl eval --controller pid|pid-ff`` compares against (the same search on
-the same training conditions, from the same cache), saved as ``RUN_DIR/pid.json`` with the run.
+The base (`Baseline`: its kind and tuned numbers) is the one ``flightrl eval --controller pid|pid-ff|kalman``
+compares against (the same search on the same training conditions, from the same cache), saved as
+``RUN_DIR/pid.json`` with the run (for ``kalman``, the tracker's numbers).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from flightrl.agents.pid import PIDController, PIDGains
+from flightrl.agents.tracker import KalmanTracker, TrackerGains, TrackerModel
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """A residual run's base: ``kind`` (pid, pid-ff or kalman) and its tuned ``gains``."""
+
+    kind: str
+    gains: PIDGains | TrackerGains
+
+    def controller(self, env_config, num_envs: int):
+        """The base as a batched controller of ``num_envs`` envs flying ``env_config``."""
+        if self.kind == "kalman":
+            return KalmanTracker(self.gains, TrackerModel.for_env(env_config), num_envs)
+        return PIDController(self.gains, env_config.dt, num_envs)
+
+    @classmethod
+    def from_saved(cls, kind: str, data: dict[str, Any]) -> Baseline:
+        """The base of a run's ``pid.json``."""
+        return cls(kind, TrackerGains.from_dict(data["gains"]) if kind == "kalman" else PIDGains.from_dict(data["gains"]))
 
 
 def combine(base_action: np.ndarray, residual: np.ndarray, scale: float) -> np.ndarray:
@@ -33,13 +56,13 @@ def combine(base_action: np.ndarray, residual: np.ndarray, scale: float) -> np.n
 
 
 class ResidualVectorEnv:
-    """A vector env whose actions are residuals on top of ``base`` (a batched PID over the same envs).
+    """A vector env whose actions are residuals on top of ``base`` (a batched base controller over the same envs).
 
     Reset, step, spaces and ``state_dict`` as the wrapped env's; the base's memory (integral, filters)
     is reset with each ended episode and saved in ``state_dict`` for an exact resume.
     """
 
-    def __init__(self, envs, base: PIDController, scale: float):
+    def __init__(self, envs, base, scale: float):
         if base.num_envs != envs.num_envs:
             raise ValueError(f"a base controller of {base.num_envs} envs for {envs.num_envs}")
         self.envs, self.base, self.scale = envs, base, float(scale)
@@ -72,13 +95,13 @@ class ResidualVectorEnv:
 
 class ResidualController:
     """A controller (`flightrl.train.controllers.Controller`) that adds ``policy``'s scaled action to the
-    baseline's. Like the policy it wraps, it takes any number of envs: the base PID is made for the
-    batch it first sees after a full reset."""
+    base's. Like the policy it wraps, it takes any number of envs: the base (``base``, a `Baseline`, flying
+    ``env_config``) is made for the batch it first sees after a full reset."""
 
-    def __init__(self, policy, gains: PIDGains, dt: float, scale: float):
-        self.policy, self.gains, self.dt, self.scale = policy, gains, float(dt), float(scale)
+    def __init__(self, policy, base: Baseline, env_config, scale: float):
+        self.policy, self.baseline, self.env_config, self.scale = policy, base, env_config, float(scale)
         self.source = dict(getattr(policy, "source", {}))
-        self.base: PIDController | None = None
+        self.base = None
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         self.policy.reset(mask)
@@ -90,7 +113,7 @@ class ResidualController:
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.atleast_2d(obs)
         if self.base is None or self.base.num_envs != len(obs):
-            self.base = PIDController(self.gains, self.dt, len(obs))
+            self.base = self.baseline.controller(self.env_config, len(obs))
         return combine(self.base.act(obs), self.policy.act(obs), self.scale)
 
 
@@ -105,11 +128,9 @@ def start_at_the_base(agent) -> None:
             actor.mu.bias.zero_()
 
 
-def residual_actions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, gains: PIDGains, dt: float,
-                     scale: float) -> np.ndarray:
-    """The residuals (clipped to [−1, 1]) that, added to the base run over each recorded episode in order,
-    give the recorded ``actions`` (as far as the clip allows)."""
-    base = PIDController(gains, dt, 1)
+def residual_actions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, base, scale: float) -> np.ndarray:
+    """The residuals (clipped to [−1, 1]) that, added to ``base`` (a one-env controller) run over each recorded
+    episode in order, give the recorded ``actions`` (as far as the clip allows)."""
     out = np.empty((len(obs), 2), np.float32)
     for i in range(len(obs)):
         if i == 0 or episode[i] != episode[i - 1]:
@@ -118,17 +139,26 @@ def residual_actions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, 
     return np.clip(out, -1.0, 1.0)
 
 
-def base_gains(cfg, flight, run_dir, resume: bool) -> PIDGains:
-    """The base controller's gains for a ``--residual`` run: the run's own ``pid.json`` when it resumes,
-    else the tuned baseline (cached, as ``flightrl eval --controller`` uses it), saved as ``pid.json``."""
+def base_of(cfg, flight, run_dir, resume: bool) -> Baseline:
+    """The base of a ``--residual`` run: the run's own ``pid.json`` when it resumes, else the tuned baseline
+    (cached, as ``flightrl eval --controller`` uses it), saved as ``pid.json``."""
+    import json
+
+    from flightrl.fileio import write_json_atomic
     from flightrl.train import run_dir as names
-    from flightrl.train.tuning import load_tuning, save_tuning, tuned_gains
+    from flightrl.train.tuning import save_tuning, tuned_gains
 
     path = names.pid_path(run_dir)
     if resume and path.is_file():
-        return load_tuning(path).gains
-    result, cache, cached = tuned_gains(flight, cfg.env, cfg.tuning, feedforward=cfg.residual == "pid-ff")
+        return Baseline.from_saved(cfg.residual, json.loads(path.read_text()))
+    if cfg.residual == "kalman":
+        from flightrl.train.tracker_tuning import tracker_search, tuned_tracker
+
+        result, cache, cached = tuned_tracker(flight, cfg.env)
+        write_json_atomic(path, {**result.to_dict(), "env": cfg.env.to_dict(), "tuning": tracker_search().to_dict()})
+    else:
+        result, cache, cached = tuned_gains(flight, cfg.env, cfg.tuning, feedforward=cfg.residual == "pid-ff")
+        save_tuning(path, result, cfg.env, cfg.tuning)
     print(f"residual base {cfg.residual}: gains {'from the cache' if cached else 'tuned'} ({cache}): "
           f"{result.summary()}")
-    save_tuning(path, result, cfg.env, cfg.tuning)
-    return result.gains
+    return Baseline(cfg.residual, result.gains)

@@ -1,0 +1,91 @@
+"""How low the error can go, and what gets a controller there: the tuned baselines beside the full-state oracle.
+
+    python tools/bench_bounds.py --dataset DS --wind continuous --wind mixed --episodes 10 [--policy RUN ...]
+
+On the same test seeds as `flightrl eval` (seed 0…, one full lap per episode), every path and wind asked for:
+
+- ``pid-ff``: the tuned PID + feed-forward (`flightrl eval --controller pid-ff`, from the cache; tuned under the
+  first ``--wind``, as eval tunes it), the baseline;
+- ``kalman``: the model-based tracker (`flightrl.agents.tracker`, tuned and cached the same way);
+- ``kalman, no drift``: the same tracker with its drift observer switched off (jitter gain 0: it takes the
+  camera to sit at its hover point): what estimating the drift is worth;
+- ``oracle``: the full-state oracle (`flightrl.agents.oracle`): only the wind's next draw is unknown to it;
+- ``oracle, no drift``: the same, but taking the camera to sit at its hover point;
+- every ``--policy RUN`` (a `flightrl train` run folder), as `flightrl eval` loads it.
+
+Printed: total error per episode (m, mean ± 95% CI) and its ratio to ``pid-ff`` (issue 16's target: ≤ 0.8).
+``--json FILE`` writes `flightrl eval --json`'s rows (for `tools/paired.py`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flightrl.agents.oracle import FullStateOracle  # noqa: E402
+from flightrl.agents.pid import PIDController  # noqa: E402
+from flightrl.agents.tracker import KalmanTracker, TrackerModel  # noqa: E402
+from flightrl.dataset.load import open_flight  # noqa: E402
+from flightrl.env.config import make_config  # noqa: E402
+from flightrl.train.config import training_env  # noqa: E402
+from flightrl.train.controllers import load_run_controller  # noqa: E402
+from flightrl.train.evaluate import eval_env_config, evaluate  # noqa: E402
+from flightrl.train.tracker_tuning import tuned_tracker  # noqa: E402
+from flightrl.train.tuning import baseline_search, tuned_gains  # noqa: E402
+
+
+def controllers(flight, train_env, env_config, episodes: int, policies: list[str]) -> dict:
+    tuning, _ = baseline_search("pid-ff")
+    pid_ff = tuned_gains(flight, train_env, tuning, feedforward=True)[0].gains
+    tracker = tuned_tracker(flight, train_env)[0].gains
+    model = TrackerModel.for_env(env_config)
+    blind = dataclasses.replace(model, drift=dataclasses.replace(model.drift, jitter_gain=0.0))
+    out = {"pid-ff": PIDController(pid_ff, env_config.dt, episodes),
+           "kalman": KalmanTracker(tracker, model, episodes),
+           "kalman, no drift": KalmanTracker(tracker, blind, episodes),
+           "oracle": FullStateOracle(),
+           "oracle, no drift": FullStateOracle(knows_drift=False)}
+    for run in policies:
+        out[f"policy:{Path(run).name}"] = load_run_controller(run, episodes, env_config)
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--dataset", required=True)
+    p.add_argument("--wind", action="append", default=None, help="default continuous; repeat for several")
+    p.add_argument("--path", action="append", default=None, help="default square, circle, figure8")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", action="append", default=[], metavar="RUN_DIR")
+    p.add_argument("--json", metavar="FILE")
+    args = p.parse_args(argv)
+    flight = open_flight(args.dataset)
+    rows = []
+    winds = args.wind or ["continuous"]
+    # the baselines are tuned on the training conditions under the first wind, as `flightrl eval` tunes them
+    train_env = make_config(flight, dataclasses.replace(training_env(), wind=winds[0]))
+    for wind in winds:
+        for path in args.path or ["square", "circle", "figure8"]:
+            env_config = eval_env_config(flight, train_env, wind=wind, path=path)
+            results, _ = evaluate(flight, env_config, controllers(flight, train_env, env_config, args.episodes,
+                                                                  args.policy), episodes=args.episodes, seed=args.seed)
+            base = results[0]["total_error_m"]
+            print(f"\nwind {wind}, path {path}, {args.episodes} episodes from seed {args.seed}")
+            for r in results:
+                print(f"  {r['controller']:18s} {r['total_error_m']:6.1f} ± {r['total_error_m_ci95']:4.1f} m   "
+                      f"× pid-ff {r['total_error_m'] / base:.3f}")
+            rows += results
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
