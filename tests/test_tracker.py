@@ -144,3 +144,17 @@ def test_the_tracker_beats_a_blind_one_under_wind(dataset):
     seeing = summarize(rollout(dataset, cfg, KalmanTracker(TrackerGains(), m, 4), episodes=4, seed=0))
     not_seeing = summarize(rollout(dataset, cfg, KalmanTracker(TrackerGains(), blind, 4), episodes=4, seed=0))
     assert seeing["total_error_m"] < 0.95 * not_seeing["total_error_m"]
+
+
+def test_train_tunes_the_tracker_into_a_run_that_eval_flies(dataset, cache, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(tt, "tracker_search", lambda: TINY)
+    out = tmp_path / "kalman"
+    assert main(["train", "--controller", "kalman", "--dataset", str(dataset), "--out", str(out), "--no-progress"]) == 0
+    saved = json.loads((out / "pid.json").read_text())
+    assert saved["controller"] == "kalman" and saved["evaluations"] == 33
+    assert "tuned KALMAN gains" in capsys.readouterr().out
+    assert main(["eval", "--policy", str(out), "--controller", "kalman", "--dataset", str(dataset), "--episodes", "2",
+                 "--json", str(tmp_path / "e.json")]) == 0
+    rows = json.loads((tmp_path / "e.json").read_text())
+    # the run's tracker and eval's own (from the same cache) are one controller: the same error, episode for episode
+    assert rows[0]["controller"] == "kalman:kalman" and rows[0]["per_episode"] == rows[1]["per_episode"]

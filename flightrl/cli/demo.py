@@ -202,6 +202,8 @@ def run(args) -> int:
     for kind, run_dir in (("pid", pid), ("pid-ff", pid_ff)):
         if not run_dir.exists():
             controllers += ["--controller", kind]  # eval tunes its own baseline
+    # the model-based tracker (README, "How low can the error go"), tuned by eval on the same conditions
+    controllers += ["--controller", "kalman"]
     eval_json, plots = out / "eval.json", out / "plots"
     evaluation = ["eval", *controllers, "--dataset", ds, "--wind", budget.eval_wind, "--path", budget.eval_path,
                   "--episodes", str(budget.eval_episodes), "--seed", seed, "--json", str(eval_json), "--plots", str(plots)]

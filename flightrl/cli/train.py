@@ -58,7 +58,7 @@ def run(args) -> int:
     if weights is not None:
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, flight_weights=weights))
     result = train(cfg, resume=args.resume, progress=not args.no_progress)
-    if cfg.controller in ("pid", "pid-ff"):
+    if cfg.controller != "ddpg":
         print(f"tuned {cfg.controller.upper()} gains, {result.last_eval['summary']}; wrote {result.run_dir}")
         return 0
     line = f"trained {result.env_steps} env steps, {result.updates} updates in {result.wall_s:.0f} s; wrote {result.run_dir}"

@@ -26,7 +26,7 @@ from flightrl.errors import ConfigError
 from flightrl.train.run_dir import CONFIG_FILE
 from flightrl.train.tuning import TuningConfig
 
-CONTROLLERS = ("ddpg", "pid", "pid-ff")
+CONTROLLERS = ("ddpg", "pid", "pid-ff", "kalman")
 RESIDUAL_BASES = ("none", "pid", "pid-ff", "kalman")
 CONFIG_VERSION = 2
 """1: the DDPG config held the loop's settings too (``"ddpg"``); 2: ``"agent"`` plus the loop's at the top."""
@@ -60,7 +60,8 @@ class TrainConfig:
     """the run folder (must not exist unless --resume)"""
     controller: str = field(default="ddpg", metadata={"choices": CONTROLLERS})
     """ddpg: train a policy; pid: search PID gains on the same conditions (CMA-ES, --tuning-*); pid-ff: the same
-    PID plus feed-forward of the measured gimbal rate and the commanded rate (disturbance rejection)"""
+    PID plus feed-forward of the measured gimbal rate and the commanded rate (disturbance rejection); kalman: the
+    model-based tracker's 3 numbers (drift observer, Kalman filter on the target, one-step aim; 640 candidates)"""
     algo: str = field(default="ddpg", metadata={"choices": ALGOS})
     """how the policy learns: ddpg (DDPG with the TD3 options, the README's results), td3bc (TD3+BC), iql
     (Implicit Q-Learning) or calql (Cal-QL, calibrated conservative Q-learning): offline RL algorithms, for

@@ -16,7 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from flightrl.agents.pid import IBVSController, IBVSGains, PIDController, PIDGains
+from flightrl.agents.pid import IBVSController, IBVSGains, PIDController
 from flightrl.env.config import EnvConfig
 from flightrl.env.policy_input import DriftSpec, MemorySpec, PolicyInput, policy_input_dim
 from flightrl.errors import CheckpointError, ConfigError
@@ -74,7 +74,8 @@ def run_env_config(run_config: dict[str, Any]) -> EnvConfig:
 
 def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfig, *,
                         checkpoint: str = "best") -> Controller:
-    """The controller a run folder holds: a tuned PID, with or without feed-forward (pid.json), or a DDPG actor.
+    """The controller a run folder holds: a tuned PID, with or without feed-forward, or the tuned tracker
+    (pid.json), or a DDPG actor.
 
     For DDPG, ``checkpoint="best"`` takes ``RUN_DIR/best/`` (the best validation of the run), or the
     latest checkpoint when the run has none yet; ``"latest"`` the latest checkpoint. The controller's
@@ -83,8 +84,8 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
     run_dir = Path(run_dir)
     cfg = names.read_config(run_dir)
     kind = cfg.get("controller")
-    if kind in ("pid", "pid-ff"):
-        return PIDController(_saved_gains(run_dir, kind), env_config.dt, num_envs)
+    if kind in ("pid", "pid-ff", "kalman"):
+        return _saved_base(run_dir, kind).controller(env_config, num_envs)
     if kind == "ddpg":  # the actor runs in numpy (`load_saved_actor`): evaluating a run needs no torch
         from flightrl.env.observation import OBS_NAMES
         from flightrl.train.export import load_saved_actor
@@ -105,12 +106,7 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
         # a correction on top of the baseline the run was trained with (its pid.json), on this env's time step
         return ResidualController(policy, _saved_base(run_dir, cfg["residual"]), env_config, cfg["residual_scale"])
     raise CheckpointError(f"config.json names controller {kind!r}", where=names.config_path(run_dir),
-                          fix="expected 'ddpg', 'pid' or 'pid-ff': pass a `flightrl train` run folder")
-
-
-def _saved_gains(run_dir: Path, kind: str) -> PIDGains:
-    """The tuned gains of a PID run (``RUN_DIR/pid.json``)."""
-    return _saved_base(run_dir, kind).gains
+                          fix="expected 'ddpg', 'pid', 'pid-ff' or 'kalman': pass a `flightrl train` run folder")
 
 
 def _saved_base(run_dir: Path, kind: str):

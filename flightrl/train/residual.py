@@ -144,7 +144,6 @@ def base_of(cfg, flight, run_dir, resume: bool) -> Baseline:
     (cached, as ``flightrl eval --controller`` uses it), saved as ``pid.json``."""
     import json
 
-    from flightrl.fileio import write_json_atomic
     from flightrl.train import run_dir as names
     from flightrl.train.tuning import save_tuning, tuned_gains
 
@@ -152,10 +151,10 @@ def base_of(cfg, flight, run_dir, resume: bool) -> Baseline:
     if resume and path.is_file():
         return Baseline.from_saved(cfg.residual, json.loads(path.read_text()))
     if cfg.residual == "kalman":
-        from flightrl.train.tracker_tuning import tracker_search, tuned_tracker
+        from flightrl.train.tracker_tuning import save_tracker, tracker_search, tuned_tracker
 
         result, cache, cached = tuned_tracker(flight, cfg.env)
-        write_json_atomic(path, {**result.to_dict(), "env": cfg.env.to_dict(), "tuning": tracker_search().to_dict()})
+        save_tracker(path, result, cfg.env, tracker_search())
     else:
         result, cache, cached = tuned_gains(flight, cfg.env, cfg.tuning, feedforward=cfg.residual == "pid-ff")
         save_tuning(path, result, cfg.env, cfg.tuning)

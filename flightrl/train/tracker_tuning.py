@@ -131,6 +131,12 @@ def tuned_tracker(flight, env_config: EnvConfig, tuning: TuningConfig | None = N
         except (ValueError, KeyError, TypeError):
             pass  # a damaged cache entry: tune again
     result = tune_tracker(flight, env_config, tuning, progress=progress)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(path, {**result.to_dict(), "env": env_config.to_dict(), "tuning": tuning.to_dict()})
+    save_tracker(path, result, env_config, tuning)
     return result, path, False
+
+
+def save_tracker(path: str | os.PathLike, result: TrackerTuning, env_config: EnvConfig, tuning: TuningConfig) -> Path:
+    """Write the tuned numbers with the conditions and the search record (a cache entry, or a run's ``pid.json``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_json_atomic(path, {**result.to_dict(), "env": env_config.to_dict(), "tuning": tuning.to_dict()})

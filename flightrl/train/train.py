@@ -85,7 +85,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, call
     flight = open_flight(cfg.dataset)
     cfg = resolve(cfg, flight)
     resume = prepare_run_dir(cfg, resume)  # False for a run killed before its first checkpoint: it starts afresh
-    if cfg.controller in ("pid", "pid-ff"):
+    if cfg.controller != "ddpg":  # a classical controller: its search, no training
         return _tune(cfg, flight, progress)
     import torch
 
@@ -145,24 +145,30 @@ def _finish(run, env_steps: int) -> TrainResult:
 
 
 def _tune(cfg: TrainConfig, flight, progress: bool) -> TrainResult:
-    """``--controller pid|pid-ff``: the gain search of `flightrl.train.tuning` on the training conditions, its
-    result and budget in ``RUN_DIR/pid.json``."""
+    """``--controller pid|pid-ff|kalman``: the search of `flightrl.train.tuning` (the tracker's:
+    `flightrl.train.tracker_tuning`) on the training conditions, its result and budget in ``RUN_DIR/pid.json``."""
+    from flightrl.train import tracker_tuning
     from flightrl.train.tuning import save_tuning, tuned_gains
 
-    feedforward = cfg.controller == "pid-ff"
+    feedforward, kalman = cfg.controller == "pid-ff", cfg.controller == "kalman"
+    tuning = tracker_tuning.tracker_search() if kalman else cfg.tuning
     start = time.perf_counter()
-    bar = progress_bar(progress, cfg.tuning.planned_evaluations(feedforward), f"tune {cfg.controller.upper()}")
+    bar = progress_bar(progress, tuning.planned_evaluations(feedforward), f"tune {cfg.controller.upper()}")
 
     def report(done, total, best):
         bar.update(done - bar.n)
         bar.set_postfix(best_total_error_m=f"{best:.1f}")
 
     # the cache `flightrl eval --controller` shares: a search already run (PID+FF's PID stage too) is not run again
-    result, cache, cached = tuned_gains(flight, cfg.env, cfg.tuning, feedforward=feedforward, progress=report)
+    if kalman:
+        result, cache, cached = tracker_tuning.tuned_tracker(flight, cfg.env, tuning, progress=report)
+    else:
+        result, cache, cached = tuned_gains(flight, cfg.env, cfg.tuning, feedforward=feedforward, progress=report)
     bar.close()
     if cached:
         print(f"{cfg.controller}: the search of these conditions was done before; its result is taken from {cache}")
-    save_tuning(names.pid_path(cfg.out), result, cfg.env, cfg.tuning)
+    save = tracker_tuning.save_tracker if kalman else save_tuning
+    save(names.pid_path(cfg.out), result, cfg.env, tuning)
     return TrainResult(Path(cfg.out), 0, result.evaluations, time.perf_counter() - start,
                        {"total_error_m": result.total_error_m, "untuned_error_m": result.untuned_error_m,
                         "gains": result.gains.to_dict(), "summary": result.summary()})
