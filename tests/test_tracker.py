@@ -158,3 +158,12 @@ def test_train_tunes_the_tracker_into_a_run_that_eval_flies(dataset, cache, tmp_
     rows = json.loads((tmp_path / "e.json").read_text())
     # the run's tracker and eval's own (from the same cache) are one controller: the same error, episode for episode
     assert rows[0]["controller"] == "kalman:kalman" and rows[0]["per_episode"] == rows[1]["per_episode"]
+
+
+def test_export_says_a_tuned_run_has_no_actor(dataset, cache, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(tt, "tracker_search", lambda: TINY)
+    out = tmp_path / "kalman"
+    assert main(["train", "--controller", "kalman", "--dataset", str(dataset), "--out", str(out), "--no-progress"]) == 0
+    assert main(["export", str(out), "--onnx", str(tmp_path / "a.onnx")]) == 2
+    said = capsys.readouterr().err
+    assert "tuned kalman run" in said and "KalmanTracker" in said and not (tmp_path / "a.onnx").exists()

@@ -23,6 +23,7 @@ def run(args) -> int:
     from flightrl.train.checkpoint import load_policy
     from flightrl.train.export import export_numpy, export_onnx, onnx_max_error
 
+    _refuse_a_classical_run(args.run_dir)
     policy = load_policy(args.run_dir, args.checkpoint)
     agent = policy.agent
     onnx_path = export_onnx(agent, args.onnx)
@@ -33,6 +34,21 @@ def run(args) -> int:
         print(f"wrote {export_numpy(agent, args.npz)}")
     _onboard_notes(args.run_dir)
     return 0
+
+
+def _refuse_a_classical_run(run_dir) -> None:
+    """A tuned PID or tracker run has no actor: say so, and what runs it onboard, instead of "no checkpoint"."""
+    from flightrl.errors import CheckpointError
+    from flightrl.train import run_dir as names
+
+    if not names.config_path(run_dir).is_file():
+        return
+    kind = names.read_config(run_dir).get("controller", "ddpg")
+    if kind != "ddpg":
+        runner = "flightrl.agents.tracker.KalmanTracker" if kind == "kalman" else "flightrl.agents.pid.PIDController"
+        raise CheckpointError(f"this is a tuned {kind} run: it holds gains ({names.pid_path(run_dir)}), not a learned "
+                              "actor, so there is nothing to export as ONNX", where=run_dir,
+                              fix=f"onboard, run {runner} with those gains; export a `flightrl train` DDPG run instead")
 
 
 def _onboard_notes(run_dir) -> None:
