@@ -167,3 +167,21 @@ def test_export_says_a_tuned_run_has_no_actor(dataset, cache, tmp_path, monkeypa
     assert main(["export", str(out), "--onnx", str(tmp_path / "a.onnx")]) == 2
     said = capsys.readouterr().err
     assert "tuned kalman run" in said and "KalmanTracker" in said and not (tmp_path / "a.onnx").exists()
+
+
+def test_attached_each_env_flies_with_its_own_flights_altitude_and_camera(dataset):
+    """A fleet's envs fly at different altitudes: the same image offset is twice as far on the ground from twice
+    as high, and the attached tracker aims accordingly (`envs.params` holds each env's flight's numbers)."""
+    from types import SimpleNamespace
+
+    m = TrackerModel.for_env(env_config(dataset))
+    obs = np.zeros((2, 11), np.float32)
+    obs[:, 0], obs[:, 4], obs[:, 6] = 0.5, 1.0, 0.0  # a target right of centre, seen, mid pitch
+    cam = np.zeros((2, 2))
+    low, high = (detected_ground_point(obs, cam, m.flying(SimpleNamespace(altitude=a, f_px=m.f_px)))[0]
+                 for a in (np.array([6.0, 6.0]), np.array([12.0, 12.0])))
+    assert np.allclose(high, 2 * low)
+    tracker = KalmanTracker(TrackerGains(), m, 2)
+    tracker.attach(SimpleNamespace(params=SimpleNamespace(altitude=np.array([6.0, 12.0]), f_px=np.full(2, m.f_px))))
+    tracker.act(obs)
+    assert np.allclose(tracker.pos[1], 2 * tracker.pos[0])  # each env's filter started where its own flight sees it

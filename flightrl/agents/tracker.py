@@ -17,12 +17,14 @@ What a control engineer builds from the observation and a model of the aircraft,
 
 Its three numbers are searched by CMA-ES on the tuning seeds (`flightrl.train.tracker_tuning`), as the
 PID's gains are. It reads the env's model (altitude, camera, gimbal, position hold): on a real aircraft
-those come from telemetry, the spec sheet or identification, as PID+FF's servo lag does. One flight's
-model: on a dataset of many flights it flies every episode with the first flight's altitude and camera.
+those come from telemetry, the spec sheet or identification, as PID+FF's servo lag does. The
+model comes from the env config (one flight); attached to a vector env (`attach`, as `flightrl eval` does), each
+env flies with its own flight's altitude and focal length, what that flight's telemetry and camera say.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -70,6 +72,11 @@ class TrackerModel:
     servo_alpha: float
     drift: DriftSpec
 
+    def flying(self, params) -> TrackerModel:
+        """This model with the altitude and focal length of each env's flight (a vector env's SimParams: floats,
+        or (N,) arrays on a dataset of many flights)."""
+        return dataclasses.replace(self, altitude_m=params.altitude, f_px=params.f_px)
+
     @classmethod
     def for_env(cls, c) -> TrackerModel:
         return cls(dt=float(c.dt), width=int(c.width), height=int(c.height),
@@ -107,6 +114,7 @@ class KalmanTracker:
         if per_env and len(gains) != num_envs:
             raise ValueError(f"{len(gains)} gain sets for {num_envs} envs")
         self.gains, self.model, self.num_envs = gains, model, num_envs
+        self.envs = None
 
         def array(name: str) -> np.ndarray:
             return np.asarray([getattr(g, name) for g in gains] if per_env else getattr(gains, name), np.float64)
@@ -118,6 +126,11 @@ class KalmanTracker:
         self.r = array("detection_noise_m") ** 2
         self.aim_gain = array("aim_gain")
         self.reset()
+
+    def attach(self, envs) -> None:
+        """Fly each env of ``envs`` (a `GimbalTrackVectorEnv`) with its own flight's altitude and focal length (its
+        per-env parameters, never its state): `flightrl.train.evaluate.rollout` and the tuning call it."""
+        self.envs = envs
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         n = self.num_envs
@@ -132,7 +145,7 @@ class KalmanTracker:
         self.drift[mask] = 0.0
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        m, dt = self.model, self.model.dt
+        m, dt = self.model if self.envs is None else self.model.flying(self.envs.params), self.model.dt
         obs = np.atleast_2d(obs)
         self.drift = drift_update(self.drift, obs, m.drift)
         cam_xy = self.drift[:, [2, 4]]

@@ -66,6 +66,8 @@ class ResidualVectorEnv:
         if base.num_envs != envs.num_envs:
             raise ValueError(f"a base controller of {base.num_envs} envs for {envs.num_envs}")
         self.envs, self.base, self.scale = envs, base, float(scale)
+        if hasattr(base, "attach"):  # the tracker flies each env with its flight's altitude and camera
+            base.attach(envs)
         self.num_envs = envs.num_envs
         self.single_observation_space, self.single_action_space = envs.single_observation_space, envs.single_action_space
         self.observation_space, self.action_space = envs.observation_space, envs.action_space
@@ -101,7 +103,11 @@ class ResidualController:
     def __init__(self, policy, base: Baseline, env_config, scale: float):
         self.policy, self.baseline, self.env_config, self.scale = policy, base, env_config, float(scale)
         self.source = dict(getattr(policy, "source", {}))
-        self.base = None
+        self.base, self.envs = None, None
+
+    def attach(self, envs) -> None:
+        """Passed on to the base (`flightrl.agents.tracker.KalmanTracker.attach`); rollout calls it."""
+        self.envs = envs
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         self.policy.reset(mask)
@@ -114,6 +120,8 @@ class ResidualController:
         obs = np.atleast_2d(obs)
         if self.base is None or self.base.num_envs != len(obs):
             self.base = self.baseline.controller(self.env_config, len(obs))
+            if self.envs is not None and hasattr(self.base, "attach"):
+                self.base.attach(self.envs)
         return combine(self.base.act(obs), self.policy.act(obs), self.scale)
 
 

@@ -201,6 +201,8 @@ class PopulationScorer:
             self._envs[n] = GimbalTrackVectorEnv(n, self.flight, config=self.cfg)
         envs = self._envs[n]
         controller = self.controller_for([g for g in candidates for _ in range(episodes)], self.cfg)
+        if hasattr(controller, "attach"):  # the tracker: each env's flight's altitude and camera
+            controller.attach(envs)
         obs, _ = envs.reset(seed=[self.tuning.seed + j % episodes for j in range(n)])
         total = np.zeros(n)
         for _ in range(self.cfg.episode_steps):  # nothing ends early: every env ends at the last step
