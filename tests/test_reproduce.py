@@ -78,25 +78,28 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 def test_every_table_and_plot_is_written(smoke):
     for stem, _, _, numbers in rp.table_specs():
         rows = read_csv(smoke / "tables" / f"{stem}.csv")
-        assert [r["controller"] for r in rows] == ["PID", "PID+FF"] + [f"RLc {n}" for n in numbers]
+        assert [r["controller"] for r in rows] == ["PID", "PID+FF", "Kalman tracker"] + [f"RLc {n}" for n in numbers]
         assert all(float(r["total_error_m"]) > 0 for r in rows)
         for r in rows:  # the table's total is its X plus its Y, as in the paper
             assert float(r["total_error_m"]) == pytest.approx(float(r["x_total_error_m"]) + float(r["y_total_error_m"]))
         md = (smoke / "tables" / f"{stem}.md").read_text()
         assert md.count("\n| PID ") == 1 and md.count("\n| PID+FF ") == 1 and md.count("\n| RLc ") == len(numbers)
+        assert md.count("\n| Kalman tracker ") == 1
         png = smoke / "plots" / f"{stem}_response.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for wind in rp.INTERFERENCES:
         assert (smoke / "plots" / f"pid_vs_best_rl_{wind}_response.png").read_bytes()[:4] == b"\x89PNG"
     for wind, path in rp.GENERALISATION:
         rows = read_csv(smoke / "tables" / f"generalisation_{wind}_{path}.csv")
-        assert len(rows) == 14 and all(r["paper_total_error"] == "" for r in rows)  # no paper numbers there
+        assert len(rows) == 15 and all(r["paper_total_error"] == "" for r in rows)  # no paper numbers there
     summary = json.loads((smoke / "summary.json").read_text())
-    assert summary["failed"] == {} and len(summary["finished"]) == 14
+    assert summary["failed"] == {} and len(summary["finished"]) == 15
     assert set(summary["outcome"]) == set(rp.INTERFERENCES)
     for o in summary["outcome"].values():  # every RL model is also measured against the strongest classical one
         assert o["best_rl_over_pid_ff"] == pytest.approx(o["best_rl_total_error_m"] / o["pid_ff_total_error_m"])
+        assert o["best_rl_over_kalman"] == pytest.approx(o["best_rl_total_error_m"] / o["kalman_total_error_m"])
     assert "PID+FF total (m)" in (smoke / "report.md").read_text()
+    assert "Kalman tracker total (m)" in (smoke / "report.md").read_text()
     assert (smoke / rp.TRIALS_DIR / "pid-ff" / rp.RUN_DIR / "pid.json").is_file()
 
 
@@ -114,7 +117,8 @@ def test_paper_numbers_sit_beside_ours_unchanged(smoke):
 @pytest.mark.parametrize("trial, table, wind", [("rlc02", "table7_base_continuous", "continuous"),
                                                 ("rlc11", "table13_transfer_mixed", "mixed"),
                                                 ("pid", "table6_base_single", "single"),
-                                                ("pid-ff", "table8_base_mixed", "mixed")])
+                                                ("pid-ff", "table8_base_mixed", "mixed"),
+                                                ("kalman", "table7_base_continuous", "continuous")])
 @pytest.mark.slow
 def test_a_table_row_is_reproduced_by_evaluating_the_saved_controller(smoke, trial, table, wind):
     import torch
@@ -143,7 +147,7 @@ def test_a_killed_worker_is_retried_and_the_run_completes(smoke):
     assert done["attempts"] == 2 and done["pid"] != dead_pid  # finished by a second worker
     assert done["env_steps"] == rp.BUDGETS["smoke"].train_steps
     others = [json.loads(p.read_text())["attempts"] for p in (smoke / rp.TRIALS_DIR).glob(f"*/{rp.DONE_FILE}")]
-    assert sorted(others) == [1] * 13 + [2]
+    assert sorted(others) == [1] * 14 + [2]
     rows = read_csv(smoke / "tables" / "table8_base_mixed.csv")
     assert "RLc 3" in [r["controller"] for r in rows]
 
@@ -186,6 +190,9 @@ def test_outcome_names_the_winner_per_interference():
     outcome = rp.compare_outcome(results | {"pid-ff": rows(0.5, 2.0, 4.0)})
     assert [outcome[w]["winner"] for w in rp.INTERFERENCES] == ["pid", "rl", "rl"]  # the paper's PID-vs-RL question
     assert [outcome[w]["best_rl_over_pid_ff"] for w in rp.INTERFERENCES] == [4.0, 0.5, 2.0]
+    assert "kalman_total_error_m" not in outcome["single"]
+    outcome = rp.compare_outcome(results | {"kalman": rows(1.0, 0.5, 2.0)})
+    assert [outcome[w]["best_rl_over_kalman"] for w in rp.INTERFERENCES] == [2.0, 2.0, 4.0]
 
 
 @pytest.mark.slow
@@ -196,7 +203,7 @@ def test_a_rerun_skips_finished_trials_and_redoes_an_unfinished_one(smoke, capsy
     spec = json.loads((redo / rp.SPEC_FILE).read_text())
     rc = main(["reproduce", "--dataset", spec["dataset"], "--out", str(smoke), "--budget", "smoke", "--num-cpus", "2"])
     assert rc == 0
-    assert "13 trials already done" in capsys.readouterr().out
+    assert "14 trials already done" in capsys.readouterr().out
     assert all(p.stat().st_mtime_ns == t for p, t in kept.items())  # untouched
     assert json.loads((redo / rp.DONE_FILE).read_text())["attempts"] == 2
 
@@ -222,8 +229,8 @@ def test_a_trial_that_keeps_failing_is_reported_not_dropped(smoke, tmp_path):
     assert json.loads((out / "summary.json").read_text())["failed"] == result.failed
     assert int((out / rp.TRIALS_DIR / "rlc05" / rp.ATTEMPTS_FILE).read_text()) == 2  # tried, then retried once
     rows = read_csv(out / "tables" / "table7_base_continuous.csv")
-    assert [r["controller"] for r in rows] == ["PID", "PID+FF", "RLc 1", "RLc 2", "RLc 3", "RLc 4", "RLc 6", "RLc 7",
-                                               "RLc 8"]
+    assert [r["controller"] for r in rows] == ["PID", "PID+FF", "Kalman tracker", "RLc 1", "RLc 2", "RLc 3", "RLc 4",
+                                               "RLc 6", "RLc 7", "RLc 8"]
 
 
 @pytest.mark.slow

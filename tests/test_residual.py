@@ -196,7 +196,7 @@ def test_a_residual_run_on_the_tracker_starts_at_it_resumes_exactly_and_evaluate
     from flightrl.train.config import resolve
     from flightrl.train.evaluate import eval_env_config, evaluate
 
-    monkeypatch.setattr(tracker_tuning, "tracker_search", lambda: TINY_SEARCH)
+    monkeypatch.setattr(tracker_tuning, "tracker_search", lambda tuning=None: TINY_SEARCH)
 
     def config(out, **kw):
         return small_config(dataset, out, residual="kalman", learning_starts=120, **kw)

@@ -124,8 +124,8 @@ def test_the_search_is_never_worse_than_the_hand_set_numbers_and_is_cached(datas
 
 def test_eval_flies_the_tuned_tracker_beside_the_baselines(dataset, cache, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(tt, "TRACKER_BUDGET", 16)
-    monkeypatch.setattr(tt, "tracker_search", lambda: TuningConfig(episodes=2, episode_steps=60, budget=16,
-                                                                   population=8))
+    monkeypatch.setattr(tt, "tracker_search", lambda tuning=None: TuningConfig(episodes=2, episode_steps=60, budget=16,
+                                                                               population=8))
     out = tmp_path / "eval.json"
     assert main(["eval", "--controller", "ibvs", "--controller", "kalman", "--dataset", str(dataset), "--path",
                  "circle", "--episodes", "3", "--json", str(out)]) == 0
@@ -147,7 +147,7 @@ def test_the_tracker_beats_a_blind_one_under_wind(dataset):
 
 
 def test_train_tunes_the_tracker_into_a_run_that_eval_flies(dataset, cache, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(tt, "tracker_search", lambda: TINY)
+    monkeypatch.setattr(tt, "tracker_search", lambda tuning=None: TINY)
     out = tmp_path / "kalman"
     assert main(["train", "--controller", "kalman", "--dataset", str(dataset), "--out", str(out), "--no-progress"]) == 0
     saved = json.loads((out / "pid.json").read_text())
@@ -161,7 +161,7 @@ def test_train_tunes_the_tracker_into_a_run_that_eval_flies(dataset, cache, tmp_
 
 
 def test_export_says_a_tuned_run_has_no_actor(dataset, cache, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(tt, "tracker_search", lambda: TINY)
+    monkeypatch.setattr(tt, "tracker_search", lambda tuning=None: TINY)
     out = tmp_path / "kalman"
     assert main(["train", "--controller", "kalman", "--dataset", str(dataset), "--out", str(out), "--no-progress"]) == 0
     assert main(["export", str(out), "--onnx", str(tmp_path / "a.onnx")]) == 2

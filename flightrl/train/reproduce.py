@@ -5,13 +5,14 @@ Reading order:
 1. `Budget` and `BUDGETS`: how long each trial trains and how many test episodes it runs;
 2. `matrix`: the trials. ``pid`` tunes the PID baseline (`flightrl train --controller pid`'s CMA-ES search;
    tables made before it ran the older random-refine search) and ``pid-ff`` the strongest classical
-   baseline, the same PID with feed-forward (``--controller pid-ff``; the paper had no such row); ``rlc01`` … ``rlc08`` train DDPG under no
+   baseline when it was added, the same PID with feed-forward (``--controller pid-ff``), and ``kalman`` the
+   model-based tracker (``--controller kalman``; the paper had neither row); ``rlc01`` … ``rlc08`` train DDPG under no
    wind / continuous wind × reward modes 1-4 (paper Table 5); ``rlc09`` … ``rlc12`` continue from
    the best of those (transfer learning, paper Table 10) with modes 5-7;
 3. `run_trial`: one trial, in a Ray worker: train (or tune), then evaluate the result on every test
    condition (`TESTS`, `GENERALISATION`, and `FIDELITY_TESTS` where the dataset holds its measured
    disturbance) on identical seeds, and write ``done.json`` last;
-4. `reproduce`: the driver. Stage 1 runs ``pid``, ``pid-ff`` and RLc 1-8 in parallel, `choose_transfer_bases`
+4. `reproduce`: the driver. Stage 1 runs ``pid``, ``pid-ff``, ``kalman`` and RLc 1-8 in parallel, `choose_transfer_bases`
    picks the models to transfer from, stage 2 runs RLc 9-12, then `write_tables` and `write_plots`
    turn the trials' ``results.json`` into the paper's Tables 6-8 and 11-13 (markdown, CSV, PNG) with
    the paper's numbers beside ours, and ``report.md`` says whether the paper's outcome held.
@@ -68,7 +69,9 @@ def generalisation_tests(root) -> tuple[tuple[str, str], ...]:
     from flightrl.dataset.disturbance import MODEL_FILE
 
     return GENERALISATION + (FIDELITY_TESTS if (Path(root) / MODEL_FILE).is_file() else ())
-CLASSICAL = {"pid": "PID", "pid-ff": "PID+FF"}
+CLASSICAL = {"pid": "PID", "pid-ff": "PID+FF", "kalman": "Kalman tracker"}
+MEASURED_AGAINST = ("pid-ff", "kalman")
+"""The classical controllers besides the paper's PID that every RL model is also measured against."""
 """The classical trials and their labels: the paper's baseline, and the same PID with feed-forward (the
 strongest classical baseline, issue 16: every learned model is also compared against it)."""
 TEST_SEED = 50_000
@@ -123,9 +126,9 @@ class TrialSpec:
     """One Ray task: train (or tune) one controller, then test it."""
 
     name: str
-    """folder name under OUT/trials: 'pid', 'pid-ff' or 'rlc01' … 'rlc12'"""
+    """folder name under OUT/trials: 'pid', 'pid-ff', 'kalman' or 'rlc01' … 'rlc12'"""
     controller: str
-    """'pid', 'pid-ff' or 'ddpg'"""
+    """'pid', 'pid-ff', 'kalman' or 'ddpg'"""
     wind: str = "continuous"
     """training wind"""
     reward_mode: str = "4"
@@ -145,7 +148,7 @@ def rlc_name(number: int) -> str:
 
 
 def base_matrix(budget: Budget, seed: int = 0) -> list[TrialSpec]:
-    """Stage 1: the tuned PID, the tuned PID+FF and RLc 1-8 (paper Table 5)."""
+    """Stage 1: the tuned PID, PID+FF and Kalman tracker, and RLc 1-8 (paper Table 5)."""
     trials = [TrialSpec(name, name, seed=seed) for name in CLASSICAL]
     for number in range(1, 9):
         wind, mode = paper.MODELS[number]
@@ -434,7 +437,8 @@ TABLE_COLUMNS = ("controller", "trained_wind", "reward_mode", "x_total_error_m",
 
 
 def table_rows(results, wind: str, path: str, numbers) -> list[dict[str, Any]]:
-    """PID, PID+FF, then each RLc in ``numbers`` that finished: our metrics and the paper's (their units)."""
+    """PID, PID+FF, the tracker, then each RLc in ``numbers`` that finished: our metrics and the paper's (their
+    units)."""
     rows = []
     for key, name in [(c, c) for c in CLASSICAL] + [(str(n), rlc_name(n)) for n in numbers]:
         found = find_row(results.get(name, []), wind, path)
@@ -516,7 +520,7 @@ def write_tables(results, folder: Path, budget: Budget) -> list[Path]:
 
 
 def write_plots(out: Path, results) -> list[Path]:
-    """X/Y response (episode 0, same seed for every controller) per table: PID, PID+FF and that table's RLc."""
+    """X/Y response (episode 0, same seed for every controller) per table: the classical ones and that table's RLc."""
     from flightrl.train.plots import plot_response
 
     files = []
@@ -529,7 +533,7 @@ def write_plots(out: Path, results) -> list[Path]:
         if rollouts:
             files.append(plot_response(rollouts, out / "plots" / f"{stem}_response.png",
                                        title=f"{title.split(':')[0]}: X and Y response, {wind} interference"))
-    # The headline figure per interference (README): PID against the best of all twelve RLc, two lines only.
+    # The headline figure per interference (README): the classical controllers against the best of all twelve RLc.
     for wind, o in compare_outcome(results).items():
         if o["winner"] is None:
             continue
@@ -538,15 +542,16 @@ def write_plots(out: Path, results) -> list[Path]:
         rollouts = {label: load_rollout(out / TRIALS_DIR / name / "rollouts" / f"{wind}_square.npz")
                     for label, name in trials.items()}
         files.append(plot_response(rollouts, out / "plots" / f"pid_vs_best_rl_{wind}_response.png",
-                                   title=f"PID and PID+FF against the best RL model, {wind} interference, square path"))
+                                   title=f"The classical controllers against the best RL model, {wind} interference, "
+                                         "square path"))
     return files
 
 
 def compare_outcome(results) -> dict[str, dict[str, Any]]:
     """Per interference: PID's total, the best RL model's, who won, and whether that is the paper's winner;
-    and where PID+FF ran, its total and the best RL model's ratio to it (the strongest classical baseline)."""
+    and where PID+FF and the Kalman tracker ran, their totals and the best RL model's ratio to each."""
     outcome = {}
-    pid_rows, pid_ff_rows = results.get("pid", []), results.get("pid-ff", [])
+    pid_rows = results.get("pid", [])
     totals = rlc_totals(results)
     for wind in INTERFERENCES:
         pid_row = find_row(pid_rows, wind, "square")
@@ -559,10 +564,11 @@ def compare_outcome(results) -> dict[str, dict[str, Any]]:
         outcome[wind] = {"pid_total_error_m": pid_row["total_error_m"], "best_rl": best,
                          "best_rl_total_error_m": rl[best], "winner": winner, "paper_winner": paper.OUTCOME[wind],
                          "agrees": winner == paper.OUTCOME[wind]}
-        pid_ff_row = find_row(pid_ff_rows, wind, "square")
-        if pid_ff_row is not None:
-            outcome[wind] |= {"pid_ff_total_error_m": pid_ff_row["total_error_m"],
-                              "best_rl_over_pid_ff": rl[best] / pid_ff_row["total_error_m"]}
+        for name in MEASURED_AGAINST:
+            row, key = find_row(results.get(name, []), wind, "square"), name.replace("-", "_")
+            if row is not None:
+                outcome[wind] |= {f"{key}_total_error_m": row["total_error_m"],
+                                  f"best_rl_over_{key}": rl[best] / row["total_error_m"]}
     return outcome
 
 
@@ -572,16 +578,16 @@ def write_report(out: Path, cfg: ReproduceConfig, budget: Budget, results, bases
              f"{budget.transfer_steps} more; {budget.test_episodes} test episodes per condition).", "",
              "## Outcome against the paper", "",
              "| interference | PID total (m) | best RL | best RL total (m) | winner | paper's winner | agrees "
-             "| PID+FF total (m) | best RL ÷ PID+FF |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| PID+FF total (m) | best RL ÷ PID+FF | Kalman tracker total (m) | best RL ÷ tracker |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for wind, o in outcome.items():
         if o["winner"] is None:
-            lines.append(f"| {wind} | – | – | – | – | {o['paper_winner']} | – | – | – |")
+            lines.append(f"| {wind} | – | – | – | – | {o['paper_winner']} | – | – | – | – | – |")
             continue
-        ff = (f"{o['pid_ff_total_error_m']:.1f} | {o['best_rl_over_pid_ff']:.2f}" if "pid_ff_total_error_m" in o
-              else "– | –")
+        against = " | ".join(f"{o[f'{k}_total_error_m']:.1f} | {o[f'best_rl_over_{k}']:.2f}" if f"{k}_total_error_m" in o
+                             else "– | –" for k in (name.replace("-", "_") for name in MEASURED_AGAINST))
         lines.append(f"| {wind} | {o['pid_total_error_m']:.1f} | RLc {o['best_rl']} | {o['best_rl_total_error_m']:.1f} "
-                     f"| {o['winner'].upper()} | {o['paper_winner'].upper()} | {'yes' if o['agrees'] else 'no'} | {ff} |")
+                     f"| {o['winner'].upper()} | {o['paper_winner'].upper()} | {'yes' if o['agrees'] else 'no'} | {against} |")
     lines += ["", "## Transfer learning bases", "",
               "Rule (the paper's, §4.6): within each training wind, rank RLc by the sum of their total errors over "
               "Tables 6-8; RLc 9/11 (mode 5) start from the best, RLc 10 (mode 7) / RLc 12 (mode 6) from the second "

@@ -161,8 +161,9 @@ def base_of(cfg, flight, run_dir, resume: bool) -> Baseline:
     if cfg.residual == "kalman":
         from flightrl.train.tracker_tuning import save_tracker, tracker_search, tuned_tracker
 
-        result, cache, cached = tuned_tracker(flight, cfg.env)
-        save_tracker(path, result, cfg.env, tracker_search())
+        tuning = tracker_search(cfg.tuning)
+        result, cache, cached = tuned_tracker(flight, cfg.env, tuning)
+        save_tracker(path, result, cfg.env, tuning)
     else:
         result, cache, cached = tuned_gains(flight, cfg.env, cfg.tuning, feedforward=cfg.residual == "pid-ff")
         save_tuning(path, result, cfg.env, cfg.tuning)

@@ -9,6 +9,7 @@ PID's seven: 20 generations of 32 (`TRACKER_BUDGET`).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -38,9 +39,11 @@ TRACKER_SPACE = (("accel_noise", 1e-3, 10.0, True), ("detection_noise_m", 3e-3, 
                  ("aim_gain", 0.5, 1.5, False))
 
 
-def tracker_search() -> TuningConfig:
-    """The search ``flightrl eval --controller kalman`` runs (and caches)."""
-    return TuningConfig(budget=TRACKER_BUDGET)
+def tracker_search(tuning: TuningConfig | None = None) -> TuningConfig:
+    """The tracker's search: ``tuning`` (default: the PID's defaults, what ``flightrl eval --controller kalman``
+    runs and caches) with at most `TRACKER_BUDGET` candidates."""
+    base = tuning or TuningConfig()
+    return dataclasses.replace(base, budget=min(base.budget, TRACKER_BUDGET))
 
 
 def gains_at(u: np.ndarray) -> TrackerGains:

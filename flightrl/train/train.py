@@ -151,7 +151,7 @@ def _tune(cfg: TrainConfig, flight, progress: bool) -> TrainResult:
     from flightrl.train.tuning import save_tuning, tuned_gains
 
     feedforward, kalman = cfg.controller == "pid-ff", cfg.controller == "kalman"
-    tuning = tracker_tuning.tracker_search() if kalman else cfg.tuning
+    tuning = tracker_tuning.tracker_search(cfg.tuning) if kalman else cfg.tuning
     start = time.perf_counter()
     bar = progress_bar(progress, tuning.planned_evaluations(feedforward), f"tune {cfg.controller.upper()}")
 
