@@ -13,6 +13,9 @@ On the same test seeds as `flightrl eval` (seed 0…, one full lap per episode),
 - ``oracle, no drift``: the same, but taking the camera to sit at its hover point;
 - every ``--policy RUN`` (a `flightrl train` run folder), as `flightrl eval` loads it.
 
+``--perfect-detector`` tests the same controllers (as tuned) without the detector's jitter and misses: how much
+of the gap between a controller and the oracle is the detector's.
+
 Printed: total error per episode (m, mean ± 95% CI) and its ratio to ``pid-ff`` (issue 16's target: ≤ 0.8).
 ``--json FILE`` writes `flightrl eval --json`'s rows (for `tools/paired.py`).
 """
@@ -64,6 +67,8 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--policy", action="append", default=[], metavar="RUN_DIR")
+    p.add_argument("--perfect-detector", action="store_true",
+                   help="test without the detector's noise (no jitter, no misses); the controllers stay as tuned")
     p.add_argument("--json", metavar="FILE")
     args = p.parse_args(argv)
     flight = open_flight(args.dataset)
@@ -73,7 +78,8 @@ def main(argv=None) -> int:
     train_env = make_config(flight, dataclasses.replace(training_env(), wind=winds[0]))
     for wind in winds:
         for path in args.path or ["square", "circle", "figure8"]:
-            env_config = eval_env_config(flight, train_env, wind=wind, path=path)
+            env_config = eval_env_config(flight, train_env, wind=wind, path=path,
+                                         detection_noise=not args.perfect_detector)
             results, _ = evaluate(flight, env_config, controllers(flight, train_env, env_config, args.episodes,
                                                                   args.policy), episodes=args.episodes, seed=args.seed)
             base = results[0]["total_error_m"]
