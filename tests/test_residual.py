@@ -17,7 +17,7 @@ from flightrl.train.config import TrainConfig
 from flightrl.train.residual import Baseline, ResidualController, ResidualVectorEnv, combine, residual_actions
 from flightrl.train.train import train
 from flightrl.train.tuning import TuningConfig
-from tests.test_train import actor_weights, read_metrics, same_weights, small_config
+from tests.test_train import actor_weights, killed_then_resumed, read_metrics, same_weights, small_config
 
 GAINS = PIDGains(kp=(3.0, 1.5), ki=(1.0, 0.5), kd=(0.02, 0.01), k_rate=(-0.8, -0.6), k_command=(0.7, 0.5),
                  servo_tau_s=0.05)
@@ -166,17 +166,8 @@ def test_a_residual_run_starts_at_the_baseline_resumes_exactly_and_evaluates(dat
     assert result.env_steps == 240
 
     # Killed between checkpoints, resumed: the same weights as the uninterrupted run (the base's memory is saved).
-    class Killed(Exception):
-        pass
-
-    def kill(state):
-        if state["env_step"] >= 200:
-            raise Killed
-
     out = tmp_path / "killed"
-    with pytest.raises(Killed):
-        train(config(out), progress=False, callback=kill)
-    train(config(out), resume=True, progress=False)
+    killed_then_resumed(config(out), "env_step", 200)
     assert same_weights(actor_weights(out), actor_weights(full))
 
     # flightrl eval flies it as baseline + correction, and export says what onboard needs beside the actor.
@@ -213,17 +204,8 @@ def test_a_residual_run_on_the_tracker_starts_at_it_resumes_exactly_and_evaluate
     assert int(first["env_step"]) == 0 and float(first["eval_total_error_m"]) == pytest.approx(base_score["total_error_m"])
     assert result.best_eval["total_error_m"] <= base_score["total_error_m"]
 
-    class Killed(Exception):
-        pass
-
-    def kill(state):
-        if state["env_step"] >= 200:
-            raise Killed
-
     out = tmp_path / "killed"
-    with pytest.raises(Killed):
-        train(config(out), progress=False, callback=kill)
-    train(config(out), resume=True, progress=False)  # the tracker's filter and drift observer are in the snapshot
+    killed_then_resumed(config(out), "env_step", 200)  # the tracker's filter and drift observer are in the snapshot
     assert same_weights(actor_weights(out), actor_weights(full))
     code = main(["eval", "--policy", str(full), "--dataset", str(dataset), "--episodes", "2", "--episode-steps", "20"])
     assert code == 0 and "ddpg:full" in capsys.readouterr().out
