@@ -96,3 +96,27 @@ def test_wind_from_the_recording_pushes_no_airframe(dataset):
     inputs = PolicyInput(False, drift=spec)
     x = inputs.start(obs)
     assert x.shape == (3, 15) and np.all(x[:, -4:] == 0.0)
+
+
+def test_bench_bounds_prints_every_controller_and_draws_them(dataset, tmp_path, capsys, monkeypatch):
+    import importlib.util
+    from pathlib import Path
+
+    from flightrl.train import tracker_tuning, tuning
+
+    tiny = tuning.TuningConfig(episodes=2, episode_steps=40, budget=16, population=8)
+    monkeypatch.setattr(tracker_tuning, "tracker_search", lambda t=None: tiny)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    spec = importlib.util.spec_from_file_location("bench_bounds", Path(__file__).parents[1] / "tools" / "bench_bounds.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    monkeypatch.setattr(bench, "tuned_tracker", lambda flight, env: tracker_tuning.tuned_tracker(flight, env, tiny))
+    monkeypatch.setattr(bench, "baseline_search", lambda kind: (tiny, True))
+    out, png = tmp_path / "bounds.json", tmp_path / "bounds.png"
+    assert bench.main(["--dataset", str(dataset), "--path", "circle", "--episodes", "2", "--json", str(out),
+                       "--plot", str(png)]) == 0
+    rows = {r["controller"]: r for r in json.loads(out.read_text())}
+    assert set(rows) == {"pid-ff", "kalman", "kalman, no drift", "oracle", "oracle, no drift"}
+    assert rows["oracle"]["total_error_m"] < rows["oracle, no drift"]["total_error_m"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "× pid-ff 1.000" in capsys.readouterr().out

@@ -17,7 +17,7 @@ On the same test seeds as `flightrl eval` (seed 0…, one full lap per episode),
 of the gap between a controller and the oracle is the detector's.
 
 Printed: total error per episode (m, mean ± 95% CI) and its ratio to ``pid-ff`` (issue 16's target: ≤ 0.8).
-``--json FILE`` writes `flightrl eval --json`'s rows (for `tools/paired.py`).
+``--json FILE`` writes `flightrl eval --json`'s rows (for `tools/paired.py`); ``--plot FILE.png`` draws them.
 """
 
 from __future__ import annotations
@@ -70,6 +70,7 @@ def main(argv=None) -> int:
     p.add_argument("--perfect-detector", action="store_true",
                    help="test without the detector's noise (no jitter, no misses); the controllers stay as tuned")
     p.add_argument("--json", metavar="FILE")
+    p.add_argument("--plot", metavar="FILE.png", help="also draw the totals as grouped bars")
     args = p.parse_args(argv)
     flight = open_flight(args.dataset)
     rows = []
@@ -90,6 +91,11 @@ def main(argv=None) -> int:
             rows += results
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
+    if args.plot:
+        from flightrl.train.plots import plot_totals
+
+        title = "how low the error can go" + (" (perfect detector)" if args.perfect_detector else "")
+        print(f"wrote {plot_totals(rows, args.plot, title=title)}")
     return 0
 
 

@@ -66,6 +66,29 @@ def plot_error_distribution(rollouts: dict[str, Rollout], path: str | Path, *, t
     return _save(fig, path, plt)
 
 
+def plot_totals(rows: list[dict], path: str | Path, *, title: str = "") -> Path:
+    """Grouped bars: each controller's mean total error per episode (± 95% CI) in each (wind, path) test, from
+    ``eval --json`` rows; one group a test, one colour a controller."""
+    plt = _pyplot()
+    tests = list(dict.fromkeys((r["wind"], r["path"]) for r in rows))
+    names = list(dict.fromkeys(r["controller"] for r in rows))
+    found = {(r["wind"], r["path"], r["controller"]): r for r in rows}
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.6 * len(tests) + 2), 4))
+    width = 0.8 / len(names)
+    for i, name in enumerate(names):
+        got = [found.get((*test, name)) for test in tests]
+        x = np.arange(len(tests)) + (i - (len(names) - 1) / 2) * width
+        ax.bar(x, [r["total_error_m"] if r else np.nan for r in got], width,
+               yerr=[r.get("total_error_m_ci95", 0.0) if r else 0.0 for r in got], capsize=2, label=name)
+    ax.set_xticks(np.arange(len(tests)), [f"{path}\n{wind}" for wind, path in tests], fontsize=8)
+    ax.set_ylabel("total error per episode (m)")
+    ax.legend(fontsize=8, ncol=min(len(names), 3))
+    ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(title or "total error per episode")
+    fig.tight_layout()
+    return _save(fig, path, plt)
+
+
 def _save(fig, path: str | Path, plt) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
