@@ -185,3 +185,19 @@ def test_attached_each_env_flies_with_its_own_flights_altitude_and_camera(datase
     tracker.attach(SimpleNamespace(params=SimpleNamespace(altitude=np.array([6.0, 12.0]), f_px=np.full(2, m.f_px))))
     tracker.act(obs)
     assert np.allclose(tracker.pos[1], 2 * tracker.pos[0])  # each env's filter started where its own flight sees it
+
+
+def test_a_tuned_tracker_run_records_its_episode_for_the_viewer(dataset, cache, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(tt, "tracker_search", lambda tuning=None: TINY)
+    out, rrd = tmp_path / "kalman", tmp_path / "episode.rrd"
+    assert main(["view", str(tmp_path / "missing")]) == 2  # nothing there yet
+    assert main(["train", "--controller", "kalman", "--dataset", str(dataset), "--out", str(out), "--no-progress"]) == 0
+    assert main(["view", str(out), "--out", str(tmp_path / "x.rrd")]) == 2
+    assert "--rerun FILE.rrd" in capsys.readouterr().err  # a tuned run without an episode says how to get one
+    import shutil
+
+    shutil.rmtree(out)
+    assert main(["train", "--controller", "kalman", "--dataset", str(dataset), "--out", str(out), "--no-progress",
+                 "--rerun", str(rrd)]) == 0
+    assert rrd.read_bytes()[:4] == b"RRF2"
+    assert main(["view", str(out), "--out", str(tmp_path / "again.rrd")]) == 0  # kept in the run: the viewer shows it

@@ -45,7 +45,8 @@ def add_arguments(p):
     add_flight_flags(p, "train on (and are validated and PID-tuned on)", "every flight of the dataset")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--rerun", metavar="FILE.rrd", default=None,
-                   help="log an evaluation episode of the trained policy to this rerun file")
+                   help="log an evaluation episode of the trained policy (or the tuned controller) to this rerun "
+                        "file; `flightrl view RUN_DIR` shows it again")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -60,6 +61,8 @@ def run(args) -> int:
     result = train(cfg, resume=args.resume, progress=not args.no_progress)
     if cfg.controller != "ddpg":
         print(f"tuned {cfg.controller.upper()} gains, {result.last_eval['summary']}; wrote {result.run_dir}")
+        if args.rerun:
+            _log_rerun(result.run_dir, cfg, args.rerun)
         return 0
     line = f"trained {result.env_steps} env steps, {result.updates} updates in {result.wall_s:.0f} s; wrote {result.run_dir}"
     if result.last_eval:
@@ -75,7 +78,8 @@ def run(args) -> int:
 
 
 def _log_rerun(run_dir, cfg, path) -> None:
-    """One square-path episode of the trained policy beside IBVS, to a rerun file (flightrl.viz)."""
+    """One square-path episode of the trained policy (or tuned controller) beside IBVS, to a rerun file
+    (flightrl.viz)."""
     try:
         from flightrl.train.episodes import log_policy_episode
     except ImportError as err:  # rerun or the viz module missing: training itself is done

@@ -256,5 +256,11 @@ def check_viewable(path: str | Path) -> str:
         return "dataset"
     if (path / EPISODES_DIR).is_dir() or (path / "checkpoints").is_dir():
         return "run"
+    config = path / "config.json"
+    if config.is_file() and (path / "pid.json").is_file():  # a tuned classical controller, no episode saved yet
+        kind = json.loads(config.read_text()).get("controller", "pid")
+        raise DatasetError(f"a tuned {kind} run with no evaluation episode saved", where=path,
+                           fix=f"tune it again with `flightrl train --controller {kind} ... --rerun FILE.rrd` (the "
+                               "episode is kept in the run), or fly it with `flightrl eval --policy RUN_DIR --plots DIR`")
     raise DatasetError("neither a dataset (meta/info.json) nor a run folder (checkpoints/, eval/episodes/)",
                        where=path, fix="pass a folder written by `flightrl ingest` or `flightrl train`")
