@@ -36,6 +36,7 @@ def config(dataset, **overrides) -> EnvConfig:
                                                                  **overrides})
 
 
+@pytest.mark.slow
 def test_without_wind_the_oracle_aims_at_the_target_itself(dataset):
     r = rollout(dataset, config(dataset, wind="none"), FullStateOracle(), episodes=3, seed=0)
     settled = np.hypot(*np.moveaxis(r.aim_error_m[:, 30:], -1, 0))  # after turning from the nominal pose
@@ -44,6 +45,7 @@ def test_without_wind_the_oracle_aims_at_the_target_itself(dataset):
     assert np.abs(windy.aim_error_m[:, 30:]).mean() > 10 * np.abs(r.aim_error_m[:, 30:]).mean()
 
 
+@pytest.mark.slow
 def test_the_oracle_beats_the_observation_controllers_on_the_same_seeds(dataset, tmp_path, capsys):
     out = tmp_path / "eval.json"
     code = main(["eval", "--controller", "ibvs", "--controller", "oracle", "--dataset", str(dataset), "--path",
@@ -98,6 +100,7 @@ def test_wind_from_the_recording_pushes_no_airframe(dataset):
     assert x.shape == (3, 15) and np.all(x[:, -4:] == 0.0)
 
 
+@pytest.mark.slow
 def test_bench_bounds_prints_every_controller_and_draws_them(dataset, tmp_path, capsys, monkeypatch):
     import importlib.util
     from pathlib import Path

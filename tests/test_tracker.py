@@ -122,6 +122,7 @@ def test_the_search_is_never_worse_than_the_hand_set_numbers_and_is_cached(datas
     assert cache_path(open_flight(dataset), cfg, TINY) != path  # the PID's search of the same conditions: its own file
 
 
+@pytest.mark.slow
 def test_eval_flies_the_tuned_tracker_beside_the_baselines(dataset, cache, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(tt, "TRACKER_BUDGET", 16)
     monkeypatch.setattr(tt, "tracker_search", lambda tuning=None: TuningConfig(episodes=2, episode_steps=60, budget=16,
@@ -134,6 +135,7 @@ def test_eval_flies_the_tuned_tracker_beside_the_baselines(dataset, cache, tmp_p
     assert "kalman gains tuned" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_the_tracker_beats_a_blind_one_under_wind(dataset):
     """Its drift observer is worth something: the same tracker told there is no jitter to read does worse."""
     import dataclasses
@@ -146,6 +148,7 @@ def test_the_tracker_beats_a_blind_one_under_wind(dataset):
     assert seeing["total_error_m"] < 0.95 * not_seeing["total_error_m"]
 
 
+@pytest.mark.slow
 def test_train_tunes_the_tracker_into_a_run_that_eval_flies(dataset, cache, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(tt, "tracker_search", lambda tuning=None: TINY)
     out = tmp_path / "kalman"
@@ -187,6 +190,7 @@ def test_attached_each_env_flies_with_its_own_flights_altitude_and_camera(datase
     assert np.allclose(tracker.pos[1], 2 * tracker.pos[0])  # each env's filter started where its own flight sees it
 
 
+@pytest.mark.slow
 def test_a_tuned_tracker_run_records_its_episode_for_the_viewer(dataset, cache, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(tt, "tracker_search", lambda tuning=None: TINY)
     out, rrd = tmp_path / "kalman", tmp_path / "episode.rrd"
