@@ -53,7 +53,8 @@ behaviour cloning) and plain DDPG."""
 
 
 def offline_run(dataset: Path, seed: int, algo: str, updates: int, work: Path,
-                env_set: dict | None = None, policy_memory: bool = False) -> tuple[Path, float, float]:
+                env_set: dict | None = None, policy_memory: bool = False, policy_drift: bool = False
+                ) -> tuple[Path, float, float]:
     """Train ``algo`` on the recording alone: (run folder, best validation error, wall s)."""
     from flightrl.agents.config import AgentConfig
     from flightrl.train.config import TrainConfig
@@ -63,7 +64,7 @@ def offline_run(dataset: Path, seed: int, algo: str, updates: int, work: Path,
     flightrl_algo, agent_changes = OFFLINE[algo]
     cfg = TrainConfig(dataset=str(dataset), out=str(out), algo=flightrl_algo, offline_only=True, steps=updates,
                       seed=seed, eval_every=1000, checkpoint_every=updates, env=bench_env(env_set),
-                      agent=AgentConfig(**agent_changes), policy_memory=policy_memory)
+                      agent=AgentConfig(**agent_changes), policy_memory=policy_memory, policy_drift=policy_drift)
     start = time.perf_counter()
     result = train(cfg, progress=False)
     return out, result.best_eval["total_error_m"], time.perf_counter() - start
@@ -72,13 +73,13 @@ def offline_run(dataset: Path, seed: int, algo: str, updates: int, work: Path,
 def finetune_arm(dataset: Path, seed: int, args: argparse.Namespace, thresholds: list[float], work: Path):
     """The offline run, then its finetuning: (offline (best, wall), (reached, best, wall))."""
     source, offline_best, offline_wall = offline_run(dataset, seed, args.offline_algo, args.offline_updates, work,
-                                                     args.env_set, args.policy_memory)
+                                                     args.env_set, args.policy_memory, args.policy_drift)
     from flightrl.agents.config import AgentConfig
 
     changes = {} if args.offline_ratio_decay_steps is None else {"offline_ratio_decay_steps": args.offline_ratio_decay_steps}
     online = steps_to_thresholds(dataset, seed, args.offline_ratio, thresholds, args.max_steps, args.eval_every, work,
                                  label="_finetune", env_set=args.env_set, algo=args.finetune_algo, finetune=True,
-                                 init=str(source), policy_memory=args.policy_memory,
+                                 init=str(source), policy_memory=args.policy_memory, policy_drift=args.policy_drift,
                                  agent=AgentConfig(critic_only_updates=args.critic_only_updates, **args.finetune_set),
                                  **changes)
     return (offline_best, offline_wall), online
@@ -116,6 +117,7 @@ def main() -> int:
     p.add_argument("--flights", default=None, metavar="A,B",
                    help="train, validate and tune the baseline on these flights of a many-flight dataset only")
     p.add_argument("--policy-memory", action="store_true", help="both arms' policies get the memory inputs")
+    p.add_argument("--policy-drift", action="store_true", help="both arms' policies get the drift inputs")
     p.add_argument("--jobs", type=int, default=1, help="runs at once, one process each (one torch thread each)")
     args = p.parse_args()
     args.env_set = field_changes(args.env_set, p)
@@ -144,7 +146,8 @@ def main() -> int:
                 futures[pool.submit(finetune_arm, dataset, seed, args, thresholds, work)] = (seed, "finetune")
             if "online only" in args.arms:
                 futures[pool.submit(steps_to_thresholds, dataset, seed, 0.0, thresholds, online_max, args.eval_every,
-                                    work, env_set=args.env_set, policy_memory=args.policy_memory)] = (seed, "online only")
+                                    work, env_set=args.env_set, policy_memory=args.policy_memory,
+                                    policy_drift=args.policy_drift)] = (seed, "online only")
         for future in concurrent.futures.as_completed(futures):
             seed, label = futures[future]
             outcome = future.result()
