@@ -54,7 +54,7 @@ def test_the_oracle_beats_the_observation_controllers_on_the_same_seeds(dataset,
     rows = {row["controller"]: row for row in json.loads(out.read_text())}
     assert rows["oracle"]["total_error_m"] < 0.8 * rows["ibvs"]["total_error_m"]
     assert rows["oracle"]["privileged"] == "true state"
-    assert "oracle" in capsys.readouterr().out
+    assert "oracle: a bound, not a controller: it reads the replay world's true state" in capsys.readouterr().out
 
 
 def test_the_oracle_needs_the_env():

@@ -26,6 +26,9 @@ def format_table(results: list[dict[str, Any]]) -> str:
         lines.append("  ".join([name.ljust(name_width), *(c.rjust(w) for c, w in zip(row, widths, strict=True))]))
     for r in {r["controller"]: r for r in results if "checkpoint" in r}.values():  # once, perceived or not
         lines.append(f"{r['controller']}: {r['checkpoint']} policy, env step {r['checkpoint_step']}")
+    for r in {r["controller"]: r for r in results if "privileged" in r}.values():
+        lines.append(f"{r['controller']}: a bound, not a controller: it reads the replay world's {r['privileged']} "
+                     "(flightrl.agents.oracle)")
     for r in results:
         if "perception_fps" in r:
             lines.append(f"{r['controller']} [{r['detection']}]: {r['perception_frames']} frames perceived in "
