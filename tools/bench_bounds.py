@@ -43,10 +43,14 @@ from flightrl.train.tracker_tuning import tuned_tracker  # noqa: E402
 from flightrl.train.tuning import baseline_search, tuned_gains  # noqa: E402
 
 
-def controllers(flight, train_env, env_config, episodes: int, policies: list[str]) -> dict:
+def tuned(flight, train_env):
+    """(PID+FF's gains, the tracker's numbers), tuned on ``train_env`` as `flightrl eval` tunes them (cached)."""
     tuning, _ = baseline_search("pid-ff")
-    pid_ff = tuned_gains(flight, train_env, tuning, feedforward=True)[0].gains
-    tracker = tuned_tracker(flight, train_env)[0].gains
+    return tuned_gains(flight, train_env, tuning, feedforward=True)[0].gains, tuned_tracker(flight, train_env)[0].gains
+
+
+def controllers(gains, env_config, episodes: int, policies: list[str]) -> dict:
+    pid_ff, tracker = gains
     model = TrackerModel.for_env(env_config)
     blind = dataclasses.replace(model, drift=dataclasses.replace(model.drift, jitter_gain=0.0))
     out = {"pid-ff": PIDController(pid_ff, env_config.dt, episodes),
@@ -77,12 +81,13 @@ def main(argv=None) -> int:
     winds = args.wind or ["continuous"]
     # the baselines are tuned on the training conditions under the first wind, as `flightrl eval` tunes them
     train_env = make_config(flight, dataclasses.replace(training_env(), wind=winds[0]))
+    gains = tuned(flight, train_env)
     for wind in winds:
         for path in args.path or ["square", "circle", "figure8"]:
             env_config = eval_env_config(flight, train_env, wind=wind, path=path,
                                          detection_noise=not args.perfect_detector)
-            results, _ = evaluate(flight, env_config, controllers(flight, train_env, env_config, args.episodes,
-                                                                  args.policy), episodes=args.episodes, seed=args.seed)
+            results, _ = evaluate(flight, env_config, controllers(gains, env_config, args.episodes, args.policy),
+                                  episodes=args.episodes, seed=args.seed)
             base = results[0]["total_error_m"]
             print(f"\nwind {wind}, path {path}, {args.episodes} episodes from seed {args.seed}")
             for r in results:

@@ -22,6 +22,7 @@ import numpy as np
 
 from flightrl.env import wind
 from flightrl.env.geometry import look_at
+from flightrl.env.gimbal import lag_inverse
 from flightrl.errors import ConfigError
 
 
@@ -64,11 +65,6 @@ class FullStateOracle:
         return np.clip(cmd / p.max_rate, -1.0, 1.0).astype(np.float32)
 
 
-def lag_inverse(rate_goal, rate, alpha: float):
-    """The command (deg/s) after which a first-order rate lag (``gimbal.gimbal_step``) turns at ``rate_goal``."""
-    return rate + (rate_goal - rate) / alpha
-
-
 def expected_force(world, t):
     """(fx, fy, fz) the oracle expects at step t: the gusts it knows of; continuous wind's draw has mean 0."""
     w = world.world
@@ -82,10 +78,7 @@ def expected_force(world, t):
 
 def predicted_drift(s, p, force):
     """The camera's position (x, y, z) after one step of the position hold under ``force``, as `sim.advance`."""
-    drift = []
-    for pos, vel, f in ((s.dx, s.vx, force[0]), (s.dy, s.vy, force[1]), (s.dz, s.vz, force[2])):
-        for _ in range(p.hover_substeps):
-            pos, vel = wind.hover_step(pos, vel, f, dt=p.hover_dt, mass=p.mass, stiffness=p.stiffness,
-                                       damping=p.damping)
-        drift.append(pos)
-    return drift[0], drift[1], p.altitude + drift[2]
+    hold = dict(substeps=p.hover_substeps, dt=p.dt, mass=p.mass, stiffness=p.stiffness, damping=p.damping)
+    x, y, z = (wind.hover_period(pos, vel, f, **hold)[0]
+               for pos, vel, f in ((s.dx, s.vx, force[0]), (s.dy, s.vy, force[1]), (s.dz, s.vz, force[2])))
+    return x, y, p.altitude + z

@@ -32,9 +32,8 @@ import numpy as np
 
 from flightrl.env import camera
 from flightrl.env.geometry import look_at
-from flightrl.env.gimbal import response_alpha
+from flightrl.env.gimbal import lag_inverse
 from flightrl.env.policy_input import DRIFT_STATE, DriftSpec, drift_update
-from flightrl.env.wind import hover_step
 
 ERR, VISIBLE, YAW, PITCH = [0, 1], 4, 5, 6
 
@@ -60,17 +59,23 @@ class TrackerGains:
 
 @dataclass(frozen=True)
 class TrackerModel:
-    """What the tracker knows of the world, from the env config: time step, camera, altitude, gimbal."""
+    """What the tracker knows of the world, from the env config: camera, altitude, pitch limits, and the drift
+    observer's model (`DriftSpec`: time step, servo, maximum rate, position hold)."""
 
-    dt: float
     width: int
     height: int
     f_px: float
     altitude_m: float
     pitch_limits_deg: tuple[float, float]
-    max_rate_dps: float
-    servo_alpha: float
     drift: DriftSpec
+
+    @property
+    def dt(self) -> float:
+        return self.drift.dt
+
+    @property
+    def max_rate_dps(self) -> float:
+        return self.drift.max_rate_dps
 
     def flying(self, params) -> TrackerModel:
         """This model with the altitude and focal length of each env's flight (a vector env's SimParams: floats,
@@ -79,10 +84,9 @@ class TrackerModel:
 
     @classmethod
     def for_env(cls, c) -> TrackerModel:
-        return cls(dt=float(c.dt), width=int(c.width), height=int(c.height),
-                   f_px=float(camera.focal_px(c.width, c.hfov_deg)), altitude_m=float(c.altitude_m),
-                   pitch_limits_deg=tuple(float(x) for x in c.pitch_limits_deg), max_rate_dps=float(c.max_rate_dps),
-                   servo_alpha=response_alpha(c.dt, c.response_tau_s), drift=DriftSpec.for_env(c))
+        return cls(width=int(c.width), height=int(c.height), f_px=float(camera.focal_px(c.width, c.hfov_deg)),
+                   altitude_m=float(c.altitude_m), pitch_limits_deg=tuple(float(x) for x in c.pitch_limits_deg),
+                   drift=DriftSpec.for_env(c))
 
 
 def detected_ground_point(obs: np.ndarray, cam_xy: np.ndarray, m: TrackerModel) -> tuple[np.ndarray, np.ndarray]:
@@ -152,16 +156,13 @@ class KalmanTracker:
         z, (yaw, pitch) = detected_ground_point(obs, cam_xy, m)
         self._filter(z, obs[:, VISIBLE] > 0.5)
         target_next = np.where(self.found[:, None], self.pos + self.vel * dt, z)
-        cam_next = np.stack([hover_step(self.drift[:, 2 + 2 * a], self.drift[:, 3 + 2 * a], 0.0, dt=dt,
-                                        mass=m.drift.mass_kg, stiffness=m.drift.stiffness,
-                                        damping=m.drift.damping)[0] for a in (0, 1)]
-                            + [np.full(len(obs), m.altitude_m)], -1)
+        cam_next = np.stack([m.drift.hold_period(self.drift[:, 2 + 2 * a], self.drift[:, 3 + 2 * a], 0.0)[0]
+                             for a in (0, 1)] + [np.full(len(obs), m.altitude_m)], -1)
         yaw_goal, pitch_goal = look_at(cam_next, target_next)
         pitch_goal = np.clip(pitch_goal, *m.pitch_limits_deg)
         turn = np.stack([(yaw_goal - yaw + 180.0) % 360.0 - 180.0, pitch_goal - pitch], -1)
         rate_goal = self.aim_gain[..., None] * turn / dt / m.max_rate_dps  # command units
-        servo = self.drift[:, :2]
-        return np.clip(servo + (rate_goal - servo) / m.servo_alpha, -1.0, 1.0).astype(np.float32)
+        return np.clip(lag_inverse(rate_goal, self.drift[:, :2], m.drift.servo_alpha), -1.0, 1.0).astype(np.float32)
 
     def _filter(self, z: np.ndarray, seen: np.ndarray) -> None:
         """One Kalman step per env: predict, then update where the target is seen (first sight: start there)."""

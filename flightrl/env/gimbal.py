@@ -19,6 +19,12 @@ def response_alpha(dt: float, tau: float) -> float:
     return 1.0 if tau <= 0 else 1.0 - math.exp(-dt / tau)
 
 
+def lag_inverse(rate_goal, rate, alpha: float):
+    """The command after which the first-order rate lag (`gimbal_step`, before its acceleration limit) turns at
+    ``rate_goal`` from ``rate`` (any unit, the command's)."""
+    return rate + (rate_goal - rate) / alpha
+
+
 def gimbal_step(yaw, pitch, yaw_rate, pitch_rate, cmd_yaw_dps, cmd_pitch_dps, jitter_yaw_dps, jitter_pitch_dps,
                 *, dt: float, alpha: float, max_rate_change: float, pitch_min: float, pitch_max: float, xp=ARRAY):
     """One control period. Angles in degrees, rates in deg/s; returns (yaw, pitch, yaw_rate, pitch_rate).

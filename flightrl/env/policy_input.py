@@ -15,6 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightrl.env.gimbal import response_alpha
+from flightrl.env.wind import hover_period
+
 # The policy's extra inputs magnify what a tracking controller needs most and the 11 observations show
 # least: the image error near the centre (0.1 m on the ground is ~0.01 of the half-image) and its change
 # per step (the target's image velocity, ~0.005 per step at 0.5 m/s). Clipped to ±1 like the rest.
@@ -115,6 +118,15 @@ class DriftSpec:
     damping: float
     substeps: int
 
+    @property
+    def servo_alpha(self) -> float:
+        return response_alpha(self.dt, self.servo_tau_s)
+
+    def hold_period(self, pos, vel, force):
+        """The position hold's drift and rate along one axis after one step under ``force`` (N)."""
+        return hover_period(pos, vel, force, substeps=self.substeps, dt=self.dt, mass=self.mass_kg,
+                            stiffness=self.stiffness, damping=self.damping)
+
     @classmethod
     def for_env(cls, env_config) -> DriftSpec:
         from flightrl.env import disturbance, wind
@@ -137,11 +149,8 @@ def drift_update(state: np.ndarray, obs: np.ndarray, spec: DriftSpec) -> np.ndar
 
     The servo model is `flightrl.env.gimbal.gimbal_step`'s, acceleration limit included (a lag alone
     misreads every large step of the command as jitter)."""
-    from flightrl.env.gimbal import response_alpha
-    from flightrl.env.wind import hover_step
-
     out = np.zeros_like(state)
-    step = np.clip(response_alpha(spec.dt, spec.servo_tau_s) * (obs[:, PREV_COMMAND] - state[:, :2]),
+    step = np.clip(spec.servo_alpha * (obs[:, PREV_COMMAND] - state[:, :2]),
                    -spec.max_rate_change, spec.max_rate_change)
     servo = state[:, :2] + step
     # at a pitch stop the motor stalls (its rate drops to 0) and the measured rate says nothing of the wind
@@ -156,11 +165,8 @@ def drift_update(state: np.ndarray, obs: np.ndarray, spec: DriftSpec) -> np.ndar
     force = (measured - servo) * (spec.max_rate_dps / spec.jitter_gain)
     force = np.where((np.abs(measured) >= 1.0) | np.c_[np.zeros_like(at_stop), at_stop], 0.0, force)
     for axis in (0, 1):
-        pos, vel = state[:, 2 + 2 * axis], state[:, 3 + 2 * axis]
-        for _ in range(spec.substeps):
-            pos, vel = hover_step(pos, vel, force[:, axis], dt=spec.dt / spec.substeps, mass=spec.mass_kg,
-                                  stiffness=spec.stiffness, damping=spec.damping)
-        out[:, 2 + 2 * axis], out[:, 3 + 2 * axis] = pos, vel
+        out[:, 2 + 2 * axis], out[:, 3 + 2 * axis] = spec.hold_period(state[:, 2 + 2 * axis], state[:, 3 + 2 * axis],
+                                                                      force[:, axis])
     return out
 
 

@@ -55,6 +55,15 @@ def hover_step(pos, vel, force, *, dt: float, mass: float, stiffness: float, dam
     return pos + vel * dt, vel
 
 
+def hover_period(pos, vel, force, *, substeps: int, dt: float, mass: float, stiffness: float, damping: float):
+    """One control period ``dt`` of the position hold along one axis, in ``substeps`` `hover_step`s: what
+    `sim.advance` does (inline there, three axes per substep: the env's hot path), for the models that predict it
+    (the drift observer, the tracker, the oracle)."""
+    for _ in range(substeps):
+        pos, vel = hover_step(pos, vel, force, dt=dt / substeps, mass=mass, stiffness=stiffness, damping=damping)
+    return pos, vel
+
+
 def continuous_force(u, force_n: float):
     """Uniform force in [−F, F] from uniforms u in [0, 1)."""
     return u * (2.0 * force_n) - force_n
