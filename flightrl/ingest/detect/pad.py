@@ -48,8 +48,9 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from flightrl.ingest.detect.pad_nested import NestedPad, nested_pads, pad_box
+from flightrl.ingest.detect.pad_nested import NestedPad, nested_pads, pad_box, painted_box
 from flightrl.ingest.detect.pad_outline import ellipse_box
+from flightrl.ingest.detect.pad_regions import region_pads
 from flightrl.ingest.detect.pad_ring import SCALES as RING_SCALES
 from flightrl.ingest.detect.pad_ring import plain_around, radial_extent, ring_diameter
 from flightrl.ingest.detect.platform import cross_score, ring_score
@@ -97,6 +98,8 @@ class PadDetectorConfig:
     """Look for ArUco / AprilTag marked pads."""
     platforms: bool = True
     """Look for plain platforms with a centre cross or ring."""
+    regions: bool = True
+    """Look for whole pads among the stable regions (``pad_regions.py``) too."""
     threads: int | None = None
     """Frames detected in parallel by ``detect``; None = the cores this process may use."""
 
@@ -178,6 +181,11 @@ class PadDetector:
 
             marks.extend(fiducial_marks(image, quads))
         found = [self._pad_box(image, mark) for mark in _distinct(marks)]
+        if cfg.regions:  # at up to twice the coarse search's resolution: small pads' rings and marks are thin
+            reduction = max(1, round(image.shape[1] / (2 * cfg.work_width)))
+            work = small if reduction == factor else cv2.resize(image, None, fx=1 / reduction, fy=1 / reduction,
+                                                                 interpolation=cv2.INTER_AREA)
+            nested += region_pads(work if reduction > 1 else image, reduction)
         found += [_nested_box(image, pad) for pad in nested]
         return _suppress_overlaps([b for b in found if b is not None and b.confidence >= cfg.conf], cfg.max_pads)
 
@@ -413,7 +421,7 @@ def _pad(x0: float, y0: float, x1: float, y1: float, confidence: float) -> Box:
 
 def _nested_box(image: np.ndarray, pad: NestedPad) -> Box | None:
     """A pad found whole (``pad_nested.py``) as a box, or None where its colours fail."""
-    found = pad_box(image, pad)
+    found = pad_box(image, pad) if pad.mark is None else painted_box(image, pad)
     if found is None:
         return None
     *corners, score = found
@@ -633,12 +641,24 @@ def _distinct(marks: list[Mark]) -> list[Mark]:
 
 
 def _suppress_overlaps(boxes: list[Box], limit: int) -> list[Box]:
-    boxes = sorted(boxes, key=lambda b: -b.confidence)
+    """The most confident of each group of overlapping boxes, at most ``limit``; a box centred in a
+    larger one first gives way to it: it is a part of that pad (a ring printed on it, its H)."""
+    boxes = sorted((b for b in boxes if not any(_centred_in(b, o) for o in boxes)), key=lambda b: -b.confidence)
     kept: list[Box] = []
     for box in boxes:
         if all(_overlap(box, k) < 0.3 for k in kept):
             kept.append(box)
     return kept[:limit]
+
+
+CENTRED = 0.15
+"""Most distance between two boxes' centres, of the larger's size, for one to be centred in the other."""
+
+
+def _centred_in(inner: Box, outer: Box) -> bool:
+    """Whether ``inner`` is smaller than ``outer`` (under half its area), inside it and centred in it."""
+    return (inner.w * inner.h < 0.5 * outer.w * outer.h and inner.w <= outer.w and inner.h <= outer.h
+            and math.hypot(inner.cx - outer.cx, inner.cy - outer.cy) <= CENTRED * max(outer.w, outer.h))
 
 
 def _overlap(a: Box, b: Box) -> float:

@@ -54,6 +54,8 @@ class NestedPad:
     hole: np.ndarray
     polarity: int
     share: float
+    mark: np.ndarray | None = None
+    """A painted helipad's H (``pad_regions.py``): the blob is its ring, ``hole`` the ring's inside."""
 
 
 def nested_pads(contours, tree, max_side: int, scale: int, polarity: int) -> list[NestedPad]:
@@ -133,6 +135,57 @@ def pad_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float, flo
     if pad.share > RING_SHARE and abs(float(ground_colour[0]) - mark_level) < 0.5 * mark_contrast:
         return None  # a ring (a ring mark, a rim) whose hole is the ground's colour
     return float(x), float(y), float(x + w), float(y + h), min(1.0, mark_contrast / 200)
+
+
+MAX_GROUND_DIFFERENCE = 25.0
+"""Most Lab distance between the ground inside a painted helipad's ring and outside it (one ground)."""
+MIN_PAINT_CONTRAST = 40.0
+"""Least Lab distance between a painted ring and the ground inside it."""
+MIN_MARK_SHARE_OF_RING = 0.4
+"""The H's lightness contrast with the ground inside, of the ring's (same sign): one paint, thinner
+strokes blurred a little more."""
+
+
+def painted_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float, float, float] | None:
+    """(x0, y0, x1, y1, contrast score) of a painted helipad: a ring and an H of one paint, straight
+    on the ground (the ground inside the ring is the ground outside it); None if the colours say
+    otherwise. The ring is the box."""
+    x, y, w, h = cv2.boundingRect(np.round(pad.outline).astype(np.int32))
+    side = max(w, h)
+    g = int(0.25 * side) + 3
+    x0, y0 = max(x - g, 0), max(y - g, 0)
+    window = image[y0 : y + h + g, x0 : x + w + g]
+    if window.ndim != 3:
+        window = cv2.cvtColor(window, cv2.COLOR_GRAY2RGB)
+    shift = np.float32([x0, y0])
+    disc, inside, mark = (_filled(window.shape[:2], c - shift) for c in (pad.outline, pad.hole, pad.mark))
+    r = max(1, int(0.02 * side + 0.5))
+    near = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    far = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * (side // 8) + 1, 2 * (side // 8) + 1))
+    # The ring and the H are strokes a few pixels wide: trimmed by a pixel, the rest by a few.
+    thin = np.ones((3, 3), np.uint8)
+    ring = cv2.erode(disc & ~inside & 1, thin) if side >= 80 else disc & ~inside & 1
+    ground_in = cv2.erode(inside, near) & ~cv2.dilate(mark, near) & 1
+    ground_out = cv2.dilate(disc, far) & ~cv2.dilate(disc, near) & 1
+    paint = cv2.erode(mark, thin) if side >= 80 else mark
+    if not (ring.any() and ground_in.any() and ground_out.any() and paint.any()):
+        return None
+    lab = cv2.cvtColor(window, cv2.COLOR_RGB2Lab).astype(np.float32)
+    ring_colour, in_colour, out_colour, paint_colour = (np.median(lab[m > 0], 0) for m in
+                                                        (ring, ground_in, ground_out, paint))
+    contrast = float(np.linalg.norm(ring_colour - in_colour))
+    ring_step, mark_step = ring_colour[0] - in_colour[0], paint_colour[0] - in_colour[0]
+    if (contrast < MIN_PAINT_CONTRAST or ring_step * mark_step <= 0
+            or abs(mark_step) < MIN_MARK_SHARE_OF_RING * abs(ring_step)
+            or np.linalg.norm(in_colour - out_colour) > MAX_GROUND_DIFFERENCE):
+        return None
+    return float(x), float(y), float(x + w), float(y + h), min(1.0, contrast / 200)
+
+
+def _filled(shape, contour: np.ndarray) -> np.ndarray:
+    mask = np.zeros(shape, np.uint8)
+    cv2.fillPoly(mask, [np.round(contour).astype(np.int32)], 1)
+    return mask
 
 
 def _regions(shape, pad: NestedPad, origin, side: int):

@@ -1,0 +1,234 @@
+"""Pads found whole from stable regions: a disc or a square of one colour with a mark centred in it.
+
+The coarse search of ``pad.py`` thresholds the frame against each pixel's neighbourhood mean. A pad
+much wider than that neighbourhood, or one barely brighter or darker than its ground, then never
+forms a blob of its own, and a plain platform's thin mark never forms an outline worth judging.
+Maximally stable extremal regions (OpenCV's MSER) do not depend on a neighbourhood: a region is a
+set of connected pixels all brighter (or all darker) than its border, whose size barely changes
+over a range of thresholds. A printed pad on the ground is such a region at any size, in the grey
+image or, for a coloured pad on ground of about its brightness, in the Lab image's a (green–red)
+or b (blue–yellow) channel. Its mark is another such region inside it.
+
+On the reduced copy of the frame the search already uses (``scale`` full-resolution pixels per
+pixel), a region is taken as a pad when:
+
+1. **its outline is a pad's**: ``MIN_SIDE`` reduced pixels or more, not a strip (minimum-area
+   rectangle's sides ≥ ``MIN_ASPECT`` of each other), convex (its filled outline ≥
+   ``MIN_SOLIDITY`` of its hull), and a disc or a square in perspective (it overlaps the ellipse
+   or the quadrilateral fitted to it by IoU ≥ ``MIN_SHAPE_FIT``: traffic islands, lawns and roofs
+   are rounded or irregular, and this is what keeps them out);
+2. **a mark is centred in it**: another region (of any channel) inside its box, ``MIN_MARK_SHARE``
+   … ``MAX_MARK_SHARE`` of its area, mostly outside the pad's own pixels, its centroid off the
+   pad's by ≤ ``MAX_OFFSET`` of √ area, not a strip (``MIN_MARK_ASPECT``) and not a solid blob
+   (pixels ≤ ``MAX_MARK_SOLIDITY`` of its hull: an H, a cross, an X, a ring, a marker's code;
+   a stone or a bush on a lawn is solid);
+3. **its colours pass** ``pad_nested.pad_box`` at full resolution: a plain body, a contrasting
+   mark, distinct from the ground.
+
+Thresholds were set on the labelled set's seed 1 (``tools/pad_testset.py --seed 1``) and on the
+pad-free real frames (karma.mp4, AU-AIR), not on seeds 0 or 2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from flightrl.ingest.detect.pad_nested import MIN_ASPECT, MIN_SOLIDITY, NestedPad, _to_full
+
+MIN_SHAPE_FIT = 0.92
+MIN_MARK_SHARE, MAX_MARK_SHARE = 0.03, 0.55
+MAX_OFFSET = 0.10
+MIN_MARK_ASPECT = 0.45
+MAX_MARK_SOLIDITY = 0.75
+DELTA = 8
+MAX_VARIATION = 0.5
+"""MSER's stability step (grey levels)."""
+MIN_SIDE = 16
+"""Smallest pad (pixels of the searched image, widest side of its box)."""
+MIN_AREA = 60
+"""Smallest region (pixels of the searched image) MSER keeps: the mark of a pad ~25 pixels across."""
+MAX_AREA_SHARE = 0.15
+"""Largest region, of the reduced image's area."""
+CHANNELS = ("gray", "a", "b")
+MAX_SIDE_SHARE = 0.5
+"""Widest pad, of the reduced image's height."""
+
+
+def region_pads(small: np.ndarray, scale: int) -> list[NestedPad]:
+    """The pads (as ``NestedPad``: outline, mark, polarity, mark share) among the stable regions of
+    ``small`` (RGB, the frame reduced by ``scale``); their colours are not checked yet."""
+    if small.ndim == 2:
+        small = cv2.cvtColor(small, cv2.COLOR_GRAY2RGB)
+    gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
+    regions, boxes = _stable_regions(gray, 1)
+    # The colour planes only matter for pads about as bright as their ground; they are searched at
+    # half the size (a quarter of the cost), their regions brought back to ``small``'s pixels.
+    half = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    lab = cv2.cvtColor(half, cv2.COLOR_RGB2Lab)
+    for plane in (lab[..., 1], lab[..., 2]):
+        found, rects = _stable_regions(plane, 2)
+        regions += found
+        boxes += rects
+    if not regions:
+        return []
+    boxes = np.asarray(boxes, np.int64)
+    areas = np.array([len(p) for p in regions], np.float64)
+    sides = boxes[:, 2:].max(1)
+    shaped = ((sides >= MIN_SIDE) & (sides <= MAX_SIDE_SHARE * gray.shape[0])
+              & (boxes[:, 2:].min(1) >= MIN_ASPECT * sides - 2))
+    found = _Regions(regions, boxes, areas)
+    pads = []
+    for k in _distinct(boxes, areas, np.flatnonzero(shaped)).tolist():
+        pads.extend(_pads_of(k, found, gray, scale))
+    return pads
+
+
+_QUAD = np.array([[0, 0], [1, 0], [0, 1], [1, 1]], np.int32)
+
+
+def _stable_regions(plane: np.ndarray, up: int) -> tuple[list[np.ndarray], list]:
+    """MSER's regions of one plane, as pixel lists ((N, 2) x, y) and boxes, in pixels ``up`` times
+    finer than the plane's (each pixel becomes up × up)."""
+    area = plane.size * up * up
+    mser = cv2.MSER_create(delta=DELTA, min_area=max(MIN_AREA // (up * up), 4),
+                           max_area=int(MAX_AREA_SHARE * area / (up * up)), max_variation=MAX_VARIATION)
+    regions, boxes = mser.detectRegions(np.ascontiguousarray(plane))
+    if up == 1:
+        return list(regions), list(boxes)
+    return ([(p[:, None, :] * up + _QUAD[None]).reshape(-1, 2) for p in regions],
+            [b * up for b in boxes])
+
+
+class _Regions:
+    """The stable regions of a frame: pixel lists, boxes, areas, and centroids (computed once, when
+    first asked for: most regions are never a mark candidate)."""
+
+    def __init__(self, pixels: list[np.ndarray], boxes: np.ndarray, areas: np.ndarray):
+        self.pixels, self.boxes, self.areas = pixels, boxes, areas
+        self._centres: dict[int, np.ndarray] = {}
+
+    def centres(self, which: np.ndarray) -> np.ndarray:
+        for j in which.tolist():
+            if j not in self._centres:
+                self._centres[j] = self.pixels[j].mean(0)
+        return np.array([self._centres[j] for j in which.tolist()]).reshape(-1, 2)
+
+
+def _distinct(boxes: np.ndarray, areas: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """One candidate of each group whose boxes agree to a couple of pixels and areas to a tenth:
+    MSER reports a stable region once per threshold it survives, nearly the same each time (a ring
+    and the disc it encloses share a box, not an area)."""
+    keys = np.column_stack([boxes[order, :2] // 2, boxes[order, 2:] // 3,
+                            np.round(np.log(areas[order]) / 0.1)]).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return order[np.sort(first)]
+
+
+def _pads_of(k: int, found: _Regions, gray: np.ndarray, scale: int) -> list[NestedPad]:
+    """Region ``k`` as a pad with a mark centred in it (module docstring, steps 1–2), and, where
+    the region is a ring, as a painted helipad (its H inside); [] if it is neither."""
+    regions, boxes, areas = found.pixels, found.boxes, found.areas
+    x, y, w, h = boxes[k].tolist()
+    pixels = regions[k]
+    mask = np.zeros((h + 2, w + 2), np.uint8)
+    mask[pixels[:, 1] - y + 1, pixels[:, 0] - x + 1] = 255
+    origin = (x - 1, y - 1)
+    outline = _largest_outline(mask, origin)
+    area = cv2.contourArea(outline)
+    hull = cv2.convexHull(outline)
+    if area <= 0 or area < MIN_SOLIDITY * cv2.contourArea(hull):
+        return []
+    _, (rw, rh), _ = cv2.minAreaRect(hull)
+    if min(rw, rh) < MIN_ASPECT * max(rw, rh) or shape_fit(outline, mask.shape, origin) < MIN_SHAPE_FIT:
+        return []
+    moments = cv2.moments(outline)
+    centre = np.array([moments["m10"], moments["m01"]]) / moments["m00"]
+    share = areas / area
+    marks = np.flatnonzero((boxes[:, 0] >= x) & (boxes[:, 1] >= y) & (boxes[:, 0] + boxes[:, 2] <= x + w)
+                           & (boxes[:, 1] + boxes[:, 3] <= y + h)
+                           & (share >= MIN_MARK_SHARE) & (share <= MAX_MARK_SHARE))
+    offset = np.hypot(*(found.centres(marks) - centre).T)
+    marks = marks[offset <= MAX_OFFSET * math.sqrt(area)]
+    level = gray[pixels[:, 1], pixels[:, 0]].mean()
+    found = []
+    for j in marks[np.argsort(-areas[marks])].tolist():  # the largest mark first: the inner ones are its parts
+        points = regions[j]
+        if j == k or (mask[points[:, 1] - y + 1, points[:, 0] - x + 1] > 0).mean() >= 0.5:
+            continue  # the pad's own pixels: a region nested in it at another threshold
+        if not _mark_shaped(points):
+            continue
+        mark = np.zeros_like(mask)
+        mark[points[:, 1] - y + 1, points[:, 0] - x + 1] = 255
+        mark_outline = _largest_outline(mark, origin)
+        polarity = 1 if level > gray[points[:, 1], points[:, 0]].mean() else -1
+        found.append(NestedPad(_to_full(outline, scale), _to_full(mark_outline, scale), polarity, float(share[j])))
+        ring = _inside_ring(mask, origin, area) if len(pixels) < RING_FILL * area else None
+        if ring is not None:
+            found.append(NestedPad(found[-1].outline, _to_full(ring, scale), polarity, float(share[j]),
+                                   mark=found[-1].hole))
+        break
+    return found
+
+
+RING_FILL = 0.6
+"""A region covering less of its filled outline than this may be a ring (a painted helipad's)."""
+MIN_RING_HOLE = 0.3
+"""Smallest inside of a ring, of its filled outline."""
+
+
+def _inside_ring(mask: np.ndarray, origin, area: float) -> np.ndarray | None:
+    """The inner outline of a ring-shaped region (its largest hole, ``MIN_RING_HOLE`` of its filled
+    area or more), None if it has none."""
+    contours, tree = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE, offset=origin)
+    holes = [c for c, link in zip(contours, tree[0], strict=True) if link[3] >= 0]
+    hole = max(holes, key=cv2.contourArea, default=None)
+    return hole if hole is not None and cv2.contourArea(hole) >= MIN_RING_HOLE * area else None
+
+
+def _mark_shaped(points: np.ndarray) -> bool:
+    """A printed mark's pixels: not a strip, not a solid blob (the hull's area counts half its
+    perimeter of pixels, which the hull of pixel centres leaves out)."""
+    _, (mw, mh), _ = cv2.minAreaRect(points)
+    if min(mw, mh) < MIN_MARK_ASPECT * max(mw, mh):
+        return False
+    hull = cv2.convexHull(points)
+    return len(points) <= MAX_MARK_SOLIDITY * (cv2.contourArea(hull) + 0.5 * cv2.arcLength(hull, True) + 1)
+
+
+def _largest_outline(mask: np.ndarray, origin) -> np.ndarray:
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=origin)
+    return max(contours, key=cv2.contourArea)
+
+
+def shape_fit(outline: np.ndarray, shape: tuple[int, int], origin) -> float:
+    """The best IoU of a filled outline with the ellipse, or the quadrilateral, fitted to it: near 1
+    for a disc or a square seen in perspective (``shape``: the window's rows and columns, ``origin``
+    its top-left corner in the outline's pixels)."""
+    shift = np.asarray(origin, np.int32)
+    filled = np.zeros(shape, np.uint8)
+    cv2.drawContours(filled, [outline - shift], -1, 1, -1)
+    best = 0.0
+    points = outline.reshape(-1, 2).astype(np.float32)
+    if len(points) >= 5:
+        (cx, cy), axes, angle = cv2.fitEllipse(points)
+        ellipse = np.zeros_like(filled)
+        cv2.ellipse(ellipse, ((cx - shift[0], cy - shift[1]), axes, angle), 1, -1)
+        best = _iou(filled, ellipse)
+    hull = cv2.convexHull(outline)
+    for tolerance in (0.02, 0.04, 0.06, 0.08, 0.1):  # the least simplification that leaves 4 corners
+        corners = cv2.approxPolyDP(hull, tolerance * cv2.arcLength(hull, True), True)
+        if len(corners) <= 4:
+            if len(corners) == 4:
+                quad = np.zeros_like(filled)
+                cv2.fillPoly(quad, [corners - shift], 1)
+                best = max(best, _iou(filled, quad))
+            break
+    return best
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum()) / max(float((a | b).sum()), 1.0)
+
