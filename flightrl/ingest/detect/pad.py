@@ -641,14 +641,22 @@ def _distinct(marks: list[Mark]) -> list[Mark]:
 
 
 def _suppress_overlaps(boxes: list[Box], limit: int) -> list[Box]:
-    """The most confident of each group of overlapping boxes, at most ``limit``; a box centred in a
-    larger one first gives way to it: it is a part of that pad (a ring printed on it, its H)."""
-    boxes = sorted((b for b in boxes if not any(_centred_in(b, o) for o in boxes)), key=lambda b: -b.confidence)
-    kept: list[Box] = []
-    for box in boxes:
+    """The most confident of each group of overlapping boxes, at most ``limit``. A box centred in a
+    larger one that is kept gives way to it whatever its confidence: it is a part of that pad (a
+    ring printed on it, its H)."""
+    outer = _most_confident([b for b in boxes if not any(_centred_in(b, o) for o in boxes)])
+    inner = [b for b in boxes if not any(_centred_in(b, o) for o in outer) and b not in outer]
+    return sorted(_most_confident(outer + inner, first=len(outer)), key=lambda b: -b.confidence)[:limit]
+
+
+def _most_confident(boxes: list[Box], first: int = 0) -> list[Box]:
+    """Greedy suppression: each box, most confident first, unless it overlaps one already taken; the
+    ``first`` boxes are taken as they are."""
+    kept = boxes[:first]
+    for box in sorted(boxes[first:], key=lambda b: -b.confidence):
         if all(_overlap(box, k) < 0.3 for k in kept):
             kept.append(box)
-    return kept[:limit]
+    return kept
 
 
 CENTRED = 0.15

@@ -56,6 +56,9 @@ class NestedPad:
     share: float
     mark: np.ndarray | None = None
     """A painted helipad's H (``pad_regions.py``): the blob is its ring, ``hole`` the ring's inside."""
+    shaped_mark: bool = False
+    """The hole is a mark's own region, checked not solid (``pad_regions.py``): it cannot be the
+    ground seen through a ring, and ``pad_box`` skips its ring test."""
 
 
 def nested_pads(contours, tree, max_side: int, scale: int, polarity: int) -> list[NestedPad]:
@@ -132,7 +135,8 @@ def pad_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float, flo
         return None
     if float(np.linalg.norm(pad_colour - ground_colour)) < MIN_GROUND_CONTRAST:
         return None
-    if pad.share > RING_SHARE and abs(float(ground_colour[0]) - mark_level) < 0.5 * mark_contrast:
+    if (not pad.shaped_mark and pad.share > RING_SHARE
+            and abs(float(ground_colour[0]) - mark_level) < 0.5 * mark_contrast):
         return None  # a ring (a ring mark, a rim) whose hole is the ground's colour
     return float(x), float(y), float(x + w), float(y + h), min(1.0, mark_contrast / 200)
 

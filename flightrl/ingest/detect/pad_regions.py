@@ -15,8 +15,8 @@ pixel), a region is taken as a pad when:
 1. **its outline is a pad's**: ``MIN_SIDE`` reduced pixels or more, not a strip (minimum-area
    rectangle's sides ≥ ``MIN_ASPECT`` of each other), convex (its filled outline ≥
    ``MIN_SOLIDITY`` of its hull), and a disc or a square in perspective (it overlaps the ellipse
-   or the quadrilateral fitted to it by IoU ≥ ``MIN_SHAPE_FIT``: traffic islands, lawns and roofs
-   are rounded or irregular, and this is what keeps them out);
+   or the quadrilateral fitted to it by IoU ≥ ``MIN_SHAPE_FIT``: most traffic islands, lawns and
+   roofs are irregular; a compact rounded one passes, and is told by its mark);
 2. **a mark is centred in it**: another region (of any channel) inside its box, ``MIN_MARK_SHARE``
    … ``MAX_MARK_SHARE`` of its area, mostly outside the pad's own pixels, its centroid off the
    pad's by ≤ ``MAX_OFFSET`` of √ area, not a strip (``MIN_MARK_ASPECT``) and not a solid blob
@@ -44,6 +44,7 @@ MAX_OFFSET = 0.10
 MIN_MARK_ASPECT = 0.45
 MAX_MARK_SOLIDITY = 0.75
 DELTA = 8
+COLOUR_DELTA = 4
 MAX_VARIATION = 0.5
 """MSER's stability step (grey levels)."""
 MIN_SIDE = 16
@@ -69,7 +70,7 @@ def region_pads(small: np.ndarray, scale: int) -> list[NestedPad]:
     half = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA)
     lab = cv2.cvtColor(half, cv2.COLOR_RGB2Lab)
     for plane in (lab[..., 1], lab[..., 2]):
-        found, rects = _stable_regions(plane, 2)
+        found, rects = _stable_regions(plane, 2, COLOUR_DELTA)
         regions += found
         boxes += rects
     if not regions:
@@ -79,21 +80,30 @@ def region_pads(small: np.ndarray, scale: int) -> list[NestedPad]:
     sides = boxes[:, 2:].max(1)
     shaped = ((sides >= MIN_SIDE) & (sides <= MAX_SIDE_SHARE * gray.shape[0])
               & (boxes[:, 2:].min(1) >= MIN_ASPECT * sides - 2))
-    found = _Regions(regions, boxes, areas)
-    pads = []
+    stable = _Regions(regions, boxes, areas)
+    pads: list[NestedPad] = []
     for k in _distinct(boxes, areas, np.flatnonzero(shaped)).tolist():
-        pads.extend(_pads_of(k, found, gray, scale))
+        pads.extend(p for p in _pads_of(k, stable, gray, scale) if not any(_same(p, q) for q in pads))
     return pads
+
+
+def _same(a: NestedPad, b: NestedPad) -> bool:
+    """Whether two candidates are one pad found twice (in two planes or at two thresholds): the
+    same kind, boxes within a few pixels; the colour check at full resolution costs."""
+    if (a.mark is None) != (b.mark is None):
+        return False
+    ab, bb = (np.array(cv2.boundingRect(np.round(p.outline).astype(np.int32)), float) for p in (a, b))
+    return bool((np.abs(ab - bb) <= 0.05 * max(ab[2:].max(), bb[2:].max()) + 1).all())
 
 
 _QUAD = np.array([[0, 0], [1, 0], [0, 1], [1, 1]], np.int32)
 
 
-def _stable_regions(plane: np.ndarray, up: int) -> tuple[list[np.ndarray], list]:
+def _stable_regions(plane: np.ndarray, up: int, delta: int = DELTA) -> tuple[list[np.ndarray], list]:
     """MSER's regions of one plane, as pixel lists ((N, 2) x, y) and boxes, in pixels ``up`` times
     finer than the plane's (each pixel becomes up × up)."""
     area = plane.size * up * up
-    mser = cv2.MSER_create(delta=DELTA, min_area=max(MIN_AREA // (up * up), 4),
+    mser = cv2.MSER_create(delta=delta, min_area=max(MIN_AREA // (up * up), 4),
                            max_area=int(MAX_AREA_SHARE * area / (up * up)), max_variation=MAX_VARIATION)
     regions, boxes = mser.detectRegions(np.ascontiguousarray(plane))
     if up == 1:
@@ -127,10 +137,10 @@ def _distinct(boxes: np.ndarray, areas: np.ndarray, order: np.ndarray) -> np.nda
     return order[np.sort(first)]
 
 
-def _pads_of(k: int, found: _Regions, gray: np.ndarray, scale: int) -> list[NestedPad]:
+def _pads_of(k: int, stable: _Regions, gray: np.ndarray, scale: int) -> list[NestedPad]:
     """Region ``k`` as a pad with a mark centred in it (module docstring, steps 1–2), and, where
     the region is a ring, as a painted helipad (its H inside); [] if it is neither."""
-    regions, boxes, areas = found.pixels, found.boxes, found.areas
+    regions, boxes, areas = stable.pixels, stable.boxes, stable.areas
     x, y, w, h = boxes[k].tolist()
     pixels = regions[k]
     mask = np.zeros((h + 2, w + 2), np.uint8)
@@ -150,7 +160,7 @@ def _pads_of(k: int, found: _Regions, gray: np.ndarray, scale: int) -> list[Nest
     marks = np.flatnonzero((boxes[:, 0] >= x) & (boxes[:, 1] >= y) & (boxes[:, 0] + boxes[:, 2] <= x + w)
                            & (boxes[:, 1] + boxes[:, 3] <= y + h)
                            & (share >= MIN_MARK_SHARE) & (share <= MAX_MARK_SHARE))
-    offset = np.hypot(*(found.centres(marks) - centre).T)
+    offset = np.hypot(*(stable.centres(marks) - centre).T)
     marks = marks[offset <= MAX_OFFSET * math.sqrt(area)]
     level = gray[pixels[:, 1], pixels[:, 0]].mean()
     found = []
@@ -164,7 +174,8 @@ def _pads_of(k: int, found: _Regions, gray: np.ndarray, scale: int) -> list[Nest
         mark[points[:, 1] - y + 1, points[:, 0] - x + 1] = 255
         mark_outline = _largest_outline(mark, origin)
         polarity = 1 if level > gray[points[:, 1], points[:, 0]].mean() else -1
-        found.append(NestedPad(_to_full(outline, scale), _to_full(mark_outline, scale), polarity, float(share[j])))
+        found.append(NestedPad(_to_full(outline, scale), _to_full(mark_outline, scale), polarity, float(share[j]),
+                               shaped_mark=True))
         ring = _inside_ring(mask, origin, area) if len(pixels) < RING_FILL * area else None
         if ring is not None:
             found.append(NestedPad(found[-1].outline, _to_full(ring, scale), polarity, float(share[j]),
@@ -218,6 +229,10 @@ def shape_fit(outline: np.ndarray, shape: tuple[int, int], origin) -> float:
         cv2.ellipse(ellipse, ((cx - shift[0], cy - shift[1]), axes, angle), 1, -1)
         best = _iou(filled, ellipse)
     hull = cv2.convexHull(outline)
+    # A square mat with rounded corners: the corners approxPolyDP keeps lie on the arcs.
+    rect = np.zeros_like(filled)
+    cv2.fillPoly(rect, [np.round(cv2.boxPoints(cv2.minAreaRect(hull)) - shift).astype(np.int32)], 1)
+    best = max(best, _iou(filled, rect))
     for tolerance in (0.02, 0.04, 0.06, 0.08, 0.1):  # the least simplification that leaves 4 corners
         corners = cv2.approxPolyDP(hull, tolerance * cv2.arcLength(hull, True), True)
         if len(corners) <= 4:
