@@ -41,6 +41,8 @@ MIN_SHARE, MAX_SHARE = 0.03, 0.55
 MAX_OFFSET = 0.10
 """Most distance between the hole's and the blob's centroids, of √ blob area."""
 MAX_SPREAD = 9.0
+MAX_SHAPED_SPREAD = 18.0
+"""The same for a pad whose outline and mark were checked by shape (``pad_regions.py``)."""
 MIN_MARK_CONTRAST = 60.0
 MIN_GROUND_CONTRAST = 30.0
 RING_SHARE = 0.35
@@ -131,7 +133,7 @@ def pad_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float, flo
     mark_level = float(np.percentile(lightness, 10 if pad.polarity > 0 else 90))
     spread = float(np.median(np.linalg.norm(lab[body > 0].astype(np.float32) - pad_colour, axis=1)))
     mark_contrast = abs(float(pad_colour[0]) - mark_level)
-    if spread > MAX_SPREAD or mark_contrast < MIN_MARK_CONTRAST:
+    if spread > (MAX_SHAPED_SPREAD if pad.shaped_mark else MAX_SPREAD) or mark_contrast < MIN_MARK_CONTRAST:
         return None
     if float(np.linalg.norm(pad_colour - ground_colour)) < MIN_GROUND_CONTRAST:
         return None

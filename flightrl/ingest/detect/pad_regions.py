@@ -65,14 +65,16 @@ def region_pads(small: np.ndarray, scale: int) -> list[NestedPad]:
         small = cv2.cvtColor(small, cv2.COLOR_GRAY2RGB)
     gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
     regions, boxes = _stable_regions(gray, 1)
+    planes = [0] * len(regions)
     # The colour planes only matter for pads about as bright as their ground; they are searched at
     # half the size (a quarter of the cost), their regions brought back to ``small``'s pixels.
     half = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA)
     lab = cv2.cvtColor(half, cv2.COLOR_RGB2Lab)
-    for plane in (lab[..., 1], lab[..., 2]):
+    for index, plane in enumerate((lab[..., 1], lab[..., 2]), start=1):
         found, rects = _stable_regions(plane, 2, COLOUR_DELTA)
         regions += found
         boxes += rects
+        planes += [index] * len(found)
     if not regions:
         return []
     boxes = np.asarray(boxes, np.int64)
@@ -80,7 +82,7 @@ def region_pads(small: np.ndarray, scale: int) -> list[NestedPad]:
     sides = boxes[:, 2:].max(1)
     shaped = ((sides >= MIN_SIDE) & (sides <= MAX_SIDE_SHARE * gray.shape[0])
               & (boxes[:, 2:].min(1) >= MIN_ASPECT * sides - 2))
-    stable = _Regions(regions, boxes, areas)
+    stable = _Regions(regions, boxes, areas, np.asarray(planes))
     pads: list[NestedPad] = []
     for k in _distinct(boxes, areas, np.flatnonzero(shaped)).tolist():
         pads.extend(p for p in _pads_of(k, stable, gray, scale) if not any(_same(p, q) for q in pads))
@@ -116,8 +118,8 @@ class _Regions:
     """The stable regions of a frame: pixel lists, boxes, areas, and centroids (computed once, when
     first asked for: most regions are never a mark candidate)."""
 
-    def __init__(self, pixels: list[np.ndarray], boxes: np.ndarray, areas: np.ndarray):
-        self.pixels, self.boxes, self.areas = pixels, boxes, areas
+    def __init__(self, pixels: list[np.ndarray], boxes: np.ndarray, areas: np.ndarray, planes: np.ndarray):
+        self.pixels, self.boxes, self.areas, self.planes = pixels, boxes, areas, planes
         self._centres: dict[int, np.ndarray] = {}
 
     def centres(self, which: np.ndarray) -> np.ndarray:
@@ -166,8 +168,9 @@ def _pads_of(k: int, stable: _Regions, gray: np.ndarray, scale: int) -> list[Nes
     found = []
     for j in marks[np.argsort(-areas[marks])].tolist():  # the largest mark first: the inner ones are its parts
         points = regions[j]
-        if j == k or (mask[points[:, 1] - y + 1, points[:, 0] - x + 1] > 0).mean() >= 0.5:
-            continue  # the pad's own pixels: a region nested in it at another threshold
+        if j == k or (stable.planes[j] == stable.planes[k]
+                      and (mask[points[:, 1] - y + 1, points[:, 0] - x + 1] > 0).mean() >= 0.5):
+            continue  # the pad's own pixels: a region nested in it at another threshold of its plane
         if not _mark_shaped(points):
             continue
         mark = np.zeros_like(mask)
