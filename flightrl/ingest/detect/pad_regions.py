@@ -42,6 +42,8 @@ MIN_SHAPE_FIT = 0.92
 MIN_MARK_SHARE, MAX_MARK_SHARE = 0.03, 0.55
 MAX_OFFSET = 0.10
 MIN_MARK_ASPECT = 0.45
+MAX_OTHER_PLANE_MARK = 0.85
+"""Widest mark found in another plane than its pad, of the pad's width (wider: the pad itself)."""
 MAX_MARK_SOLIDITY = 0.75
 DELTA = 8
 COLOUR_DELTA = 4
@@ -168,9 +170,14 @@ def _pads_of(k: int, stable: _Regions, gray: np.ndarray, scale: int) -> list[Nes
     found = []
     for j in marks[np.argsort(-areas[marks])].tolist():  # the largest mark first: the inner ones are its parts
         points = regions[j]
-        if j == k or (stable.planes[j] == stable.planes[k]
-                      and (mask[points[:, 1] - y + 1, points[:, 0] - x + 1] > 0).mean() >= 0.5):
-            continue  # the pad's own pixels: a region nested in it at another threshold of its plane
+        if j == k:
+            continue
+        if stable.planes[j] == stable.planes[k]:
+            if (mask[points[:, 1] - y + 1, points[:, 0] - x + 1] > 0).mean() >= 0.5:
+                continue  # the pad's own pixels: a region nested in it at another threshold
+        elif boxes[j, 2:].max() > MAX_OTHER_PLANE_MARK * max(w, h):
+            continue  # the pad itself (or its ring) seen in another plane
+
         if not _mark_shaped(points):
             continue
         mark = np.zeros_like(mask)
