@@ -303,3 +303,25 @@ def test_the_region_path_finds_a_red_platform_the_others_miss(style, size):
     assert max((iou(b, truth) for b in without), default=0.0) < 0.5, without
     assert max((iou(b, truth) for b in found), default=0.0) >= 0.8, found
     assert any(_box_iou(b, truth) >= 0.8 for b in _checked(frame, region_pads(frame, 1)))
+
+
+# --- 7. --pad-fast ---------------------------------------------------------------------------------
+
+
+def test_pad_fast_searches_regions_at_half_the_width(tmp_path, capsys):
+    from flightrl.cli import main
+    from flightrl.ingest.detect import make_detector
+
+    assert make_detector("pad").config.region_width == 960
+    fast = make_detector("pad", pad_fast=True)
+    assert fast.config.region_width == 480 and fast.settings["region_width"] == 480
+    # The price: the 70-pixel red platform that only the region path finds at 960 wide (test above)
+    # is lost at 480.
+    ground = background(np.random.default_rng(3), WIDTH, HEIGHT)
+    params = SceneParams("platform_disc", 70.0, 20.0, 10.0, 8.0, (300.0, 240.0), 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+                         90)
+    frame, truth = render_scene(ground, params, np.random.default_rng(0))
+    assert max((iou(b, truth) for b in fast.detect_one(frame)), default=0.0) < 0.5
+    # Without --detector pad it is a usage error, said before anything is read.
+    assert main(["ingest", str(tmp_path / "missing.bag"), "--out", str(tmp_path / "x"), "--pad-fast"]) != 0
+    assert "--pad-fast" in capsys.readouterr().err

@@ -5,8 +5,9 @@
   weights, since no weights are downloaded) exported to ONNX with output [1, 84, 8400], run
   through ``YoloDetector`` on 960×480 frames: letterbox + inference + decode + NMS.
   Target: ≥ 15 frames/s on 2 cores.
-* Pad: ``PadDetector`` on 960×480 frames of synthetic H pads (the pad tests' scenes), and on
-  960×480 crops of real aerial frames (AU-AIR, karma.mp4; busier: more candidate marks).
+* Pad: ``PadDetector`` (and with ``--pad-fast``: stable regions searched at 480 wide) on 960×480
+  frames of synthetic H pads (the pad tests' scenes), and on 960×480 crops of real aerial frames
+  (AU-AIR, karma.mp4; busier: more candidate marks).
   Target: ≥ 200 frames/s.
 * Track: ``BoxTracker`` (``--detector track``) following a box through 960×480 views of a real
   AU-AIR frame panned, zoomed and rolled (the tracker tests' flights), forward from frame 0.
@@ -216,7 +217,7 @@ def time_track() -> tuple[float, float]:
     return len(frames) / (time.perf_counter() - wall), len(frames) / (time.process_time() - cpu)
 
 
-PAD_MODULES = ("pad", "pad_outline", "pad_nested", "platform", "fiducial")
+PAD_MODULES = ("pad", "pad_outline", "pad_nested", "pad_regions", "pad_ring", "platform", "fiducial")
 """The pad detector's own modules (a revision may lack the newer ones)."""
 
 
@@ -311,7 +312,7 @@ def main() -> None:
 
     frames = pad_frames(max(args.frames, 200))
     real = real_frames()
-    detectors = {"pad": PadDetector()}
+    detectors = {"pad": PadDetector(), "pad --pad-fast": PadDetector(region_width=480)}
     with tempfile.TemporaryDirectory() as tmp:
         if args.baseline:
             detectors[f"pad@{args.baseline}"] = baseline_pad_detector(args.baseline, Path(tmp))()
@@ -324,7 +325,8 @@ def main() -> None:
                       "per CPU-second (all threads summed)")
             if args.baseline:
                 base = timed[f"pad@{args.baseline}"][1]
-                print(f"  per CPU-second, working tree / {args.baseline}: {timed['pad'][1] / base:.2f}x")
+                for label in ("pad", "pad --pad-fast"):
+                    print(f"  per CPU-second, {label} / {args.baseline}: {timed[label][1] / base:.2f}x")
     print(f"load average: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     if real:
         fps, cpu_fps = time_track()

@@ -66,6 +66,9 @@ def add_arguments(p) -> None:
     p.add_argument("--init-time", type=float, metavar="S", default=0.0,
                    help="for --detector track: seconds from the flight's first frame to the frame --init-box is "
                         "drawn on (default 0)")
+    p.add_argument("--pad-fast", action="store_true",
+                   help="for --detector pad: look for whole pads at 480 pixels wide, not 960: about 1.5x as "
+                        "fast, about 5 points less recall (mostly small pads)")
     p.add_argument("--weights", metavar="FILE.onnx", help="YOLO model exported to ONNX, for --detector yolo")
     p.add_argument("--int8", action="store_true",
                    help="run --detector yolo as a static INT8 copy of --weights: ~1.5x faster on the CPU, "
@@ -104,7 +107,7 @@ def options_from_args(args) -> IngestOptions:
     return IngestOptions(
         topics=TopicOverrides.from_args(args), fps=args.fps, detector=args.detector, weights=args.weights,
         classes=args.classes, target_class=args.target_class, int8=args.int8, int8_cache=args.int8_cache,
-        init_box=tuple(args.init_box) if args.init_box else None, init_time=args.init_time,
+        init_box=tuple(args.init_box) if args.init_box else None, init_time=args.init_time, pad_fast=args.pad_fast,
         fixed_angles=tuple(args.fixed_angles) if args.fixed_angles else schema.DEFAULT_FIXED_ANGLES_DEG,
         hfov_deg=args.hfov, altitude_m=args.altitude, repo_id=args.repo_id, overwrite=args.overwrite,
         progress=not args.no_progress,
@@ -148,6 +151,9 @@ def run(args) -> int:
 
         check_int8(args.detector)
     check_track(args.detector, args.init_box, args.init_time)
+    if args.pad_fast and args.detector != "pad":
+        raise ConfigError("--pad-fast is an option of the pad detector, which was not chosen", where="--pad-fast",
+                          fix="add --detector pad, or leave out --pad-fast")
     if args.detector == "yolo" and not args.weights:
         raise ConfigError("--detector yolo needs a model", where="--weights",
                           fix="pass --weights FILE.onnx (a YOLO model exported to ONNX)")

@@ -313,7 +313,7 @@ def resolve_detector(name: str | None, has_logged: bool, *, weights, classes, in
     """(detector to run or None, name recorded); fails before any frame is written.
 
     ``int8``: ``detect.Int8Options`` to run YOLO as its cached INT8 copy (quantised here if absent).
-    ``target``: ``init_box`` and ``init_time`` for the ``track`` detector.
+    ``target``: ``init_box`` and ``init_time`` for the ``track`` detector, ``pad_fast`` for ``pad``.
     """
     if name is None:  # auto: the recording's own boxes when it has them
         name = "log" if has_logged else "none"
@@ -362,6 +362,9 @@ class IngestOptions:
     """For detector track: the target's box (x, y of its top-left corner, width, height; pixels)."""
     init_time: float = 0.0
     """For detector track: seconds from the flight's first frame to the frame ``init_box`` is on."""
+    pad_fast: bool = False
+    """For detector pad: search stable regions at 480 pixels wide, not 960 (about 1.5 times as fast,
+    a few points less recall: README, Detection)."""
     fixed_angles: tuple[float, float] = schema.DEFAULT_FIXED_ANGLES_DEG
     """(yaw, pitch) in degrees for every frame of a recording without gimbal angles."""
     hfov_deg: float | None = None
@@ -494,7 +497,8 @@ def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: Sy
             cache_dir=options.int8_cache, progress=options.progress)
     run_detector, detector_name = resolve_detector(options.detector, bool(logged), weights=options.weights,
                                                    classes=options.classes, int8=int8_options,
-                                                   init_box=options.init_box, init_time=options.init_time)
+                                                   init_box=options.init_box, init_time=options.init_time,
+                                                   pad_fast=options.pad_fast)
     sync = synchronize(camera.times, gimbal=gimbal_records, commands=commands, aircraft=aircraft,
                        detections=logged if run_detector is None else (), config=sync_config, where=where)
     sync.video_offset = getattr(src, "offset_info", None)

@@ -97,11 +97,13 @@ def make_detector(
     int8: Int8Options | None = None,
     init_box: Sequence[float] | None = None,
     init_time: float = 0.0,
+    pad_fast: bool = False,
 ) -> Detector | None:
     """The detector named by ``--detector``; ``None`` for ``log`` (use the recording's boxes).
 
     ``conf``: the detector's own default when None (YOLO 0.25). ``init_box`` (x, y, w, h pixels)
-    and ``init_time`` (seconds from the first frame): the target for ``track``."""
+    and ``init_time`` (seconds from the first frame): the target for ``track``. ``pad_fast``: the pad
+    detector's stable regions searched at 480 pixels wide, not 960."""
     if name not in DETECTORS:
         raise choice_error("detector", name, DETECTORS)
     if int8 is not None:
@@ -113,7 +115,8 @@ def make_detector(
     if name == "pad":
         from flightrl.ingest.detect.pad import PadDetector
 
-        return PadDetector() if conf is None else PadDetector(conf=conf)
+        options = {"region_width": 480} if pad_fast else {}
+        return PadDetector(**options) if conf is None else PadDetector(conf=conf, **options)
     if name == "track":
         from flightrl.ingest.detect.track import BoxTracker
 

@@ -31,10 +31,16 @@ A pad is found by its central mark, then measured by its outline:
    other polarity, whatever the mark's shape), its colours checked at full resolution (a plain
    pad, a contrasting mark, distinct from the ground). This finds the small and the plain
    pads whose mark is too thin to outline; the blob is the box.
-5. **Confidence**: an H with an outline, a ring or a plain pad around it 0.55 + 0.45 × H
+5. **Whole pads from stable regions** (``pad_regions.py``, ``regions``): MSER regions of the
+   grey image (at up to ``region_width`` pixels wide) and of the Lab a and b planes (at half
+   that): a disc or a square in perspective of one colour with a centred, non-solid mark region
+   (an H, a cross, a ring, a code), or a painted ring with an H of its paint on one ground. This
+   needs no neighbourhood the size of the pad, and no outline sharp enough to judge the mark.
+6. **Confidence**: an H with an outline, a ring or a plain pad around it 0.55 + 0.45 × H
    score, other H's 0.45 × score; a decoded marker 0.95 (0.9 without an outline); a platform
    0.5 + 0.4 × mark score; a whole pad 0.5 + 0.3 × mark contrast. Boxes below ``conf`` are
-   dropped, overlapping ones merged (the most confident kept). Class ``landing_pad``.
+   dropped; a box centred in a larger kept one (a ring printed on the pad, its H) gives way to
+   it; of the others that overlap, the most confident is kept. Class ``landing_pad``.
 
 The measured limits are in the README (recall against size and tilt on the labelled set of
 ``tools/pad_testset.py``).
@@ -100,6 +106,10 @@ class PadDetectorConfig:
     """Look for plain platforms with a centre cross or ring."""
     regions: bool = True
     """Look for whole pads among the stable regions (``pad_regions.py``) too."""
+    region_width: int = 960
+    """Width (about) of the image searched for stable regions: small pads' rings and marks are
+    thin, and 480 (``--pad-fast``) loses some of them, at about two thirds of the cost (README,
+    Detection)."""
     threads: int | None = None
     """Frames detected in parallel by ``detect``; None = the cores this process may use."""
 
@@ -181,8 +191,8 @@ class PadDetector:
 
             marks.extend(fiducial_marks(image, quads))
         found = [self._pad_box(image, mark) for mark in _distinct(marks)]
-        if cfg.regions:  # at up to twice the coarse search's resolution: small pads' rings and marks are thin
-            reduction = max(1, round(image.shape[1] / (2 * cfg.work_width)))
+        if cfg.regions:
+            reduction = max(1, round(image.shape[1] / cfg.region_width))
             work = small if reduction == factor else cv2.resize(image, None, fx=1 / reduction, fy=1 / reduction,
                                                                  interpolation=cv2.INTER_AREA)
             nested += region_pads(work if reduction > 1 else image, reduction)
