@@ -112,16 +112,23 @@ def _to_full(contour: np.ndarray, scale: int) -> np.ndarray:
     return (contour.astype(np.float32) + 0.5) * scale - 0.5
 
 
-def pad_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float, float, float] | None:
-    """(x0, y0, x1, y1, contrast score in [0, 1]) of a nested pad whose colours pass (module
-    docstring, step 2), in continuous full-resolution pixels; None if they do not."""
+def _window(image: np.ndarray, pad: NestedPad):
+    """(the pad's box (x, y, w, h), an RGB window around it a quarter of its size wider on each
+    side, the window's top-left corner), in full-resolution pixels."""
     x, y, w, h = cv2.boundingRect(np.round(pad.outline).astype(np.int32))
-    side = max(w, h)
-    g = int(0.25 * side) + 3
+    g = int(0.25 * max(w, h)) + 3
     x0, y0 = max(x - g, 0), max(y - g, 0)
     window = image[y0 : y + h + g, x0 : x + w + g]
     if window.ndim != 3:
         window = cv2.cvtColor(window, cv2.COLOR_GRAY2RGB)
+    return (x, y, w, h), window, (x0, y0)
+
+
+def pad_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float, float, float] | None:
+    """(x0, y0, x1, y1, contrast score in [0, 1]) of a nested pad whose colours pass (module
+    docstring, step 2), in continuous full-resolution pixels; None if they do not."""
+    (x, y, w, h), window, (x0, y0) = _window(image, pad)
+    side = max(w, h)
     parts = _regions(window.shape[:2], pad, (x0, y0), side)
     if parts is None:
         return None
@@ -156,13 +163,8 @@ def painted_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float,
     """(x0, y0, x1, y1, contrast score) of a painted helipad: a ring and an H of one paint, straight
     on the ground (the ground inside the ring is the ground outside it); None if the colours say
     otherwise. The ring is the box."""
-    x, y, w, h = cv2.boundingRect(np.round(pad.outline).astype(np.int32))
+    (x, y, w, h), window, (x0, y0) = _window(image, pad)
     side = max(w, h)
-    g = int(0.25 * side) + 3
-    x0, y0 = max(x - g, 0), max(y - g, 0)
-    window = image[y0 : y + h + g, x0 : x + w + g]
-    if window.ndim != 3:
-        window = cv2.cvtColor(window, cv2.COLOR_GRAY2RGB)
     shift = np.float32([x0, y0])
     disc, inside, mark = (_filled(window.shape[:2], c - shift) for c in (pad.outline, pad.hole, pad.mark))
     r = max(1, int(0.02 * side + 0.5))
