@@ -337,6 +337,11 @@ def test_pad_detector_runs_on_the_written_frames(tmp_path):
     assert inter / (box[2] * box[3] + truth[2] * truth[3] - inter) > 0.5
     meta = FlightMetadata.load(out)
     assert meta.detector.name == "pad" and meta.detector.stats.visible_frames == 6
+    assert meta.detector.settings["region_width"] == 960
+    # --pad-fast reaches the detector and is recorded with the dataset.
+    assert ingest_cli(written.path, "--out", tmp_path / "fast", "--detector", "pad", "--pad-fast") == 0
+    fast = FlightMetadata.load(tmp_path / "fast")
+    assert fast.detector.settings["region_width"] == 480 and fast.detector.stats.visible_frames == 6
 
 
 def test_yolo_without_weights_is_a_usage_error(tmp_path, flight, capsys):
