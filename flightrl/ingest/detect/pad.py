@@ -193,9 +193,13 @@ class PadDetector:
         found = [self._pad_box(image, mark) for mark in _distinct(marks)]
         if cfg.regions:
             reduction = max(1, round(image.shape[1] / cfg.region_width))
-            work = small if reduction == factor else cv2.resize(image, None, fx=1 / reduction, fy=1 / reduction,
-                                                                 interpolation=cv2.INTER_AREA)
-            nested += region_pads(work if reduction > 1 else image, reduction)
+            if reduction == 1:
+                work = image
+            elif reduction == factor:  # the coarse search's copy
+                work = small
+            else:
+                work = cv2.resize(image, None, fx=1 / reduction, fy=1 / reduction, interpolation=cv2.INTER_AREA)
+            nested += region_pads(work, reduction)
         found += [_nested_box(image, pad) for pad in nested]
         return _suppress_overlaps([b for b in found if b is not None and b.confidence >= cfg.conf], cfg.max_pads)
 

@@ -9,21 +9,29 @@ over a range of thresholds. A printed pad on the ground is such a region at any 
 image or, for a coloured pad on ground of about its brightness, in the Lab image's a (green–red)
 or b (blue–yellow) channel. Its mark is another such region inside it.
 
-On the reduced copy of the frame the search already uses (``scale`` full-resolution pixels per
-pixel), a region is taken as a pad when:
+The grey plane is searched in the image ``region_pads`` is given (the frame itself up to 960
+pixels wide: ``PadDetectorConfig.region_width``; ``scale`` full-resolution pixels per pixel), the
+colour planes at half that. A region is taken as a pad when:
 
-1. **its outline is a pad's**: ``MIN_SIDE`` reduced pixels or more, not a strip (minimum-area
+1. **its outline is a pad's**: ``MIN_SIDE`` pixels or more, not a strip (minimum-area
    rectangle's sides ≥ ``MIN_ASPECT`` of each other), convex (its filled outline ≥
-   ``MIN_SOLIDITY`` of its hull), and a disc or a square in perspective (it overlaps the ellipse
-   or the quadrilateral fitted to it by IoU ≥ ``MIN_SHAPE_FIT``: most traffic islands, lawns and
-   roofs are irregular; a compact rounded one passes, and is told by its mark);
-2. **a mark is centred in it**: another region (of any channel) inside its box, ``MIN_MARK_SHARE``
-   … ``MAX_MARK_SHARE`` of its area, mostly outside the pad's own pixels, its centroid off the
-   pad's by ≤ ``MAX_OFFSET`` of √ area, not a strip (``MIN_MARK_ASPECT``) and not a solid blob
-   (pixels ≤ ``MAX_MARK_SOLIDITY`` of its hull: an H, a cross, an X, a ring, a marker's code;
-   a stone or a bush on a lawn is solid);
-3. **its colours pass** ``pad_nested.pad_box`` at full resolution: a plain body, a contrasting
-   mark, distinct from the ground.
+   ``MIN_SOLIDITY`` of its hull), and a disc or a square in perspective (it overlaps the ellipse,
+   the quadrilateral or the rectangle fitted to it by IoU ≥ ``MIN_SHAPE_FIT``: most traffic
+   islands, lawns and roofs are irregular; a compact rounded one passes, and is told by its mark);
+2. **a mark is centred in it**: another region inside its box, ``MIN_MARK_SHARE`` …
+   ``MAX_MARK_SHARE`` of its area, its centroid off the pad's by ≤ ``MAX_OFFSET`` of √ area, not
+   a strip (``MIN_MARK_ASPECT``) and not a solid blob (pixels ≤ ``MAX_MARK_SOLIDITY`` of its
+   hull: an H, a cross, an X, a ring, a marker's code; a stone or a bush on a lawn is solid). A
+   mark of the pad's own plane lies mostly outside the pad's pixels (else it is the pad at
+   another threshold); one of another plane is narrower than ``MAX_OTHER_PLANE_MARK`` of the pad
+   (else it is the pad seen in that plane);
+3. **its colours pass** ``pad_nested.pad_box`` at full resolution: a plain body (less strictly
+   than for the threshold masks' blobs, ``MAX_SHAPED_SPREAD``), a contrasting mark, distinct from
+   the ground.
+
+A region that is a ring (it covers under ``RING_FILL`` of its filled outline and has a hole) is
+also offered as a painted helipad, its mark the H inside: ``pad_nested.painted_box`` then asks for
+the ring and the H in one paint and the same ground inside the ring and around it.
 
 Thresholds were set on the labelled set's seed 1 (``tools/pad_testset.py --seed 1``) and on the
 pad-free real frames (karma.mp4, AU-AIR), not on seeds 0 or 2.
@@ -46,18 +54,19 @@ MAX_OTHER_PLANE_MARK = 0.85
 """Widest mark found in another plane than its pad, of the pad's width (wider: the pad itself)."""
 MAX_MARK_SOLIDITY = 0.75
 DELTA = 8
+"""MSER's stability step in the grey plane (grey levels)."""
 COLOUR_DELTA = 4
+"""The same in the a and b planes, whose contrasts are smaller."""
 MAX_VARIATION = 0.5
-"""MSER's stability step (grey levels)."""
+"""MSER's largest relative change of a region's area over one step."""
 MIN_SIDE = 16
 """Smallest pad (pixels of the searched image, widest side of its box)."""
 MIN_AREA = 60
 """Smallest region (pixels of the searched image) MSER keeps: the mark of a pad ~25 pixels across."""
 MAX_AREA_SHARE = 0.15
-"""Largest region, of the reduced image's area."""
-CHANNELS = ("gray", "a", "b")
+"""Largest region, of the searched image's area."""
 MAX_SIDE_SHARE = 0.5
-"""Widest pad, of the reduced image's height."""
+"""Widest pad, of the searched image's height."""
 
 
 def region_pads(small: np.ndarray, scale: int) -> list[NestedPad]:
@@ -177,7 +186,6 @@ def _pads_of(k: int, stable: _Regions, gray: np.ndarray, scale: int) -> list[Nes
                 continue  # the pad's own pixels: a region nested in it at another threshold
         elif boxes[j, 2:].max() > MAX_OTHER_PLANE_MARK * max(w, h):
             continue  # the pad itself (or its ring) seen in another plane
-
         if not _mark_shaped(points):
             continue
         mark = np.zeros_like(mask)
@@ -225,8 +233,8 @@ def _largest_outline(mask: np.ndarray, origin) -> np.ndarray:
 
 
 def shape_fit(outline: np.ndarray, shape: tuple[int, int], origin) -> float:
-    """The best IoU of a filled outline with the ellipse, or the quadrilateral, fitted to it: near 1
-    for a disc or a square seen in perspective (``shape``: the window's rows and columns, ``origin``
+    """The best IoU of a filled outline with the ellipse, the quadrilateral or the minimum-area
+    rectangle fitted to it: near 1 for a disc or a square seen in perspective (``shape``: the window's rows and columns, ``origin``
     its top-left corner in the outline's pixels)."""
     shift = np.asarray(origin, np.int32)
     filled = np.zeros(shape, np.uint8)
