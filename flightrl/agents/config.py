@@ -16,9 +16,10 @@ from flightrl import configs
 from flightrl.errors import ConfigError
 
 NOISES = ("gaussian", "ou")
-ALGOS = ("ddpg", "td3bc", "iql", "calql")
+ALGOS = ("ddpg", "td3bc", "iql", "calql", "dagger")
 """the learning algorithms (``flightrl train --algo``): DDPG/TD3 (`flightrl.agents.ddpg`), TD3+BC
-(`flightrl.agents.td3bc`), IQL (`flightrl.agents.iql`) and Cal-QL (`flightrl.agents.calql`)"""
+(`flightrl.agents.td3bc`), IQL (`flightrl.agents.iql`), Cal-QL (`flightrl.agents.calql`) and DAgger from the
+full-state oracle (`flightrl.agents.dagger`)"""
 
 # Keys a version-1 config (before the split) kept in the agent's config; the loop reads them now.
 LOOP_KEYS_OF_V1 = ("gamma", "batch_size", "buffer_size", "learning_starts", "n_step", "utd_ratio", "offline_ratio",

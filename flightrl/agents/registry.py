@@ -10,12 +10,14 @@ from typing import Any
 
 from flightrl.agents.calql import CalQLAgent
 from flightrl.agents.config import AgentConfig
+from flightrl.agents.dagger import DAggerAgent
 from flightrl.agents.ddpg import DDPGAgent
 from flightrl.agents.iql import IQLAgent
 from flightrl.agents.td3bc import TD3BCAgent
 from flightrl.errors import CheckpointError
 
-AGENTS: dict[str, type[DDPGAgent]] = {"ddpg": DDPGAgent, "td3bc": TD3BCAgent, "iql": IQLAgent, "calql": CalQLAgent}
+AGENTS: dict[str, type[DDPGAgent]] = {"ddpg": DDPGAgent, "td3bc": TD3BCAgent, "iql": IQLAgent, "calql": CalQLAgent,
+                                     "dagger": DAggerAgent}
 """the classes of `flightrl.agents.config.ALGOS`, in its order (a test holds them equal)"""
 
 

@@ -25,11 +25,14 @@ DESCRIPTION = (
     "evaluates either. Defaults are the README's core result: reward mode 4, continuous wind, "
     "training on the square path (circle and figure8 stay unseen for evaluation). Offline RL: "
     "--algo td3bc|iql|calql --offline-only learns from the recorded transitions alone (no env step; the replay env "
-    "only validates), and --finetune --init OFFLINE_RUN continues such a run online."
+    "only validates), and --finetune --init OFFLINE_RUN continues such a run online. --algo dagger trains a "
+    "student of the observation alone on the actions of the full-state oracle (a teacher that reads the replay "
+    "world's true state) in the states the student visits; with --residual kalman it learns a correction on top "
+    "of the tuned tracker."
 )
 SECTIONS = (
     Section("env", "replay environment (defaults from the dataset where none)", skip=("extra",)),
-    Section("agent", "agent (DDPG/TD3; TD3+BC, IQL and Cal-QL with --algo)", skip=("seed",)),  # the run's --seed seeds the agent too
+    Section("agent", "agent (DDPG/TD3; TD3+BC, IQL, Cal-QL and DAgger with --algo)", skip=("seed",)),  # the run's --seed seeds the agent too
     Section("tuning", "PID gain search (--controller pid | pid-ff)", prefix="tuning-"),
 )
 

@@ -65,7 +65,8 @@ class TrainConfig:
     algo: str = field(default="ddpg", metadata={"choices": ALGOS})
     """how the policy learns: ddpg (DDPG with the TD3 options, the README's results), td3bc (TD3+BC), iql
     (Implicit Q-Learning) or calql (Cal-QL, calibrated conservative Q-learning): offline RL algorithms, for
-    --offline-only and --finetune"""
+    --offline-only and --finetune; dagger: online imitation of the full-state oracle (a teacher that reads the
+    replay world's true state) in the states the student visits; the student needs nothing privileged to fly"""
     offline_only: bool = False
     """learn from the dataset's recorded transitions alone: no env step is taken (the replay env only validates),
     and --steps, --eval-every and --checkpoint-every count gradient updates"""
@@ -185,8 +186,11 @@ class TrainConfig:
         if self.residual not in RESIDUAL_BASES:
             raise ConfigError(f"unknown residual base {self.residual!r}", where="--residual",
                               fix=f"choose one of: {', '.join(RESIDUAL_BASES)}")
-        if self.residual != "none" and (self.offline_only or self.finetune or self.algo != "ddpg"):
-            raise ConfigError("--residual learns online with --algo ddpg", where="--residual",
+        if self.algo == "dagger" and (self.offline_only or self.finetune):
+            raise ConfigError("--algo dagger learns online, from a teacher that reads the replay env's true state",
+                              where="--algo dagger", fix="drop --offline-only/--finetune (--init may start the student)")
+        if self.residual != "none" and (self.offline_only or self.finetune or self.algo not in ("ddpg", "dagger")):
+            raise ConfigError("--residual learns online with --algo ddpg or dagger", where="--residual",
                               fix="drop --offline-only/--finetune/--algo, or train without --residual")
         configs.check_ranges(self)
 

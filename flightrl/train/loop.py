@@ -263,7 +263,8 @@ class TrainingRun:
         self.eval_vsteps = max(1, cfg.eval_every // self.n) if cfg.eval_every > 0 else self.total_vsteps
         # A row every ~1,000 env steps, and one at every validation (its figures go nowhere else).
         self.log_vsteps = max(1, min(self.eval_vsteps, self.ckpt_vsteps, 1000 // self.n or 1))
-        recorded = cfg.offline_ratio > 0 or self.offline_only
+        # DAgger learns from its teacher's labels alone: the recording's actions are another pilot's
+        recorded = (cfg.offline_ratio > 0 and cfg.algo != "dagger") or self.offline_only
         self.offline = offline_buffer(flight, cfg, self.obs_dim, self.base) if recorded else None
         self.learn_from = learning_start(cfg.learning_starts, len(self.offline) if self.offline is not None else 0)
         self.stats = EpisodeStats(self.n)

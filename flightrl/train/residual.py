@@ -72,18 +72,26 @@ class ResidualVectorEnv:
         self.single_observation_space, self.single_action_space = envs.single_observation_space, envs.single_action_space
         self.observation_space, self.action_space = envs.observation_space, envs.action_space
         self._obs: np.ndarray | None = None
+        self._base_action: np.ndarray | None = None
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.envs.reset(seed=seed, options=options)
         self.base.reset()
-        self._obs = obs
+        self._obs, self._base_action = obs, None
         return obs, info
 
+    def base_action(self) -> np.ndarray:
+        """The base's command for the current observation: computed once per step (the base keeps state), so a
+        teacher may read it before `step` uses it (`flightrl.train.dagger`)."""
+        if self._base_action is None:
+            self._base_action = self.base.act(self._obs)
+        return self._base_action
+
     def step(self, residual: np.ndarray):
-        action = combine(self.base.act(self._obs), residual, self.scale)
+        action = combine(self.base_action(), residual, self.scale)
         obs, reward, terminated, truncated, info = self.envs.step(action)
         self.base.reset(terminated | truncated)  # the env autoreset: the next observation starts an episode
-        self._obs = obs
+        self._obs, self._base_action = obs, None
         return obs, reward, terminated, truncated, info
 
     def state_dict(self) -> dict[str, Any]:
@@ -92,7 +100,7 @@ class ResidualVectorEnv:
     def load_state_dict(self, snapshot: dict[str, Any]) -> None:
         self.envs.load_state_dict(snapshot["env"])
         self.base.load_state_dict(snapshot["base"])
-        self._obs = np.array(snapshot["obs"], dtype=np.float32)
+        self._obs, self._base_action = np.array(snapshot["obs"], dtype=np.float32), None
 
 
 class ResidualController:

@@ -99,21 +99,29 @@ def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, call
 
 
 def _train_ddpg(cfg: TrainConfig, flight, resume: bool, progress: bool, callback) -> TrainResult:
+    from flightrl.train.dagger import OracleTeacher
     from flightrl.train.loop import TrainingRun
 
     run = TrainingRun(cfg, flight, resume=resume, progress=progress, callback=callback)
     agent, envs, online, history, n = run.agent, run.envs, run.online, run.history, cfg.num_envs
+    teacher = OracleTeacher(envs) if cfg.algo == "dagger" else None  # DAgger: `flightrl.train.dagger`
     loss: dict[str, Any] = {}
     for vstep in range(run.vstep, run.total_vsteps):
         env_step = vstep * n
         # act: uniform random during the warm-up (a finetuned policy collects its own: WSRL), then the actor plus
-        # exploration noise
-        at_random = env_step < run.learn_from and not cfg.finetune
-        action = agent.random_action(n) if at_random else agent.act(run.x, explore=True)
+        # exploration noise; DAgger: the teacher during the warm-up, then the student as it is
+        warming = env_step < run.learn_from
+        if teacher is not None:
+            label = teacher.labels()
+            action = label if warming else agent.act(run.x)
+        else:
+            action = agent.random_action(n) if warming and not cfg.finetune else agent.act(run.x, explore=True)
         obs, reward, terminated, truncated, info = envs.step(action)
         done = terminated | truncated
-        # store: the env autoresets in the same step, so an ended episode's last observation is in final_obs
-        online.add_batch(run.x, action, reward, history.peek(info["final_obs"]), terminated, truncated)
+        # store: the env autoresets in the same step, so an ended episode's last observation is in final_obs;
+        # DAgger stores the teacher's label as the row's action
+        online.add_batch(run.x, action if teacher is None else label, reward, history.peek(info["final_obs"]),
+                         terminated, truncated)
         agent.reset_noise(done)
         run.x = history.advance(obs, done)
         # learn: utd_ratio updates on batches mixing recorded and online transitions
