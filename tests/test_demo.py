@@ -54,6 +54,7 @@ def test_quick_demo_runs_end_to_end_and_reruns_in_place(tmp_path, capsys):
         assert any(r["controller"].startswith("ddpg") for r in rows) and any("pid" in r["controller"] for r in rows)
         assert any(r["controller"].startswith("pid-ff") for r in rows)  # the classical baselines beside them
         assert any(r["controller"] == "kalman" for r in rows)
+        assert any("dagger" in r["controller"] for r in rows)  # the student taught by the oracle
 
     # A second run replaces its own results in the same folder; the bag comes from the cache.
     bag = Path(by_name["sample flight"]["outputs"][0])

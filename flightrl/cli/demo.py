@@ -1,7 +1,8 @@
 """`flightrl demo`: the main job, end to end, on the embedded sample flight.
 
-    sample flight (ROS2 MCAP bag) → ingest → validate → train DDPG, tune PID and PID+FF → eval all three
-    on the same seeds → export the actor to ONNX → rerun recordings
+    sample flight (ROS2 MCAP bag) → ingest → validate → train DDPG, tune PID and PID+FF, teach a DAgger student
+    on top of the tracker → eval them all (and the tracker) on the same seeds → export the actor to ONNX → rerun
+    recordings
 
 The sample flight (``flightrl.sample_flight``) is rendered once into the cache and reused. The core
 (sample, ingest, validate) must work; every later step runs through its own ``flightrl`` sub-command,
@@ -26,8 +27,8 @@ HELP = "run the whole pipeline on the embedded sample flight (ingest, validate, 
 DESCRIPTION = (
     "The main job, end to end, on the embedded sample flight: render the sample flight (a ROS2 bag "
     "with MCAP storage, kept in a cache), ingest it into a LeRobot dataset, validate it, record it for "
-    "rerun, train DDPG and tune a PID and a PID+FF on it, evaluate all three on the same seeds, and export the actor to "
-    "ONNX. Each later step runs its own `flightrl` sub-command and is skipped, with the reason, while "
+    "rerun, train DDPG, tune a PID and a PID+FF, and teach a student by the full-state oracle (DAgger) on it, evaluate "
+    "them all and the model-based tracker on the same seeds, and export the actor to ONNX. Each later step runs its own `flightrl` sub-command and is skipped, with the reason, while "
     "that sub-command is not built. Everything lands under --out; demo_summary.json lists it."
 )
 
@@ -197,8 +198,16 @@ def run(args) -> int:
     steps.append(run_command("tune PID+FF", ["train", "--out", str(pid_ff), "--controller", "pid-ff", *train],
                              [pid_ff], debug=debug))
 
+    # A student taught by the full-state oracle, a correction on top of the tracker (README, "Learned from the
+    # oracle"): the one learned policy that beats the tracker, on the path it trained on.
+    dagger = runs / "dagger"
+    steps.append(run_command("train DAgger", ["train", "--out", str(dagger), "--algo", "dagger", "--residual", "kalman",
+                                              "--policy-memory", "--policy-drift", "--steps", str(budget.train_steps),
+                                              *train], [dagger], debug=debug))
+
     # All controllers in one evaluation: identical seeds, path and wind sequence (SPEC §10).
-    controllers = [arg for run_dir in (ddpg, pid, pid_ff) if run_dir.exists() for arg in ("--policy", str(run_dir))]
+    controllers = [arg for run_dir in (ddpg, dagger, pid, pid_ff) if run_dir.exists()
+                   for arg in ("--policy", str(run_dir))]
     for kind, run_dir in (("pid", pid), ("pid-ff", pid_ff)):
         if not run_dir.exists():
             controllers += ["--controller", kind]  # eval tunes its own baseline
