@@ -184,8 +184,15 @@ def run(args) -> int:
     steps.append(run_command("view dataset", ["view", ds, "--out", str(recording)], [recording], debug=debug))
     if args.data_only:
         return finish(out, steps)
+    steps += train_and_evaluate(out, ds, runs, args.seed, budget, debug)
+    return finish(out, steps)
+
+
+def train_and_evaluate(out: Path, ds: str, runs: Path, seed: int, budget: DemoBudget, debug: bool) -> list[StepResult]:
+    """Train and tune every controller on the dataset ``ds``, evaluate them together and export the DDPG actor."""
+    steps: list[StepResult] = []
     ddpg, pid, pid_ff = runs / "ddpg", runs / "pid", runs / "pid_ff"
-    seed = str(args.seed)
+    seed = str(seed)
     train = ["--dataset", ds, "--seed", seed, "--eval-every", str(budget.eval_every),
              "--eval-episodes", str(budget.train_eval_episodes), "--no-progress"]
     episode_rrd = out / "ddpg_episode.rrd"  # one square-path episode of the policy beside a baseline
@@ -225,7 +232,7 @@ def run(args) -> int:
         steps.append(run_command("export ONNX", ["export", str(ddpg), "--onnx", str(onnx)], [onnx], debug=debug))
     else:
         steps.append(StepResult("export ONNX", "skipped", "no trained DDPG run"))
-    return finish(out, steps)
+    return steps
 
 
 def finish(out: Path, steps: list[StepResult]) -> int:
