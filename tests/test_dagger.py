@@ -149,6 +149,21 @@ def test_a_dagger_run_resumes_exactly(dataset, tmp_path):
     assert same_weights(actor_weights(tmp_path / "straight"), actor_weights(tmp_path / "resumed"))
 
 
+def test_a_student_continues_as_ddpg_with_a_fresh_critic_and_as_a_student_again():
+    from flightrl.agents.ddpg import DDPGAgent
+
+    config = AgentConfig(hidden=(16, 16))
+    student = DAggerAgent(5, 2, dataclasses.replace(config, seed=3))
+    ddpg = DDPGAgent(5, 2, config)
+    critic = {k: v.clone() for k, v in ddpg.critic.state_dict().items()}
+    ddpg.init_from(student)  # DAgger, then RL: the student's actor, a critic of its own
+    assert same_weights(ddpg.actor.state_dict(), student.actor.state_dict())
+    assert same_weights(ddpg.critic.state_dict(), critic)
+    again = DAggerAgent(5, 2, config)
+    again.init_from(ddpg)
+    assert same_weights(again.actor.state_dict(), student.actor.state_dict())
+
+
 @pytest.mark.parametrize("changes", [{"offline_only": True}, {"finetune": True, "init": "some_run"}])
 def test_dagger_needs_the_env_for_its_teacher(dataset, tmp_path, changes):
     with pytest.raises(ConfigError, match="dagger"):

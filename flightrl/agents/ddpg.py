@@ -315,16 +315,19 @@ class DDPGAgent:
         networks and targets, keeping this agent's fresh optimizers, noise, RNGs and counters.
 
         ``other`` may be of another kind with the same network sizes (a TD3+BC or IQL policy continued by
-        TD3): a target network it does not have starts as a copy of its online network; any other network
-        it lacks (IQL's value network, from a DDPG run) is a CheckpointError."""
+        TD3): a target network it does not have starts as a copy of its online network, and a critic it does
+        not have (a DAgger student's, continued by RL) starts fresh; any other network it lacks (IQL's value
+        network, from a DDPG run) is a CheckpointError."""
         problems = describe_mismatch(self.state_dict(), other.state_dict(), same_kind=False)
-        missing = [name for name in self.NETWORKS if name not in other.NETWORKS and not name.endswith("_target")]
+        fresh = [] if "critic" in other.NETWORKS else [name for name in self.NETWORKS if name.startswith("critic")]
+        missing = [name for name in self.NETWORKS
+                   if name not in other.NETWORKS and not name.endswith("_target") and name not in fresh]
         if missing:
             problems.append(f"a {other.KIND} policy has no {' or '.join(missing)} network")
         if problems:
             raise CheckpointError(f"the initial policy does not fit this agent: {'; '.join(problems)}",
                                   where="--init", fix="start from a run with the same observation and network sizes")
-        for name in self.NETWORKS:
+        for name in (n for n in self.NETWORKS if n not in fresh):
             source = name if name in other.NETWORKS else name.removesuffix("_target")
             getattr(self, name).load_state_dict(getattr(other, source).state_dict())
 
