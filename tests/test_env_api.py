@@ -76,13 +76,14 @@ def test_make_vec_with_the_vector_entry_point(dataset_dir):
     assert info["final_obs"].shape == (5, 11)
 
 
-@pytest.mark.parametrize("path,wind", [("square", "mixed"), ("random", "continuous"), ("recorded", "single"),
-                                       ("figure8", "none")])
+@pytest.mark.parametrize("path,wind,extra", [("square", "mixed", {}), ("random", "continuous", {}),
+                                             ("recorded", "single", {}), ("figure8", "none", {}),
+                                             ("circle", "continuous", {"lag_spread": 3.0})])
 @pytest.mark.slow
-def test_vector_env_equals_n_single_envs_step_by_step(flight, path, wind):
+def test_vector_env_equals_n_single_envs_step_by_step(flight, path, wind, extra):
     n, steps = 4, 120
-    venv = GimbalTrackVectorEnv(n, flight, path=path, wind=wind, reward_mode="6")
-    singles = [GimbalTrackEnv(flight, path=path, wind=wind, reward_mode="6") for _ in range(n)]
+    venv = GimbalTrackVectorEnv(n, flight, path=path, wind=wind, reward_mode="6", **extra)
+    singles = [GimbalTrackEnv(flight, path=path, wind=wind, reward_mode="6", **extra) for _ in range(n)]
     vobs, _ = venv.reset(seed=7)
     sobs = np.stack([env.reset(seed=7 + i)[0] for i, env in enumerate(singles)])
     np.testing.assert_array_equal(vobs, sobs)

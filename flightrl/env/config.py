@@ -64,6 +64,11 @@ class EnvConfig:
     """Rate at action ±1 (deg/s); typical gimbals slew 100-200 deg/s."""
     response_tau_s: float = 0.05
     """Time constant of the gimbal's rate response (s): it settles in tens of ms."""
+    lag_spread: float = 1.0
+    """Domain randomisation of the gimbal's lag: each episode's response_tau_s is drawn log-uniformly from
+    [τ/k, τ·k] (k this factor; 1: every episode has τ). The controllers' models (PID+FF's feed-forward, the tracker,
+    the policy's memory and drift inputs) keep τ: they do not know the episode's lag, as on a gimbal whose lag is
+    only known roughly."""
     max_accel_dps2: float = 1500.0
     """Largest change of rate per second (deg/s²): the motors' torque limit."""
     pitch_limits_deg: tuple[float, float] | None = None
@@ -215,6 +220,8 @@ def _check_numbers(cfg: EnvConfig) -> None:
                  "hold_radius_m", "hold_damping_ratio", "gimbal_jitter_dps_per_n", "disturbance_scale"):
         if not getattr(cfg, name) >= 0:
             raise bad(name, "must not be negative", "give a number >= 0")
+    if not cfg.lag_spread >= 1:
+        raise bad("lag_spread", "must be at least 1", "give 1 for a fixed lag, or e.g. 2 for τ/2 … 2τ")
     if cfg.target_speed_mps == 0 and cfg.path in ("square", "circle", "figure8"):
         raise bad("target_speed_mps", f"must be positive for path {cfg.path!r}", "give a speed > 0")
     if not 0 < cfg.hfov_deg < 180:

@@ -73,7 +73,7 @@ class GimbalTrackEnv(gymnasium.Env):
         self._key = noise.key_from_rng(self.np_random) if seed is not None or self._key is None \
             else noise.next_key(self._key)
         self._plan = plan = self.world.plan(self._key)
-        self.params = self.world.flights.params_for(self.world.params, plan.flight)
+        self.params = self.world.params_of(plan, self._key)
         self._inputs = []
         self._draw_inputs(0)
         s = initial_state(float(plan.yaw0), float(plan.pitch0), int(plan.horizon), SCALAR)

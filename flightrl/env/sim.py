@@ -14,7 +14,7 @@ arrays over steps (single env, at reset) or over envs (vector env, every step).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -191,6 +191,23 @@ class World:
                                         for center in self.flights.center])
         if self.tracks:
             self.track_gusts = np.stack([self._gust_schedule(h) for h in self.track_horizon])
+
+    @property
+    def per_episode_params(self) -> bool:
+        """Whether episodes differ in their SimParams (several flights, or a randomised lag)."""
+        return self.flights.count > 1 or self.config.lag_spread > 1
+
+    def params_of(self, plan: Plan, key) -> SimParams:
+        """The SimParams of the episodes with these plans and keys: their flight's altitude, camera and detection
+        noise (`FlightTable.params_for`), and with ``lag_spread`` their own gimbal lag (floats for one env)."""
+        params = self.flights.params_for(self.params, plan.flight)
+        c = self.config
+        if c.lag_spread <= 1:
+            return params
+        u = noise.uniform(key, noise.DOMAIN_COUNTER, noise.LAG_DRAW)
+        tau = c.response_tau_s * np.power(c.lag_spread, 2.0 * u - 1.0)
+        alpha = 1.0 - np.exp(-c.dt / np.maximum(tau, 1e-9))  # gimbal.response_alpha, batched
+        return replace(params, alpha=float(alpha) if np.ndim(key) == 0 else alpha)
 
     @property
     def center(self) -> tuple[float, float]:

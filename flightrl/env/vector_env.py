@@ -84,7 +84,7 @@ class GimbalTrackVectorEnv(VectorEnv):
         else:
             self._keys = noise.next_key(self._keys)
         self._plan = Plan(*(np.array(f) for f in self.world.plan(self._keys)))
-        self.params = self.world.flights.params_for(self.world.params, self._plan.flight)
+        self.params = self.world.params_of(self._plan, self._keys)
         self._state, obs = self._start(self._keys, self._plan)
         return obs, self._info()
 
@@ -92,7 +92,7 @@ class GimbalTrackVectorEnv(VectorEnv):
         """A fresh state for envs with these keys and plans, sensed at step 0, and its observation."""
         s = initial_state(plan.yaw0.astype(np.float64), plan.pitch0.astype(np.float64), plan.horizon, ARRAY)
         tx, ty, _, _, _, miss, ju, jv, _, _ = self.world.step_inputs(keys, plan, np.zeros(len(keys), dtype=np.int64))
-        params = self.world.flights.params_for(self.world.params, plan.flight)
+        params = self.world.params_of(plan, keys)
         sense(s, tx, ty, miss, ju, jv, params, ARRAY)
         return s, observe(s, params)
 
@@ -112,8 +112,8 @@ class GimbalTrackVectorEnv(VectorEnv):
             plan = self.world.plan(self._keys[rows])
             for field, new in zip(self._plan, plan, strict=True):
                 field[rows] = new
-            if self.world.flights.count > 1:
-                self.params = self.world.flights.params_for(self.world.params, self._plan.flight)
+            if self.world.per_episode_params:
+                self.params = self.world.params_of(self._plan, self._keys)
             fresh, obs[rows] = self._start(self._keys[rows], plan)
             s.copy_rows_from(fresh, rows)
         else:
@@ -174,7 +174,7 @@ class GimbalTrackVectorEnv(VectorEnv):
         plan = dict(snapshot["plan"])
         plan.setdefault("flight", np.zeros(self.num_envs, dtype=np.int64))  # a snapshot from before flights
         self._plan = Plan(*(np.array(plan[name]) for name in Plan._fields))
-        self.params = self.world.flights.params_for(self.world.params, self._plan.flight)
+        self.params = self.world.params_of(self._plan, self._keys)
         state = SimState()
         for name in SimState.__slots__:
             setattr(state, name, np.array(snapshot["state"][name]))
