@@ -123,3 +123,36 @@ def test_bench_bounds_prints_every_controller_and_draws_them(dataset, tmp_path, 
     assert rows["oracle"]["total_error_m"] < rows["oracle, no drift"]["total_error_m"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "× pid-ff 1.000" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_bench_bounds_tests_on_a_gimbal_slower_than_the_controllers_model(dataset, tmp_path, monkeypatch):
+    """``--true-lag`` at the model's own lag changes nothing; a slower gimbal than the feed-forward expects costs
+    PID+FF, while the oracle, which reads the true lag, stays ahead of it."""
+    import importlib.util
+    from pathlib import Path
+
+    from flightrl.dataset.load import open_flight
+    from flightrl.env.config import make_config
+    from flightrl.train import tracker_tuning, tuning
+
+    tiny = tuning.TuningConfig(episodes=2, episode_steps=40, budget=16, population=8)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    spec = importlib.util.spec_from_file_location("bench_bounds", Path(__file__).parents[1] / "tools" / "bench_bounds.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    monkeypatch.setattr(bench, "tuned_tracker", lambda flight, env: tracker_tuning.tuned_tracker(flight, env, tiny))
+    monkeypatch.setattr(bench, "baseline_search", lambda kind: (tiny, True))
+    tau = make_config(open_flight(dataset)).response_tau_s
+
+    def rows(*flags):
+        out = tmp_path / f"rows{len(list(tmp_path.glob('rows*')))}.json"
+        assert bench.main(["--dataset", str(dataset), "--path", "circle", "--episodes", "2", "--json", str(out),
+                           *flags]) == 0
+        return {r["controller"]: r["total_error_m"] for r in json.loads(out.read_text())}
+
+    plain = rows()
+    assert rows("--true-lag", str(tau)) == plain
+    slow = rows("--true-lag", str(4 * tau))
+    assert slow["pid-ff"] > plain["pid-ff"] * 1.05
+    assert slow["oracle"] < slow["pid-ff"]

@@ -16,6 +16,12 @@ On the same test seeds as `flightrl eval` (seed 0…, one full lap per episode),
 ``--perfect-detector`` tests the same controllers (as tuned) without the detector's jitter and misses: how much
 of the gap between a controller and the oracle is the detector's.
 
+``--true-lag TAU`` tests on a gimbal whose lag is TAU s while every controller keeps the model of the training
+conditions (PID+FF's feed-forward, the tracker's servo model, a policy's memory and drift inputs, a residual's
+base): a gimbal slower or faster than its spec sheet. The oracle reads the true lag, as it reads all the state.
+``--lag-spread K`` tunes the baselines under the domain randomisation `flightrl train --lag-spread K` trains with
+(each tuning episode draws its lag from [τ/K, τ·K]); the test episodes keep one lag.
+
 Printed: total error per episode (m, mean ± 95% CI) and its ratio to ``pid-ff`` (issue 16's target: ≤ 0.8).
 ``--json FILE`` writes `flightrl eval --json`'s rows (for `tools/paired.py`); ``--plot FILE.png`` draws them.
 """
@@ -73,6 +79,10 @@ def main(argv=None) -> int:
     p.add_argument("--policy", action="append", default=[], metavar="RUN_DIR")
     p.add_argument("--perfect-detector", action="store_true",
                    help="test without the detector's noise (no jitter, no misses); the controllers stay as tuned")
+    p.add_argument("--true-lag", type=float, default=None, metavar="TAU",
+                   help="test on a gimbal with this lag (s); the controllers keep the training conditions' model")
+    p.add_argument("--lag-spread", type=float, default=1.0, metavar="K",
+                   help="tune the baselines with the gimbal lag randomised in [tau/K, tau*K] (flightrl train --lag-spread)")
     p.add_argument("--json", metavar="FILE")
     p.add_argument("--plot", metavar="FILE.png", help="also draw the totals as grouped bars")
     args = p.parse_args(argv)
@@ -80,16 +90,20 @@ def main(argv=None) -> int:
     rows = []
     winds = args.wind or ["continuous"]
     # the baselines are tuned on the training conditions under the first wind, as `flightrl eval` tunes them
-    train_env = make_config(flight, dataclasses.replace(training_env(), wind=winds[0]))
+    train_env = make_config(flight, dataclasses.replace(training_env(), wind=winds[0], lag_spread=args.lag_spread))
     gains = tuned(flight, train_env)
     for wind in winds:
         for path in args.path or ["square", "circle", "figure8"]:
-            env_config = eval_env_config(flight, train_env, wind=wind, path=path,
-                                         detection_noise=not args.perfect_detector)
-            results, _ = evaluate(flight, env_config, controllers(gains, env_config, args.episodes, args.policy),
+            # what the controllers model (one lag, the training conditions'), and the gimbal they are tested on
+            model_env = eval_env_config(flight, train_env, wind=wind, path=path,
+                                        detection_noise=not args.perfect_detector, lag_spread=1.0)
+            test_env = model_env if args.true_lag is None else \
+                eval_env_config(flight, model_env, response_tau_s=args.true_lag)
+            results, _ = evaluate(flight, test_env, controllers(gains, model_env, args.episodes, args.policy),
                                   episodes=args.episodes, seed=args.seed)
             base = results[0]["total_error_m"]
-            print(f"\nwind {wind}, path {path}, {args.episodes} episodes from seed {args.seed}")
+            lag = "" if args.true_lag is None else f", gimbal lag {args.true_lag:g} s"
+            print(f"\nwind {wind}, path {path}{lag}, {args.episodes} episodes from seed {args.seed}")
             for r in results:
                 print(f"  {r['controller']:18s} {r['total_error_m']:6.1f} ± {r['total_error_m_ci95']:4.1f} m   "
                       f"× pid-ff {r['total_error_m'] / base:.3f}")
