@@ -114,6 +114,9 @@ def main(argv=None) -> int:
         from flightrl.train.plots import plot_totals
 
         title = "how low the error can go" + (" (perfect detector)" if args.perfect_detector else "")
+        if args.true_lag is not None:  # the bound is not the point then: the mismatch is
+            title = f"gimbal lag {args.true_lag:g} s, the models' {train_env.response_tau_s:g} s"
+            title += f", tuned with lag spread {args.lag_spread:g}" if args.lag_spread > 1 else ""
         print(f"wrote {plot_totals(rows, args.plot, title=title)}")
     return 0
 
