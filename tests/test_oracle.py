@@ -156,3 +156,5 @@ def test_bench_bounds_tests_on_a_gimbal_slower_than_the_controllers_model(datase
     slow = rows("--true-lag", str(4 * tau))
     assert slow["pid-ff"] > plain["pid-ff"] * 1.05
     assert slow["oracle"] < slow["pid-ff"]
+    with pytest.raises(SystemExit):  # an identified lag retunes the baselines; a policy keeps its run's model
+        bench.main(["--dataset", str(dataset), "--model-lag", "0.1", "--policy", str(tmp_path)])

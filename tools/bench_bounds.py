@@ -21,6 +21,9 @@ conditions (PID+FF's feed-forward, the tracker's servo model, a policy's memory 
 base): a gimbal slower or faster than its spec sheet. The oracle reads the true lag, as it reads all the state.
 ``--lag-spread K`` tunes the baselines under the domain randomisation `flightrl train --lag-spread K` trains with
 (each tuning episode draws its lag from [τ/K, τ·K]); the test episodes keep one lag.
+``--model-lag TAU`` tunes the baselines for a gimbal of that lag and gives their models that lag: what they do once
+the lag has been identified (with ``--true-lag`` the same, an exact model; policies keep their own runs' models, so
+it excludes ``--policy``).
 
 Printed: total error per episode (m, mean ± 95% CI) and its ratio to ``pid-ff`` (issue 16's target: ≤ 0.8).
 ``--json FILE`` writes `flightrl eval --json`'s rows (for `tools/paired.py`); ``--plot FILE.png`` draws them.
@@ -81,6 +84,8 @@ def main(argv=None) -> int:
                    help="test without the detector's noise (no jitter, no misses); the controllers stay as tuned")
     p.add_argument("--true-lag", type=float, default=None, metavar="TAU",
                    help="test on a gimbal with this lag (s); the controllers keep the training conditions' model")
+    p.add_argument("--model-lag", type=float, default=None, metavar="TAU",
+                   help="tune the baselines for, and give their models, this gimbal lag (s): an identified lag")
     p.add_argument("--lag-spread", type=float, default=1.0, metavar="K",
                    help="tune the baselines with the gimbal lag randomised in [tau/K, tau*K] (flightrl train --lag-spread)")
     p.add_argument("--json", metavar="FILE")
@@ -90,7 +95,12 @@ def main(argv=None) -> int:
     rows = []
     winds = args.wind or ["continuous"]
     # the baselines are tuned on the training conditions under the first wind, as `flightrl eval` tunes them
-    train_env = make_config(flight, dataclasses.replace(training_env(), wind=winds[0], lag_spread=args.lag_spread))
+    if args.model_lag is not None and args.policy:
+        p.error("--model-lag retunes the baselines only (a policy keeps its run's model): evaluate policies without it")
+    conditions = dict(wind=winds[0], lag_spread=args.lag_spread)
+    if args.model_lag is not None:
+        conditions["response_tau_s"] = args.model_lag
+    train_env = make_config(flight, dataclasses.replace(training_env(), **conditions))
     gains = tuned(flight, train_env)
     for wind in winds:
         for path in args.path or ["square", "circle", "figure8"]:
