@@ -100,8 +100,9 @@ def test_wind_from_the_recording_pushes_no_airframe(dataset):
     assert x.shape == (3, 15) and np.all(x[:, -4:] == 0.0)
 
 
-@pytest.mark.slow
-def test_bench_bounds_prints_every_controller_and_draws_them(dataset, tmp_path, capsys, monkeypatch):
+@pytest.fixture
+def bench(tmp_path, monkeypatch):
+    """tools/bench_bounds.py as a module, its searches tiny and its tuning cache this test's own."""
     import importlib.util
     from pathlib import Path
 
@@ -115,6 +116,11 @@ def test_bench_bounds_prints_every_controller_and_draws_them(dataset, tmp_path, 
     spec.loader.exec_module(bench)
     monkeypatch.setattr(bench, "tuned_tracker", lambda flight, env: tracker_tuning.tuned_tracker(flight, env, tiny))
     monkeypatch.setattr(bench, "baseline_search", lambda kind: (tiny, True))
+    return bench
+
+
+@pytest.mark.slow
+def test_bench_bounds_prints_every_controller_and_draws_them(dataset, tmp_path, capsys, bench):
     out, png = tmp_path / "bounds.json", tmp_path / "bounds.png"
     assert bench.main(["--dataset", str(dataset), "--path", "circle", "--episodes", "2", "--json", str(out),
                        "--plot", str(png)]) == 0
@@ -126,23 +132,12 @@ def test_bench_bounds_prints_every_controller_and_draws_them(dataset, tmp_path, 
 
 
 @pytest.mark.slow
-def test_bench_bounds_tests_on_a_gimbal_slower_than_the_controllers_model(dataset, tmp_path, monkeypatch):
+def test_bench_bounds_tests_on_a_gimbal_slower_than_the_controllers_model(dataset, tmp_path, bench):
     """``--true-lag`` at the model's own lag changes nothing; a slower gimbal than the feed-forward expects costs
     PID+FF, while the oracle, which reads the true lag, stays ahead of it."""
-    import importlib.util
-    from pathlib import Path
-
     from flightrl.dataset.load import open_flight
     from flightrl.env.config import make_config
-    from flightrl.train import tracker_tuning, tuning
 
-    tiny = tuning.TuningConfig(episodes=2, episode_steps=40, budget=16, population=8)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    spec = importlib.util.spec_from_file_location("bench_bounds", Path(__file__).parents[1] / "tools" / "bench_bounds.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    monkeypatch.setattr(bench, "tuned_tracker", lambda flight, env: tracker_tuning.tuned_tracker(flight, env, tiny))
-    monkeypatch.setattr(bench, "baseline_search", lambda kind: (tiny, True))
     tau = make_config(open_flight(dataset)).response_tau_s
 
     def rows(*flags):
