@@ -10,7 +10,7 @@ given the student's input). The student is an ordinary actor (the same network a
 evaluated, exported and flown as one, and needs nothing privileged once trained.
 
 No critic and no reward: the batch's ``action`` column holds the teacher's labels, and the loss is
-``mean (π(s) − a_teacher)²``. So one update costs about a third of a TD3 update on the CPU.
+``mean (π(s) − a_teacher)²``: an update is the actor's step alone, without TD3's critic steps.
 """
 
 from __future__ import annotations
