@@ -214,3 +214,24 @@ def test_cli_tuned_pid_baselines_are_tuned_once_then_cached(dataset, tmp_path, m
     assert main(args) == 0
     assert capsys.readouterr().out.count("gains from the cache") == 3
     assert json.loads((tmp_path / "eval.json").read_text()) == rows
+
+
+def test_cli_gimbal_lag_tests_on_a_gimbal_other_than_the_models(dataset, tmp_path):
+    """``--gimbal-lag`` at the model's own lag changes nothing; on a much slower gimbal the proportional IBVS law
+    (which models no lag) tracks worse; the rows say which lag they flew."""
+    from flightrl.dataset.load import open_flight
+    from flightrl.env.config import make_config
+
+    def rows(*flags):
+        out = tmp_path / f"rows{len(list(tmp_path.glob('rows*')))}.json"
+        assert main(["eval", "--controller", "ibvs", "--controller", "oracle", "--dataset", str(dataset), "--episodes",
+                     "2", "--path", "circle", "--episode-steps", "80", "--json", str(out), *flags]) == 0
+        return {r["controller"]: r for r in json.loads(out.read_text())}
+
+    tau = make_config(open_flight(dataset)).response_tau_s
+    plain = rows()
+    same = rows("--gimbal-lag", str(tau))
+    assert {k: r["total_error_m"] for k, r in same.items()} == {k: r["total_error_m"] for k, r in plain.items()}
+    slow = rows("--gimbal-lag", str(6 * tau))
+    assert slow["ibvs"]["total_error_m"] > 1.05 * plain["ibvs"]["total_error_m"]
+    assert slow["ibvs"]["gimbal_lag_s"] == 6 * tau and "gimbal_lag_s" not in plain["ibvs"]

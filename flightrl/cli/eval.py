@@ -41,6 +41,9 @@ def add_arguments(p):
     p.add_argument("--episodes", type=int, default=5, help="episodes per controller (env i gets seed + i)")
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--episode-steps", type=int, default=None, help="steps per episode (default: one lap of the path)")
+    p.add_argument("--gimbal-lag", type=float, default=None, metavar="TAU",
+                   help="test on a gimbal whose lag is TAU s while every controller keeps its own model of the lag "
+                        "(the training conditions'): a gimbal slower or faster than its spec sheet")
     p.add_argument("--json", metavar="FILE", default=None, help="write the results as a JSON list of objects")
     p.add_argument("--plots", metavar="DIR", default=None, help="write response and error-distribution PNGs here")
     p.add_argument("--perception", choices=("pad", "yolo"), default=None,
@@ -85,10 +88,14 @@ def run(args) -> int:
                 if args.episode_steps:
                     overrides["episode_steps"] = args.episode_steps
                 env_config = ev.eval_env_config(flight, base, **overrides)
-                controllers = _controllers(args, flight, base, env_config)
+                controllers = _controllers(args, flight, base, env_config)  # their models: env_config's
+                if args.gimbal_lag is not None:  # the gimbal they fly differs from what they model
+                    env_config = ev.eval_env_config(flight, env_config, response_tau_s=args.gimbal_lag, lag_spread=1.0)
                 perception, bar = _perception(args, detector, flight, env_config, len(controllers))
                 rows, rollouts = ev.evaluate(flight, env_config, controllers, episodes=args.episodes,
                                              seed=args.seed, perception=perception)
+                for row in rows if args.gimbal_lag is not None else ():
+                    row["gimbal_lag_s"] = args.gimbal_lag
                 if bar is not None:
                     bar.close()
                 for row in rows if label is not None else ():
