@@ -38,7 +38,7 @@ def test_each_episode_draws_its_lag_inside_the_spread_log_uniformly(env_flight):
     assert abs(logs.mean()) < 0.1 and logs.std() == pytest.approx(math.log(4) / math.sqrt(3), rel=0.1)
 
 
-def test_a_new_episode_draws_a_new_lag_for_its_env_alone(env_flight):
+def test_each_new_episode_draws_a_new_lag(env_flight):
     envs = GimbalTrackVectorEnv(3, env_flight, path="circle", wind="continuous", lag_spread=2.0, episode_steps=5)
     envs.reset(seed=2)
     first = np.array(envs.params.alpha)

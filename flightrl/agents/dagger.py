@@ -30,6 +30,10 @@ class DAggerAgent(DDPGAgent):
     NETWORKS = ("actor", "actor_target")
     OPTIMIZERS = ("actor_optimizer",)
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._actor_target_params = list(self.actor_target.parameters())  # loading a state copies into these
+
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One Adam step on ``mean (π(s) − a)²``, ``a`` the batch's teacher labels. Returns ``bc_loss``."""
         check_finite(batch)
@@ -45,7 +49,7 @@ class DAggerAgent(DDPGAgent):
 
     def soft_update_targets(self) -> None:
         """The actor's target follows it (unused by the regression; kept so a DAgger policy continues as DDPG's)."""
-        torch_ops.lerp_(list(self.actor_target.parameters()), self._actor_params, self.config.tau)
+        torch_ops.lerp_(self._actor_target_params, self._actor_params, self.config.tau)
 
 
 __all__ = ["DAggerAgent"]

@@ -24,6 +24,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from flightrl.env.gimbal import response_alphas
+
 ERR_X, ERR_Y, VISIBLE = 0, 1, 4
 RATE, PREV_COMMAND = [7, 8], [9, 10]  # measured gimbal rate / max rate; previous action (yaw, pitch)
 AXIS_SIGN = np.array([1.0, -1.0])  # error → rate command sign, per axis (yaw, pitch)
@@ -96,7 +98,7 @@ class PIDController:
         self.limit = array("output_limit")
         self.alpha = self.dt / (array("derivative_tau_s") + self.dt)  # the derivative filter's step share
         servo_tau = array("servo_tau_s")
-        self.servo_alpha = np.where(servo_tau > 0, 1.0 - np.exp(-self.dt / np.maximum(servo_tau, 1e-12)), 1.0)
+        self.servo_alpha = response_alphas(self.dt, servo_tau)
         self.reset()
 
     def reset(self, mask: np.ndarray | None = None) -> None:

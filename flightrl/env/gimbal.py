@@ -11,12 +11,20 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from flightrl.env.mathops import ARRAY
 
 
 def response_alpha(dt: float, tau: float) -> float:
     """Share of the gap to the commanded rate closed in one period by a first-order lag."""
     return 1.0 if tau <= 0 else 1.0 - math.exp(-dt / tau)
+
+
+def response_alphas(dt: float, tau) -> np.ndarray:
+    """`response_alpha` for an array of time constants (a PID per env, an episode's randomised lag)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    return np.where(tau > 0, 1.0 - np.exp(-dt / np.maximum(tau, 1e-12)), 1.0)
 
 
 def lag_inverse(rate_goal, rate, alpha: float):

@@ -24,7 +24,7 @@ from flightrl.env.config import EnvConfig
 from flightrl.env.detection import DetectorNoise, detector_missing, jitter, target_in_image
 from flightrl.env.flights import FlightTable, choose
 from flightrl.env.geometry import aim_point, gimbal_pose
-from flightrl.env.gimbal import gimbal_step, response_alpha
+from flightrl.env.gimbal import gimbal_step, response_alpha, response_alphas
 from flightrl.env.mathops import ARRAY
 from flightrl.env.observation import observation
 from flightrl.errors import DatasetError
@@ -206,7 +206,7 @@ class World:
             return params
         u = noise.uniform(key, noise.DOMAIN_COUNTER, noise.LAG_DRAW)
         tau = c.response_tau_s * np.power(c.lag_spread, 2.0 * u - 1.0)
-        alpha = 1.0 - np.exp(-c.dt / np.maximum(tau, 1e-9))  # gimbal.response_alpha, batched
+        alpha = response_alphas(c.dt, tau)
         return replace(params, alpha=float(alpha) if np.ndim(key) == 0 else alpha)
 
     @property
