@@ -25,6 +25,9 @@ base): a gimbal slower or faster than its spec sheet. The oracle reads the true 
 the lag has been identified (with ``--true-lag`` the same, an exact model; policies keep their own runs' models, so
 it excludes ``--policy``).
 
+``--train-path PATH`` tunes the baselines on another path or a mix of paths (``square,circle``), the one the
+policies compared with them trained on (default square).
+
 Printed: total error per episode (m, mean ± 95% CI) and its ratio to ``pid-ff`` (issue 16's target: ≤ 0.8).
 ``--json FILE`` writes `flightrl eval --json`'s rows (for `tools/paired.py`); ``--plot FILE.png`` draws them.
 """
@@ -88,6 +91,8 @@ def main(argv=None) -> int:
                    help="tune the baselines for, and give their models, this gimbal lag (s): an identified lag")
     p.add_argument("--lag-spread", type=float, default=1.0, metavar="K",
                    help="tune the baselines with the gimbal lag randomised in [tau/K, tau*K] (flightrl train --lag-spread)")
+    p.add_argument("--train-path", default="square", metavar="PATH",
+                   help="the path the baselines are tuned on (flightrl train --path; a mix such as square,circle)")
     p.add_argument("--json", metavar="FILE")
     p.add_argument("--plot", metavar="FILE.png", help="also draw the totals as grouped bars")
     args = p.parse_args(argv)
@@ -97,7 +102,7 @@ def main(argv=None) -> int:
     # the baselines are tuned on the training conditions under the first wind, as `flightrl eval` tunes them
     if args.model_lag is not None and args.policy:
         p.error("--model-lag retunes the baselines only (a policy keeps its run's model): evaluate policies without it")
-    conditions = dict(wind=winds[0], lag_spread=args.lag_spread)
+    conditions = dict(wind=winds[0], lag_spread=args.lag_spread, path=args.train_path)
     if args.model_lag is not None:
         conditions["response_tau_s"] = args.model_lag
     train_env = make_config(flight, dataclasses.replace(training_env(), **conditions))

@@ -15,7 +15,7 @@ from typing import Any
 
 from flightrl.env.flights import resolve_flight_weights
 from flightrl.env.rewards import REWARD_MODES, ends_on_engage
-from flightrl.env.target import PATHS, square_side
+from flightrl.env.target import path_names, square_side
 from flightrl.env.wind import WIND_MODES, hold_damping
 from flightrl.errors import ConfigError, DatasetError, choice_error
 
@@ -30,7 +30,7 @@ class EnvConfig:
     camera shake replayed, or drawn from its fitted model; `flightrl fidelity DATASET --update` measures it)."""
     path: str = "square"
     """Target motion: square | random | recorded | circle | figure8 (SPEC §5) | fitted (new tracks with the recorded
-    target's motion spectrum)."""
+    target's motion spectrum) | a mix such as square,circle (each episode flies one of them, drawn uniformly)."""
     episode_steps: int | None = None
     """Truncation (steps); None → one lap of the square path at target_speed_mps."""
     terminate_on_engage: bool | None = None
@@ -175,8 +175,7 @@ def make_config(dataset_meta, base: EnvConfig | None = None, **overrides) -> Env
         raise choice_error("reward mode", cfg.reward_mode, REWARD_MODES)
     if cfg.wind not in WIND_MODES:
         raise choice_error("wind", cfg.wind, WIND_MODES)
-    if cfg.path not in PATHS:
-        raise choice_error("path", cfg.path, PATHS)
+    cfg.path = ",".join(path_names(cfg.path))
 
     meta = _metadata(dataset_meta)
     if cfg.flight_geometry is None:
@@ -222,7 +221,7 @@ def _check_numbers(cfg: EnvConfig) -> None:
             raise bad(name, "must not be negative", "give a number >= 0")
     if not cfg.lag_spread >= 1:
         raise bad("lag_spread", "must be at least 1", "give 1 for a fixed lag, or e.g. 2 for τ/2 … 2τ")
-    if cfg.target_speed_mps == 0 and cfg.path in ("square", "circle", "figure8"):
+    if cfg.target_speed_mps == 0 and set(path_names(cfg.path)) & {"square", "circle", "figure8"}:
         raise bad("target_speed_mps", f"must be positive for path {cfg.path!r}", "give a speed > 0")
     if not 0 < cfg.hfov_deg < 180:
         raise bad("hfov_deg", "must be inside (0, 180)", "give the camera's horizontal field of view in degrees")

@@ -33,10 +33,11 @@ RESET_COUNTER = 2**62
 START_X, START_Y, HEADING, SPEED, EPISODE_PICK = range(5)
 RESET_CHANNELS = 5
 
-# Domain randomisation (`EnvConfig.lag_spread`) draws on a counter of its own, so that switching it on leaves every
-# other draw of an episode as it was (the fitted path's phases use RESET_COUNTER + 3).
+# Domain randomisation (`EnvConfig.lag_spread`) and the path of a mix (`EnvConfig.path` "square,circle") draw on a
+# counter of their own, so that switching them on leaves every other draw of an episode as it was (the fitted path's
+# phases use RESET_COUNTER + 3).
 DOMAIN_COUNTER = RESET_COUNTER + 8
-LAG_DRAW = 0
+LAG_DRAW, PATH_PICK = range(2)
 
 
 def _mix(z: np.ndarray) -> np.ndarray:

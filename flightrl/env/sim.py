@@ -80,6 +80,8 @@ class SimParams:
 
 
 _NO_MOTION = np.zeros(2)
+_NEVER = np.iinfo(np.int64).max // 2
+"""A gust start no step reaches (pads the gust schedule of a mix's path with fewer gusts)."""
 
 
 class SimState:
@@ -122,6 +124,8 @@ class Plan(NamedTuple):
     gust_sin: np.ndarray
     flight: np.ndarray
     """The flight the episode flies (index into World.flights): its altitude, camera and detection noise."""
+    path: np.ndarray
+    """The path the episode flies (index into World.paths): 0 unless ``EnvConfig.path`` is a mix."""
 
 
 class StepInputs(NamedTuple):
@@ -150,6 +154,7 @@ class World:
         self.params = SimParams.from_config(c, self.noise)
         """The first flight's; ``flights.params_for`` gives each episode's."""
         self.side_m = c.square_side_m
+        self.paths = target.path_names(c.path)
         self.gust_steps = max(1, round(c.gust_duration_s * c.fps))
         self.tracks: list[target.RecordedTrack] = []
         self.fitted_path = None
@@ -180,15 +185,19 @@ class World:
         self.recorded_rates = self.fitted_bank = None
         if disturbance.is_disturbance(c.wind):
             self._load_disturbance(flight, where)
-        # Gust moments are fixed by the path and horizon; only their directions are drawn.
-        self.gust_schedule = self._gust_schedule(c.episode_steps)
-        # Square, circle and figure-eight are the same every episode of a flight: computed once per flight's
-        # centre, (flights, 2, steps), looked up per step.
+        # Gust moments are fixed by the path and horizon; only their directions are drawn. (paths, gusts): a path
+        # of a mix with fewer gusts pads its row with moments no episode reaches.
+        schedules = [self._gust_schedule(c.episode_steps, path) for path in self.paths]
+        self.gust_schedules = np.full((len(schedules), max(len(g) for g in schedules)), _NEVER, dtype=np.int64)
+        for row, schedule in zip(self.gust_schedules, schedules, strict=True):
+            row[:len(schedule)] = schedule
+        # Square, circle and figure-eight are the same every episode of a flight: computed once per path and
+        # flight's centre, (paths, flights, 2, steps), looked up per step.
         self.fixed_path = None
-        if c.path in ("square", "circle", "figure8"):
+        if set(self.paths) <= {"square", "circle", "figure8"}:
             t = np.arange(c.episode_steps + 1)
-            self.fixed_path = np.stack([np.stack(self.target_xy(None, t, center=center))
-                                        for center in self.flights.center])
+            self.fixed_path = np.stack([np.stack([np.stack(self._path_xy(path, None, t, None, (xy[0], xy[1])))
+                                                  for xy in self.flights.center]) for path in self.paths])
         if self.tracks:
             self.track_gusts = np.stack([self._gust_schedule(h) for h in self.track_horizon])
 
@@ -249,21 +258,30 @@ class World:
             return self.track_episode[plan.episode]
         return plan.episode
 
-    def _gust_schedule(self, horizon: int) -> np.ndarray:
+    def _gust_schedule(self, horizon: int, path: str | None = None) -> np.ndarray:
         c = self.config
-        return wind.gust_starts(c.path, int(horizon), c.fps, self.gust_steps, side_m=self.side_m,
+        return wind.gust_starts(path or c.path, int(horizon), c.fps, self.gust_steps, side_m=self.side_m,
                                 speed_mps=c.target_speed_mps)
+
+    def _path_of(self, key, shape):
+        """Index into ``paths`` of the episodes keyed ``key``: uniform over a mix, its own draw; else 0."""
+        if len(self.paths) == 1:
+            return np.zeros(shape, dtype=np.int64) if shape else 0
+        u = noise.uniform(key, noise.DOMAIN_COUNTER, noise.PATH_PICK)
+        which = np.minimum((u * len(self.paths)).astype(np.int64), len(self.paths) - 1)
+        return which if shape else int(which)
 
     def plan(self, key) -> Plan:
         """Per-episode choices for episode key(s) ``key`` (shape (...)); fields the path or wind do not use are 0."""
         c = self.config
         key = np.asarray(key, dtype=np.uint64)
         shape = key.shape
-        gusts = self.gust_schedule.shape[-1] if self.gusts else 0
+        gusts = self.gust_schedules.shape[-1] if self.gusts else 0
         # the dataset episode whose disturbance (and flight) this episode takes; path recorded: its track's
         picks_episode = c.path != "recorded" and (disturbance.is_disturbance(c.wind) or self.flights.count > 1)
-        needs_draws = gusts or c.path in ("random", "recorded") or picks_episode
+        needs_draws = gusts or "random" in self.paths or c.path == "recorded" or picks_episode
         u = noise.reset_uniforms(key, gusts) if needs_draws else None
+        path = self._path_of(key, shape)
         if c.path == "recorded":
             if c.recorded_episode is not None:
                 episode = np.full(shape, [t.episode for t in self.tracks].index(c.recorded_episode))
@@ -276,10 +294,10 @@ class World:
             episode = np.zeros(shape, dtype=np.int64)
             horizon = np.full(shape, c.episode_steps)
             yaw0, pitch0 = np.full(shape, c.nominal_yaw_deg), np.full(shape, c.nominal_pitch_deg)
-            starts = np.broadcast_to(self.gust_schedule, shape + self.gust_schedule.shape)
+            starts = self.gust_schedules[path]
         else:  # one env (the single env's reset: cheap constants)
             episode, horizon, yaw0, pitch0 = 0, c.episode_steps, c.nominal_yaw_deg, c.nominal_pitch_deg
-            starts = self.gust_schedule
+            starts = self.gust_schedules[path]
         if picks_episode:
             episode = np.full(shape, c.recorded_episode) if c.recorded_episode is not None else \
                 choose(u[..., noise.EPISODE_PICK], len(self.flights.episode_flight), self.episode_cdf)
@@ -291,12 +309,12 @@ class World:
             gust_cos, gust_sin = np.cos(heading), np.sin(heading)
         else:
             gust_cos = gust_sin = np.zeros(np.shape(starts))
-        return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, gust_cos, gust_sin, flight)
+        return Plan(horizon, start, velocity, episode, yaw0, pitch0, starts, gust_cos, gust_sin, flight, path)
 
     def _random_start(self, u, flight, shape):
         """Path ``random``: the target's start point and velocity, in the episode's flight's region; else zeros."""
         c = self.config
-        if c.path != "random":
+        if "random" not in self.paths:
             return (np.zeros(shape + (2,)),) * 2 if shape else (_NO_MOTION, _NO_MOTION)
         center = self.flights.center[flight]
         return target.random_start(u[..., noise.START_X], u[..., noise.START_Y], u[..., noise.HEADING],
@@ -305,23 +323,33 @@ class World:
 
     def target_xy(self, plan: Plan, t, key=None, center=None):
         """The target's ground position at step(s) t, from the path's pure function (``fitted``: of the key too),
-        around ``center`` (default: the nominal aim point of the plan's flight)."""
-        c = self.config
-        t_s = np.asarray(t) * c.dt
-        if center is None and c.path != "recorded":
+        around ``center`` (default: the nominal aim point of the plan's flight); in a mix, each episode's path."""
+        if center is None and self.config.path != "recorded":
             xy = self.flights.center[0 if plan is None else plan.flight]
             center = (xy[..., 0], xy[..., 1])
-        if c.path == "square":
+        if len(self.paths) == 1:
+            return self._path_xy(self.paths[0], plan, t, key, center)
+        if np.ndim(plan.path) == 0:  # one env
+            return self._path_xy(self.paths[int(plan.path)], plan, t, key, center)
+        every = np.stack([np.stack(self._path_xy(path, plan, t, key, center)) for path in self.paths])
+        envs = np.arange(len(plan.path))
+        return every[plan.path, 0, envs], every[plan.path, 1, envs]
+
+    def _path_xy(self, path: str, plan: Plan | None, t, key, center):
+        """(x, y) at step(s) t on one path (square, circle, figure8: ``plan`` may be None)."""
+        c = self.config
+        t_s = np.asarray(t) * c.dt
+        if path == "square":
             tx, ty = target.square_path(t_s, center=center, side_m=self.side_m, speed_mps=c.target_speed_mps)
-        elif c.path == "random":
+        elif path == "random":
             tx, ty = target.random_path(t_s, center=center, side_m=self.side_m, start_xy=plan.start_xy,
                                         velocity_xy=plan.velocity_xy)
-        elif c.path == "circle":
+        elif path == "circle":
             tx, ty = target.circle_path(t_s, center=center, radius_m=math.sqrt(c.square_area_m2 / math.pi),
                                         speed_mps=c.target_speed_mps)
-        elif c.path == "figure8":
+        elif path == "figure8":
             tx, ty = target.figure8_path(t_s, center=center, side_m=self.side_m, speed_mps=c.target_speed_mps)
-        elif c.path == "fitted":
+        elif path == "fitted":
             tx, ty = self.fitted_path.xy(key, t_s, center=center)
         else:  # recorded
             frame = np.minimum(t, self.track_len[plan.episode] - 1)
@@ -334,7 +362,7 @@ class World:
         c = self.config
         t = np.asarray(t)
         if self.fixed_path is not None and np.max(t) < self.fixed_path.shape[-1]:
-            tx, ty = self.fixed_path[plan.flight, 0, t], self.fixed_path[plan.flight, 1, t]
+            tx, ty = self.fixed_path[plan.path, plan.flight, 0, t], self.fixed_path[plan.path, plan.flight, 1, t]
         else:
             tx, ty = self.target_xy(plan, t, key)
         u = noise.step_uniforms(key, t)

@@ -18,7 +18,11 @@ Every path is centred on the nominal aim point (DESIGN.md) and sized by the trai
   the nominal aim point: the speed's mean square is the recorded one, acceleration follows from the
   spectrum's shape, turn rate from both; `flightrl fidelity` reports them recorded against drawn.
 
-Circle and figure-eight are never trained on: they test generalisation.
+A mix, ``"square,circle"``: each episode flies one of the named paths, drawn uniformly from its key
+(``path_names``). Square, circle, figure-eight and random mix; recorded and fitted do not (each brings its own
+tracks or spectrum from the dataset).
+
+By default circle and figure-eight are never trained on: they test generalisation.
 """
 
 from __future__ import annotations
@@ -32,9 +36,28 @@ from flightrl.dataset import schema
 from flightrl.env import camera, noise, spectral
 
 PATHS = ("square", "random", "recorded", "circle", "figure8", "fitted")
+MIXABLE = ("square", "random", "circle", "figure8")
+"""The paths a mix (``"square,circle"``) may name."""
 FITTED_CUTOFF_HZ = 1.0
 FITTED_COMPONENTS = 48
 _FITTED_PHASES = noise.RESET_COUNTER + 3
+
+
+def path_names(spec: str) -> tuple[str, ...]:
+    """The paths of an ``EnvConfig.path``: one name, or a comma-separated mix of MIXABLE ones (each once)."""
+    from flightrl.errors import ConfigError, choice_error
+
+    names = tuple(name.strip() for name in str(spec).split(","))
+    for name in names:
+        if name not in PATHS:
+            raise choice_error("path", name, PATHS + ("a mix such as square,circle",))
+    if len(names) > 1:
+        bad = [name for name in names if name not in MIXABLE]
+        if bad or len(set(names)) < len(names):
+            raise ConfigError(f"path {spec!r} cannot be mixed: " + (f"{bad[0]} brings its own tracks from the dataset"
+                              if bad else "a path is named twice"), where="path",
+                              fix=f"mix distinct paths of: {', '.join(MIXABLE)}")
+    return names
 
 
 def square_path(t_s, *, center, side_m: float, speed_mps: float):

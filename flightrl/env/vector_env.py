@@ -173,6 +173,7 @@ class GimbalTrackVectorEnv(VectorEnv):
         self._keys = keys.copy()
         plan = dict(snapshot["plan"])
         plan.setdefault("flight", np.zeros(self.num_envs, dtype=np.int64))  # a snapshot from before flights
+        plan.setdefault("path", np.zeros(self.num_envs, dtype=np.int64))  # a snapshot from before path mixes
         self._plan = Plan(*(np.array(plan[name]) for name in Plan._fields))
         self.params = self.world.params_of(self._plan, self._keys)
         state = SimState()
