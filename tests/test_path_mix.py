@@ -24,9 +24,10 @@ def test_each_path_of_the_mix_is_drawn_about_equally_often(env_flight):
 
 @pytest.mark.parametrize("mix,wind", [(MIX, "mixed"), ("random,circle", "single")])
 def test_a_mixed_episode_is_its_own_paths_episode_draw_for_draw(env_flight, mix, wind):
-    """Gusts too: the figure-eight's four gust moments, the square's at its sides' middles."""
+    """Gusts too: over 120 steps the circle's and figure-eight's four gust moments (15, 45, 75, 105), the square's
+    one (a side's middle, 82; over one whole lap the two schedules coincide)."""
     n, steps = 12, 60
-    same = dict(wind=wind, terminate_on_engage=False, terminate_on_out_of_frame=False)
+    same = dict(wind=wind, terminate_on_engage=False, terminate_on_out_of_frame=False, episode_steps=120)
     mixed = GimbalTrackVectorEnv(n, env_flight, path=mix, **same)
     alone = {name: GimbalTrackVectorEnv(n, env_flight, path=name, **same) for name in mix.split(",")}
     for env in (mixed, *alone.values()):
