@@ -4,7 +4,7 @@ HELP = "export a trained actor as ONNX (and numpy weights) for onboard computers
 DESCRIPTION = (
     "Export the actor of RUN_DIR's best policy (RUN_DIR/best/, or --checkpoint latest): as ONNX (opset 17, "
     "any batch size; input `obs` (batch, obs_dim) float32: 15 policy inputs for a run with obs_delta, "
-    "else the 11 observations, 4 more with policy_memory, 4 more with policy_drift (flightrl.env.policy_input."
+    "else the 11 observations, 4 more with policy_memory, 4 more with policy_drift, 3 x K more with policy_history K (flightrl.env.policy_input."
     "PolicyInput builds them step by step); output `action` (batch, 2) in [-1, 1]) and optionally as numpy weights "
     "that flightrl.train.export.NumpyPolicy runs without torch. The ONNX file is checked against torch."
 )
@@ -65,14 +65,17 @@ def _onboard_notes(run_dir) -> None:
               f"({'flightrl.agents.tracker.KalmanTracker' if cfg['residual'] == 'kalman' else 'flightrl.agents.pid.PIDController'}"
               " runs them)")
     memory, drift = cfg.get("policy_memory", False), cfg.get("policy_drift", False)
-    if memory or drift:
+    history = int(cfg.get("policy_history", 0))
+    if memory or drift or history:
         env = cfg["env"]
         specs = [f"obs_delta={bool(cfg.get('obs_delta', False))}"]
         if memory:
-            specs.append(f"MemorySpec(dt=1/{env['fps']:g}, servo_tau_s={env['response_tau_s']:g})")
+            specs.append(f"memory=MemorySpec(dt=1/{env['fps']:g}, servo_tau_s={env['response_tau_s']:g})")
         if drift:
             specs.append("drift=DriftSpec.for_env(EnvConfig.from_dict(config.json's \"env\")); its model of the "
                          "position hold and the jitter gain must be the aircraft's")
-        print(f"note: this policy has memory inputs: onboard, build each input with "
+        if history:
+            specs.append(f"history={history}")
+        print(f"note: this policy has inputs with a state: onboard, build each input with "
               f"flightrl.env.policy_input.PolicyInput({', '.join(specs)}): start(obs) at the first "
               "frame, then advance(obs, new_episode) every frame")

@@ -4,7 +4,8 @@ A DDPG run with ``obs_delta`` (the default) feeds its actor the 11 observations
 (`flightrl.env.observation`) followed by the image error magnified and its change since the
 previous step (15 values; docs/DESIGN.md). With ``policy_memory`` four more follow (19 values): the
 state a PID+FF keeps and a single observation cannot show (`MemorySpec`). With ``policy_drift`` four more
-(23 values): the airframe's drift in the wind, observed through the gimbal's jitter (`DriftSpec`). The same functions build
+(23 values): the airframe's drift in the wind, observed through the gimbal's jitter (`DriftSpec`). With
+``policy_history`` K, 3·K more: the last K detections (`history_update`). The same functions build
 the input in the training loop, in evaluation, for the recorded transitions and for an exported
 actor's users (`PolicyInput`, `recorded_inputs`).
 """
@@ -49,6 +50,30 @@ DRIFT_INPUTS = 4
 DRIFT_GAIN = 4.0
 DRIFT_RATE_GAIN = 2.0
 MEASURED_RATE, PITCH = [7, 8], 6
+
+
+# The history inputs (``policy_history`` K): the image error (×FINE_ERROR_GAIN, clipped) and the visible flag of
+# the last K observations, newest first (this one included; at an episode start the first one, repeated). One
+# difference of two detections is mostly the detector's jitter (std ~0.5 px against a target that moves ~1 px a
+# step); K of them let the policy filter it and see the target's image motion, as the tracker's Kalman filter
+# does. 8 did better than 0 and about as well as 16 on validation seeds (a throwaway DAgger script).
+HISTORY_FEATURES = 3
+
+
+def history_features(obs: np.ndarray) -> np.ndarray:
+    """(N, HISTORY_FEATURES) of observations (N, 11): the fine image error and the visible flag."""
+    fine = np.clip(FINE_ERROR_GAIN * obs[:, ERR], -1.0, 1.0)
+    return np.concatenate([fine, obs[:, VISIBLE:VISIBLE + 1]], axis=-1).astype(np.float32)
+
+
+def history_update(stack: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """The stack (N, K, HISTORY_FEATURES) after observation ``obs``: it goes in front, the oldest drops out."""
+    return np.concatenate([history_features(obs)[:, None], stack[:, :-1]], axis=1)
+
+
+def history_start(obs: np.ndarray, k: int) -> np.ndarray:
+    """The stack at an episode's first observation: that observation K times."""
+    return np.repeat(history_features(obs)[:, None], k, axis=1)
 
 
 def with_delta(obs: np.ndarray, prev_obs: np.ndarray) -> np.ndarray:
@@ -186,12 +211,15 @@ class PolicyInput:
     memory filters' state (``memory``, a MemorySpec, or None for none) and the drift observer's (``drift``, a
     DriftSpec, or None)."""
 
-    def __init__(self, obs_delta: bool, memory: MemorySpec | None = None, drift: DriftSpec | None = None):
-        self.enabled, self.memory, self.drift_spec = obs_delta, memory, drift
+    def __init__(self, obs_delta: bool, memory: MemorySpec | None = None, drift: DriftSpec | None = None,
+                 history: int = 0):
+        self.enabled, self.memory, self.drift_spec, self.history_len = obs_delta, memory, drift, int(history)
         self.prev: np.ndarray | None = None
         self.integral: np.ndarray | None = None
         self.commanded: np.ndarray | None = None
         self.drift: np.ndarray | None = None
+        self.stack: np.ndarray | None = None
+        """(N, history, HISTORY_FEATURES): the detections before this step's, newest first."""
 
     def start(self, obs: np.ndarray) -> np.ndarray:
         """The input at an episode start (every env): no change yet, empty memory."""
@@ -199,11 +227,12 @@ class PolicyInput:
         self.prev = obs.copy()
         self.integral, self.commanded = np.zeros((len(obs), 2)), np.zeros((len(obs), 2))
         self.drift = np.zeros((len(obs), DRIFT_STATE))
+        self.stack = history_start(obs, self.history_len)
         return self._store(obs, self.prev)
 
     def peek(self, obs: np.ndarray) -> np.ndarray:
         """The input for ``obs`` following the stored state, without storing it."""
-        return self._build(obs, self.prev, self.integral, self.commanded, self.drift)[0]
+        return self._build(obs, self.prev, self.integral, self.commanded, self.drift, self.stack)[0]
 
     def advance(self, obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
         """The input for this step's ``obs``; envs in ``new_episode`` start afresh (obs is a reset one)."""
@@ -213,15 +242,17 @@ class PolicyInput:
             self.integral[new], self.commanded[new] = 0.0, 0.0
         if self.drift_spec is not None:
             self.drift[new] = 0.0
+        if self.history_len and new.any():  # _build shifts this observation in: the stack holds it K times
+            self.stack[new] = history_start(np.atleast_2d(obs)[new], self.history_len)
         return self._store(obs, prev)
 
     def _store(self, obs, prev) -> np.ndarray:
-        x, self.integral, self.commanded, self.drift = self._build(obs, prev, self.integral, self.commanded,
-                                                                   self.drift)
+        x, self.integral, self.commanded, self.drift, self.stack = self._build(obs, prev, self.integral,
+                                                                               self.commanded, self.drift, self.stack)
         self.prev = np.array(obs, dtype=np.float32)
         return x
 
-    def _build(self, obs, prev, integral, commanded, drift):
+    def _build(self, obs, prev, integral, commanded, drift, stack):
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
         parts = [with_delta(obs, prev) if self.enabled else obs]
         if self.memory is not None:
@@ -230,8 +261,11 @@ class PolicyInput:
         if self.drift_spec is not None:
             drift = drift_update(drift, obs, self.drift_spec)
             parts.append(drift_inputs(drift))
+        if self.history_len:
+            stack = history_update(stack, obs)
+            parts.append(stack.reshape(len(obs), -1))
         x = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=-1)
-        return x, integral, commanded, drift
+        return x, integral, commanded, drift, stack
 
     def state_dict(self) -> dict[str, list]:
         """What a resumed training run needs to build the next input exactly (lists: JSON)."""
@@ -240,6 +274,8 @@ class PolicyInput:
             state |= {"integral": self.integral.tolist(), "commanded": self.commanded.tolist()}
         if self.drift_spec is not None:
             state["drift"] = self.drift.tolist()
+        if self.history_len:
+            state["history"] = self.stack.tolist()
         return state
 
     def load_state_dict(self, state: dict[str, list]) -> None:
@@ -248,10 +284,12 @@ class PolicyInput:
             self.integral, self.commanded = np.array(state["integral"]), np.array(state["commanded"])
         if self.drift_spec is not None:
             self.drift = np.array(state["drift"])
+        if self.history_len:
+            self.stack = np.array(state["history"], dtype=np.float32)
 
 
 def recorded_inputs(obs: np.ndarray, next_obs: np.ndarray, first: np.ndarray, obs_delta: bool,
-                    memory: MemorySpec | None = None, drift: DriftSpec | None = None
+                    memory: MemorySpec | None = None, drift: DriftSpec | None = None, history: int = 0
                     ) -> tuple[np.ndarray, np.ndarray]:
     """The policy inputs of recorded transitions (rows of consecutive episodes; ``first`` marks each episode's
     first row): exactly what `PolicyInput` builds stepping through the same observations."""
@@ -259,10 +297,12 @@ def recorded_inputs(obs: np.ndarray, next_obs: np.ndarray, first: np.ndarray, ob
     prev = np.where(first[:, None], obs, np.roll(obs, 1, axis=0))
     x = with_delta(obs, prev) if obs_delta else np.asarray(obs, dtype=np.float32)
     next_x = with_delta(next_obs, obs) if obs_delta else np.asarray(next_obs, dtype=np.float32)
-    if memory is None and drift is None:
-        return x, next_x
-    # The filters run along each episode; all episodes advance together, one row position at a time.
     start = np.maximum.accumulate(np.where(first, np.arange(len(obs)), 0))
+    stacks = _recorded_history(obs, next_obs, start, history) if history else None
+    if memory is None and drift is None:
+        return (x, next_x) if stacks is None else (np.concatenate([x, stacks[0]], -1),
+                                                   np.concatenate([next_x, stacks[1]], -1))
+    # The filters run along each episode; all episodes advance together, one row position at a time.
     position = np.arange(len(obs)) - start
     integral, commanded, est = np.zeros((len(obs), 2)), np.zeros((len(obs), 2)), np.zeros((len(obs), DRIFT_STATE))
     for t in range(int(position.max(initial=-1)) + 1):
@@ -280,9 +320,24 @@ def recorded_inputs(obs: np.ndarray, next_obs: np.ndarray, first: np.ndarray, ob
     if drift is not None:
         x.append(drift_inputs(est))
         next_x.append(drift_inputs(drift_update(est, next_obs, drift)))
+    if stacks is not None:
+        x.append(stacks[0])
+        next_x.append(stacks[1])
     return np.concatenate(x, axis=-1), np.concatenate(next_x, axis=-1)
 
 
-def policy_input_dim(obs_dim: int, obs_delta: bool, memory: bool = False, drift: bool = False) -> int:
+def _recorded_history(obs: np.ndarray, next_obs: np.ndarray, start: np.ndarray, k: int):
+    """The history inputs (N, 3·k) of each recorded row and of its next observation: row i's stack holds rows
+    i, i − 1, … (not before its episode's first row ``start[i]``, which fills the rest, as `history_start` does)."""
+    rows = np.arange(len(obs))
+    features = history_features(np.asarray(obs, dtype=np.float32))
+    back = np.maximum(rows[:, None] - np.arange(k)[None], start[:, None])  # (N, k): newest first
+    stack = features[back]
+    next_stack = np.concatenate([history_features(np.asarray(next_obs, dtype=np.float32))[:, None], stack[:, :-1]], 1)
+    return stack.reshape(len(obs), -1), next_stack.reshape(len(obs), -1)
+
+
+def policy_input_dim(obs_dim: int, obs_delta: bool, memory: bool = False, drift: bool = False, history: int = 0
+                     ) -> int:
     return obs_dim + (EXTRA_INPUTS if obs_delta else 0) + (MEMORY_INPUTS if memory else 0) + \
-        (DRIFT_INPUTS if drift else 0)
+        (DRIFT_INPUTS if drift else 0) + HISTORY_FEATURES * int(history)

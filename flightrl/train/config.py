@@ -100,6 +100,9 @@ class TrainConfig:
     """4 more inputs: the airframe's drift in the wind and its rate, estimated from the
     gimbal's jitter through the position hold's model (`flightrl.env.policy_input.DriftSpec`): what separates
     PID+FF from the full-state oracle (README, "How low can the error go")"""
+    policy_history: int = field(default=0, metadata={"range": "[0, inf)"})
+    """3 x K more inputs: the last K detections (image error, visible; `flightrl.env.policy_input.history_update`),
+    so the policy can filter the detector's jitter and see the target's image motion; 0: none"""
 
     # --- replay and the learning schedule (the loop) ---
     gamma: float = field(default=0.95, metadata={"range": "(0, 1]"})

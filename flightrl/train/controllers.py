@@ -45,9 +45,9 @@ class PolicyController:
     """
 
     def __init__(self, agent, obs_delta: bool, source: dict[str, Any] | None = None, *,
-                 memory: MemorySpec | None = None, drift: DriftSpec | None = None):
+                 memory: MemorySpec | None = None, drift: DriftSpec | None = None, history: int = 0):
         self.agent = agent
-        self.history = PolicyInput(obs_delta, memory, drift)
+        self.history = PolicyInput(obs_delta, memory, drift, history)
         self.source = dict(source or {})
         self._fresh: np.ndarray | None = None  # envs whose next observation starts an episode; None: all
 
@@ -91,14 +91,14 @@ def load_run_controller(run_dir: str | Path, num_envs: int, env_config: EnvConfi
         from flightrl.train.export import load_saved_actor
 
         obs_delta, memory = bool(cfg.get("obs_delta", False)), bool(cfg.get("policy_memory", False))
-        drift = bool(cfg.get("policy_drift", False))
+        drift, history = bool(cfg.get("policy_drift", False)), int(cfg.get("policy_history", 0))
         actor, which, step = load_saved_actor(run_dir, checkpoint,
-                                              obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta, memory, drift))
+                                              obs_dim=policy_input_dim(len(OBS_NAMES), obs_delta, memory, drift, history))
         # the memory filters and the drift observer run on the run's own env model: they are part of the policy
         trained_in = run_env_config(cfg)
         policy = PolicyController(actor, obs_delta, {"checkpoint": which, "checkpoint_step": step},
                                   memory=MemorySpec.for_env(trained_in) if memory else None,
-                                  drift=DriftSpec.for_env(trained_in) if drift else None)
+                                  drift=DriftSpec.for_env(trained_in) if drift else None, history=history)
         if cfg.get("residual", "none") == "none":
             return policy
         from flightrl.train.residual import ResidualController

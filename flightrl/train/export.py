@@ -167,5 +167,6 @@ def load_saved_actor(run_dir: str | os.PathLike, which: str = "best", *, obs_dim
         raise CheckpointError(f"cannot read the policy in {folder.name}/: {reason(err)}", where=folder, fix=fix) from err
     if obs_dim is not None and policy.obs_dim != obs_dim:
         raise CheckpointError(f"the saved actor takes {policy.obs_dim} inputs, {obs_dim} expected", where=folder,
-                              fix="evaluate it with the run's own config (obs_delta, policy_memory), or train a new run")
+                              fix="evaluate it with the run's own config (obs_delta, policy_memory, policy_drift, "
+                                  "policy_history), or train a new run")
     return policy, which, step

@@ -158,7 +158,7 @@ def offline_buffer(flight, cfg: TrainConfig, obs_dim: int, base=None):
     episode_end = np.r_[tr["episode"][1:] != tr["episode"][:-1], True]
     # Transitions of an episode are consecutive: the observation before obs[i] is obs[i − 1].
     obs, next_obs = recorded_inputs(obs, next_obs, np.r_[True, episode_end[:-1]], cfg.obs_delta, cfg.input_memory(),
-                                    cfg.input_drift())
+                                    cfg.input_drift(), cfg.policy_history)
     buffer = ReplayBuffer(max(len(obs), 1), obs_dim, 2, n_step=cfg.n_step, gamma=cfg.gamma, seed=cfg.seed + 1)
     buffer.extend(obs, action, tr["reward"], next_obs, tr["terminated"], tr["truncated"] | episode_end)
     return buffer
@@ -249,14 +249,15 @@ class TrainingRun:
         self.offline_only = cfg.offline_only
         # An online run steps num_envs envs per vector step; an offline-only run makes one update per step.
         self.run_dir, self.n = Path(cfg.out), 1 if self.offline_only else cfg.num_envs
-        self.obs_dim = policy_input_dim(len(OBS_NAMES), cfg.obs_delta, cfg.policy_memory, cfg.policy_drift)
+        self.obs_dim = policy_input_dim(len(OBS_NAMES), cfg.obs_delta, cfg.policy_memory, cfg.policy_drift,
+                                        cfg.policy_history)
         self.agent = make_agent(cfg.algo, self.obs_dim, 2, cfg.agent)
         # --residual: the envs take the actor's correction on top of the tuned baseline (`flightrl.train.residual`)
         self.base = None if cfg.residual == "none" else residual.base_of(cfg, flight, self.run_dir, resume)
         self.envs = None if self.offline_only else GimbalTrackVectorEnv(self.n, flight, config=cfg.env)
         if self.base is not None:
             self.envs = residual.ResidualVectorEnv(self.envs, self.base.controller(cfg.env, self.n), cfg.residual_scale)
-        self.history = PolicyInput(cfg.obs_delta, cfg.input_memory(), cfg.input_drift())
+        self.history = PolicyInput(cfg.obs_delta, cfg.input_memory(), cfg.input_drift(), cfg.policy_history)
         self.val_config = eval_env_config(flight, cfg.env)
         self.total_vsteps = math.ceil(cfg.steps / self.n)
         self.ckpt_vsteps = max(1, cfg.checkpoint_every // self.n)
@@ -378,7 +379,7 @@ class TrainingRun:
         from flightrl.train.evaluate import evaluate
 
         controller = PolicyController(self.agent, self.cfg.obs_delta, memory=self.cfg.input_memory(),
-                                      drift=self.cfg.input_drift())
+                                      drift=self.cfg.input_drift(), history=self.cfg.policy_history)
         if self.base is not None:
             from flightrl.train.residual import ResidualController
 
