@@ -56,7 +56,7 @@ MEASURED_RATE, PITCH = [7, 8], 6
 # the last K observations, newest first (this one included; at an episode start the first one, repeated). One
 # difference of two detections is mostly the detector's jitter (std ~0.5 px against a target that moves ~1 px a
 # step); K of them let the policy filter it and see the target's image motion, as the tracker's Kalman filter
-# does. 8 did better than 0 and about as well as 16 on validation seeds (a throwaway DAgger script).
+# does. A DAgger student on the path mix validated at 68.1 m with 8, 69.3 with 16 and 69.2 without (README).
 HISTORY_FEATURES = 3
 
 
