@@ -153,3 +153,22 @@ def test_bench_bounds_tests_on_a_gimbal_slower_than_the_controllers_model(datase
     assert slow["oracle"] < slow["pid-ff"]
     with pytest.raises(SystemExit):  # an identified lag retunes the baselines; a policy keeps its run's model
         bench.main(["--dataset", str(dataset), "--model-lag", "0.1", "--policy", str(tmp_path)])
+
+
+@pytest.mark.slow
+def test_bench_bounds_tunes_the_baselines_on_the_training_path_it_is_given(dataset, tmp_path, bench, monkeypatch):
+    """``--train-path`` is the path (or mix) the baselines are tuned on; the test paths stay as asked."""
+    tuned_on, tune = [], bench.tuned
+    monkeypatch.setattr(bench, "tuned", lambda flight, env: tuned_on.append(env.path) or tune(flight, env))
+
+    def rows(*flags):
+        out = tmp_path / f"rows{len(tuned_on)}.json"
+        assert bench.main(["--dataset", str(dataset), "--path", "circle", "--episodes", "2", "--json", str(out),
+                           *flags]) == 0
+        return {r["controller"]: r for r in json.loads(out.read_text())}
+
+    square, mix = rows(), rows("--train-path", "square,figure8")
+    assert tuned_on == ["square", "square,figure8"]
+    assert {r["path"] for r in (*square.values(), *mix.values())} == {"circle"}
+    assert mix["oracle"]["total_error_m"] == square["oracle"]["total_error_m"]  # it reads the world, not a tuning
+    assert mix["pid-ff"]["total_error_m"] != square["pid-ff"]["total_error_m"]

@@ -88,3 +88,25 @@ def test_a_mix_is_normalised_and_bad_mixes_are_refused_with_the_choices(env_flig
         make_config(env_flight, path="circle,circle")
     with pytest.raises(ConfigError, match="unknown path 'cirle'"):
         make_config(env_flight, path="square,cirle")
+
+
+@pytest.mark.slow
+def test_a_run_trains_on_the_mix_validates_on_it_and_evaluates_on_any_path(tmp_path, capsys):
+    import json
+
+    from flightrl.cli import main
+    from tests.factory import make_dataset
+
+    dataset, out = make_dataset(tmp_path / "ds"), tmp_path / "run"
+    assert main(["train", "--dataset", str(dataset), "--out", str(out), "--algo", "dagger", "--path", "square, circle",
+                 "--policy-history", "4", "--steps", "160", "--num-envs", "2", "--learning-starts", "40",
+                 "--episode-steps", "30", "--eval-every", "80", "--eval-episodes", "2", "--hidden", "8", "8",
+                 "--batch-size", "16", "--no-progress"]) == 0
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["env"]["path"] == "square,circle" and saved["policy_history"] == 4
+    assert json.loads((out / "best" / "state.json").read_text())["meta"]["validation"]["path"] == "square,circle"
+    capsys.readouterr()
+    assert main(["eval", "--policy", str(out), "--dataset", str(dataset), "--path", "figure8", "--episodes", "1",
+                 "--episode-steps", "20", "--json", str(tmp_path / "eval.json")]) == 0
+    rows = json.loads((tmp_path / "eval.json").read_text())
+    assert {r["path"] for r in rows} == {"figure8"}
