@@ -219,7 +219,7 @@ class PolicyInput:
         self.commanded: np.ndarray | None = None
         self.drift: np.ndarray | None = None
         self.stack: np.ndarray | None = None
-        """(N, history, HISTORY_FEATURES): the detections before this step's, newest first."""
+        """(N, history, HISTORY_FEATURES): the last ``history`` detections, the latest stored step's first."""
 
     def start(self, obs: np.ndarray) -> np.ndarray:
         """The input at an episode start (every env): no change yet, empty memory."""
