@@ -1,6 +1,7 @@
 """A mix of paths (EnvConfig.path "square,circle,figure8"): each episode flies one of them, drawn uniformly from its
 key on a counter of its own, and is then exactly the episode that path alone gives the same key (target, wind,
-gusts, detector): training on a mix is training on those paths' episodes, interleaved."""
+gusts, detector): training on a mix is training on those paths' episodes, interleaved. The wander path (smooth random
+motion for training) moves at the target speed on average, differently in every episode."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ def test_each_path_of_the_mix_is_drawn_about_equally_often(env_flight):
     assert counts.sum() == 3000 and np.all(np.abs(counts - 1000) < 100)
 
 
-@pytest.mark.parametrize("mix,wind", [(MIX, "mixed"), ("random,circle", "single")])
+@pytest.mark.parametrize("mix,wind", [(MIX, "mixed"), ("random,circle", "single"), ("wander,square", "mixed")])
 def test_a_mixed_episode_is_its_own_paths_episode_draw_for_draw(env_flight, mix, wind):
     """Gusts too: over 120 steps the circle's and figure-eight's four gust moments (15, 45, 75, 105), the square's
     one (a side's middle, 82; over one whole lap the two schedules coincide)."""
@@ -44,6 +45,21 @@ def test_a_mixed_episode_is_its_own_paths_episode_draw_for_draw(env_flight, mix,
             np.testing.assert_array_equal(obs[rows], obs_alone[rows])
             np.testing.assert_array_equal(info["target_xy"][rows], info_alone["target_xy"][rows])
             np.testing.assert_array_equal(info["wind_force"][rows], info_alone["wind_force"][rows])
+
+
+def test_wander_moves_at_the_target_speed_around_the_centre_and_differs_by_episode(env_flight):
+    from flightrl.env import noise, target
+
+    cfg = make_config(env_flight, path="wander")
+    wander = target.FittedPath.wander(cfg.square_side_m, cfg.target_speed_mps)
+    t = np.arange(cfg.episode_steps + 1) * cfg.dt
+    keys = noise.key_from_rng(np.random.default_rng(3), 200)
+    xy = np.stack([np.stack(wander.xy(k, t, center=(1.0, 2.0)), -1) for k in keys])  # (episodes, steps, 2)
+    speed = np.linalg.norm(np.diff(xy, axis=1), axis=-1) / cfg.dt
+    assert np.sqrt(np.mean(speed ** 2)) == pytest.approx(cfg.target_speed_mps, rel=0.05)
+    assert np.allclose(xy.mean((0, 1)), (1.0, 2.0), atol=0.2)
+    assert np.abs(xy - (1.0, 2.0)).max() < cfg.square_side_m  # it wanders about the square's region
+    assert np.std(xy[:, 100], axis=0).min() > 0.5  # every episode its own track
 
 
 def test_the_single_env_flies_the_same_mix(env_flight):

@@ -30,7 +30,8 @@ class EnvConfig:
     camera shake replayed, or drawn from its fitted model; `flightrl fidelity DATASET --update` measures it)."""
     path: str = "square"
     """Target motion: square | random | recorded | circle | figure8 (SPEC §5) | fitted (new tracks with the recorded
-    target's motion spectrum) | a mix such as square,circle (each episode flies one of them, drawn uniformly)."""
+    target's motion spectrum) | wander (smooth random motion at about target_speed_mps, for training) | a mix such as
+    square,circle (each episode flies one of them, drawn uniformly)."""
     episode_steps: int | None = None
     """Truncation (steps); None → one lap of the square path at target_speed_mps."""
     terminate_on_engage: bool | None = None
@@ -221,7 +222,7 @@ def _check_numbers(cfg: EnvConfig) -> None:
             raise bad(name, "must not be negative", "give a number >= 0")
     if not cfg.lag_spread >= 1:
         raise bad("lag_spread", "must be at least 1", "give 1 for a fixed lag, or e.g. 2 for τ/2 … 2τ")
-    if cfg.target_speed_mps == 0 and set(path_names(cfg.path)) & {"square", "circle", "figure8"}:
+    if cfg.target_speed_mps == 0 and set(path_names(cfg.path)) & {"square", "circle", "figure8", "wander"}:
         raise bad("target_speed_mps", f"must be positive for path {cfg.path!r}", "give a speed > 0")
     if not 0 < cfg.hfov_deg < 180:
         raise bad("hfov_deg", "must be inside (0, 180)", "give the camera's horizontal field of view in degrees")

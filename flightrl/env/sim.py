@@ -164,6 +164,8 @@ class World:
                 self.fitted_path = target.FittedPath.from_tracks(tracks, c.fps)
             else:
                 self.tracks = tracks
+        self.wander_path = target.FittedPath.wander(self.side_m, c.target_speed_mps) if "wander" in self.paths \
+            else None
         if c.path == "recorded":
             if c.recorded_episode is not None and c.recorded_episode not in [t.episode for t in self.tracks]:
                 raise DatasetError(f"episode {c.recorded_episode} has no usable target boxes",
@@ -351,6 +353,8 @@ class World:
             tx, ty = target.figure8_path(t_s, center=center, side_m=self.side_m, speed_mps=c.target_speed_mps)
         elif path == "fitted":
             tx, ty = self.fitted_path.xy(key, t_s, center=center)
+        elif path == "wander":
+            tx, ty = self.wander_path.xy(key, t_s, center=center)
         else:  # recorded
             frame = np.minimum(t, self.track_len[plan.episode] - 1)
             xy = self.track_xy[plan.episode, frame]

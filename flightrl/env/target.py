@@ -12,6 +12,10 @@ Every path is centred on the nominal aim point (DESIGN.md) and sized by the trai
 - ``figure8``: a lemniscate of Gerono spanning the square's width, at the given mean speed.
 - ``recorded``: the real flight's target, reconstructed on the ground from its boxes, gimbal angles
   and altitude (``recorded_tracks``); frames where the detector lost it are interpolated.
+- ``wander``: smooth random wandering for training, no dataset needed: x and y each a sum of
+  ``WANDER_COMPONENTS`` sinusoids of random phase, their frequencies spread from one lap of the square to 8 times
+  that (turns as gentle as the circle's, as sharp as near a corner), their amplitudes so that the speed's mean
+  square is ``target_speed_mps``² (`wander_path`).
 - ``fitted``: new trajectories with the recorded target's motion statistics (``FittedPath``): the
   recorded ground tracks' velocity spectrum below ``FITTED_CUTOFF_HZ`` (so the detector's jitter
   stays out), drawn as random-phase sinusoids around
@@ -35,11 +39,14 @@ import numpy as np
 from flightrl.dataset import schema
 from flightrl.env import camera, noise, spectral
 
-PATHS = ("square", "random", "recorded", "circle", "figure8", "fitted")
-MIXABLE = ("square", "random", "circle", "figure8")
+PATHS = ("square", "random", "recorded", "circle", "figure8", "fitted", "wander")
+MIXABLE = ("square", "random", "circle", "figure8", "wander")
 """The paths a mix (``"square,circle"``) may name."""
 FITTED_CUTOFF_HZ = 1.0
 FITTED_COMPONENTS = 48
+WANDER_COMPONENTS = 8
+WANDER_OCTAVES = 3
+"""The wander path's frequencies span 2**3 = 8 times its lowest, one lap of the square."""
 _FITTED_PHASES = noise.RESET_COUNTER + 3
 
 
@@ -210,6 +217,16 @@ class FittedPath:
         hz = np.stack([p[0][:keep] for p in parts])
         return cls(hz=hz, amp=np.stack([p[1][:keep] for p in parts]) / (2.0 * np.pi * hz),
                    width_hz=np.stack([p[2][:keep] for p in parts]))
+
+    @classmethod
+    def wander(cls, side_m: float, speed_mps: float) -> FittedPath:
+        """Path ``wander``: per axis, WANDER_COMPONENTS bands log-spaced from one lap of the square (speed / 4 side)
+        over WANDER_OCTAVES octaves, each frequency drawn inside its band, each carrying an equal share of the
+        speed's mean square (speed² / 2 per axis): a component of speed amplitude v at f moves v / (2π f)."""
+        edges = speed_mps / (4.0 * side_m) * np.power(2.0, np.linspace(0.0, WANDER_OCTAVES, WANDER_COMPONENTS + 1))
+        hz = np.sqrt(edges[:-1] * edges[1:])
+        amp = speed_mps / np.sqrt(WANDER_COMPONENTS) / (2.0 * np.pi * hz)
+        return cls(hz=np.stack([hz, hz]), amp=np.stack([amp, amp]), width_hz=np.stack([np.diff(edges)] * 2))
 
     def xy(self, key, t_s, *, center):
         """(x, y) at times ``t_s`` of the episode(s) keyed ``key`` (one key, or one per env)."""
