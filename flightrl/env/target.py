@@ -14,8 +14,7 @@ Every path is centred on the nominal aim point (DESIGN.md) and sized by the trai
   and altitude (``recorded_tracks``); frames where the detector lost it are interpolated.
 - ``wander``: smooth random wandering for training, no dataset needed: x and y each a sum of
   ``WANDER_COMPONENTS`` sinusoids of random phase, their frequencies spread from one lap of the square to 8 times
-  that (turns as gentle as the circle's, as sharp as near a corner), their amplitudes so that the speed's mean
-  square is ``target_speed_mps``² (`wander_path`).
+  that, their amplitudes so that the speed's mean square is ``target_speed_mps``² (`FittedPath.wander`).
 - ``fitted``: new trajectories with the recorded target's motion statistics (``FittedPath``): the
   recorded ground tracks' velocity spectrum below ``FITTED_CUTOFF_HZ`` (so the detector's jitter
   stays out), drawn as random-phase sinusoids around
