@@ -298,11 +298,22 @@ def recorded_inputs(obs: np.ndarray, next_obs: np.ndarray, first: np.ndarray, ob
     x = with_delta(obs, prev) if obs_delta else np.asarray(obs, dtype=np.float32)
     next_x = with_delta(next_obs, obs) if obs_delta else np.asarray(next_obs, dtype=np.float32)
     start = np.maximum.accumulate(np.where(first, np.arange(len(obs)), 0))
-    stacks = _recorded_history(obs, next_obs, start, history) if history else None
-    if memory is None and drift is None:
-        return (x, next_x) if stacks is None else (np.concatenate([x, stacks[0]], -1),
-                                                   np.concatenate([next_x, stacks[1]], -1))
-    # The filters run along each episode; all episodes advance together, one row position at a time.
+    x, next_x = [x], [next_x]
+    if memory is not None or drift is not None:
+        parts, next_parts = _recorded_filters(obs, np.asarray(next_obs), start, memory, drift)
+        x, next_x = x + parts, next_x + next_parts
+    if history:
+        stack, next_stack = _recorded_history(obs, next_obs, start, history)
+        x.append(stack)
+        next_x.append(next_stack)
+    if len(x) == 1:
+        return x[0], next_x[0]
+    return np.concatenate(x, axis=-1), np.concatenate(next_x, axis=-1)
+
+
+def _recorded_filters(obs, next_obs, start, memory: MemorySpec | None, drift: DriftSpec | None):
+    """The memory and drift inputs (lists of (N, 4) arrays, in input order) of each recorded row and of its next
+    observation. The filters run along each episode; all episodes advance together, one row position at a time."""
     position = np.arange(len(obs)) - start
     integral, commanded, est = np.zeros((len(obs), 2)), np.zeros((len(obs), 2)), np.zeros((len(obs), DRIFT_STATE))
     for t in range(int(position.max(initial=-1)) + 1):
@@ -312,18 +323,14 @@ def recorded_inputs(obs: np.ndarray, next_obs: np.ndarray, first: np.ndarray, ob
             integral[rows], commanded[rows] = memory_update(*before, obs[rows], memory)
         if drift is not None:
             est[rows] = drift_update(np.zeros((len(rows), DRIFT_STATE)) if t == 0 else est[rows - 1], obs[rows], drift)
-    next_obs = np.asarray(next_obs)
-    x, next_x = [x], [next_x]
+    parts, next_parts = [], []
     if memory is not None:
-        x.append(memory_inputs(integral, commanded))
-        next_x.append(memory_inputs(*memory_update(integral, commanded, next_obs, memory)))
+        parts.append(memory_inputs(integral, commanded))
+        next_parts.append(memory_inputs(*memory_update(integral, commanded, next_obs, memory)))
     if drift is not None:
-        x.append(drift_inputs(est))
-        next_x.append(drift_inputs(drift_update(est, next_obs, drift)))
-    if stacks is not None:
-        x.append(stacks[0])
-        next_x.append(stacks[1])
-    return np.concatenate(x, axis=-1), np.concatenate(next_x, axis=-1)
+        parts.append(drift_inputs(est))
+        next_parts.append(drift_inputs(drift_update(est, next_obs, drift)))
+    return parts, next_parts
 
 
 def _recorded_history(obs: np.ndarray, next_obs: np.ndarray, start: np.ndarray, k: int):
