@@ -191,7 +191,7 @@ def test_h_score_accepts_an_h_at_any_angle_and_rejects_other_shapes():
 def test_finds_drawn_pads_of_every_style(style):
     rng = np.random.default_rng(sum(map(ord, style)))
     scenes = [draw_pad_scene(rng, style=style) for _ in range(40)]
-    detections = make_detector("pad").detect([frame for frame, _ in scenes])
+    detections = make_detector("pad", pad_every_frame=True).detect([frame for frame, _ in scenes])
     rate = hit_rate(detections, [box for _, box in scenes])
     print(f"pad style {style}: found with IoU >= 0.5 in {rate:.1%} of 40 frames")
     # Measured with the many-style detector: ringed_disc 87.5 %, plain_disc 97.5 %, square 100 %

@@ -312,8 +312,8 @@ def test_pad_fast_searches_regions_at_half_the_width(tmp_path, capsys):
     from flightrl.cli import main
     from flightrl.ingest.detect import make_detector
 
-    assert make_detector("pad").config.region_width == 960
-    fast = make_detector("pad", pad_fast=True)
+    assert make_detector("pad", pad_every_frame=True).config.region_width == 960
+    fast = make_detector("pad", pad_fast=True, pad_every_frame=True)
     assert fast.config.region_width == 480 and fast.settings["region_width"] == 480
     # The price: the 70-pixel red platform that only the region path finds at 960 wide (test above)
     # is lost at 480.

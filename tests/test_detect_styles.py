@@ -60,7 +60,7 @@ def test_every_style_is_found_on_real_aerial_frames(tmp_path):
     shared_file("real/auair_subset")
     tool = load_testset_tool()
     frames = tool.build(tmp_path / "set", per_style=16, seed=11)
-    results = tool.score(make_detector("pad"), tmp_path / "set", frames)
+    results = tool.score(make_detector("pad", pad_every_frame=True), tmp_path / "set", frames)
     print(tool.report(results, None))
     scoped = [r for r in results if tool.in_scope(r)]
     by_style = {s: np.mean([r["hit"] for r in scoped if r["style"] == s]) for s in PAD_STYLES}
@@ -76,7 +76,7 @@ def test_every_style_is_found_on_real_aerial_frames(tmp_path):
 def test_no_pads_on_the_real_aerial_frames_without_any():
     shared_file("real/auair_subset")
     tool = load_testset_tool()
-    counts = tool.false_on_real(make_detector("pad"), SHARED_DATA)
+    counts = tool.false_on_real(make_detector("pad", pad_every_frame=True), SHARED_DATA)
     print(counts)
     assert counts["AU-AIR"] == (0, 80)
     assert counts["karma.mp4"] == (0, 362)  # measured: 0 of 362, and 0 of the 80 AU-AIR frames

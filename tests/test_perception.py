@@ -144,7 +144,7 @@ def test_pad_detector_in_the_loop_sees_the_rendered_pad_where_the_env_puts_it(sa
     flight = load_flight(sample_dataset)
     cfg = ev.eval_env_config(flight, EnvConfig(), wind="continuous", path="random", episode_steps=30,
                              detection_noise=False)
-    perception = Recorded(make_detector("pad"), flight, cfg)
+    perception = Recorded(make_detector("pad", pad_every_frame=True), flight, cfg)
     ev.rollout(flight, cfg, ctl.make_controller("ibvs", cfg, 3), episodes=3, seed=0, perception=perception)
     env_obs, perceived = np.array(perception.env_obs), np.array(perception.perceived)
     in_view = env_obs[..., VISIBLE_COLUMN] > 0

@@ -244,7 +244,7 @@ def test_pad_detector_finds_the_rendered_pad_where_it_is_drawn(sample_flight):
     width, height = 960, 480  # the paper's screen
     renderer = SceneRenderer(sample_flight, width, height, sample_flight.metadata.camera.hfov_deg,
                              altitude_m=sample_flight.metadata.altitude_m)
-    detector = make_detector("pad")
+    detector = make_detector("pad", pad_every_frame=True)  # independent frames, not a flight
     rng = np.random.default_rng(7)
     in_view = found = 0
     for _ in range(30):  # poses around the env's nominal one, with hover drift and an off-centre pad

@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"labelled set: {len(frames)} frames in {out} ({time.perf_counter() - started:.0f} s)", file=sys.stderr)
     if args.styles:
         frames = [f for f in frames if f["style"] in args.styles]
-    detector = make_detector("pad")
+    detector = make_detector("pad", pad_every_frame=True)  # independent frames, not a flight
     started = time.perf_counter()
     results = score(detector, out, frames)
     print(f"scored in {time.perf_counter() - started:.1f} s", file=sys.stderr)

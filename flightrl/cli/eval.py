@@ -161,7 +161,8 @@ def _perception_detector(args):
                           fix="add --perception yolo, or leave out --weights")
     if args.perception is None:
         return None
-    return make_detector(args.perception, weights=args.weights)  # yolo without --weights: an error naming it
+    # Each step's frames are every env's, not one flight's in order: the pad detector searches each whole.
+    return make_detector(args.perception, weights=args.weights, pad_every_frame=True)  # yolo without --weights: an error naming it
 
 
 def _perception(args, detector, flight, env_config, controllers: int):

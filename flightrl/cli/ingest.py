@@ -69,6 +69,10 @@ def add_arguments(p) -> None:
     p.add_argument("--pad-fast", action="store_true",
                    help="for --detector pad: look for whole pads at 480 pixels wide, not 960: about 1.5x as "
                         "fast, about 5 points less recall (mostly small pads)")
+    p.add_argument("--pad-every-frame", action="store_true",
+                   help="for --detector pad: search every frame whole; by default a pad once found is followed "
+                        "in a window around it and the whole frame is searched every 8 frames while none is "
+                        "followed, every 30 while one is: about 4x as fast, as many pads found")
     p.add_argument("--weights", metavar="FILE.onnx", help="YOLO model exported to ONNX, for --detector yolo")
     p.add_argument("--int8", action="store_true",
                    help="run --detector yolo as a static INT8 copy of --weights: ~1.5x faster on the CPU, "
@@ -108,6 +112,7 @@ def options_from_args(args) -> IngestOptions:
         topics=TopicOverrides.from_args(args), fps=args.fps, detector=args.detector, weights=args.weights,
         classes=args.classes, target_class=args.target_class, int8=args.int8, int8_cache=args.int8_cache,
         init_box=tuple(args.init_box) if args.init_box else None, init_time=args.init_time, pad_fast=args.pad_fast,
+        pad_every_frame=args.pad_every_frame,
         fixed_angles=tuple(args.fixed_angles) if args.fixed_angles else schema.DEFAULT_FIXED_ANGLES_DEG,
         hfov_deg=args.hfov, altitude_m=args.altitude, repo_id=args.repo_id, overwrite=args.overwrite,
         progress=not args.no_progress,
@@ -151,9 +156,11 @@ def run(args) -> int:
 
         check_int8(args.detector)
     check_track(args.detector, args.init_box, args.init_time)
-    if args.pad_fast and args.detector != "pad":
-        raise ConfigError("--pad-fast is an option of the pad detector, which was not chosen", where="--pad-fast",
-                          fix="add --detector pad, or leave out --pad-fast")
+    for flag in ("pad_fast", "pad_every_frame"):
+        option = "--" + flag.replace("_", "-")
+        if getattr(args, flag) and args.detector != "pad":
+            raise ConfigError(f"{option} is an option of the pad detector, which was not chosen", where=option,
+                              fix=f"add --detector pad, or leave out {option}")
     if args.detector == "yolo" and not args.weights:
         raise ConfigError("--detector yolo needs a model", where="--weights",
                           fix="pass --weights FILE.onnx (a YOLO model exported to ONNX)")

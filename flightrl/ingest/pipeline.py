@@ -283,6 +283,8 @@ class TargetSource:
 
     def new_episode(self) -> None:
         self.tracker.reset()
+        if hasattr(self.detector, "reset"):  # a detector that follows targets from frame to frame
+            self.detector.reset()
 
     def boxes(self, rows: list[int], images: list[np.ndarray]) -> list[tuple[list[Box], tuple[int, int]]]:
         """Every box of each row's frame, and the image size the boxes are in."""
@@ -313,7 +315,8 @@ def resolve_detector(name: str | None, has_logged: bool, *, weights, classes, in
     """(detector to run or None, name recorded); fails before any frame is written.
 
     ``int8``: ``detect.Int8Options`` to run YOLO as its cached INT8 copy (quantised here if absent).
-    ``target``: ``init_box`` and ``init_time`` for the ``track`` detector, ``pad_fast`` for ``pad``.
+    ``target``: ``init_box`` and ``init_time`` for the ``track`` detector, ``pad_fast`` and ``pad_every_frame``
+    for ``pad``.
     """
     if name is None:  # auto: the recording's own boxes when it has them
         name = "log" if has_logged else "none"
@@ -365,6 +368,9 @@ class IngestOptions:
     pad_fast: bool = False
     """For detector pad: search stable regions at 480 pixels wide, not 960 (about 1.5 times as fast,
     a few points less recall: README, Detection)."""
+    pad_every_frame: bool = False
+    """For detector pad: search every frame whole, instead of following a found pad in a window
+    around it (``detect.pad_follow``; about 4 times as fast)."""
     fixed_angles: tuple[float, float] = schema.DEFAULT_FIXED_ANGLES_DEG
     """(yaw, pitch) in degrees for every frame of a recording without gimbal angles."""
     hfov_deg: float | None = None
@@ -498,7 +504,7 @@ def synchronise(src, camera: CameraPass, options: IngestOptions, sync_config: Sy
     run_detector, detector_name = resolve_detector(options.detector, bool(logged), weights=options.weights,
                                                    classes=options.classes, int8=int8_options,
                                                    init_box=options.init_box, init_time=options.init_time,
-                                                   pad_fast=options.pad_fast)
+                                                   pad_fast=options.pad_fast, pad_every_frame=options.pad_every_frame)
     sync = synchronize(camera.times, gimbal=gimbal_records, commands=commands, aircraft=aircraft,
                        detections=logged if run_detector is None else (), config=sync_config, where=where)
     sync.video_offset = getattr(src, "offset_info", None)
@@ -653,7 +659,7 @@ def write_frames(writer, records: Iterator[ImageRecord], sync: SyncResult, state
     """
     width, height = size
     target_rows = np.zeros((sync.num_frames, len(schema.TARGET_NAMES)), np.float32)
-    batch = DETECT_BATCH if targets.detector is not None else 1
+    batch = getattr(targets.detector, "batch_frames", DETECT_BATCH) if targets.detector is not None else 1
     pending: list[tuple[int, np.ndarray]] = []
 
     def flush() -> None:

@@ -7,7 +7,9 @@ Detectors (``--detector``):
   use the logged boxes".
 * ``pad``: landing pads of the common styles (an H of either polarity on a disc or square, a
   painted helipad circle, ArUco / AprilTag marked pads, plain platforms with a centre mark),
-  OpenCV only, no weights (``pad.py``).
+  OpenCV only, no weights (``pad.py``). Through a flight, a pad once found is followed in a
+  window around it and the whole frame is searched on a cadence (``pad_follow.py``);
+  ``every_frame=True`` (``--pad-every-frame``) searches every frame whole.
 * ``yolo``: any YOLOv5/YOLOv8/YOLO11 model exported to ONNX, run with onnxruntime on the CPU
   (``yolo.py``; ``--weights FILE.onnx``). With ``int8=Int8Options(...)`` (``--int8``) it runs a
   static INT8 copy of the model, calibrated on frames of the flight once and cached.
@@ -49,7 +51,10 @@ class Detector(Protocol):
     """Recorded in the flight metadata (DetectorInfo.settings)."""
 
     def detect(self, images: list[np.ndarray]) -> list[list[Box]]:
-        """RGB uint8 H×W×3 frames → pixel boxes (top-left origin) per frame."""
+        """RGB uint8 H×W×3 frames → pixel boxes (top-left origin) per frame.
+
+        Ingest hands over a flight's frames in order, ``batch_frames`` at a time when the detector
+        has that attribute, and calls its ``reset()`` (when it has one) at each new episode."""
         ...
 
 
@@ -98,12 +103,14 @@ def make_detector(
     init_box: Sequence[float] | None = None,
     init_time: float = 0.0,
     pad_fast: bool = False,
+    pad_every_frame: bool = False,
 ) -> Detector | None:
     """The detector named by ``--detector``; ``None`` for ``log`` (use the recording's boxes).
 
     ``conf``: the detector's own default when None (YOLO 0.25). ``init_box`` (x, y, w, h pixels)
     and ``init_time`` (seconds from the first frame): the target for ``track``. ``pad_fast``: the pad
-    detector's stable regions searched at 480 pixels wide, not 960."""
+    detector's stable regions searched at 480 pixels wide, not 960; ``pad_every_frame``: its whole-frame search
+    on every frame, no pad followed from one frame to the next (frames that are not one flight's, in order)."""
     if name not in DETECTORS:
         raise choice_error("detector", name, DETECTORS)
     if int8 is not None:
@@ -114,9 +121,11 @@ def make_detector(
         return NoDetector()
     if name == "pad":
         from flightrl.ingest.detect.pad import PadDetector
+        from flightrl.ingest.detect.pad_follow import PadFollower
 
         options = {"region_width": 480} if pad_fast else {}
-        return PadDetector(**options) if conf is None else PadDetector(conf=conf, **options)
+        pads = PadDetector(**options) if conf is None else PadDetector(conf=conf, **options)
+        return pads if pad_every_frame else PadFollower(pads)
     if name == "track":
         from flightrl.ingest.detect.track import BoxTracker
 

@@ -285,9 +285,16 @@ def render_scene_jpeg(background: np.ndarray, params: SceneParams, rng: np.rando
     homography = pad_homography(pad.rgba.shape[0], params.size_px, params.yaw_deg, params.tilt_deg,
                                 params.centre, params.distance)
     box = place_pad(frame, pad, homography)
+    shadow = _shadow(frame.shape[:2], params.centre, params.size_px, params.shadow, rng) if params.shadow else None
+    return _through_camera(frame, params, shadow, rng), box
+
+
+def _through_camera(frame: np.ndarray, params: SceneParams, shadow: np.ndarray | None,
+                    rng: np.random.Generator) -> bytes:
+    """The frame as the camera delivers it: shadow, exposure, blur, sensor noise, JPEG."""
     image = frame.astype(np.float32) / 255
-    if params.shadow:
-        image *= _shadow(image.shape[:2], params.centre, params.size_px, params.shadow, rng)[..., None]
+    if shadow is not None:
+        image *= shadow[..., None]
     image = np.clip(image, 0, 1) ** params.gamma * params.gain * 255
     image = np.clip(image, 0, 255)
     if params.blur_sigma:
@@ -297,7 +304,50 @@ def render_scene_jpeg(background: np.ndarray, params: SceneParams, rng: np.rando
     image = image + params.noise * rng.standard_normal(image.shape, dtype=np.float32)
     image = np.clip(image + 0.5, 0, 255).astype(np.uint8)
     ok, jpeg = cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, params.jpeg_quality])
-    return jpeg.tobytes(), box
+    return jpeg.tobytes()
+
+
+# --- flights: one pad followed through a moving camera's frames ---------------------------------------
+
+
+def render_flight(background: np.ndarray, params: SceneParams, frames: int, rng: np.random.Generator,
+                  leave: tuple[float, float] = (0.55, 0.65)) -> tuple[list[bytes], np.ndarray]:
+    """(JPEG frames, (frames, 4) exact boxes cx, cy, w, h; NaN where the pad is not wholly in view).
+
+    The camera drifts over the pad: it wanders ±30% of the frame about the frame's middle,
+    its size breathes ±25% (altitude), it turns ±30° and its tilt sways ±5°; between the
+    ``leave`` fractions of the flight the camera looks away and the pad is out of view. The
+    ground moves with the pad (the same turn, scale and shift). One texture, shadow and set of
+    degradations for the flight; fresh sensor noise in every frame."""
+    height, width = background.shape[:2]
+    pad = pad_texture(params.style, rng)
+    n = pad.rgba.shape[0]
+    phases = rng.uniform(0, 2 * math.pi, 5)
+    out, boxes = [], np.full((frames, 4), np.nan)
+    shadow_seed = int(rng.integers(2**31))
+    for t in range(frames):
+        phase = 2 * math.pi * t / max(frames - 1, 1)
+        zoom = 1 + 0.25 * math.sin(phase + phases[0])
+        turn = 30 * math.sin(0.75 * phase + phases[1])
+        tilt = float(np.clip(params.tilt_deg + 5 * math.sin(1.5 * phase + phases[2]), 0, 60))
+        centre = (width / 2 * (1 + 0.6 * math.sin(phase + phases[3])),
+                  height / 2 * (1 + 0.6 * math.sin(2 * phase + phases[4])))
+        ground = cv2.getRotationMatrix2D((width / 2, height / 2), -turn, zoom)  # the pad's ground turns about it
+        ground[:, 2] += np.subtract(centre, (width / 2, height / 2))
+        frame = cv2.warpAffine(background, ground, (width, height), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REFLECT)
+        homography = pad_homography(n, params.size_px * zoom, params.yaw_deg + turn, tilt, centre, params.distance)
+        outline = cv2.perspectiveTransform(pad.outline[None].astype(np.float64) - 0.5, homography)[0] + 0.5
+        lo, hi = outline.min(0), outline.max(0)
+        away = leave[0] <= t / max(frames - 1, 1) < leave[1]
+        if not away and hi[0] > 0 and hi[1] > 0 and lo[0] < width and lo[1] < height:
+            box = place_pad(frame, pad, homography)
+            if lo[0] >= 0 and lo[1] >= 0 and hi[0] <= width and hi[1] <= height:
+                boxes[t] = box
+        shadow = (_shadow(frame.shape[:2], centre, params.size_px * zoom, params.shadow,
+                          np.random.default_rng(shadow_seed)) if params.shadow else None)
+        out.append(_through_camera(frame, params, shadow, rng))
+    return out, boxes
 
 
 def _shadow(shape, centre, size: float, factor: float, rng: np.random.Generator) -> np.ndarray:

@@ -1,0 +1,198 @@
+"""Landing pads followed through a flight (``--detector pad``): the whole frame searched on a
+cadence, a small window around each pad found searched in between.
+
+The pad detector's whole-frame search costs about 100 ms of CPU on a 960×480 frame (README,
+Detection). In a flight the pad moves little from one frame to the next, so once it is found
+it is looked for in a window around where it is heading (``window`` pad sizes each side of it,
+its motion added), reduced so that the pad is at most ``window_pad_px`` across: the same
+detector on a few thousand pixels, a fraction of the cost, and it finds a pad about as often
+as the whole-frame search. The whole frame is still searched:
+
+* while no pad is followed, every ``search_every``-th frame and on the last frame of each batch.
+  A pad found there is followed backwards through the frames of the batch before it, so a pad
+  that came into view between two searches is reported from the frame it did;
+* while pads are followed, every ``refresh_every``-th frame, for a pad that came into view
+  beside them and to put the followed boxes back on the whole-frame search's.
+
+A followed pad missed in its window (the detector misses a pad in some frames of a flight it
+finds in the others: noise, blur, a glint) is looked for on along its motion; found again within
+``coast`` frames, the frames it was missed in get the box between the two (at 0.9 of the lower
+confidence) when they are in the same batch; missed longer, it is dropped. Frames arrive in order, across ``detect`` calls;
+``reset()`` forgets every pad (a new episode: the frames before are not its past).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import cv2
+import numpy as np
+
+from flightrl.ingest.detect.pad import PadDetector
+from flightrl.ingest.records import Box
+
+
+@dataclass
+class FollowConfig:
+    search_every: int = 8
+    """Frames between whole-frame searches while no pad is followed (at 30 fps, a pad in view for
+    under ~¼ s between two searches can be missed)."""
+    refresh_every: int = 30
+    """Frames between whole-frame searches while pads are followed."""
+    stride: int = 1
+    """A followed pad is looked for in every ``stride``-th frame; the frames between get the box
+    between the two it was found at."""
+    coast: int = 6
+    """A followed pad not found for this many frames is dropped."""
+    window: float = 1.5
+    """The window reaches this many pad sizes from the pad's predicted centre, each way."""
+    min_window_px: int = 40
+    """…and at least this many pixels (a small pad needs ground around it to stand out from)."""
+    window_pad_px: int = 64
+    """The window is reduced so that the pad is at most this many pixels across: the detector finds
+    pads of 45–110 px best, and the cost is the window's area."""
+    max_size_change: float = 1.6
+    """A box is the followed pad if it is centred in the window and its size is within this factor
+    of the pad's (the nearest such box to the predicted centre)."""
+
+
+@dataclass
+class _Followed:
+    box: Box
+    """Where the pad was last found."""
+    velocity: tuple[float, float] = (0.0, 0.0)
+    """Pixels per frame between the last two frames it was found in."""
+    since: int = 0
+    """Frames since it was found at ``box``."""
+
+    def predicted(self, ahead: int = 1) -> Box:
+        steps = self.since + ahead
+        return replace(self.box, cx=self.box.cx + steps * self.velocity[0], cy=self.box.cy + steps * self.velocity[1])
+
+
+class PadFollower:
+    """``detect(frames) -> boxes per frame`` for consecutive frames of a flight; see the module."""
+
+    name = "pad"
+
+    def __init__(self, detector: PadDetector | None = None, config: FollowConfig | None = None):
+        self.detector = detector or PadDetector()
+        self.follow = config or FollowConfig()
+        self.settings = {**self.detector.settings, "follow": asdict(self.follow)}
+        self.batch_frames = 2 * self.follow.search_every
+        """Frames the pipeline hands over at once: a found pad is followed back through them."""
+        self.reset()
+
+    def reset(self) -> None:
+        self._followed: list[_Followed] = []
+        self._since_search = 0
+
+    def detect(self, images: list[np.ndarray]) -> list[list[Box]]:
+        cfg = self.follow
+        out: list[list[Box]] = [[] for _ in images]
+        last = len(images) - 1
+        for i in range(len(images)):
+            # The last frame of a batch is always looked at: what is found later cannot reach back into it.
+            looked = i % cfg.stride == cfg.stride - 1 or i == last
+            self._followed = [g for f in self._followed if (g := self._advance(images, i, f, out, 1, looked))]
+            self._since_search += 1
+            due = cfg.refresh_every if self._followed else cfg.search_every
+            if looked and (self._since_search >= due or (i == last and not self._followed)):
+                self._search(images, i, out)
+            out[i] = [f.box for f in self._followed if f.since == 0]
+        return out
+
+    # --- the whole frame ----------------------------------------------------------------------
+
+    def _search(self, images: list[np.ndarray], i: int, out: list[list[Box]]) -> None:
+        """Search frame ``i`` whole; its pads replace the followed boxes they overlap, the others
+        are followed from here on, and back through the frames before ``i`` in this batch."""
+        self._since_search = 0
+        for box in self.detector.detect_one(images[i]):
+            k = self._nearest([f.predicted() for f in self._followed], box)
+            if k is not None:
+                self._followed[k] = _arrive(self._followed[k], box, i, out, 1)
+            elif len(self._followed) < self.detector.config.max_pads:
+                self._followed.append(_Followed(box))
+                self._back(images, i, box, out)
+
+    def _back(self, images: list[np.ndarray], i: int, box: Box, out: list[list[Box]]) -> None:
+        """Follow a pad found in frame ``i`` back through frames i-1, i-2, … of this batch, until it is
+        lost or a frame already has it."""
+        back: _Followed | None = _Followed(box)
+        for j in range(i - 1, -1, -1):
+            if self._nearest(out[j], back.predicted()) is not None:
+                return
+            back = self._advance(images, j, back, out, -1, (i - j) % self.follow.stride == 0 or j == 0)
+            if back is None:
+                return
+            if back.since == 0:
+                out[j] = out[j] + [back.box]
+
+    # --- the window around a followed pad -----------------------------------------------------
+
+    def _advance(self, images: list[np.ndarray], j: int, followed: _Followed, out: list[list[Box]],
+                 direction: int, looked: bool) -> _Followed | None:
+        """The pad one frame on, into frame ``j`` (forward: +1, back: -1): looked for in its window
+        when ``looked``; None once it has not been found for ``coast`` frames."""
+        box = self._in_window(images[j], followed.predicted()) if looked else None
+        if box is not None:
+            return _arrive(followed, box, j, out, direction)
+        if followed.since + 1 >= self.follow.coast:
+            return None
+        return replace(followed, since=followed.since + 1)
+
+    def _in_window(self, image: np.ndarray, around: Box) -> Box | None:
+        """The detector's pad in a window of ``image`` around ``around`` that overlaps it most (at least
+        ``min_iou``), in image pixels; None if there is none."""
+        cfg = self.follow
+        size = max(around.w, around.h)
+        reach = max(cfg.window * size, cfg.min_window_px)
+        height, width = image.shape[:2]
+        x0, y0 = max(int(around.cx - reach), 0), max(int(around.cy - reach), 0)
+        x1, y1 = min(int(math.ceil(around.cx + reach)), width), min(int(math.ceil(around.cy + reach)), height)
+        if x1 - x0 < 16 or y1 - y0 < 16:  # the pad has left the frame
+            return None
+        window = image[y0:y1, x0:x1]
+        scale = min(1.0, cfg.window_pad_px / size)
+        if scale < 1.0:
+            window = cv2.resize(window, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        boxes = [replace(b, cx=(b.cx + 0.5) / scale - 0.5 + x0, cy=(b.cy + 0.5) / scale - 0.5 + y0, w=b.w / scale,
+                         h=b.h / scale) for b in self.detector.detect_one(np.ascontiguousarray(window))]
+        k = self._nearest(boxes, around)
+        return None if k is None else boxes[k]
+
+    def _nearest(self, boxes: list[Box], around: Box) -> int | None:
+        """Index of the box nearest ``around``'s centre that can be the same pad: its centre within
+        the window's reach, its size within ``max_size_change`` of ``around``'s; None if none can."""
+        cfg = self.follow
+        size = max(around.w, around.h)
+        reach = max(cfg.window * size, cfg.min_window_px)
+        best, nearest = None, math.inf
+        for k, b in enumerate(boxes):
+            distance = math.hypot(b.cx - around.cx, b.cy - around.cy)
+            if distance <= min(reach, nearest) and 1 / cfg.max_size_change <= max(b.w, b.h) / size <= cfg.max_size_change:
+                best, nearest = k, distance
+        return best
+
+
+def _arrive(followed: _Followed, box: Box, j: int, out: list[list[Box]], direction: int) -> _Followed:
+    """The pad found at ``box`` in frame ``j``: the frames since it was last found (behind ``j`` in the
+    direction of travel) get the boxes between, when they are in ``out``; its motion is updated."""
+    gap = followed.since + 1
+    for k in range(1, gap):
+        g = j - direction * k
+        if 0 <= g < len(out):
+            out[g] = out[g] + [_between(followed.box, box, (gap - k) / gap)]
+    old = followed.box
+    return _Followed(box, ((box.cx - old.cx) / gap, (box.cy - old.cy) / gap))
+
+
+def _between(a: Box, b: Box, share: float) -> Box:
+    """The box ``share`` of the way from ``a`` to ``b``, at 0.9 of their lower confidence."""
+    def mix(u: float, v: float) -> float:
+        return u + share * (v - u)
+
+    return replace(a, cx=mix(a.cx, b.cx), cy=mix(a.cy, b.cy), w=mix(a.w, b.w), h=mix(a.h, b.h),
+                   confidence=0.9 * min(a.confidence, b.confidence))
