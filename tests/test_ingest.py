@@ -338,10 +338,13 @@ def test_pad_detector_runs_on_the_written_frames(tmp_path):
     meta = FlightMetadata.load(out)
     assert meta.detector.name == "pad" and meta.detector.stats.visible_frames == 6
     assert meta.detector.settings["region_width"] == 960
-    # --pad-fast reaches the detector and is recorded with the dataset.
-    assert ingest_cli(written.path, "--out", tmp_path / "fast", "--detector", "pad", "--pad-fast") == 0
+    assert meta.detector.settings["follow"]["search_every"] == 8  # a found pad is followed by default
+    # --pad-fast and --pad-every-frame reach the detector and are recorded with the dataset.
+    assert ingest_cli(written.path, "--out", tmp_path / "fast", "--detector", "pad", "--pad-fast",
+                      "--pad-every-frame") == 0
     fast = FlightMetadata.load(tmp_path / "fast")
     assert fast.detector.settings["region_width"] == 480 and fast.detector.stats.visible_frames == 6
+    assert "follow" not in fast.detector.settings
 
 
 def test_yolo_without_weights_is_a_usage_error(tmp_path, flight, capsys):

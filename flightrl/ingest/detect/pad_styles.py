@@ -311,13 +311,14 @@ def _through_camera(frame: np.ndarray, params: SceneParams, shadow: np.ndarray |
 
 
 def render_flight(background: np.ndarray, params: SceneParams, frames: int, rng: np.random.Generator,
-                  leave: tuple[float, float] = (0.55, 0.65)) -> tuple[list[bytes], np.ndarray]:
+                  leave: tuple[float, float] = (0.55, 0.65), period: int | None = None) -> tuple[list[bytes], np.ndarray]:
     """(JPEG frames, (frames, 4) exact boxes cx, cy, w, h; NaN where the pad is not wholly in view).
 
     The camera drifts over the pad: it wanders ±30% of the frame about the frame's middle,
     its size breathes ±25% (altitude), it turns ±30° and its tilt sways ±5°; between the
     ``leave`` fractions of the flight the camera looks away and the pad is out of view. The
-    ground moves with the pad (the same turn, scale and shift). One texture, shadow and set of
+    motion repeats every ``period`` frames (default: the flight's length). The ground moves with
+    the pad (the same turn, scale and shift). One texture, shadow and set of
     degradations for the flight; fresh sensor noise in every frame."""
     height, width = background.shape[:2]
     pad = pad_texture(params.style, rng)
@@ -326,7 +327,7 @@ def render_flight(background: np.ndarray, params: SceneParams, frames: int, rng:
     out, boxes = [], np.full((frames, 4), np.nan)
     shadow_seed = int(rng.integers(2**31))
     for t in range(frames):
-        phase = 2 * math.pi * t / max(frames - 1, 1)
+        phase = 2 * math.pi * t / max((period or frames) - 1, 1)
         zoom = 1 + 0.25 * math.sin(phase + phases[0])
         turn = 30 * math.sin(0.75 * phase + phases[1])
         tilt = float(np.clip(params.tilt_deg + 5 * math.sin(1.5 * phase + phases[2]), 0, 60))

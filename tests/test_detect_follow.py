@@ -1,0 +1,113 @@
+"""``--detector pad`` through a flight: a found pad followed in a window around it, the whole frame
+searched on a cadence (``flightrl.ingest.detect.pad_follow``).
+
+The flights are pads rendered with exact boxes into a textured ground that moves with them
+(``pad_styles.render_flight``: drift, turn, altitude change, and a stretch out of view)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from flightrl.ingest.detect import make_detector
+from flightrl.ingest.detect.pad import PadDetector
+from flightrl.ingest.detect.pad_follow import FollowConfig, PadFollower
+from flightrl.ingest.detect.pad_styles import SceneParams, render_flight
+from tests.test_detect_pad import background, iou
+
+WIDTH, HEIGHT = 960, 480
+
+
+def flight(style: str, frames: int = 90, seed: int = 0, size: float = 80.0, leave=(0.55, 0.65)):
+    """(RGB frames as decoded from their JPEGs, (frames, 4) true boxes, NaN out of view): 3 s at 30 fps
+    of a camera drifting over the pad, its motion repeating every 90 frames."""
+    rng = np.random.default_rng(seed)
+    params = SceneParams(style, size, 20.0, 15.0, 8.0, (480.0, 240.0), 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 2.0, 80)
+    jpegs, truth = render_flight(background(rng, WIDTH, HEIGHT), params, frames, rng, leave=leave, period=90)
+    return [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy() for j in jpegs], truth
+
+
+class Counting(PadDetector):
+    """The pad detector, counting the whole frames it is asked to search (windows are smaller)."""
+
+    whole = 0
+
+    def detect_one(self, image):
+        self.whole += image.shape[:2] == (HEIGHT, WIDTH)
+        return super().detect_one(image)
+
+
+def run(follower: PadFollower, frames) -> list:
+    """The frames handed over as ingest does: ``batch_frames`` at a time, in order."""
+    out = []
+    for start in range(0, len(frames), follower.batch_frames):
+        out += follower.detect(frames[start : start + follower.batch_frames])
+    return out
+
+
+def found(boxes, truth) -> np.ndarray:
+    """Per frame: a box with IoU ≥ 0.5 with the true one (False where the pad is out of view)."""
+    return np.array([not np.isnan(t[0]) and any(iou(b, t) >= 0.5 for b in bs) for bs, t in zip(boxes, truth)])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("style", ["h_dark_square", "fiducial", "platform_disc"])
+def test_a_followed_pad_is_found_as_often_as_by_searching_every_frame_at_a_fraction_of_the_searches(style):
+    frames, truth = flight(style)
+    in_view = ~np.isnan(truth[:, 0])
+    every = found([PadDetector(threads=1).detect_one(f) for f in frames], truth)
+    counting = Counting(threads=1)
+    boxes = run(PadFollower(counting), frames)
+    followed = found(boxes, truth)
+    print(f"{style}: every frame {every[in_view].mean():.1%}, followed {followed[in_view].mean():.1%}, "
+          f"{counting.whole} whole-frame searches of {len(frames)} frames")
+    assert followed[in_view].mean() >= max(every[in_view].mean() - 0.02, 0.6)
+    assert counting.whole <= 10  # against 90: every 30 frames while followed, every 8 while out of view
+    assert not any(boxes[t] for t in np.flatnonzero(~in_view))  # no box where the pad is out of view
+
+
+@pytest.mark.slow
+def test_a_pad_coming_into_view_between_two_searches_is_reported_from_the_frame_it_does():
+    frames, truth = flight("h_dark_square", seed=1)
+    back = int(np.flatnonzero(~np.isnan(truth[:, 0]))[-1])  # the flight ends in view …
+    back = int(np.flatnonzero(np.isnan(truth[: back + 1, 0]))[-1]) + 1  # … after the stretch out of view
+    every = found([PadDetector(threads=1).detect_one(f) for f in frames], truth)
+    first = back + int(np.argmax(every[back:]))  # where the whole-frame search first finds it again
+    followed = found(run(PadFollower(PadDetector(threads=1)), frames), truth)
+    assert followed[first : first + 4].all(), (back, first, followed[back:].astype(int))
+
+
+@pytest.mark.slow
+def test_a_frame_the_pad_is_missed_in_gets_the_box_between_its_neighbours():
+    frames, truth = flight("h_dark_square", frames=16, seed=2, leave=(1, 1))
+    assert not np.isnan(truth[:, 0]).any()
+    blurred = [f.copy() for f in frames]
+    blurred[5] = cv2.GaussianBlur(frames[5], (0, 0), 12)  # nothing in it is a pad any more
+    assert PadDetector(threads=1).detect_one(blurred[5]) == []
+    boxes = PadFollower(PadDetector(threads=1)).detect(blurred)
+    assert found(boxes, truth).all()
+    neighbours = min(b.confidence for t in (4, 6) for b in boxes[t])
+    assert boxes[5][0].confidence == pytest.approx(0.9 * neighbours, abs=0.01)
+
+
+@pytest.mark.slow
+def test_a_new_episode_forgets_the_followed_pad():
+    frames, _ = flight("h_dark_square", frames=32, seed=3, leave=(1, 1))
+    counting = Counting(threads=1)
+    follower = PadFollower(counting)
+    follower.detect(frames[:16])
+    followed = counting.whole
+    follower.detect(frames[16:24])  # followed: no whole-frame search within 30 frames
+    assert counting.whole == followed
+    follower.reset()
+    follower.detect(frames[24:32])  # nothing followed: the whole frame is searched within 8 frames
+    assert counting.whole == followed + 1
+
+
+def test_follow_is_the_default_and_recorded():
+    follower = make_detector("pad", conf=0.4)
+    assert isinstance(follower, PadFollower) and follower.settings["conf"] == 0.4
+    assert follower.settings["follow"] == vars(FollowConfig())
+    assert follower.batch_frames >= FollowConfig().search_every  # a pad found is followed back that far
+    assert isinstance(make_detector("pad", pad_every_frame=True), PadDetector)
