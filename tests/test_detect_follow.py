@@ -13,7 +13,13 @@ import pytest
 from flightrl.ingest.detect import make_detector
 from flightrl.ingest.detect.pad import PadDetector
 from flightrl.ingest.detect.pad_follow import FollowConfig, PadFollower
-from flightrl.ingest.detect.pad_styles import SceneParams, render_flight
+from flightrl.ingest.detect.pad_styles import (
+    PAD_STYLES,
+    SceneParams,
+    draw_scene_params,
+    render_flight,
+    render_scene,
+)
 from tests.test_detect_pad import background, iou
 
 WIDTH, HEIGHT = 960, 480
@@ -33,9 +39,9 @@ class Counting(PadDetector):
 
     whole = 0
 
-    def detect_one(self, image):
+    def detect_one(self, image, frame_width=None):
         self.whole += image.shape[:2] == (HEIGHT, WIDTH)
-        return super().detect_one(image)
+        return super().detect_one(image, frame_width)
 
 
 def run(follower: PadFollower, frames) -> list:
@@ -48,7 +54,7 @@ def run(follower: PadFollower, frames) -> list:
 
 def found(boxes, truth) -> np.ndarray:
     """Per frame: a box with IoU ≥ 0.5 with the true one (False where the pad is out of view)."""
-    return np.array([not np.isnan(t[0]) and any(iou(b, t) >= 0.5 for b in bs) for bs, t in zip(boxes, truth)])
+    return np.array([not np.isnan(t[0]) and any(iou(b, t) >= 0.5 for b in bs) for bs, t in zip(boxes, truth, strict=True)])
 
 
 @pytest.mark.slow
@@ -65,6 +71,30 @@ def test_a_followed_pad_is_found_as_often_as_by_searching_every_frame_at_a_fract
     assert followed[in_view].mean() >= max(every[in_view].mean() - 0.02, 0.6)
     assert counting.whole <= 10  # against 90: every 30 frames while followed, every 8 while out of view
     assert not any(boxes[t] for t in np.flatnonzero(~in_view))  # no box where the pad is out of view
+
+
+@pytest.mark.slow
+def test_a_window_searched_as_part_of_its_frame_finds_the_whole_frame_search_s_box():
+    """The follower's window is searched with the frame's reduction and neighbourhood
+    (``frame_width``): what it finds there is what the whole frame's search found."""
+    detector, scenes, same = PadDetector(threads=1), 0, 0
+    for style in PAD_STYLES:
+        rng = np.random.default_rng(sum(map(ord, style)))
+        for _ in range(12):
+            params = draw_scene_params(style, rng, WIDTH, HEIGHT, size_range=(40, 90), tilt_max=30)
+            frame, truth = render_scene(background(rng, WIDTH, HEIGHT), params, rng)
+            whole = [b for b in detector.detect_one(frame) if iou(b, truth) >= 0.5]
+            if not whole:
+                continue
+            reach = 1.5 * max(truth[2], truth[3])
+            x0, y0 = int(max(truth[0] - reach, 0)), int(max(truth[1] - reach, 0))
+            window = np.ascontiguousarray(frame[y0 : int(truth[1] + reach), x0 : int(truth[0] + reach)])
+            boxes = detector.detect_one(window, frame_width=WIDTH)
+            reference = (whole[0].cx - x0, whole[0].cy - y0, whole[0].w, whole[0].h)
+            scenes += 1
+            same += any(iou(b, reference) >= 0.9 for b in boxes)
+    # Measured: 71 of 77 (without frame_width, searched as a frame of its own: 57).
+    assert scenes >= 60 and same >= 0.85 * scenes, (same, scenes)
 
 
 @pytest.mark.slow

@@ -156,16 +156,20 @@ class PadDetector:
             self._pool = ThreadPoolExecutor(threads, thread_name_prefix="pad-detector")
         return list(self._pool.map(self.detect_one, images))
 
-    def detect_one(self, image: np.ndarray) -> list[Box]:
+    def detect_one(self, image: np.ndarray, frame_width: int | None = None) -> list[Box]:
+        """The pads in one RGB frame. ``frame_width``: ``image`` is a window of a frame this wide (at
+        the window's scale), searched with the frame's reduction and neighbourhood, so that it finds
+        what the whole frame's search would (``pad_follow``)."""
         cfg = self.config
-        factor = max(1, round(image.shape[1] / cfg.work_width))
+        width = frame_width or image.shape[1]
+        factor = max(1, round(width / cfg.work_width))
         small = image
         if factor > 1:  # reduce first: the grey conversion then costs a factor² less
             small = cv2.resize(image, None, fx=1 / factor, fy=1 / factor, interpolation=cv2.INTER_AREA)
         # A light blur first: sensor noise, JPEG ringing and glints would otherwise each make
         # a blob, and the contour search costs per blob.
         smooth = cv2.GaussianBlur(_gray(small), (3, 3), 0)
-        block = _odd(max(15, smooth.shape[1] // 16))  # neighbourhood ≈ a mid-sized pad
+        block = _odd(max(15, width // factor // 16))  # neighbourhood ≈ a mid-sized pad
         marks: list[Mark] = []
         quads: list[np.ndarray] = []
         nested: list[NestedPad] = []
@@ -192,7 +196,7 @@ class PadDetector:
             marks.extend(fiducial_marks(image, quads))
         found = [self._pad_box(image, mark) for mark in _distinct(marks)]
         if cfg.regions:
-            reduction = max(1, round(image.shape[1] / cfg.region_width))
+            reduction = max(1, round(width / cfg.region_width))
             if reduction == 1:
                 work = image
             elif reduction == factor:  # the coarse search's copy

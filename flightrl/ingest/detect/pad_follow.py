@@ -4,9 +4,10 @@ cadence, a small window around each pad found searched in between.
 The pad detector's whole-frame search costs about 100 ms of CPU on a 960×480 frame (README,
 Detection). In a flight the pad moves little from one frame to the next, so once it is found
 it is looked for in a window around where it is heading (``window`` pad sizes each side of it,
-its motion added), reduced so that the pad is at most ``window_pad_px`` across: the same
-detector on a few thousand pixels, a fraction of the cost, and it finds a pad about as often
-as the whole-frame search. The whole frame is still searched:
+its motion added), reduced so that the pad is at most ``window_pad_px`` across, and searched
+with the whole frame's reduction and neighbourhood (``PadDetector.detect_one(frame_width=)``):
+the same detector on a few thousand pixels, a fraction of the cost, and it finds a pad about as
+often as the whole-frame search does (README, Detection). The whole frame is still searched:
 
 * while no pad is followed, every ``search_every``-th frame and on the last frame of each batch.
   A pad found there is followed backwards through the frames of the batch before it, so a pad
@@ -158,8 +159,9 @@ class PadFollower:
         scale = min(1.0, cfg.window_pad_px / size)
         if scale < 1.0:
             window = cv2.resize(window, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        found = self.detector.detect_one(np.ascontiguousarray(window), frame_width=round(width * scale))
         boxes = [replace(b, cx=(b.cx + 0.5) / scale - 0.5 + x0, cy=(b.cy + 0.5) / scale - 0.5 + y0, w=b.w / scale,
-                         h=b.h / scale) for b in self.detector.detect_one(np.ascontiguousarray(window))]
+                         h=b.h / scale) for b in found]
         k = self._nearest(boxes, around)
         return None if k is None else boxes[k]
 

@@ -1,0 +1,129 @@
+"""The pad detector through flights: a found pad followed (the ingest default) against every frame
+searched whole (``--pad-every-frame``), recall, false boxes and speed, side by side.
+
+Each flight is 90 frames (3 s at 30 fps) of one pad rendered with exact boxes into a real aerial
+frame (AU-AIR, karma.mp4, read from ../shared/data) or the sample flight's ground, which moves with
+it: drift over ±30% of the frame, ±30° of turn, ±25% of altitude, tilt swaying ±5° about its own
+(``pad_styles.render_flight``), and 9 frames with the pad out of view; pads 30–220 px, ≤ 45° off
+vertical, the labelled set's exposure, shadow, blur, noise and JPEG quality. karma.mp4 itself
+(362 frames, no pad) is the pad-free flight: false boxes counted on it in both modes.
+
+Recall counts the frames with the pad wholly in view where a box overlaps its true box with
+IoU ≥ 0.5; a box in any other frame, or one that misses the pad, is false. Speed is frames per
+CPU-second of this process (all threads summed), the detectors run one frame at a time.
+
+    .venv/bin/python tools/bench_pad_flights.py [--per-style 3] [--seed 0] [--frames 90]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tools"))
+
+from pad_testset import HEIGHT, WIDTH, backgrounds, iou, karma_frames, shared_data  # noqa: E402
+
+from flightrl.ingest.detect.pad import PadDetector  # noqa: E402
+from flightrl.ingest.detect.pad_follow import PadFollower  # noqa: E402
+from flightrl.ingest.detect.pad_styles import PAD_STYLES, draw_scene_params, render_flight  # noqa: E402
+
+MODES = ("every frame", "followed")
+
+
+def flights(per_style: int, seed: int, frames: int):
+    """(style, JPEG frames, (frames, 4) true boxes) for ``per_style`` flights of each style."""
+    rng = np.random.default_rng(seed)
+    pool = backgrounds(shared_data(), rng)
+    for style in PAD_STYLES:
+        for _ in range(per_style):
+            _, background = pool[int(rng.integers(len(pool)))]
+            params = draw_scene_params(style, rng, WIDTH, HEIGHT, size_range=(30.0, 220.0), tilt_max=45.0)
+            jpegs, truth = render_flight(background, params, frames, rng)
+            yield style, jpegs, truth
+
+
+def run(mode: str, frames: list[np.ndarray]) -> tuple[list, float]:
+    """(boxes per frame, CPU seconds) of one flight, its frames handed over as ingest does."""
+    started = time.process_time()
+    if mode == "every frame":
+        detector = PadDetector(threads=1)
+        boxes = [detector.detect_one(f) for f in frames]
+    else:
+        follower, boxes = PadFollower(PadDetector(threads=1)), []
+        for i in range(0, len(frames), follower.batch_frames):
+            boxes += follower.detect(frames[i : i + follower.batch_frames])
+    return boxes, time.process_time() - started
+
+
+def tally(boxes: list, truth: np.ndarray | None) -> tuple[int, int, int]:
+    """(frames with the pad in view, of them found, false boxes)."""
+    in_view = found = false = 0
+    for i, frame_boxes in enumerate(boxes):
+        t = None if truth is None or np.isnan(truth[i, 0]) else truth[i]
+        hit = t is not None and any(iou(b, t) >= 0.5 for b in frame_boxes)
+        in_view += t is not None
+        found += hit
+        false += len(frame_boxes) - hit
+    return in_view, found, false
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--per-style", type=int, default=3, help="flights per pad style (default 3)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--frames", type=int, default=90, help="frames per flight (default 90)")
+    args = parser.parse_args(argv)
+    if not (shared_data() / "real").is_dir():
+        print(f"needs the real frames under {shared_data()} (set FLIGHTRL_SHARED_DATA)", file=sys.stderr)
+        return 2
+    cv2.setNumThreads(1)
+    rows: dict[str, dict[str, np.ndarray]] = {}
+    cpu = {mode: [0.0, 0] for mode in MODES}
+    for style, jpegs, truth in flights(args.per_style, args.seed, args.frames):
+        frames = [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy() for j in jpegs]
+        for mode in MODES:
+            boxes, seconds = run(mode, frames)
+            cpu[mode][0] += seconds
+            cpu[mode][1] += len(frames)
+            counts = rows.setdefault(style, {}).setdefault(mode, np.zeros(3, int))
+            counts += tally(boxes, truth)
+        print(f"{style}: " + ", ".join(f"{m} {rows[style][m][1]}/{rows[style][m][0]}" for m in MODES),
+              file=sys.stderr, flush=True)
+    karma = karma_frames(shared_data())
+    karma_counts, karma_cpu = {}, {}
+    for mode in MODES:
+        boxes, seconds = run(mode, karma)
+        karma_counts[mode], karma_cpu[mode] = tally(boxes, None)[2], len(karma) / seconds
+
+    print(f"{args.per_style} flights of {args.frames} frames per style, seed {args.seed}; "
+          "recall (IoU ≥ 0.5) of the frames with the pad in view, every frame searched → followed:\n")
+    print("| style | frames in view | recall | false boxes |\n|---|---|---|---|")
+    total = {mode: np.zeros(3, int) for mode in MODES}
+    for style, by_mode in [*rows.items(), ("all", total)]:
+        if style != "all":
+            for mode in MODES:
+                total[mode] += by_mode[mode]
+        every, followed = by_mode["every frame"], by_mode["followed"]
+        print(f"| {style} | {every[0]} | {100 * every[1] / every[0]:.1f} → {100 * followed[1] / followed[0]:.1f}% | "
+              f"{every[2]} → {followed[2]} |")
+    speed = {mode: n / s for mode, (s, n) in cpu.items()}
+    print(f"\nframes per CPU-second on the pad flights: every frame {speed['every frame']:.1f}, followed "
+          f"{speed['followed']:.1f} ({speed['followed'] / speed['every frame']:.2f}x)")
+    print(f"karma.mp4 ({len(karma)} frames, no pad): false boxes every frame {karma_counts['every frame']}, followed "
+          f"{karma_counts['followed']}; frames per CPU-second {karma_cpu['every frame']:.1f} → "
+          f"{karma_cpu['followed']:.1f} ({karma_cpu['followed'] / karma_cpu['every frame']:.2f}x)")
+    print(f"load average: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
