@@ -3,8 +3,8 @@ cadence, a small window around each pad found searched in between.
 
 The pad detector's whole-frame search costs about 100 ms of CPU on a 960×480 frame (README,
 Detection). In a flight the pad moves little from one frame to the next, so once it is found
-it is looked for in a window around where it is heading (``window`` pad sizes each side of it,
-its motion added), reduced so that the pad is at most ``window_pad_px`` across, and searched
+it is looked for in a window around where it is heading (``window`` pad sizes each side of its
+centre predicted from its motion), reduced so that the pad is at most ``window_pad_px`` across, and searched
 with the whole frame's reduction and neighbourhood (``PadDetector.detect_one(frame_width=)``):
 the same detector on a few thousand pixels, a fraction of the cost, and it finds a pad about as
 often as the whole-frame search does (README, Detection). The whole frame is still searched:
@@ -16,10 +16,11 @@ often as the whole-frame search does (README, Detection). The whole frame is sti
   beside them and to put the followed boxes back on the whole-frame search's.
 
 A followed pad missed in its window (the detector misses a pad in some frames of a flight it
-finds in the others: noise, blur, a glint) is looked for on along its motion; found again within
+finds in the others: noise, blur, a glint) is looked for along its motion; found again within
 ``coast`` frames, the frames it was missed in get the box between the two (at 0.9 of the lower
-confidence) when they are in the same batch; missed longer, it is dropped. Frames arrive in order, across ``detect`` calls;
-``reset()`` forgets every pad (a new episode: the frames before are not its past).
+confidence) when they are in the same batch; missed longer, it is dropped. Frames arrive in
+order, across ``detect`` calls; ``reset()`` forgets every pad (a new episode: the frames before
+are not its past).
 """
 
 from __future__ import annotations
@@ -41,9 +42,6 @@ class FollowConfig:
     under ~¼ s between two searches can be missed)."""
     refresh_every: int = 30
     """Frames between whole-frame searches while pads are followed."""
-    stride: int = 1
-    """A followed pad is looked for in every ``stride``-th frame; the frames between get the box
-    between the two it was found at."""
     coast: int = 6
     """A followed pad not found for this many frames is dropped."""
     window: float = 1.5
@@ -94,12 +92,11 @@ class PadFollower:
         out: list[list[Box]] = [[] for _ in images]
         last = len(images) - 1
         for i in range(len(images)):
-            # The last frame of a batch is always looked at: what is found later cannot reach back into it.
-            looked = i % cfg.stride == cfg.stride - 1 or i == last
-            self._followed = [g for f in self._followed if (g := self._advance(images, i, f, out, 1, looked))]
+            self._followed = [g for f in self._followed if (g := self._advance(images, i, f, out, 1))]
             self._since_search += 1
             due = cfg.refresh_every if self._followed else cfg.search_every
-            if looked and (self._since_search >= due or (i == last and not self._followed)):
+            # Nothing followed at a batch's last frame: search it, since what is found later cannot reach back.
+            if self._since_search >= due or (i == last and not self._followed):
                 self._search(images, i, out)
             out[i] = [f.box for f in self._followed if f.since == 0]
         return out
@@ -125,7 +122,7 @@ class PadFollower:
         for j in range(i - 1, -1, -1):
             if self._nearest(out[j], back.predicted()) is not None:
                 return
-            back = self._advance(images, j, back, out, -1, (i - j) % self.follow.stride == 0 or j == 0)
+            back = self._advance(images, j, back, out, -1)
             if back is None:
                 return
             if back.since == 0:
@@ -134,10 +131,10 @@ class PadFollower:
     # --- the window around a followed pad -----------------------------------------------------
 
     def _advance(self, images: list[np.ndarray], j: int, followed: _Followed, out: list[list[Box]],
-                 direction: int, looked: bool) -> _Followed | None:
-        """The pad one frame on, into frame ``j`` (forward: +1, back: -1): looked for in its window
-        when ``looked``; None once it has not been found for ``coast`` frames."""
-        box = self._in_window(images[j], followed.predicted()) if looked else None
+                 direction: int) -> _Followed | None:
+        """The pad one frame on, looked for in its window of frame ``j`` (going forward: +1, back: -1);
+        None once it has not been found for ``coast`` frames."""
+        box = self._in_window(images[j], followed.predicted())
         if box is not None:
             return _arrive(followed, box, j, out, direction)
         if followed.since + 1 >= self.follow.coast:
@@ -145,8 +142,8 @@ class PadFollower:
         return replace(followed, since=followed.since + 1)
 
     def _in_window(self, image: np.ndarray, around: Box) -> Box | None:
-        """The detector's pad in a window of ``image`` around ``around`` that overlaps it most (at least
-        ``min_iou``), in image pixels; None if there is none."""
+        """The detector's pad in a window of ``image`` around ``around`` that can be the same pad and is
+        nearest it (``_nearest``), in image pixels; None if there is none."""
         cfg = self.follow
         size = max(around.w, around.h)
         reach = max(cfg.window * size, cfg.min_window_px)
