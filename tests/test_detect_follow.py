@@ -135,6 +135,15 @@ def test_a_new_episode_forgets_the_followed_pad():
     assert counting.whole == followed + 1
 
 
+@pytest.mark.slow
+def test_searching_ahead_on_a_second_thread_changes_no_box():
+    frames, _ = flight("fiducial", frames=48, seed=4)
+    alone = run(PadFollower(PadDetector(threads=1)), frames)
+    ahead = PadFollower(PadDetector(threads=2))
+    assert ahead._pool is not None
+    assert run(ahead, frames) == alone
+
+
 def test_follow_is_the_default_and_recorded():
     follower = make_detector("pad", conf=0.4)
     assert isinstance(follower, PadFollower) and follower.settings["conf"] == 0.4

@@ -15,6 +15,10 @@ often as the whole-frame search does (README, Detection). The whole frame is sti
 * while pads are followed, every ``refresh_every``-th frame, for a pad that came into view
   beside them and to put the followed boxes back on the whole-frame search's.
 
+With a core to spare, the whole-frame searches a batch will need if nothing is found or lost in
+it are started ahead on other threads (a search is a pure function of its frame: the boxes are
+the same).
+
 A followed pad missed in its window (the detector misses a pad in some frames of a flight it
 finds in the others: noise, blur, a glint) is looked for along its motion; found again within
 ``coast`` frames, the frames it was missed in get the box between the two (at 0.9 of the lower
@@ -26,12 +30,14 @@ are not its past).
 from __future__ import annotations
 
 import math
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 
 import cv2
 import numpy as np
 
 from flightrl.ingest.detect.pad import PadDetector
+from flightrl.ingest.detect.yolo import cpu_threads
 from flightrl.ingest.records import Box
 
 
@@ -81,6 +87,9 @@ class PadFollower:
         self.settings = {**self.detector.settings, "follow": asdict(self.follow)}
         self.batch_frames = 2 * self.follow.search_every
         """Frames the pipeline hands over at once: a found pad is followed back through them."""
+        threads = self.detector.config.threads or cpu_threads()
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="pad-search") if threads > 1 else None
+        self._ahead: dict[int, Future] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -91,6 +100,7 @@ class PadFollower:
         cfg = self.follow
         out: list[list[Box]] = [[] for _ in images]
         last = len(images) - 1
+        self._search_ahead(images)
         for i in range(len(images)):
             self._followed = [g for f in self._followed if (g := self._advance(images, i, f, out, 1))]
             self._since_search += 1
@@ -99,7 +109,24 @@ class PadFollower:
             if self._since_search >= due or (i == last and not self._followed):
                 self._search(images, i, out)
             out[i] = [f.box for f in self._followed if f.since == 0]
+        for future in self._ahead.values():  # searches the batch turned out not to need
+            future.cancel()
+        self._ahead = {}
         return out
+
+    def _search_ahead(self, images: list[np.ndarray]) -> None:
+        """With a core to spare, start the whole-frame searches this batch will need if nothing is
+        found or lost in it, on a second thread: they are the costly part while no pad is followed
+        (and OpenCV releases the GIL)."""
+        if self._pool is None:
+            return
+        since, last = self._since_search, len(images) - 1
+        due = self.follow.refresh_every if self._followed else self.follow.search_every
+        for i in range(len(images)):
+            since += 1
+            if since >= due or (i == last and not self._followed):
+                self._ahead[i] = self._pool.submit(self.detector.detect_one, images[i])
+                since = 0
 
     # --- the whole frame ----------------------------------------------------------------------
 
@@ -107,7 +134,8 @@ class PadFollower:
         """Search frame ``i`` whole; its pads replace the followed boxes they overlap, the others
         are followed from here on, and back through the frames before ``i`` in this batch."""
         self._since_search = 0
-        for box in self.detector.detect_one(images[i]):
+        ahead = self._ahead.pop(i, None)
+        for box in ahead.result() if ahead is not None else self.detector.detect_one(images[i]):
             k = self._nearest([f.predicted() for f in self._followed], box)
             if k is not None:
                 self._followed[k] = _arrive(self._followed[k], box, i, out, 1)
