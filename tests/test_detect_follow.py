@@ -150,3 +150,12 @@ def test_follow_is_the_default_and_recorded():
     assert follower.settings["follow"] == vars(FollowConfig())
     assert follower.batch_frames >= FollowConfig().search_every  # a pad found is followed back that far
     assert isinstance(make_detector("pad", pad_every_frame=True), PadDetector)
+
+
+def test_pad_every_frame_without_the_pad_detector_is_a_usage_error(tmp_path, capsys):
+    from flightrl.cli import main
+
+    assert main(["ingest", str(tmp_path / "missing.bag"), "--out", str(tmp_path / "x"), "--pad-every-frame"]) != 0
+    err = capsys.readouterr().err
+    assert "--pad-every-frame" in err and "--detector pad" in err
+    assert not (tmp_path / "x").exists()
