@@ -9,7 +9,7 @@ Detectors (``--detector``):
   painted helipad circle, ArUco / AprilTag marked pads, plain platforms with a centre mark),
   OpenCV only, no weights (``pad.py``). Through a flight, a pad once found is followed in a
   window around it and the whole frame is searched on a cadence (``pad_follow.py``);
-  ``every_frame=True`` (``--pad-every-frame``) searches every frame whole.
+  ``pad_every_frame=True`` (``--pad-every-frame``) searches every frame whole.
 * ``yolo``: any YOLOv5/YOLOv8/YOLO11 model exported to ONNX, run with onnxruntime on the CPU
   (``yolo.py``; ``--weights FILE.onnx``). With ``int8=Int8Options(...)`` (``--int8``) it runs a
   static INT8 copy of the model, calibrated on frames of the flight once and cached.
