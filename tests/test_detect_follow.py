@@ -140,8 +140,8 @@ def test_searching_ahead_on_a_second_thread_changes_no_box():
     frames, _ = flight("fiducial", frames=48, seed=4)
     alone = run(PadFollower(PadDetector(threads=1)), frames)
     ahead = PadFollower(PadDetector(threads=2))
-    assert ahead._pool is not None
     assert run(ahead, frames) == alone
+    assert ahead._pool is not None  # it did search ahead
 
 
 def test_follow_is_the_default_and_recorded():

@@ -87,8 +87,8 @@ class PadFollower:
         self.settings = {**self.detector.settings, "follow": asdict(self.follow)}
         self.batch_frames = 2 * self.follow.search_every
         """Frames the pipeline hands over at once: a found pad is followed back through them."""
-        threads = self.detector.config.threads or cpu_threads()
-        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="pad-search") if threads > 1 else None
+        self._threads = self.detector.config.threads or cpu_threads()
+        self._pool: ThreadPoolExecutor | None = None  # made at the first search ahead
         self._ahead: dict[int, Future] = {}
         self.reset()
 
@@ -118,8 +118,10 @@ class PadFollower:
         """With a core to spare, start the whole-frame searches this batch will need if nothing is
         found or lost in it, on a second thread: they are the costly part while no pad is followed
         (and OpenCV releases the GIL)."""
-        if self._pool is None:
+        if self._threads < 2:
             return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="pad-search")
         since, last = self._since_search, len(images) - 1
         due = self.follow.refresh_every if self._followed else self.follow.search_every
         for i in range(len(images)):
