@@ -9,6 +9,9 @@
   frames of synthetic H pads (the pad tests' scenes), and on 960×480 crops of real aerial frames
   (AU-AIR, karma.mp4; busier: more candidate marks).
   Target: ≥ 200 frames/s.
+* Pad through a flight (the ingest default, ``PadFollower``: found pads followed in a window, the whole
+  frame searched on a cadence): 7 rendered 90-frame pad flights (``tools/bench_pad_flights.py``, one a
+  style, seed 0) and karma.mp4 as a flight (362 frames, no pad), on the cores this process may use.
 * Track: ``BoxTracker`` (``--detector track``) following a box through 960×480 views of a real
   AU-AIR frame panned, zoomed and rolled (the tracker tests' flights), forward from frame 0.
 
@@ -217,6 +220,30 @@ def time_track() -> tuple[float, float]:
     return len(frames) / (time.perf_counter() - wall), len(frames) / (time.process_time() - cpu)
 
 
+def time_follow() -> dict[str, tuple[float, float]]:
+    """{what: (frames/s, frames per CPU-second)} of the pad follower through the rendered pad flights
+    and through karma.mp4, a fresh follower a flight, the frames handed over as ingest does."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_pad_flights
+
+    from flightrl.ingest.detect.pad import PadDetector
+    from flightrl.ingest.detect.pad_follow import PadFollower
+
+    pads = [[cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy() for j in jpegs]
+            for _, jpegs, _ in bench_pad_flights.flights(1, 0, 90)]
+    karma = bench_pad_flights.karma_frames(bench_pad_flights.shared_data())
+    timed = {}
+    for what, flights in (("7 rendered pad flights", pads), (f"karma.mp4 ({len(karma)} frames, no pad)", [karma])):
+        wall, cpu, frames = time.perf_counter(), time.process_time(), 0
+        for flight in flights:
+            follower = PadFollower(PadDetector())
+            for i in range(0, len(flight), follower.batch_frames):
+                follower.detect(flight[i : i + follower.batch_frames])
+            frames += len(flight)
+        timed[what] = frames / (time.perf_counter() - wall), frames / (time.process_time() - cpu)
+    return timed
+
+
 PAD_MODULES = ("pad", "pad_outline", "pad_nested", "pad_regions", "pad_ring", "platform", "fiducial")
 """The pad detector's own modules (a revision may lack the newer ones)."""
 
@@ -327,6 +354,10 @@ def main() -> None:
                 base = timed[f"pad@{args.baseline}"][1]
                 for label in ("pad", "pad --pad-fast"):
                     print(f"  per CPU-second, {label} / {args.baseline}: {timed[label][1] / base:.2f}x")
+    if real:
+        for what, (fps, cpu_fps) in time_follow().items():
+            print(f"pad, followed through a flight, {what}: {fps:6.1f} frames/s (target 200, ratio {fps / 200:.2f}); "
+                  f"{cpu_fps:5.1f} frames per CPU-second")
     print(f"load average: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     if real:
         fps, cpu_fps = time_track()
