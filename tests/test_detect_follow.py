@@ -16,6 +16,7 @@ from flightrl.ingest.detect.pad_follow import FollowConfig, PadFollower
 from flightrl.ingest.detect.pad_styles import (
     PAD_STYLES,
     SceneParams,
+    decode_jpeg,
     draw_scene_params,
     render_flight,
     render_scene,
@@ -31,7 +32,7 @@ def flight(style: str, frames: int = 90, seed: int = 0, size: float = 80.0, leav
     rng = np.random.default_rng(seed)
     params = SceneParams(style, size, 20.0, 15.0, 8.0, (480.0, 240.0), 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 2.0, 80)
     jpegs, truth = render_flight(background(rng, WIDTH, HEIGHT), params, frames, rng, leave=leave, period=90)
-    return [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy() for j in jpegs], truth
+    return [decode_jpeg(j) for j in jpegs], truth
 
 
 class Counting(PadDetector):
@@ -42,14 +43,6 @@ class Counting(PadDetector):
     def detect_one(self, image, frame_width=None):
         self.whole += image.shape[:2] == (HEIGHT, WIDTH)
         return super().detect_one(image, frame_width)
-
-
-def run(follower: PadFollower, frames) -> list:
-    """The frames handed over as ingest does: ``batch_frames`` at a time, in order."""
-    out = []
-    for start in range(0, len(frames), follower.batch_frames):
-        out += follower.detect(frames[start : start + follower.batch_frames])
-    return out
 
 
 def found(boxes, truth) -> np.ndarray:
@@ -64,7 +57,7 @@ def test_a_followed_pad_is_found_as_often_as_by_searching_every_frame_at_a_fract
     in_view = ~np.isnan(truth[:, 0])
     every = found([PadDetector(threads=1).detect_one(f) for f in frames], truth)
     counting = Counting(threads=1)
-    boxes = run(PadFollower(counting), frames)
+    boxes = PadFollower(counting).detect_flight(frames)
     followed = found(boxes, truth)
     print(f"{style}: every frame {every[in_view].mean():.1%}, followed {followed[in_view].mean():.1%}, "
           f"{counting.whole} whole-frame searches of {len(frames)} frames")
@@ -104,7 +97,7 @@ def test_a_pad_coming_into_view_between_two_searches_is_reported_from_the_frame_
     back = int(np.flatnonzero(np.isnan(truth[: back + 1, 0]))[-1]) + 1  # … after the stretch out of view
     every = found([PadDetector(threads=1).detect_one(f) for f in frames], truth)
     first = back + int(np.argmax(every[back:]))  # where the whole-frame search first finds it again
-    followed = found(run(PadFollower(PadDetector(threads=1)), frames), truth)
+    followed = found(PadFollower(PadDetector(threads=1)).detect_flight(frames), truth)
     assert followed[first : first + 4].all(), (back, first, followed[back:].astype(int))
 
 
@@ -138,9 +131,9 @@ def test_a_new_episode_forgets_the_followed_pad():
 @pytest.mark.slow
 def test_searching_ahead_on_a_second_thread_changes_no_box():
     frames, _ = flight("fiducial", frames=48, seed=4)
-    alone = run(PadFollower(PadDetector(threads=1)), frames)
+    alone = PadFollower(PadDetector(threads=1)).detect_flight(frames)
     ahead = PadFollower(PadDetector(threads=2))
-    assert run(ahead, frames) == alone
+    assert ahead.detect_flight(frames) == alone
     assert ahead._pool is not None  # it did search ahead
 
 

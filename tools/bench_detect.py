@@ -228,17 +228,15 @@ def time_follow() -> dict[str, tuple[float, float]]:
 
     from flightrl.ingest.detect.pad import PadDetector
     from flightrl.ingest.detect.pad_follow import PadFollower
+    from flightrl.ingest.detect.pad_styles import decode_jpeg
 
-    pads = [[cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy() for j in jpegs]
-            for _, jpegs, _ in bench_pad_flights.flights(1, 0, 90)]
+    pads = [[decode_jpeg(j) for j in jpegs] for _, jpegs, _ in bench_pad_flights.flights(1, 0, 90)]
     karma = bench_pad_flights.karma_frames(bench_pad_flights.shared_data())
     timed = {}
     for what, flights in (("7 rendered pad flights", pads), (f"karma.mp4 ({len(karma)} frames, no pad)", [karma])):
         wall, cpu, frames = time.perf_counter(), time.process_time(), 0
         for flight in flights:
-            follower = PadFollower(PadDetector())
-            for i in range(0, len(flight), follower.batch_frames):
-                follower.detect(flight[i : i + follower.batch_frames])
+            PadFollower(PadDetector()).detect_flight(flight)
             frames += len(flight)
         timed[what] = frames / (time.perf_counter() - wall), frames / (time.process_time() - cpu)
     return timed

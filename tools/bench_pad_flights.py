@@ -34,7 +34,7 @@ from pad_testset import HEIGHT, WIDTH, backgrounds, iou, karma_frames, shared_da
 
 from flightrl.ingest.detect.pad import PadDetector  # noqa: E402
 from flightrl.ingest.detect.pad_follow import PadFollower  # noqa: E402
-from flightrl.ingest.detect.pad_styles import PAD_STYLES, draw_scene_params, render_flight  # noqa: E402
+from flightrl.ingest.detect.pad_styles import PAD_STYLES, decode_jpeg, draw_scene_params, render_flight  # noqa: E402
 
 MODES = ("every frame", "followed")
 
@@ -58,9 +58,7 @@ def run(mode: str, frames: list[np.ndarray]) -> tuple[list, float]:
         detector = PadDetector(threads=1)
         boxes = [detector.detect_one(f) for f in frames]
     else:
-        follower, boxes = PadFollower(PadDetector(threads=1)), []
-        for i in range(0, len(frames), follower.batch_frames):
-            boxes += follower.detect(frames[i : i + follower.batch_frames])
+        boxes = PadFollower(PadDetector(threads=1)).detect_flight(frames)
     return boxes, time.process_time() - started
 
 
@@ -89,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[str, dict[str, np.ndarray]] = {}
     cpu = {mode: [0.0, 0] for mode in MODES}
     for style, jpegs, truth in flights(args.per_style, args.seed, args.frames):
-        frames = [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy() for j in jpegs]
+        frames = [decode_jpeg(j) for j in jpegs]
         for mode in MODES:
             boxes, seconds = run(mode, frames)
             cpu[mode][0] += seconds

@@ -72,7 +72,8 @@ def add_arguments(p) -> None:
     p.add_argument("--pad-every-frame", action="store_true",
                    help="for --detector pad: search every frame whole; by default a pad once found is followed "
                         "in a window around it and the whole frame is searched every 8 frames while none is "
-                        "followed, every 30 while one is: about 4x as fast, as many pads found")
+                        "followed, every 30 while one is: about a fifth of the CPU, an ingest about twice as fast "
+                        "on 2 cores, as many pads found")
     p.add_argument("--weights", metavar="FILE.onnx", help="YOLO model exported to ONNX, for --detector yolo")
     p.add_argument("--int8", action="store_true",
                    help="run --detector yolo as a static INT8 copy of --weights: ~1.5x faster on the CPU, "

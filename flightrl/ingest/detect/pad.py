@@ -169,7 +169,7 @@ class PadDetector:
         # A light blur first: sensor noise, JPEG ringing and glints would otherwise each make
         # a blob, and the contour search costs per blob.
         smooth = cv2.GaussianBlur(_gray(small), (3, 3), 0)
-        block = _odd(max(15, width // factor // 16))  # neighbourhood ≈ a mid-sized pad
+        block = _odd(max(15, round(width / factor) // 16))  # neighbourhood ≈ a mid-sized pad (the frame's)
         marks: list[Mark] = []
         quads: list[np.ndarray] = []
         nested: list[NestedPad] = []

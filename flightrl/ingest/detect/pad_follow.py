@@ -96,17 +96,23 @@ class PadFollower:
         self._followed: list[_Followed] = []
         self._since_search = 0
 
+    def detect_flight(self, frames: list[np.ndarray]) -> list[list[Box]]:
+        """Boxes per frame of one flight's frames, in order, handed over ``batch_frames`` at a time as ingest
+        does (from a fresh start)."""
+        self.reset()
+        out: list[list[Box]] = []
+        for start in range(0, len(frames), self.batch_frames):
+            out += self.detect(frames[start : start + self.batch_frames])
+        return out
+
     def detect(self, images: list[np.ndarray]) -> list[list[Box]]:
-        cfg = self.follow
         out: list[list[Box]] = [[] for _ in images]
         last = len(images) - 1
         self._search_ahead(images)
         for i in range(len(images)):
             self._followed = [g for f in self._followed if (g := self._advance(images, i, f, out, 1))]
             self._since_search += 1
-            due = cfg.refresh_every if self._followed else cfg.search_every
-            # Nothing followed at a batch's last frame: search it, since what is found later cannot reach back.
-            if self._since_search >= due or (i == last and not self._followed):
+            if self._search_due(self._since_search, i == last):
                 self._search(images, i, out)
             out[i] = [f.box for f in self._followed if f.since == 0]
         for future in self._ahead.values():  # searches the batch turned out not to need
@@ -123,12 +129,18 @@ class PadFollower:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="pad-search")
         since, last = self._since_search, len(images) - 1
-        due = self.follow.refresh_every if self._followed else self.follow.search_every
         for i in range(len(images)):
             since += 1
-            if since >= due or (i == last and not self._followed):
+            if self._search_due(since, i == last):
                 self._ahead[i] = self._pool.submit(self.detector.detect_one, images[i])
                 since = 0
+
+    def _search_due(self, since_search: int, last_of_batch: bool) -> bool:
+        """Whether a frame is searched whole, ``since_search`` frames after the last such search. With nothing
+        followed a batch's last frame is too: a pad found later cannot be followed back into this batch."""
+        if self._followed:
+            return since_search >= self.follow.refresh_every
+        return since_search >= self.follow.search_every or last_of_batch
 
     # --- the whole frame ----------------------------------------------------------------------
 
@@ -138,7 +150,7 @@ class PadFollower:
         self._since_search = 0
         ahead = self._ahead.pop(i, None)
         for box in ahead.result() if ahead is not None else self.detector.detect_one(images[i]):
-            k = self._nearest([f.predicted() for f in self._followed], box)
+            k = self._nearest([f.predicted(0) for f in self._followed], box)  # they are at frame i already
             if k is not None:
                 self._followed[k] = _arrive(self._followed[k], box, i, out, 1)
             elif len(self._followed) < self.detector.config.max_pads:
@@ -175,8 +187,7 @@ class PadFollower:
         """The detector's pad in a window of ``image`` around ``around`` that can be the same pad and is
         nearest it (``_nearest``), in image pixels; None if there is none."""
         cfg = self.follow
-        size = max(around.w, around.h)
-        reach = max(cfg.window * size, cfg.min_window_px)
+        size, reach = self._reach(around)
         height, width = image.shape[:2]
         x0, y0 = max(int(around.cx - reach), 0), max(int(around.cy - reach), 0)
         x1, y1 = min(int(math.ceil(around.cx + reach)), width), min(int(math.ceil(around.cy + reach)), height)
@@ -192,12 +203,16 @@ class PadFollower:
         k = self._nearest(boxes, around)
         return None if k is None else boxes[k]
 
+    def _reach(self, around: Box) -> tuple[float, float]:
+        """(the pad's size, how far from its centre the window reaches), pixels."""
+        size = max(around.w, around.h)
+        return size, max(self.follow.window * size, self.follow.min_window_px)
+
     def _nearest(self, boxes: list[Box], around: Box) -> int | None:
         """Index of the box nearest ``around``'s centre that can be the same pad: its centre within
         the window's reach, its size within ``max_size_change`` of ``around``'s; None if none can."""
         cfg = self.follow
-        size = max(around.w, around.h)
-        reach = max(cfg.window * size, cfg.min_window_px)
+        size, reach = self._reach(around)
         best, nearest = None, math.inf
         for k, b in enumerate(boxes):
             distance = math.hypot(b.cx - around.cx, b.cy - around.cy)

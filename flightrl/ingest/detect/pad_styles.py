@@ -275,7 +275,12 @@ def draw_scene_params(style: str, rng: np.random.Generator, width: int, height: 
 def render_scene(background: np.ndarray, params: SceneParams, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """(RGB frame as decoded from its JPEG, exact pad box cx, cy, w, h) for one labelled frame."""
     jpeg, box = render_scene_jpeg(background, params, rng)
-    return cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy(), box
+    return decode_jpeg(jpeg), box
+
+
+def decode_jpeg(jpeg: bytes) -> np.ndarray:
+    """An RGB frame from its JPEG file, as a camera stream delivers it."""
+    return cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy()
 
 
 def render_scene_jpeg(background: np.ndarray, params: SceneParams, rng: np.random.Generator) -> tuple[bytes, np.ndarray]:
