@@ -39,9 +39,11 @@ class Counting(PadDetector):
     """The pad detector, counting the whole frames it is asked to search (windows are smaller)."""
 
     whole = 0
+    windows = 0
 
     def detect_one(self, image, frame_width=None):
         self.whole += image.shape[:2] == (HEIGHT, WIDTH)
+        self.windows += image.shape[:2] != (HEIGHT, WIDTH)
         return super().detect_one(image, frame_width)
 
 
@@ -64,6 +66,34 @@ def test_a_followed_pad_is_found_as_often_as_by_searching_every_frame_at_a_fract
     assert followed[in_view].mean() >= max(every[in_view].mean() - 0.02, 0.6)
     assert counting.whole <= 10  # against 90: every 30 frames while followed, every 8 while out of view
     assert not any(boxes[t] for t in np.flatnonzero(~in_view))  # no box where the pad is out of view
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("style", ["h_light_square", "platform_square"])
+def test_between_window_searches_a_followed_pad_is_found_by_its_look(style):
+    """The detector searches a followed pad's window in one frame of ``verify_every``; in the others the pad's
+    look where it last found it is matched: as many pads found, the box on the pad, a fraction of the searches."""
+    frames, truth = flight(style, seed=5)
+    in_view = ~np.isnan(truth[:, 0])
+    runs = {}
+    for verify_every in (1, FollowConfig().verify_every):
+        counting = Counting(threads=1)
+        boxes = PadFollower(counting, FollowConfig(verify_every=verify_every)).detect_flight(frames)
+        runs[verify_every] = found(boxes, truth)[in_view].mean(), counting.windows, boxes
+    (searched, windows, _), (matched, fewer, boxes) = runs.values()
+    print(f"{style}: recall {searched:.1%} with a window searched every frame ({windows}), {matched:.1%} matching "
+          f"between ({fewer})")
+    assert matched >= searched - 0.02 and matched >= 0.8
+    assert fewer <= 0.4 * windows
+    assert not any(boxes[t] for t in np.flatnonzero(~in_view))
+
+
+@pytest.mark.slow
+def test_a_match_that_fails_leaves_the_window_to_the_detector():
+    frames, _ = flight("h_dark_disc", frames=48, seed=6)
+    never = PadFollower(PadDetector(threads=1), FollowConfig(min_match=1.01)).detect_flight(frames)  # no match can
+    assert never == PadFollower(PadDetector(threads=1), FollowConfig(verify_every=1)).detect_flight(frames)
+    assert any(never)
 
 
 @pytest.mark.slow

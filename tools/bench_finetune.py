@@ -81,7 +81,7 @@ def finetune_arm(dataset: Path, seed: int, args: argparse.Namespace, thresholds:
                                  label="_finetune", env_set=args.env_set, algo=args.finetune_algo, finetune=True,
                                  init=str(source), policy_memory=args.policy_memory, policy_drift=args.policy_drift,
                                  agent=AgentConfig(critic_only_updates=args.critic_only_updates, **args.finetune_set),
-                                 **changes)
+                                 **{**args.train_set, **changes})
     return (offline_best, offline_wall), online
 
 
@@ -112,6 +112,8 @@ def main() -> int:
                    help="finetuning: the first this many updates train the critic alone (AgentConfig.critic_only_updates)")
     p.add_argument("--finetune-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="an AgentConfig field of the finetuning agent, e.g. cql_alpha=0.5")
+    p.add_argument("--train-set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a TrainConfig field of both arms' online runs, e.g. utd_ratio=8 (updates per vector step)")
     p.add_argument("--arms", nargs="+", default=["finetune", "online only"], choices=["finetune", "online only"],
                    help="the arms to run (e.g. only finetune, to compare with an earlier run's online-only steps)")
     p.add_argument("--flights", default=None, metavar="A,B",
@@ -122,8 +124,10 @@ def main() -> int:
     args = p.parse_args()
     args.env_set = field_changes(args.env_set, p)
     from flightrl.agents.config import AgentConfig
+    from flightrl.train.config import TrainConfig
 
     args.finetune_set = field_changes(args.finetune_set, p, AgentConfig(), "--finetune-set")
+    args.train_set = field_changes(args.train_set, p, TrainConfig(dataset="", out=""), "--train-set")
     if args.flights:
         from flightrl.env.flights import parse_flight_weights
 
@@ -147,7 +151,7 @@ def main() -> int:
             if "online only" in args.arms:
                 futures[pool.submit(steps_to_thresholds, dataset, seed, 0.0, thresholds, online_max, args.eval_every,
                                     work, env_set=args.env_set, policy_memory=args.policy_memory,
-                                    policy_drift=args.policy_drift)] = (seed, "online only")
+                                    policy_drift=args.policy_drift, **args.train_set)] = (seed, "online only")
         for future in concurrent.futures.as_completed(futures):
             seed, label = futures[future]
             outcome = future.result()

@@ -1,5 +1,6 @@
 """Landing pads followed through a flight (``--detector pad``): the whole frame searched on a
-cadence, a small window around each pad found searched in between.
+cadence, a small window around each pad found searched in between, and the pad's look matched
+in the frames between two window searches.
 
 The pad detector's whole-frame search costs about 100 ms of CPU on a 960×480 frame (README,
 Detection). In a flight the pad moves little from one frame to the next, so once it is found
@@ -14,6 +15,14 @@ often as the whole-frame search does (README, Detection). The whole frame is sti
   that came into view between two searches is reported from the frame it did;
 * while pads are followed, every ``refresh_every``-th frame, for a pad that came into view
   beside them and to put the followed boxes back on the whole-frame search's.
+
+Between two window searches (one frame in ``verify_every``) the pad is found by matching how it
+looked where the detector last found it: a grey patch ``template_px`` across, correlated
+(normalised) with a window of a pad size each way, a fraction of a millisecond where a window
+search is 15–20 ms. A match counts if it correlates at ``min_match`` or better, is about as bright
+and contrasted as the patch (the correlation is blind to both) and lies wholly in the frame; its
+box is the detector's size, averaged over its last two boxes. A failed match leaves the frame to the
+window search. Every box a match gives is the detector's within ``verify_every`` − 1 frames.
 
 With a core to spare, the whole-frame searches a batch will need if nothing is found or lost in
 it are started ahead on other threads (a search is a pure function of its frame: the boxes are
@@ -60,6 +69,26 @@ class FollowConfig:
     max_size_change: float = 1.6
     """A box is the followed pad if it is centred in the window and its size is within this factor
     of the pad's (the nearest such box to the predicted centre)."""
+    verify_every: int = 5
+    """Between window searches the pad is found by matching its look when the detector last found it
+    (normalised cross-correlation of a grey patch, a fraction of a millisecond): the detector searches
+    its window every this many frames (1: every frame, no matching)."""
+    min_match: float = 0.7
+    """The lowest correlation a match may have; below it the window is searched at once."""
+    template_px: int = 32
+    """The matched patch is the pad reduced to this many pixels across (the match's cost is its area)."""
+
+
+@dataclass(frozen=True)
+class _Look:
+    patch: np.ndarray
+    """The pad's grey patch, ``template_px`` across."""
+    confidence: float
+    """The detector's confidence in it."""
+    w: float
+    h: float
+    """The pad's size: the detector's box sizes, each the mean of its own and the one before (they jitter by a
+    few pixels from frame to frame; a matched pad keeps one size until the detector's next box)."""
 
 
 @dataclass
@@ -70,6 +99,10 @@ class _Followed:
     """Pixels per frame between the last two frames it was found in."""
     since: int = 0
     """Frames since it was found at ``box``."""
+    look: _Look | None = None
+    """How the pad looked where the detector last found it (None: not yet taken)."""
+    matched: int = 0
+    """Frames in a row it was found by matching ``template`` since the detector last found it."""
 
     def predicted(self, ahead: int = 1) -> Box:
         steps = self.since + ahead
@@ -152,15 +185,16 @@ class PadFollower:
         for box in ahead.result() if ahead is not None else self.detector.detect_one(images[i]):
             k = self._nearest([f.predicted(0) for f in self._followed], box)  # they are at frame i already
             if k is not None:
-                self._followed[k] = _arrive(self._followed[k], box, i, out, 1)
+                followed = self._followed[k]
+                self._followed[k] = replace(_arrive(followed, box, i, out, 1), look=self._look(images[i], box, followed.look))
             elif len(self._followed) < self.detector.config.max_pads:
-                self._followed.append(_Followed(box))
+                self._followed.append(_Followed(box, look=self._look(images[i], box)))
                 self._back(images, i, box, out)
 
     def _back(self, images: list[np.ndarray], i: int, box: Box, out: list[list[Box]]) -> None:
         """Follow a pad found in frame ``i`` back through frames i-1, i-2, … of this batch, until it is
         lost or a frame already has it."""
-        back: _Followed | None = _Followed(box)
+        back: _Followed | None = _Followed(box, look=self._look(images[i], box))
         for j in range(i - 1, -1, -1):
             if self._nearest(out[j], back.predicted()) is not None:
                 return
@@ -176,9 +210,15 @@ class PadFollower:
                  direction: int) -> _Followed | None:
         """The pad one frame on, looked for in its window of frame ``j`` (going forward: +1, back: -1);
         None once it has not been found for ``coast`` frames."""
-        box = self._in_window(images[j], followed.predicted())
+        around = followed.predicted()
+        if followed.look is not None and followed.matched + 1 < self.follow.verify_every:
+            box = self._matched(images[j], around, followed.look)
+            if box is not None:
+                return replace(_arrive(followed, box, j, out, direction), look=followed.look,
+                               matched=followed.matched + 1)
+        box = self._in_window(images[j], around)
         if box is not None:
-            return _arrive(followed, box, j, out, direction)
+            return replace(_arrive(followed, box, j, out, direction), look=self._look(images[j], box, followed.look))
         if followed.since + 1 >= self.follow.coast:
             return None
         return replace(followed, since=followed.since + 1)
@@ -203,6 +243,46 @@ class PadFollower:
         k = self._nearest(boxes, around)
         return None if k is None else boxes[k]
 
+    def _look(self, image: np.ndarray, box: Box, before: _Look | None = None) -> _Look | None:
+        """The pad's look at ``box``, its patch reduced to ``template_px`` across, its size averaged with the
+        look ``before`` it; None where the box leaves the frame."""
+        patch = _crop(image, box.cx - box.w / 2, box.cy - box.h / 2, box.cx + box.w / 2, box.cy + box.h / 2)
+        if patch is None:
+            return None
+        px = self.follow.template_px
+        w, h = (box.w, box.h) if before is None else ((box.w + before.w) / 2, (box.h + before.h) / 2)
+        return _Look(cv2.resize(_grey(patch), (px, px), interpolation=cv2.INTER_AREA), box.confidence, w, h)
+
+    def _matched(self, image: np.ndarray, around: Box, look: _Look) -> Box | None:
+        """The pad found by matching its ``look`` in its window around ``around``: the box it was predicted at,
+        moved to the best match, at the detector's confidence times the match's correlation; None if no match
+        reaches ``min_match`` or the match is not wholly in the frame (a pad leaving the frame is the
+        detector's to find or not: it would match the part still in view)."""
+        height, width = image.shape[:2]
+        reach = max(around.w, around.h)  # a pad size each way of its predicted centre: it moves little in a frame
+        x0, y0 = int(around.cx - reach), int(around.cy - reach)
+        x1, y1 = int(math.ceil(around.cx + reach)), int(math.ceil(around.cy + reach))
+        inside = _crop(image, x0, y0, x1, y1, clip=True)
+        if inside is None:
+            return None
+        sx, sy = self.follow.template_px / around.w, self.follow.template_px / around.h
+        grey = _grey(inside)
+        # Beyond the frame the window is the ground's mean grey, so that the look can be matched partly outside.
+        window = cv2.copyMakeBorder(grey, max(-y0, 0), max(y1 - height, 0), max(-x0, 0), max(x1 - width, 0),
+                                    cv2.BORDER_CONSTANT, value=float(grey.mean()))
+        window = cv2.resize(window, None, fx=sx, fy=sy, interpolation=cv2.INTER_AREA)
+        template = look.patch
+        if window.shape[0] < template.shape[0] or window.shape[1] < template.shape[1]:
+            return None
+        scores = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
+        _, score, _, (mx, my) = cv2.minMaxLoc(scores)
+        cx, cy = x0 + (mx + template.shape[1] / 2) / sx, y0 + (my + template.shape[0] / 2) / sy
+        patch = window[my : my + template.shape[0], mx : mx + template.shape[1]]
+        in_frame = look.w / 2 <= cx <= width - look.w / 2 and look.h / 2 <= cy <= height - look.h / 2
+        if not (score >= self.follow.min_match and in_frame and _same_light(patch, template)):
+            return None
+        return replace(around, cx=cx, cy=cy, w=look.w, h=look.h, confidence=look.confidence * score)
+
     def _reach(self, around: Box) -> tuple[float, float]:
         """(the pad's size, how far from its centre the window reaches), pixels."""
         size = max(around.w, around.h)
@@ -219,6 +299,30 @@ class PadFollower:
             if distance <= min(reach, nearest) and 1 / cfg.max_size_change <= max(b.w, b.h) / size <= cfg.max_size_change:
                 best, nearest = k, distance
         return best
+
+
+def _crop(image: np.ndarray, x0: float, y0: float, x1: float, y1: float, clip: bool = False) -> np.ndarray | None:
+    """``image[y0:y1, x0:x1]`` in whole pixels; cut to the frame with ``clip``, else None where it leaves it."""
+    height, width = image.shape[:2]
+    x0, y0, x1, y1 = int(x0), int(y0), int(math.ceil(x1)), int(math.ceil(y1))
+    if clip:
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+    elif x0 < 0 or y0 < 0 or x1 > width or y1 > height:
+        return None
+    return image[y0:y1, x0:x1] if x1 - x0 >= 4 and y1 - y0 >= 4 else None
+
+
+def _same_light(patch: np.ndarray, template: np.ndarray, factor: float = 1.5) -> bool:
+    """Whether ``patch`` is about as bright and as contrasted as ``template``: the correlation is blind to both, and
+    a bright pad correlates with any bright blob of the ground where it was."""
+    mean, std = cv2.meanStdDev(patch)
+    t_mean, t_std = cv2.meanStdDev(template)
+    mean, std, t_mean, t_std = float(mean[0, 0]), float(std[0, 0]), float(t_mean[0, 0]), float(t_std[0, 0])
+    return abs(mean - t_mean) <= 0.5 * t_std + 8 and t_std / factor <= std + 1 and std <= factor * t_std + 1
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
 
 
 def _arrive(followed: _Followed, box: Box, j: int, out: list[list[Box]], direction: int) -> _Followed:
