@@ -6,6 +6,8 @@ The flights are pads rendered with exact boxes into a textured ground that moves
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -21,6 +23,7 @@ from flightrl.ingest.detect.pad_styles import (
     render_flight,
     render_scene,
 )
+from flightrl.ingest.records import Box
 from tests.test_detect_pad import background, iou
 
 WIDTH, HEIGHT = 960, 480
@@ -94,6 +97,24 @@ def test_a_match_that_fails_leaves_the_window_to_the_detector():
     never = PadFollower(PadDetector(threads=1), FollowConfig(min_match=1.01)).detect_flight(frames)  # no match can
     assert never == PadFollower(PadDetector(threads=1), FollowConfig(verify_every=1)).detect_flight(frames)
     assert any(never)
+
+
+def test_a_look_is_matched_where_the_pad_moved_and_not_where_it_leaves_the_frame():
+    frames, truth = flight("h_dark_square", frames=1, leave=(1, 1))
+    follower = PadFollower(PadDetector(threads=1))
+    cx, cy, w, h = truth[0]
+    pad = Box(cx, cy, w, h, confidence=0.8)
+    look = follower._look(frames[0], pad)
+    moved = np.roll(frames[0], (7, -5), axis=(0, 1))  # the pad 5 px left and 7 px down
+    box = follower._matched(moved, pad, look)
+    assert box is not None and abs(box.cx - (cx - 5)) <= 1.5 and abs(box.cy - (cy + 7)) <= 1.5
+    assert box.w == pytest.approx(w) and 0.7 * 0.8 <= box.confidence <= 0.8
+    shift = int(cx - w / 4)  # a quarter of the pad beyond the frame's left edge
+    leaving = np.roll(frames[0], -shift, axis=1)
+    leaving[:, -shift:] = frames[0][:, :shift]  # (not wrapped round to the right)
+    assert follower._matched(leaving, replace(pad, cx=cx - shift), look) is None
+    darker = (frames[0] * 0.4).astype(np.uint8)  # the same pattern, far darker: not the pad's look
+    assert follower._matched(darker, pad, look) is None
 
 
 @pytest.mark.slow
