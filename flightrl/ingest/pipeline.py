@@ -370,7 +370,7 @@ class IngestOptions:
     a few points less recall: README, Detection)."""
     pad_every_frame: bool = False
     """For detector pad: search every frame whole, instead of following a found pad in a window
-    around it (``detect.pad_follow``, the default: about a fifth of the CPU, README, Detection)."""
+    around it (``detect.pad_follow``, the default: about a tenth of the CPU, README, Detection)."""
     fixed_angles: tuple[float, float] = schema.DEFAULT_FIXED_ANGLES_DEG
     """(yaw, pitch) in degrees for every frame of a recording without gimbal angles."""
     hfov_deg: float | None = None
