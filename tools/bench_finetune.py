@@ -85,7 +85,8 @@ def finetune_arm(dataset: Path, seed: int, args: argparse.Namespace, thresholds:
     return (offline_best, offline_wall), online
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
+    """The command line, each ``--*-set`` turned into its dataclass's changes."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", type=Path, default=None, help="a flightrl dataset (default: the sample flight)")
     p.add_argument("--seeds", type=int, default=3)
@@ -132,6 +133,11 @@ def main() -> int:
         from flightrl.env.flights import parse_flight_weights
 
         args.env_set["flight_weights"] = parse_flight_weights(args.flights, None, None)
+    return args
+
+
+def main() -> int:
+    args = parse_args()
     dataset = args.dataset or sample_dataset()
     try:
         threshold = float(args.threshold)
