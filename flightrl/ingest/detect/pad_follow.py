@@ -102,7 +102,7 @@ class _Followed:
     look: _Look | None = None
     """How the pad looked where the detector last found it (None: not yet taken)."""
     matched: int = 0
-    """Frames in a row it was found by matching ``template`` since the detector last found it."""
+    """Frames in a row it was found by matching its ``look`` since the detector last found it."""
 
     def predicted(self, ahead: int = 1) -> Box:
         steps = self.since + ahead
@@ -186,7 +186,8 @@ class PadFollower:
             k = self._nearest([f.predicted(0) for f in self._followed], box)  # they are at frame i already
             if k is not None:
                 followed = self._followed[k]
-                self._followed[k] = replace(_arrive(followed, box, i, out, 1), look=self._look(images[i], box, followed.look))
+                look = self._look(images[i], box, followed.look)
+                self._followed[k] = replace(_arrive(followed, box, i, out, 1), look=look)
             elif len(self._followed) < self.detector.config.max_pads:
                 self._followed.append(_Followed(box, look=self._look(images[i], box)))
                 self._back(images, i, box, out)
@@ -255,9 +256,10 @@ class PadFollower:
 
     def _matched(self, image: np.ndarray, around: Box, look: _Look) -> Box | None:
         """The pad found by matching its ``look`` in its window around ``around``: the box it was predicted at,
-        moved to the best match, at the detector's confidence times the match's correlation; None if no match
-        reaches ``min_match`` or the match is not wholly in the frame (a pad leaving the frame is the
-        detector's to find or not: it would match the part still in view)."""
+        moved to the best match, at the detector's confidence times the match's correlation; None if the best
+        match is below ``min_match``, is not as bright and contrasted as the look (``_same_light``) or is not
+        wholly in the frame (a pad leaving the frame is the detector's to find or not: it would match the part
+        still in view)."""
         height, width = image.shape[:2]
         reach = max(around.w, around.h)  # a pad size each way of its predicted centre: it moves little in a frame
         x0, y0 = int(around.cx - reach), int(around.cy - reach)
@@ -313,8 +315,10 @@ def _crop(image: np.ndarray, x0: float, y0: float, x1: float, y1: float, clip: b
 
 
 def _same_light(patch: np.ndarray, template: np.ndarray, factor: float = 1.5) -> bool:
-    """Whether ``patch`` is about as bright and as contrasted as ``template``: the correlation is blind to both, and
-    a bright pad correlates with any bright blob of the ground where it was."""
+    """Whether ``patch`` is about as bright and as contrasted as ``template`` (means within half the template's
+    spread and 8 grey levels, spreads within ``factor`` of each other): the correlation is blind to both, and a
+    bright pad's look correlates with the ground it was on once it has gone (0.57–0.61 where the pad scores
+    0.8–0.96, README, Detection)."""
     mean, std = cv2.meanStdDev(patch)
     t_mean, t_std = cv2.meanStdDev(template)
     mean, std, t_mean, t_std = float(mean[0, 0]), float(std[0, 0]), float(t_mean[0, 0]), float(t_std[0, 0])
