@@ -111,7 +111,7 @@ def test_a_look_is_matched_where_the_pad_moved_and_not_where_it_leaves_the_frame
     assert box.w == pytest.approx(w) and 0.7 * 0.8 <= box.confidence <= 0.8
     shift = int(cx - w / 4)  # a quarter of the pad beyond the frame's left edge
     leaving = np.roll(frames[0], -shift, axis=1)
-    leaving[:, -shift:] = frames[0][:, :shift]  # (not wrapped round to the right)
+    leaving[:, -shift:] = frames[0][:, -shift:]  # the ground there, not the pad's part wrapped round
     assert follower._matched(leaving, replace(pad, cx=cx - shift), look) is None
     darker = (frames[0] * 0.4).astype(np.uint8)  # the same pattern, far darker: not the pad's look
     assert follower._matched(darker, pad, look) is None
