@@ -171,7 +171,8 @@ def main() -> int:
             limit = args.max_steps if label == "finetune" else online_max
             steps = ", ".join(f"< {t:g} m: {shown(reached[t], limit)}" for t in thresholds)
             print(f"seed {seed} {label:11s} {prefix}env steps to {steps} (best {best:.1f} m, {wall:.0f} s)", flush=True)
-    print(f"over seeds {seeds.start}-{seeds.stop - 1} ({args.offline_algo} offline, {args.finetune_algo} finetune):")
+    algos = f" ({args.offline_algo} offline, {args.finetune_algo} finetune)" if "finetune" in args.arms else ""
+    print(f"over seeds {seeds.start}-{seeds.stop - 1}{algos}:")
     for t in thresholds:
         medians = {label: statistics.median(sorted(r[t] for r in runs)) for label, runs in results.items() if runs}
         for label, runs in results.items():
