@@ -229,12 +229,11 @@ class PadFollower:
         nearest it (``_nearest``), in image pixels; None if there is none."""
         cfg = self.follow
         size, reach = self._reach(around)
-        height, width = image.shape[:2]
-        x0, y0 = max(int(around.cx - reach), 0), max(int(around.cy - reach), 0)
-        x1, y1 = min(int(math.ceil(around.cx + reach)), width), min(int(math.ceil(around.cy + reach)), height)
-        if x1 - x0 < 16 or y1 - y0 < 16:  # the pad has left the frame
+        width = image.shape[1]
+        window = _crop(image, around.cx - reach, around.cy - reach, around.cx + reach, around.cy + reach, clip=True)
+        if window is None or min(window.shape[:2]) < 16:  # the pad has left the frame
             return None
-        window = image[y0:y1, x0:x1]
+        x0, y0 = max(int(around.cx - reach), 0), max(int(around.cy - reach), 0)  # the window's corner, as cut
         scale = min(1.0, cfg.window_pad_px / size)
         if scale < 1.0:
             window = cv2.resize(window, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
