@@ -11,6 +11,7 @@ import pytest
 
 from flightrl.ingest.detect import TargetTracker, detection_stats, make_detector
 from flightrl.ingest.detect.pad import PAD_CLASS, PadDetector, h_score, h_template
+from flightrl.ingest.detect.pad_outline import ellipse_box
 from flightrl.ingest.detect.tracker import target_rows, track_boxes
 from tests.conftest import shared_file
 
@@ -323,6 +324,42 @@ def test_a_ring_around_an_h_is_measured_and_texture_is_not_plain():
     assert not plain_around(bare, centre, axis, height, width, 230.0)
     on_pad, *_ = _h_on(texture, ring=False, plain=True)
     assert plain_around(on_pad, centre, axis, height, width, 230.0)
+
+
+def _thin_ring_around_an_h(ground: np.ndarray, ring: int = 1):
+    """(grey image, H outline, centre, H size, the ring's outer bounds x0, y0, x1, y1 in
+    continuous pixels): a light H 24 px tall, narrow (0.7 of its height), inside a painted ring
+    2 px wide seen 40° off vertical along another direction than the H's posts, as a small
+    helipad's ring is; ``ring`` -1 paints the ring darker than the ground instead, 0 none."""
+    image = ground.copy()
+    centre = np.array([160.0, 120.0])
+    outline = (h_template(64).reshape(-1, 2) / 64 - 0.5) * [0.7 * 24, 24] + centre
+    cv2.fillPoly(image, [np.round(outline).astype(np.int32)], 230)
+    a, b, degrees = 19.0, 19.0 * math.cos(math.radians(40)), 60.0  # the ring's centre line
+    if ring:
+        cv2.ellipse(image, np.round(centre * 16).astype(np.int32).tolist(), (int(a * 16), int(b * 16)), degrees,
+                    0, 360, 230 if ring > 0 else 10, 2, cv2.LINE_AA, 4)
+    x0, y0, x1, y1 = ellipse_box(*(centre + 0.5), a + 1, b + 1, math.radians(degrees))
+    return image, outline.astype(np.float32), centre, 24.0, (x0, y0, x1, y1)
+
+
+def test_a_thin_ring_is_fitted_as_an_ellipse_whatever_its_perspective():
+    """A ring fitted along rays, not sampled through the H's own perspective: the ring's box
+    within 1.5 px; none on the bare texture or where the ring is of the other polarity."""
+    from flightrl.ingest.detect.pad_ring import ring_ellipse
+
+    rng = np.random.default_rng(5)
+    texture = cv2.resize(rng.integers(60, 140, (30, 40)).astype(np.uint8), (320, 240),
+                         interpolation=cv2.INTER_NEAREST)
+    texture = cv2.GaussianBlur(texture, (0, 0), 3)
+    image, outline, centre, size, truth = _thin_ring_around_an_h(texture)
+    found = ring_ellipse(image, centre, size, 1, outline)
+    assert found is not None
+    np.testing.assert_allclose(found, truth, atol=1.5)
+    bare, *_ = _thin_ring_around_an_h(texture, ring=0)
+    assert ring_ellipse(bare, centre, size, 1, outline) is None
+    dark, *_ = _thin_ring_around_an_h(texture, ring=-1)
+    assert ring_ellipse(dark, centre, size, 1, outline) is None
 
 
 def _ringed_pad_frame(light: bool, degrees: float) -> tuple[np.ndarray, np.ndarray]:

@@ -16,14 +16,19 @@ A pad is found by its central mark, then measured by its outline:
    square's blob). An H joined to the ring around it is freed by an opening, or by cutting the
    ringed blob's edge away (``_h_in_ring``). Only outlines of the right size reach any test;
    one convexity-defect pass decides whether the H and cross tests run, and solid blobs
-   without a hole skip them. A **fiducial** (``fiducial.py``): a dark
+   without a hole skip them. The stable regions of step 5 are offered as H's too
+   (``region_marks``): a small painted H whose strokes break up in the reduced masks, or that
+   touches its ring there, stands whole and alone at one of MSER's thresholds. A **fiducial** (``fiducial.py``): a dark
    quadrilateral decoded as an ArUco or AprilTag marker of OpenCV's dictionaries. A **centre
    mark** (``platform.py``): a cross, an X or a ring, for plain platforms.
 3. **Outline** (``pad_outline.py``) at full resolution: the uniform region around the mark,
    grown over the pad's colour, convex, centred, 1.3–3.6 times the mark's size, plus a rim of
    the mark's colour (and the pad's colour beyond a ring printed on it). Its bounds are the
    box. Without such an outline (``pad_ring.py``): an H inside a ring of its own colour (a
-   painted helipad) gets the ring's disc, through the H's own perspective; an H on a plain pad,
+   painted helipad) gets the ring's disc, through the H's own perspective, or else the ring
+   fitted as an ellipse along rays from the H (a thin ring, or an H narrower or wider than
+   typical); of the marks found at one place, up to ``MAX_TRIES`` are measured until one has a
+   pad (``_first_pad``); an H on a plain pad,
    or a platform's mark, gets the pad measured along rays from it; any other H a disc
    ``pad_to_h`` times its height, below ``conf``; a fiducial, the marker plus a one-cell margin.
 4. **Whole pads** (``pad_nested.py``), from the same masks and one more at a quarter of the
@@ -58,7 +63,7 @@ from flightrl.ingest.detect.pad_nested import NestedPad, nested_pads, pad_box, p
 from flightrl.ingest.detect.pad_outline import ellipse_box
 from flightrl.ingest.detect.pad_regions import region_pads
 from flightrl.ingest.detect.pad_ring import SCALES as RING_SCALES
-from flightrl.ingest.detect.pad_ring import plain_around, radial_extent, ring_diameter
+from flightrl.ingest.detect.pad_ring import plain_around, radial_extent, ring_diameter, ring_ellipse
 from flightrl.ingest.detect.platform import cross_score, ring_score
 from flightrl.ingest.detect.yolo import cpu_threads
 from flightrl.ingest.records import Box
@@ -194,7 +199,6 @@ class PadDetector:
             from flightrl.ingest.detect.fiducial import fiducial_marks
 
             marks.extend(fiducial_marks(image, quads))
-        found = [self._pad_box(image, mark) for mark in _distinct(marks)]
         if cfg.regions:
             reduction = max(1, round(width / cfg.region_width))
             if reduction == 1:
@@ -203,7 +207,10 @@ class PadDetector:
                 work = small
             else:
                 work = cv2.resize(image, None, fx=1 / reduction, fy=1 / reduction, interpolation=cv2.INTER_AREA)
-            nested += region_pads(work, reduction)
+            h_outlines: list[np.ndarray] = []
+            nested += region_pads(work, reduction, h_outlines)
+            marks.extend(region_marks(h_outlines))
+        found = [self._first_pad(image, same_place) for same_place in _by_pad(marks)]
         found += [_nested_box(image, pad) for pad in nested]
         return _suppress_overlaps([b for b in found if b is not None and b.confidence >= cfg.conf], cfg.max_pads)
 
@@ -347,6 +354,17 @@ class PadDetector:
 
     # --- 3 + 4: the pad around the mark, at full resolution --------------------------------------
 
+    def _first_pad(self, image: np.ndarray, same_place: list[Mark]) -> Box | None:
+        """The pad around the first of the marks found at one place (best first) that has one: the
+        same H outlined by the coarse search and by a stable region may differ enough that only
+        one of them finds its ring. At most ``MAX_TRIES`` are measured."""
+        box = None
+        for mark in same_place[:MAX_TRIES]:
+            box = self._pad_box(image, mark)
+            if box is not None and box.confidence >= self.config.conf:
+                return box
+        return box
+
     def _pad_box(self, image: np.ndarray, mark: Mark) -> Box | None:
         from flightrl.ingest.detect.pad_outline import pad_outline
 
@@ -366,8 +384,9 @@ class PadDetector:
 
     def _h_fallback(self, image: np.ndarray, mark: Mark) -> Box:
         """No outline: a disc through the H's perspective, as wide as a ring of the H's colour
-        around it (``pad_ring.py``; a painted helipad) or else ``pad_to_h`` times its height;
-        or, where the pad just around the H is plain, that pad measured along rays.
+        around it (``pad_ring.py``; a painted helipad), or that ring's own ellipse where the
+        H's perspective does not fit it (``ring_ellipse``), or else ``pad_to_h`` times its
+        height; or, where the pad just around the H is plain, that pad measured along rays.
 
         The H's minimum-area rectangle gives its height along the posts and its width across;
         the disc spans that many heights along the posts and as many (typical) widths across.
@@ -383,6 +402,11 @@ class PadDetector:
             ring = ring_diameter(gray, at, mark.axis, height, width / H_WIDTH, polarity) if gray is not None else None
             if ring is not None:
                 diameter, confidence = ring, 0.55 + 0.45 * mark.score
+            elif gray is not None and (fitted := ring_ellipse(gray, at, max(height, width), polarity,
+                                                               mark.contour - np.float32([cx - at[0], cy - at[1]]))):
+                x0, y0, x1, y1 = fitted
+                return _pad(x0 + cx - at[0], y0 + cy - at[1], x1 + cx - at[0], y1 + cy - at[1],
+                            0.55 + 0.45 * mark.score)
             elif mark.score >= MIN_PLAIN_H_SCORE and gray is not None and plain_around(
                     gray, at, mark.axis, height, width / H_WIDTH, h_level):
                 confidence = 0.55 + 0.45 * mark.score
@@ -456,6 +480,8 @@ def _to_full(contour: np.ndarray, factor: int) -> np.ndarray:
     return points if factor == 1 else (points + 0.5) * factor - 0.5
 
 
+MAX_TRIES = 3
+"""Most marks found at one place whose pad is measured, until one has a pad."""
 MAX_SMALL = 8
 """Most small blobs per level and polarity judged again at full resolution."""
 MAX_RANKED = 24
@@ -513,6 +539,19 @@ def _notch_counts(contour: np.ndarray) -> tuple[int, int]:
     cross_area = cv2.contourArea(as_int[hull[:, 0]])
     return (int(np.count_nonzero(depth > 0.15 * math.sqrt(max(h_area, 0.0)))),
             int(np.count_nonzero(depth > 0.15 * math.sqrt(max(cross_area, 0.0)))))
+
+
+MAX_REGION_MARKS = 40
+"""Most stable regions with an H's two notches judged as an H per frame, the most point-symmetric
+first (a textured frame has ~90 H-sized regions, most of them blobs without notches)."""
+
+
+def region_marks(outlines: list[np.ndarray]) -> list[Mark]:
+    """The H's among stable regions' outlines (``pad_regions.mark_outlines``)."""
+    notched = [c for c in outlines if _notch_counts(c)[0] == 2]
+    if len(notched) > MAX_REGION_MARKS:
+        notched = sorted(notched, key=lambda c: -point_symmetry(c))[:MAX_REGION_MARKS]
+    return [m for c in notched if (m := _h_mark(c)) is not None]
 
 
 def _h_mark(contour: np.ndarray) -> Mark | None:
@@ -642,10 +681,11 @@ def point_symmetry(contour: np.ndarray, side: int = 32) -> float:
     return np.count_nonzero(shape & turned) / union if union else 0.0
 
 
-def _distinct(marks: list[Mark]) -> list[Mark]:
-    """One mark per pad: the same H is often found alone, inside its opened rim and in both
-    polarities' masks; a decoded fiducial outranks any H-like blob in its code."""
-    kept: list[Mark] = []
+def _by_pad(marks: list[Mark]) -> list[list[Mark]]:
+    """The marks grouped by pad, best first in each group and the groups by their best: the same
+    H is often found alone, inside its opened rim, in both polarities' masks and as a stable
+    region; a decoded fiducial outranks any H-like blob in its code."""
+    groups: list[list[Mark]] = []
     rank = {"fiducial": 2.0, "h": 1.0}
 
     def order(m: Mark) -> float:  # a decoded marker first, then a fair H, then the rest by score
@@ -653,9 +693,13 @@ def _distinct(marks: list[Mark]) -> list[Mark]:
 
     for mark in sorted(marks, key=lambda m: -order(m)):
         c, s = mark.centre, mark.size
-        if all(math.hypot(c[0] - k.centre[0], c[1] - k.centre[1]) > 0.3 * max(s, k.size) for k in kept):
-            kept.append(mark)
-    return kept
+        first = next((g for g in groups if math.hypot(c[0] - g[0].centre[0], c[1] - g[0].centre[1])
+                      <= 0.3 * max(s, g[0].size)), None)
+        if first is None:
+            groups.append([mark])
+        else:
+            first.append(mark)
+    return groups
 
 
 def _suppress_overlaps(boxes: list[Box], limit: int) -> list[Box]:

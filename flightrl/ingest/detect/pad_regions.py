@@ -69,13 +69,17 @@ MAX_SIDE_SHARE = 0.5
 """Widest pad, of the searched image's height."""
 
 
-def region_pads(small: np.ndarray, scale: int) -> list[NestedPad]:
+def region_pads(small: np.ndarray, scale: int, marks: list[np.ndarray] | None = None) -> list[NestedPad]:
     """The pads (as ``NestedPad``: outline, mark, polarity, mark share) among the stable regions of
-    ``small`` (RGB, the frame reduced by ``scale``); their colours are not checked yet."""
+    ``small`` (RGB, the frame reduced by ``scale``); their colours are not checked yet. Given a
+    list ``marks``, the outlines of the grey regions that may be a pad's H are added to it
+    (``mark_outlines``)."""
     if small.ndim == 2:
         small = cv2.cvtColor(small, cv2.COLOR_GRAY2RGB)
     gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
     regions, boxes = _stable_regions(gray, 1)
+    if marks is not None:
+        marks.extend(mark_outlines(regions, boxes, scale))
     planes = [0] * len(regions)
     # The colour planes only matter for pads about as bright as their ground; they are searched at
     # half the size (a quarter of the cost), their regions brought back to ``small``'s pixels.
@@ -98,6 +102,46 @@ def region_pads(small: np.ndarray, scale: int) -> list[NestedPad]:
     for k in _distinct(boxes, areas, np.flatnonzero(shaped)).tolist():
         pads.extend(p for p in _pads_of(k, stable, gray, scale) if not any(_same(p, q) for q in pads))
     return pads
+
+
+MIN_H_SIDE = 10
+"""Smallest region (pixels of the searched image, widest side of its box) offered as an H."""
+H_FILL = (0.2, 0.8)
+"""Share of its box an H's region covers (0.58 upright; turned 45°, about 0.3)."""
+MAX_H_OFFSET = 0.08
+"""Most distance between an H region's centroid and its box's centre, of its box's longer side."""
+
+
+def mark_outlines(regions: list[np.ndarray], boxes, scale: int) -> list[np.ndarray]:
+    """Outlines (full-resolution pixel indices) of the stable regions that may be an H: about
+    square boxes, ``H_FILL`` of them covered, the centroid at the middle.
+
+    The coarse search thresholds against a neighbourhood mean at half the resolution, where a
+    painted helipad's H, 15–25 pixels tall with strokes of 3 or 4, breaks into specks or joins
+    its ring. MSER keeps each region at every threshold it is stable over, so at one of them the
+    H stands alone, whole, at the searched image's own resolution. Its outline is judged as the
+    coarse search's H's are (``pad.region_marks``), and its pad found around it the same way."""
+    if not regions:
+        return []
+    boxes = np.asarray(boxes, np.int64)
+    areas = np.array([len(p) for p in regions], np.float64)
+    sides, narrow = boxes[:, 2:].max(1), boxes[:, 2:].min(1)
+    fill = areas / np.maximum(boxes[:, 2] * boxes[:, 3], 1)
+    shaped = (sides >= MIN_H_SIDE) & (narrow >= 0.5 * sides) & (fill >= H_FILL[0]) & (fill <= H_FILL[1])
+    outlines = []
+    for k in _distinct(boxes, areas, np.flatnonzero(shaped)).tolist():
+        x, y, w, h = boxes[k].tolist()
+        mask = np.zeros((h + 2, w + 2), np.uint8)
+        mask[regions[k][:, 1] - y + 1, regions[k][:, 0] - x + 1] = 255
+        outline = _largest_outline(mask, (x - 1, y - 1))
+        moments = cv2.moments(outline)
+        if len(outline) < 8 or moments["m00"] <= 0:
+            continue
+        # An H is point-symmetric, so its centroid is its box's centre, at any turn.
+        centroid = np.array([moments["m10"], moments["m01"]]) / moments["m00"]
+        if np.abs(centroid - (x + (w - 1) / 2, y + (h - 1) / 2)).max() <= MAX_H_OFFSET * max(w, h):
+            outlines.append(outline)
+    return [_to_full(c, scale) for c in outlines]
 
 
 def _same(a: NestedPad, b: NestedPad) -> bool:

@@ -28,6 +28,8 @@ import math
 import cv2
 import numpy as np
 
+from flightrl.ingest.detect.pad_outline import ellipse_box
+
 SCALES = np.linspace(1.3, 2.8, 31)
 """Ring diameters tried, in H heights (painted helipads: 1.6–2.2)."""
 GAP = 0.3
@@ -67,6 +69,79 @@ def _sample(gray: np.ndarray, centre, axis, height: float, width: float, scales:
     xs = (centre[0] + u * ax - v * ay).astype(np.float32)
     ys = (centre[1] + u * ay + v * ax).astype(np.float32)
     return cv2.remap(gray, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+
+
+ELLIPSE_ANGLES = 64
+ELLIPSE_REACH = (0.5, 1.6)
+"""Radii searched for a ring along each ray, in H sizes (the H's longer side)."""
+ELLIPSE_STEP = 0.5
+"""Pixels between two samples along a ray."""
+MAX_RING_OFFSET = 0.15
+"""Most distance between the fitted ring's centre and the H's, in H sizes."""
+MIN_RING_ASPECT = 0.45
+"""Least minor / major axis of the fitted ring (a disc seen up to ~60° off vertical)."""
+
+
+def ring_ellipse(gray: np.ndarray, centre, size: float, polarity: int, h_outline: np.ndarray):
+    """The ring of polarity ``polarity`` around an H, fitted as an ellipse: ``(x0, y0, x1, y1)``
+    of its outer edge (continuous pixels of ``gray``: index + 0.5) or None.
+
+    ``ring_diameter`` samples ellipses shaped by the H's own perspective and its typical width;
+    a thin painted ring is missed where the H is narrower or wider than typical, or where its
+    outline is ragged. Here each of ``ELLIPSE_ANGLES`` rays from the H's centre (``size``: the
+    H's longer side, ``h_outline``: its outline, both in ``gray``'s pixels) has its own peak:
+    the sample past the H that stands out most, in the H's polarity, from the samples a ring's
+    half-width either side. An ellipse is fitted to the peaks standing out by ``MIN_CONTRAST``
+    or more (twice more, dropping the fifth that fit worst), and it is a ring when
+    ``MIN_COVER`` of the rays have such a peak on it, its centre is the H's and its axes are a
+    disc's in perspective.
+    """
+    theta = np.linspace(0, 2 * math.pi, ELLIPSE_ANGLES, endpoint=False)
+    radii = np.arange(ELLIPSE_REACH[0] * size, ELLIPSE_REACH[1] * size, ELLIPSE_STEP)
+    gap = max(2, round((1 + 0.1 * size) / ELLIPSE_STEP))  # samples: past a ring's half-width
+    if len(radii) <= 2 * gap:
+        return None
+    xs = (centre[0] + radii[:, None] * np.cos(theta)).astype(np.float32)
+    ys = (centre[1] + radii[:, None] * np.sin(theta)).astype(np.float32)
+    profile = polarity * cv2.remap(gray.astype(np.float32), xs, ys, cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_REPLICATE)
+    h_mask = np.zeros(gray.shape, np.uint8)
+    cv2.fillPoly(h_mask, [np.round(h_outline.reshape(-1, 2)).astype(np.int32)], 1)
+    on_h = cv2.remap(cv2.dilate(h_mask, np.ones((3, 3), np.uint8)), xs, ys, cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    past_h = np.where(on_h.any(0), len(radii) - np.argmax(on_h[::-1], 0), 0)  # first sample off the H
+    stand_out = profile[gap:-gap] - np.maximum(profile[: -2 * gap], profile[2 * gap :])
+    index = np.arange(gap, len(radii) - gap)[:, None]
+    stand_out[index < past_h[None] + gap] = -np.inf  # the ground between the H and the ring first
+    peak = np.argmax(stand_out, axis=0)
+    strong = stand_out[peak, np.arange(ELLIPSE_ANGLES)] >= MIN_CONTRAST
+    if strong.mean() < MIN_COVER:
+        return None
+    r = radii[peak + gap]
+    points = np.stack([centre[0] + r * np.cos(theta), centre[1] + r * np.sin(theta)], 1).astype(np.float32)
+    used = strong
+    for _ in range(3):
+        (ex, ey), axes, degrees = cv2.fitEllipse(points[used])
+        if min(axes) <= 0:
+            return None
+        off = _off_ellipse(points, (ex, ey), axes, degrees)
+        tolerance = max(1.5, 0.03 * sum(axes) / 2)
+        used = strong & (off <= max(tolerance, float(np.percentile(off[used], 80))))
+    on_ring = strong & (off <= tolerance)
+    if (on_ring.mean() < MIN_COVER or math.hypot(ex - centre[0], ey - centre[1]) > MAX_RING_OFFSET * size
+            or min(axes) < MIN_RING_ASPECT * max(axes)):
+        return None
+    grow = 1 + 0.02 * sum(axes) / 2  # the ring's centre line to its outer edge
+    return ellipse_box(ex + 0.5, ey + 0.5, axes[0] / 2 + grow, axes[1] / 2 + grow, math.radians(degrees))
+
+
+def _off_ellipse(points: np.ndarray, centre, axes, degrees: float) -> np.ndarray:
+    """About how far (pixels) each point lies off an ellipse (OpenCV's centre, full axes, angle)."""
+    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+    d = points - np.float32(centre)
+    u, v = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+    rho = np.hypot(u / (axes[0] / 2), v / (axes[1] / 2))  # 1 on the ellipse
+    return np.abs(rho - 1) * (axes[0] + axes[1]) / 4
 
 
 PLAIN_SCALES = np.array([1.5, 1.65])
