@@ -325,38 +325,3 @@ def test_pad_fast_searches_regions_at_half_the_width(tmp_path, capsys):
     # Without --detector pad it is a usage error, said before anything is read.
     assert main(["ingest", str(tmp_path / "missing.bag"), "--out", str(tmp_path / "x"), "--pad-fast"]) != 0
     assert "--pad-fast" in capsys.readouterr().err
-
-
-# --- 6. H's among the stable regions ------------------------------------------------------------------
-
-
-def _h_touching_its_ring(h: bool = True) -> np.ndarray:
-    """A grey frame with a light H (58 px square, its corners within a pixel of the ring) inside a
-    light ring (92 px across, 5 px wide) on dark ground: at every threshold the H and the ring are
-    one region. ``h`` False: the ring alone."""
-    from flightrl.ingest.detect.pad import h_template
-
-    frame = np.full((200, 240), 60, np.uint8)
-    cv2.circle(frame, (120, 100), 44, 220, 5, cv2.LINE_AA)
-    if h:
-        outline = (h_template(64).reshape(-1, 2) / 64 - 0.5) * [58, 58] + [120, 100]  # corners 41 px out
-        cv2.fillPoly(frame, [np.round(outline).astype(np.int32)], 220)
-    noise = gaussian_noise(np.random.default_rng(2), 200, 240, 1)[..., 0]
-    return np.clip(frame + 2.0 * noise, 0, 255).astype(np.uint8)
-
-
-def test_an_h_joined_to_its_ring_is_cut_free_as_a_mark():
-    from flightrl.ingest.detect.pad import region_marks
-    from flightrl.ingest.detect.pad_regions import _stable_regions, mark_outlines
-
-    def h_at_centre(frame) -> list:
-        regions, boxes = _stable_regions(frame, 1)
-        marks = region_marks(mark_outlines(regions, boxes, 1))
-        return [m for m in marks if np.hypot(m.centre[0] - 120, m.centre[1] - 100) < 4 and 50 <= m.size <= 70]
-
-    joined = _h_touching_its_ring()
-    regions, boxes = _stable_regions(joined, 1)
-    light = [b for p, b in zip(regions, boxes, strict=True) if joined[p[:, 1], p[:, 0]].mean() > 140]
-    assert light and all(b[2] > 90 for b in light), "the H stands alone: nothing to cut"
-    assert h_at_centre(joined), "the H was not cut free of its ring"
-    assert not h_at_centre(_h_touching_its_ring(h=False))  # an empty ring has nothing to cut free

@@ -139,37 +139,9 @@ def mark_outlines(regions: list[np.ndarray], boxes, scale: int) -> list[np.ndarr
             continue
         # An H is point-symmetric, so its centroid is its box's centre, at any turn.
         centroid = np.array([moments["m10"], moments["m01"]]) / moments["m00"]
-        if np.abs(centroid - (x + (w - 1) / 2, y + (h - 1) / 2)).max() > MAX_H_OFFSET * max(w, h):
-            continue
-        outlines.append(outline)
-        if len(regions[k]) < RING_FILL * moments["m00"] and _solid_outline(outline):
-            outlines += _cut_from_ring(mask, moments["m00"], (x - 1, y - 1))
+        if np.abs(centroid - (x + (w - 1) / 2, y + (h - 1) / 2)).max() <= MAX_H_OFFSET * max(w, h):
+            outlines.append(outline)
     return [_to_full(c, scale) for c in outlines]
-
-
-RING_CUTS = (0.06, 0.1)
-"""Widths (of a ring region's box) cut from its edge to free an H joined to its ring."""
-
-
-def _solid_outline(outline: np.ndarray) -> bool:
-    """Whether an outline is convex enough to be a ring's outer edge (a disc in perspective)."""
-    return cv2.contourArea(outline) >= MIN_SOLIDITY * cv2.contourArea(cv2.convexHull(outline))
-
-
-def _cut_from_ring(mask: np.ndarray, area: float, origin) -> list[np.ndarray]:
-    """The outlines left in the middle of a ring-shaped region once its edge is cut away: a
-    painted H joined to its ring at every threshold (its corners reach within a few hundredths
-    of the pad's width of the ring) is one region with it, a disc's outline with little inside."""
-    filled = np.zeros_like(mask)
-    cv2.drawContours(filled, [_largest_outline(mask, (0, 0))], -1, 255, -1)
-    side = max(mask.shape)
-    found = []
-    for share in RING_CUTS:
-        r = int(share * side) + 1
-        inner = cv2.erode(filled, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) & mask
-        contours, _ = cv2.findContours(inner, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=origin)
-        found += [c for c in contours if len(c) >= 8 and cv2.contourArea(c) >= 0.05 * area]
-    return found
 
 
 def _same(a: NestedPad, b: NestedPad) -> bool:
