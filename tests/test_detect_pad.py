@@ -411,3 +411,44 @@ def test_small_blobs_are_looked_at_closer_marks_first():
               [(0, 0), (12, 0), (12, 4), (8, 4), (8, 12), (4, 12), (4, 4), (0, 4)])
     for speck in map(outline, specks):
         assert _small_rank(h, cv2.contourArea(h)) < _small_rank(speck, cv2.contourArea(speck))
+
+
+def _square_mark(kind: str, score: float, cx: float, cy: float, side: float = 20.0):
+    from flightrl.ingest.detect.pad import Mark
+
+    corners = np.float32([[cx - side / 2, cy - side / 2], [cx + side / 2, cy - side / 2],
+                          [cx + side / 2, cy + side / 2], [cx - side / 2, cy + side / 2]])
+    return Mark(kind, corners.reshape(-1, 1, 2), score)
+
+
+def test_marks_are_grouped_by_pad_best_first():
+    from flightrl.ingest.detect.pad import _by_pad
+
+    weak_h, good_h = _square_mark("h", 0.2, 100, 100), _square_mark("h", 0.6, 102, 101)
+    fiducial, elsewhere = _square_mark("fiducial", 0.1, 99, 99), _square_mark("h", 0.9, 200, 100)
+    groups = _by_pad([weak_h, elsewhere, good_h, fiducial])
+    assert [[m.score for m in g] for g in groups] == [[0.1, 0.6, 0.2], [0.9]]  # a decoded marker outranks
+
+
+def test_the_first_mark_of_a_place_with_a_pad_is_measured_and_no_more(monkeypatch):
+    """Two outlines of one H (the coarse search's and a stable region's) may differ enough that only
+    the second finds its ring: marks are measured in order until one has a pad reaching ``conf``,
+    at most ``MAX_TRIES`` of them."""
+    from flightrl.ingest.detect import pad as pad_module
+
+    detector = PadDetector(threads=1)
+    marks = [_square_mark("h", s, 100, 100) for s in (0.8, 0.6, 0.5, 0.4)]
+    confidence = {0.8: 0.3, 0.6: 0.7, 0.5: 0.9, 0.4: 0.9}
+    measured = []
+
+    def pad_box(image, mark):
+        measured.append(mark.score)
+        return pad_module._pad(90, 90, 110, 110, confidence[mark.score])
+
+    monkeypatch.setattr(detector, "_pad_box", pad_box)
+    image = np.zeros((200, 200, 3), np.uint8)
+    assert detector._first_pad(image, marks).confidence == 0.7 and measured == [0.8, 0.6]
+    confidence.update({0.6: 0.2, 0.5: 0.1})
+    measured.clear()
+    assert detector._first_pad(image, marks).confidence == 0.1  # none reaches conf: the last measured
+    assert measured == [0.8, 0.6, 0.5] and pad_module.MAX_TRIES == 3
