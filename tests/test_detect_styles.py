@@ -143,3 +143,21 @@ def test_small_and_tilted_platforms_are_found_whole(size, tilt):
     """Plain platforms with a thin centre mark, found as a pad-shaped blob with a centred hole
     (``pad_nested.py``): before it 2 of these 12 at each pose, with it 7 (40 px) and 8 (60 px, 40°)."""
     assert _found_on_ground(("platform_square", "platform_disc"), size, tilt) >= 6
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_a_platform_with_a_faint_cross_is_found_whole(tmp_path, monkeypatch):
+    """The labelled set's seed 1, square platforms: a notched mark (a cross, an X) found as a stable
+    region may be 40 grey levels from its pad, not 60 (``pad_nested.MIN_NOTCHED_MARK_CONTRAST``;
+    frame 13: a cross 54 levels darker). Seed 1 drew the threshold; seeds 2 and 3 are in the README."""
+    from flightrl.ingest.detect import pad_nested
+    from flightrl.ingest.detect.pad import PadDetector
+
+    shared_file("real/auair_subset")
+    tool = load_testset_tool()
+    frames = tool.build(tmp_path / "set", per_style=50, seed=1)
+    faint = [f for f in frames if f["file"] == "platform_square_0013.jpg"]
+    assert faint and tool.score(PadDetector(threads=1), tmp_path / "set", faint)[0]["hit"]
+    monkeypatch.setattr(pad_nested, "MIN_NOTCHED_MARK_CONTRAST", pad_nested.MIN_MARK_CONTRAST)
+    assert not tool.score(PadDetector(threads=1), tmp_path / "set", faint)[0]["hit"]

@@ -44,6 +44,15 @@ MAX_SPREAD = 9.0
 MAX_SHAPED_SPREAD = 18.0
 """The same for a pad whose outline and mark were checked by shape (``pad_regions.py``)."""
 MIN_MARK_CONTRAST = 60.0
+MIN_NOTCHED_MARK_CONTRAST = 40.0
+"""The same for a mark checked by shape (``pad_regions.py``) whose outline is deeply notched (a
+cross, an X, an H: solidity ≤ ``MAX_NOTCHED_SOLIDITY``): a red cross on an orange platform is
+45–55 grey levels darker. A rounder mark keeps ``MIN_MARK_CONTRAST`` (the lighter heart of a
+round bush on the sample ground is 40–60 lighter than its rim)."""
+MAX_NOTCHED_SOLIDITY = 0.6
+MAX_NOTCHED_SIDE = 0.65
+"""Widest such mark, of its pad's width (a platform's cross is 0.3–0.45, an H 0.45–0.6; a ragged
+heart as wide as its bush is neither)."""
 MIN_GROUND_CONTRAST = 30.0
 RING_SHARE = 0.35
 
@@ -140,7 +149,11 @@ def pad_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float, flo
     mark_level = float(np.percentile(lightness, 10 if pad.polarity > 0 else 90))
     spread = float(np.median(np.linalg.norm(lab[body > 0].astype(np.float32) - pad_colour, axis=1)))
     mark_contrast = abs(float(pad_colour[0]) - mark_level)
-    if spread > (MAX_SHAPED_SPREAD if pad.shaped_mark else MAX_SPREAD) or mark_contrast < MIN_MARK_CONTRAST:
+    if pad.shaped_mark:
+        notched = _solidity(pad.hole) <= MAX_NOTCHED_SOLIDITY and _side(pad.hole) <= MAX_NOTCHED_SIDE * side
+        if spread > MAX_SHAPED_SPREAD or mark_contrast < (MIN_NOTCHED_MARK_CONTRAST if notched else MIN_MARK_CONTRAST):
+            return None
+    elif spread > MAX_SPREAD or mark_contrast < MIN_MARK_CONTRAST:
         return None
     if float(np.linalg.norm(pad_colour - ground_colour)) < MIN_GROUND_CONTRAST:
         return None
@@ -188,6 +201,17 @@ def painted_box(image: np.ndarray, pad: NestedPad) -> tuple[float, float, float,
             or np.linalg.norm(in_colour - out_colour) > MAX_GROUND_DIFFERENCE):
         return None
     return float(x), float(y), float(x + w), float(y + h), min(1.0, contrast / 200)
+
+
+def _solidity(contour: np.ndarray) -> float:
+    """An outline's area over its convex hull's."""
+    hull = cv2.contourArea(cv2.convexHull(contour))
+    return cv2.contourArea(contour) / hull if hull > 0 else 1.0
+
+
+def _side(contour: np.ndarray) -> int:
+    """The longer side of an outline's box."""
+    return max(cv2.boundingRect(np.round(contour).astype(np.int32))[2:])
 
 
 def _filled(shape, contour: np.ndarray) -> np.ndarray:
