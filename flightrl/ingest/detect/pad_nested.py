@@ -16,7 +16,8 @@ reduced pixels across, where the mark's strokes are a pixel or two:
 2. **Colours** at full resolution (Lab, in a window around the blob): the pad's body (the blob
    less its hole), the mark (inside the hole), the ground (a band outside the blob). A pad is
    plain (its body's median distance to its colour ≤ ``MAX_SPREAD``), its mark contrasts with
-   it (≥ ``MIN_MARK_CONTRAST`` grey levels), and it stands out from the ground
+   it (≥ ``MIN_MARK_CONTRAST`` grey levels; ``MIN_NOTCHED_MARK_CONTRAST`` for a cross, an X or
+   an H found by shape in ``pad_regions.py``), and it stands out from the ground
    (≥ ``MIN_GROUND_CONTRAST``). A ring seen as a blob (a ring mark, a white rim) has a hole of
    the ground's or pad's colour: a hole more than ``RING_SHARE`` of the blob must differ from
    the ground as much as from the pad.
