@@ -145,19 +145,63 @@ def test_small_and_tilted_platforms_are_found_whole(size, tilt):
     assert _found_on_ground(("platform_square", "platform_disc"), size, tilt) >= 6
 
 
+@pytest.fixture(scope="module")
+def labelled_set(tmp_path_factory):
+    """``labelled_set(seed)``: (folder, labels) of the labelled set's 50 frames per style for
+    ``seed``, as ``tools/pad_testset.py`` builds it (each seed built once per module)."""
+    shared_file("real/auair_subset")
+    tool, built = load_testset_tool(), {}
+
+    def get(seed: int):
+        if seed not in built:
+            folder = tmp_path_factory.mktemp(f"pad_set_{seed}")
+            built[seed] = folder, tool.build(folder, per_style=50, seed=seed)
+        return built[seed]
+
+    return get
+
+
+def _found(labelled_set, seed: int, name: str) -> bool:
+    from flightrl.ingest.detect.pad import PadDetector
+
+    folder, frames = labelled_set(seed)
+    frame = [f for f in frames if f["file"] == name]
+    return bool(frame) and load_testset_tool().score(PadDetector(threads=1), folder, frame)[0]["hit"]
+
+
 @pytest.mark.shared_data
 @pytest.mark.slow
-def test_a_platform_with_a_faint_cross_is_found_whole(tmp_path, monkeypatch):
+def test_a_platform_with_a_faint_cross_is_found_whole(labelled_set, monkeypatch):
     """The labelled set's seed 1, square platforms: a notched mark (a cross, an X) found as a stable
     region may be 40 grey levels from its pad, not 60 (``pad_nested.MIN_NOTCHED_MARK_CONTRAST``;
     frame 13: a cross 54 levels darker). Seed 1 drew the threshold; seeds 2 and 3 are in the README."""
     from flightrl.ingest.detect import pad_nested
-    from flightrl.ingest.detect.pad import PadDetector
 
-    shared_file("real/auair_subset")
-    tool = load_testset_tool()
-    frames = tool.build(tmp_path / "set", per_style=50, seed=1)
-    faint = [f for f in frames if f["file"] == "platform_square_0013.jpg"]
-    assert faint and tool.score(PadDetector(threads=1), tmp_path / "set", faint)[0]["hit"]
+    assert _found(labelled_set, 1, "platform_square_0013.jpg")
     monkeypatch.setattr(pad_nested, "MIN_NOTCHED_MARK_CONTRAST", pad_nested.MIN_MARK_CONTRAST)
-    assert not tool.score(PadDetector(threads=1), tmp_path / "set", faint)[0]["hit"]
+    assert not _found(labelled_set, 1, "platform_square_0013.jpg")
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_a_yellow_helipad_is_found_by_its_h_in_the_colour_plane(labelled_set):
+    """Seed 0's frame 38: a yellow helipad on grass whose H, joined to its ring, forms no stable region
+    in the grey frame; in the Lab b plane (blue–yellow, searched at half size) it does."""
+    import cv2
+
+    from flightrl.ingest.detect.pad import region_marks
+    from flightrl.ingest.detect.pad_regions import COLOUR_DELTA, _stable_regions, mark_outlines
+
+    folder, frames = labelled_set(0)
+    label = next(f for f in frames if f["file"] == "h_circle_0038.jpg")
+    frame = load_testset_tool().read_rgb(folder / label["file"])
+    cx, cy, w, _ = label["box"]
+
+    def h_near_the_pad(regions, boxes) -> bool:
+        marks = region_marks(mark_outlines(regions, boxes, 1))
+        return any(abs(m.centre[0] - cx) < 0.1 * w and abs(m.centre[1] - cy) < 0.1 * w for m in marks)
+
+    assert not h_near_the_pad(*_stable_regions(cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY), 1))
+    half = cv2.resize(frame, (frame.shape[1] // 2, frame.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    assert h_near_the_pad(*_stable_regions(cv2.cvtColor(half, cv2.COLOR_RGB2Lab)[..., 2], 2, COLOUR_DELTA))
+    assert _found(labelled_set, 0, "h_circle_0038.jpg")

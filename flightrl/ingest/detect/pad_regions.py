@@ -72,8 +72,9 @@ MAX_SIDE_SHARE = 0.5
 def region_pads(small: np.ndarray, scale: int, marks: list[np.ndarray] | None = None) -> list[NestedPad]:
     """The pads (as ``NestedPad``: outline, mark, polarity, mark share) among the stable regions of
     ``small`` (RGB, the frame reduced by ``scale``); their colours are not checked yet. Given a
-    list ``marks``, the outlines of the grey regions that may be a pad's H are added to it
-    (``mark_outlines``)."""
+    list ``marks``, the outlines of the regions that may be a pad's H are added to it
+    (``mark_outlines``), the colour planes' too: a yellow H whose grey region is never stable (it
+    joins its ring and the grass at one threshold after another) may be in the b plane."""
     if small.ndim == 2:
         small = cv2.cvtColor(small, cv2.COLOR_GRAY2RGB)
     gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
@@ -87,6 +88,8 @@ def region_pads(small: np.ndarray, scale: int, marks: list[np.ndarray] | None = 
     lab = cv2.cvtColor(half, cv2.COLOR_RGB2Lab)
     for index, plane in enumerate((lab[..., 1], lab[..., 2]), start=1):
         found, rects = _stable_regions(plane, 2, COLOUR_DELTA)
+        if marks is not None:
+            marks.extend(mark_outlines(found, rects, scale))
         regions += found
         boxes += rects
         planes += [index] * len(found)
