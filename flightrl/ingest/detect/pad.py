@@ -16,11 +16,12 @@ A pad is found by its central mark, then measured by its outline:
    square's blob). An H joined to the ring around it is freed by an opening, or by cutting the
    ringed blob's edge away (``_h_in_ring``). Only outlines of the right size reach any test;
    one convexity-defect pass decides whether the H and cross tests run, and solid blobs
-   without a hole skip them. The stable regions of step 5 are offered as H's too
-   (``region_marks``): a small painted H whose strokes break up in the reduced masks, or that
-   touches its ring there, stands whole and alone at one of MSER's thresholds. A **fiducial** (``fiducial.py``): a dark
-   quadrilateral decoded as an ArUco or AprilTag marker of OpenCV's dictionaries. A **centre
-   mark** (``platform.py``): a cross, an X or a ring, for plain platforms.
+   without a hole skip them. The stable regions of step 5 (grey and colour planes) are offered
+   as H's too (``region_marks``): a small painted H whose strokes break up in the reduced
+   masks, or that touches its ring there, stands whole and alone at one of MSER's thresholds.
+   A **fiducial** (``fiducial.py``): a dark quadrilateral decoded as an ArUco or AprilTag
+   marker of OpenCV's dictionaries. A **centre mark** (``platform.py``): a cross, an X or a
+   ring, for plain platforms.
 3. **Outline** (``pad_outline.py``) at full resolution: the uniform region around the mark,
    grown over the pad's colour, convex, centred, 1.3–3.6 times the mark's size, plus a rim of
    the mark's colour (and the pad's colour beyond a ring printed on it). Its bounds are the
