@@ -345,7 +345,8 @@ def _thin_ring_around_an_h(ground: np.ndarray, ring: int = 1):
 
 def test_a_thin_ring_is_fitted_as_an_ellipse_whatever_its_perspective():
     """A ring fitted along rays, not sampled through the H's own perspective: the ring's box
-    within 1.5 px; none on the bare texture or where the ring is of the other polarity."""
+    within 1.5 px; none on the bare texture, where the ring is of the other polarity, or on
+    specks that stand out on most rays but lie on no one ellipse."""
     from flightrl.ingest.detect.pad_ring import ring_ellipse
 
     rng = np.random.default_rng(5)
@@ -360,6 +361,11 @@ def test_a_thin_ring_is_fitted_as_an_ellipse_whatever_its_perspective():
     assert ring_ellipse(bare, centre, size, 1, outline) is None
     dark, *_ = _thin_ring_around_an_h(texture, ring=-1)
     assert ring_ellipse(dark, centre, size, 1, outline) is None
+    speckled = texture.copy()  # bright specks on most rays, on no one ellipse
+    for x, y in np.random.default_rng(6).uniform((0, 0), (320, 240), (1500, 2)):
+        cv2.circle(speckled, (int(x), int(y)), 1, 230, -1)
+    speckled, *_ = _thin_ring_around_an_h(speckled, ring=0)
+    assert ring_ellipse(speckled, centre, size, 1, outline) is None
 
 
 def _ringed_pad_frame(light: bool, degrees: float) -> tuple[np.ndarray, np.ndarray]:
