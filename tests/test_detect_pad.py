@@ -442,6 +442,7 @@ def test_the_first_mark_of_a_place_with_a_pad_is_measured_and_no_more(monkeypatc
     at most ``MAX_TRIES`` of them."""
     from flightrl.ingest.detect import pad as pad_module
 
+    monkeypatch.setattr(pad_module, "MAX_TRIES", 3)
     detector = PadDetector(threads=1)
     marks = [_square_mark("h", s, 100, 100) for s in (0.8, 0.6, 0.5, 0.4)]
     confidence = {0.8: 0.3, 0.6: 0.7, 0.5: 0.9, 0.4: 0.9}
@@ -457,4 +458,4 @@ def test_the_first_mark_of_a_place_with_a_pad_is_measured_and_no_more(monkeypatc
     confidence.update({0.6: 0.2, 0.5: 0.1})
     measured.clear()
     assert detector._first_pad(image, marks).confidence == 0.1  # none reaches conf: the last measured
-    assert measured == [0.8, 0.6, 0.5] and pad_module.MAX_TRIES == 3
+    assert measured == [0.8, 0.6, 0.5]  # MAX_TRIES of the 4

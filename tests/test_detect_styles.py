@@ -4,6 +4,7 @@ and on pad-free real frames (false detections counted)."""
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import sys
 
@@ -22,6 +23,7 @@ from flightrl.ingest.detect.pad_styles import (
 from tests.conftest import REPO, SHARED_DATA, shared_file
 
 
+@functools.cache
 def load_testset_tool():
     spec = importlib.util.spec_from_file_location("pad_testset", REPO / "tools" / "pad_testset.py")
     module = importlib.util.module_from_spec(spec)

@@ -398,18 +398,21 @@ class PadDetector:
         along = abs(math.cos(angle) * mark.axis[0] + math.sin(angle) * mark.axis[1])  # rect width ∥ posts?
         height, width = (rw, rh) if along > 0.707 else (rh, rw)
         diameter, confidence = self.config.pad_to_h, FALLBACK_CONFIDENCE * mark.score
+        gray = None
         if mark.score >= MIN_RINGED_H_SCORE:
             gray, at, h_level, polarity = _around(image, mark, (cx, cy), max(height, width))
-            ring = ring_diameter(gray, at, mark.axis, height, width / H_WIDTH, polarity) if gray is not None else None
+        if gray is not None:
+            ox, oy = cx - at[0], cy - at[1]  # the window's corner in the image
+            ring = ring_diameter(gray, at, mark.axis, height, width / H_WIDTH, polarity)
+            fitted = None if ring is not None else ring_ellipse(gray, at, max(height, width), polarity,
+                                                                mark.contour - np.float32([ox, oy]))
             if ring is not None:
                 diameter, confidence = ring, 0.55 + 0.45 * mark.score
-            elif gray is not None and (fitted := ring_ellipse(gray, at, max(height, width), polarity,
-                                                               mark.contour - np.float32([cx - at[0], cy - at[1]]))):
+            elif fitted is not None:
                 x0, y0, x1, y1 = fitted
-                return _pad(x0 + cx - at[0], y0 + cy - at[1], x1 + cx - at[0], y1 + cy - at[1],
-                            0.55 + 0.45 * mark.score)
-            elif mark.score >= MIN_PLAIN_H_SCORE and gray is not None and plain_around(
-                    gray, at, mark.axis, height, width / H_WIDTH, h_level):
+                return _pad(x0 + ox, y0 + oy, x1 + ox, y1 + oy, 0.55 + 0.45 * mark.score)
+            elif mark.score >= MIN_PLAIN_H_SCORE and plain_around(gray, at, mark.axis, height, width / H_WIDTH,
+                                                                  h_level):
                 confidence = 0.55 + 0.45 * mark.score
                 rays = radial_extent(image, (cx, cy), H_REACH * max(height, width), min_ratio=1.2)
                 if rays is not None:

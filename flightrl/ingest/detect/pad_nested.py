@@ -47,9 +47,10 @@ MAX_SHAPED_SPREAD = 18.0
 MIN_MARK_CONTRAST = 60.0
 MIN_NOTCHED_MARK_CONTRAST = 40.0
 """The same for a mark checked by shape (``pad_regions.py``) whose outline is deeply notched (a
-cross, an X, an H: solidity ≤ ``MAX_NOTCHED_SOLIDITY``): a red cross on an orange platform is
-45–55 grey levels darker. A rounder mark keeps ``MIN_MARK_CONTRAST`` (the lighter heart of a
-round bush on the sample ground is 40–60 lighter than its rim)."""
+cross, an X, an H: solidity ≤ ``MAX_NOTCHED_SOLIDITY``): the platforms of the labelled set's
+seeds 0 and 1 missed at 60 had marks 43–54 from their pads (a red cross on an orange one: 47). A
+rounder mark keeps ``MIN_MARK_CONTRAST``: at 40 the lighter heart of a round bush on the sample
+ground passed."""
 MAX_NOTCHED_SOLIDITY = 0.6
 MAX_NOTCHED_SIDE = 0.65
 """Widest such mark, of its pad's width (a platform's cross is 0.3–0.45, an H 0.45–0.6; a ragged

@@ -134,9 +134,8 @@ def mark_outlines(regions: list[np.ndarray], boxes, scale: int) -> list[np.ndarr
     outlines = []
     for k in _distinct(boxes, areas, np.flatnonzero(shaped)).tolist():
         x, y, w, h = boxes[k].tolist()
-        mask = np.zeros((h + 2, w + 2), np.uint8)
-        mask[regions[k][:, 1] - y + 1, regions[k][:, 0] - x + 1] = 255
-        outline = _largest_outline(mask, (x - 1, y - 1))
+        mask, origin = _region_mask(regions[k], x, y, w, h)
+        outline = _largest_outline(mask, origin)
         moments = cv2.moments(outline)
         if len(outline) < 8 or moments["m00"] <= 0:
             continue
@@ -203,9 +202,7 @@ def _pads_of(k: int, stable: _Regions, gray: np.ndarray, scale: int) -> list[Nes
     regions, boxes, areas = stable.pixels, stable.boxes, stable.areas
     x, y, w, h = boxes[k].tolist()
     pixels = regions[k]
-    mask = np.zeros((h + 2, w + 2), np.uint8)
-    mask[pixels[:, 1] - y + 1, pixels[:, 0] - x + 1] = 255
-    origin = (x - 1, y - 1)
+    mask, origin = _region_mask(pixels, x, y, w, h)
     outline = _largest_outline(mask, origin)
     area = cv2.contourArea(outline)
     hull = cv2.convexHull(outline)
@@ -272,6 +269,14 @@ def _mark_shaped(points: np.ndarray) -> bool:
         return False
     hull = cv2.convexHull(points)
     return len(points) <= MAX_MARK_SOLIDITY * (cv2.contourArea(hull) + 0.5 * cv2.arcLength(hull, True) + 1)
+
+
+def _region_mask(pixels: np.ndarray, x: int, y: int, w: int, h: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """(mask, origin) of a region's pixels in its box (x, y, w, h) with a pixel's margin: outlines
+    found in the mask with ``offset=origin`` are in the region's own pixels."""
+    mask = np.zeros((h + 2, w + 2), np.uint8)
+    mask[pixels[:, 1] - y + 1, pixels[:, 0] - x + 1] = 255
+    return mask, (x - 1, y - 1)
 
 
 def _largest_outline(mask: np.ndarray, origin) -> np.ndarray:
