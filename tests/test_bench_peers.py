@@ -1,6 +1,7 @@
-"""tools/bench_peers.py: d3rlpy learns from exactly the transitions flightrl's offline learners do.
+"""tools/bench_peers.py: d3rlpy learns from exactly the transitions flightrl's offline learners do, and flightrl's
+variants change the fields they name.
 
-Runs only where d3rlpy is installed (the peers are optional: tools/bench_peers.py says how)."""
+The d3rlpy tests run only where d3rlpy is installed (the peers are optional: tools/bench_peers.py says how)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("d3rlpy")
+needs_d3rlpy = pytest.mark.skipif(importlib.util.find_spec("d3rlpy") is None, reason="d3rlpy is not installed")
 
 REPO = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("bench_peers", REPO / "tools" / "bench_peers.py")
@@ -19,6 +20,7 @@ peers = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(peers)
 
 
+@needs_d3rlpy
 def test_the_mdp_dataset_holds_flightrls_transitions(tmp_path):
     from flightrl.dataset.load import open_flight
     from flightrl.env.observation import OBS_NAMES
@@ -33,6 +35,7 @@ def test_the_mdp_dataset_holds_flightrls_transitions(tmp_path):
     assert_same_transitions(peers.offline_dataset(flight, cfg), ours)
 
 
+@needs_d3rlpy
 def test_an_episode_that_ended_keeps_its_terminal_transition():
     """The recording has no terminal step (no engage or frame exit ends it); a hand-built buffer does."""
     from flightrl.agents.buffers import ReplayBuffer
@@ -49,6 +52,37 @@ def test_an_episode_that_ended_keeps_its_terminal_transition():
     data = peers.mdp_dataset(buffer)
     assert [ep.terminated for ep in data.episodes] == [True, False]
     assert_same_transitions(data, buffer)
+
+
+def test_a_variant_changes_the_loop_and_agent_fields_it_names():
+    variants = peers.flightrl_variants(["default", "n_step=1,critic_layernorm=false", "utd_ratio=4"], "flightrl td3bc")
+    assert variants == {"flightrl td3bc": ({}, {}),
+                        "flightrl td3bc n_step=1,critic_layernorm=false": ({"n_step": 1}, {"critic_layernorm": False}),
+                        "flightrl td3bc utd_ratio=4": ({"utd_ratio": 4}, {})}
+
+
+def test_a_variant_with_an_unknown_field_is_refused_by_name():
+    with pytest.raises(SystemExit, match="--flightrl 'n_steps=1'"):
+        peers.flightrl_variants(["n_steps=1"], "flightrl ddpg")
+
+
+def test_every_learner_trains_in_the_env_a_flightrl_run_saves(tmp_path):
+    """The peers are tested in `resolved_env`, which must be the env flightrl's own run trained and saved."""
+    import argparse
+
+    from flightrl.dataset.load import open_flight
+    from flightrl.train.controllers import run_env_config
+    from flightrl.train.run_dir import read_config
+    from tests.factory import make_dataset
+
+    flight = open_flight(make_dataset(tmp_path / "ds", episodes=(30, 20)))
+    args = argparse.Namespace(dataset=flight.root, policy_memory=True, env_set={"response_tau_s": 0.15})
+    run, _ = peers.flightrl_run(args, tmp_path, 0, "td3bc", {}, offline_only=True, steps=20, eval_every=20,
+                                checkpoint_every=20, n_step=1)
+    assert read_config(run)["n_step"] == 1
+    env = peers.resolved_env(args, flight)
+    assert env.response_tau_s == 0.15
+    assert run_env_config(read_config(run)) == env
 
 
 def assert_same_transitions(data, ours) -> None:

@@ -41,8 +41,7 @@ from flightrl.env.observation import OBS_NAMES  # noqa: E402
 from flightrl.env.policy_input import policy_input_dim  # noqa: E402
 from flightrl.train import evaluate as ev  # noqa: E402
 from flightrl.train.config import TrainConfig  # noqa: E402
-from flightrl.train.controllers import PolicyController, load_run_controller, run_env_config  # noqa: E402
-from flightrl.train.run_dir import read_config  # noqa: E402
+from flightrl.train.controllers import PolicyController, load_run_controller  # noqa: E402
 from tools.bench_sample_efficiency import field_changes  # noqa: E402
 
 OFFLINE = {"bc": ("td3bc", {"td3bc_alpha": 0.0}), "td3bc": ("td3bc", {}), "iql": ("iql", {}), "calql": ("calql", {})}
@@ -74,9 +73,9 @@ def flightrl_run(args, work: Path, seed: int, algo: str, agent_changes: dict, **
     """One `flightrl train` run in-process; (run folder, wall seconds)."""
     from flightrl.train.train import train
 
-    cfg = TrainConfig(dataset=str(args.dataset), out=str(work / f"{algo}-{'-'.join(map(str, agent_changes.values()))}"
-                                                      f"-s{seed}"), seed=seed, algo=algo, env_seed_offset=100_000,
-                      policy_memory=args.policy_memory, **loop)
+    tag = "-".join(map(str, [*agent_changes.values(), *loop.values()]))
+    cfg = TrainConfig(dataset=str(args.dataset), out=str(work / f"{algo}-{tag}-s{seed}"), seed=seed, algo=algo,
+                      env_seed_offset=100_000, policy_memory=args.policy_memory, **loop)
     cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **agent_changes),
                               env=dataclasses.replace(cfg.env, **args.env_set))
     start = time.perf_counter()
@@ -153,17 +152,15 @@ def offline_learners(args) -> dict[str, tuple[str, dict]]:
 
 def offline_rows(args, flight, work: Path, seed: int) -> list[dict]:
     rows, controllers, learners = [], {}, offline_learners(args)
-    base = TrainConfig(dataset=str(args.dataset), out="unused", policy_memory=args.policy_memory)
-    base = dataclasses.replace(base, env=dataclasses.replace(base.env, **args.env_set))
-    env_config = None
+    env_config = resolved_env(args, flight)
     for name, (algo, changes) in learners.items():
-        run, wall = flightrl_run(args, work, seed, algo, changes, offline_only=True, steps=args.updates,
-                                 eval_every=args.updates, checkpoint_every=args.updates)
-        env_config = env_config or run_env_config(read_config(run))
-        controllers[f"flightrl {name}"] = load_run_controller(run, args.episodes, env_config, checkpoint="latest")
-        rows.append({"learner": f"flightrl {name}", "wall_s": wall, "updates_s": args.updates / wall})
+        for row, (loop, agent) in flightrl_variants(args.flightrl, f"flightrl {name}").items():
+            run, wall = flightrl_run(args, work, seed, algo, changes | agent, offline_only=True, steps=args.updates,
+                                     eval_every=args.updates, checkpoint_every=args.updates, **loop)
+            controllers[row] = load_run_controller(run, args.episodes, env_config, checkpoint="latest")
+            rows.append({"learner": row, "wall_s": wall, "updates_s": args.updates / wall})
     if not args.skip_d3rlpy:
-        cfg = dataclasses.replace(base, env=env_config)
+        cfg = TrainConfig(dataset=str(args.dataset), out="unused", policy_memory=args.policy_memory, env=env_config)
         data = offline_dataset(flight, cfg)
         for name, (_, changes) in learners.items():
             algo = d3rlpy_algo(name, dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, **changes)), seed)
@@ -188,17 +185,53 @@ def _quiet_logger():
 
 
 def online_rows(args, flight, work: Path, seed: int) -> list[dict]:
-    """flightrl DDPG and SB3 TD3, ``--online-steps`` env steps each."""
-    run, wall = flightrl_run(args, work, seed, "ddpg", {}, steps=args.online_steps)
-    env_config = run_env_config(read_config(run))
-    controllers = {"flightrl ddpg": load_run_controller(run, args.episodes, env_config, checkpoint="latest")}
-    rows = [{"learner": "flightrl ddpg", "wall_s": wall, "updates_s": _updates(run) / wall}]
+    """flightrl DDPG (each of ``--flightrl``'s variants) and SB3 TD3, ``--online-steps`` env steps each."""
+    controllers, rows, env_config = {}, [], resolved_env(args, flight)
+    for name, (loop, agent) in flightrl_variants(args.flightrl, "flightrl ddpg").items():
+        run, wall = flightrl_run(args, work, seed, "ddpg", agent, steps=args.online_steps, **loop)
+        controllers[name] = load_run_controller(run, args.episodes, env_config, checkpoint="latest")
+        rows.append({"learner": name, "wall_s": wall, "updates_s": _updates(run) / wall})
     if not args.skip_sb3:
         model, wall = sb3_td3(flight, env_config, args.online_steps, seed)
         controllers["sb3 td3"] = PolicyController(Predictor(lambda x: model.predict(x, deterministic=True)[0]), True)
         rows.append({"learner": "sb3 td3", "wall_s": wall, "updates_s": model.num_timesteps / wall})
     scores = test_scores(flight, env_config, controllers, args)
     return [{**r, "seed": seed, **scores[r["learner"]]} for r in rows]
+
+
+def flightrl_variants(items: list[str], learner: str) -> dict[str, tuple[dict, dict]]:
+    """``--flightrl``'s variants of ``learner``: row name → (TrainConfig changes, AgentConfig changes). ``default``
+    is `flightrl train`'s defaults; ``FIELD=VALUE,FIELD=VALUE`` changes fields of either config (``utd_ratio=4``)."""
+    from flightrl.agents.config import AgentConfig
+
+    loop_defaults, agent_defaults = TrainConfig(dataset="", out=""), AgentConfig()
+    variants = {}
+    for item in items:
+        loop, agent = {}, {}
+        for change in [] if item == "default" else item.split(","):
+            name = change.partition("=")[0]
+            if hasattr(agent_defaults, name):
+                agent |= field_changes([change], _Refuse(), agent_defaults, "--flightrl")
+            else:
+                loop |= field_changes([change], _Refuse(), loop_defaults, "--flightrl")
+        variants[learner + ("" if item == "default" else f" {item}")] = (loop, agent)
+    return variants
+
+
+class _Refuse:
+    """The parser's ``error`` for `field_changes` outside `main`."""
+
+    @staticmethod
+    def error(message: str):
+        raise SystemExit(f"bench_peers.py: error: {message}")
+
+
+def resolved_env(args, flight):
+    """The resolved env every learner trains in (a `flightrl train` run of these arguments saves the same)."""
+    from flightrl.train.config import resolve
+
+    cfg = TrainConfig(dataset=str(args.dataset), out="unused", seed=0, policy_memory=args.policy_memory)
+    return resolve(dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, **args.env_set)), flight).env
 
 
 def _updates(run: Path) -> int:
@@ -249,6 +282,10 @@ def main() -> None:
     p.add_argument("--dataset", type=Path, required=True, help="a flightrl dataset (flightrl ingest)")
     p.add_argument("--updates", type=int, default=20_000, help="offline: gradient updates of every learner")
     p.add_argument("--online-steps", type=int, default=0, help="online: env steps of DDPG and SB3 TD3 (0: skip)")
+    p.add_argument("--flightrl", "--ddpg", nargs="*", default=["default"], metavar="VARIANT",
+                   help="flightrl's rows of each learner: default (flightrl train's defaults) and/or FIELD=VALUE,... "
+                        "changes of TrainConfig or AgentConfig fields, e.g. utd_ratio=4 (SB3's one update per env "
+                        "step) or n_step=1,critic_layernorm=false (d3rlpy's critic); none given: the peers alone")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--paths", nargs="+", default=["square", "circle", "figure8"])
     p.add_argument("--wind", default="continuous")
@@ -274,6 +311,9 @@ def main() -> None:
     args.env_set = field_changes(args.env_set, p)
     if args.flights:
         args.env_set["flight_weights"] = parse_flight_weights(args.flights, None, None)
+    import torch
+
+    torch.set_num_threads(TrainConfig(dataset="", out="").torch_threads)  # the peers on flightrl's one thread too
     flight = open_flight(args.dataset)
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_peers_") as tmp:
