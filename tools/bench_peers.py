@@ -14,11 +14,15 @@ metres, mean ± 95% CI), with its wall time and updates per second, in one run o
     pip install d3rlpy==2.8.1 --no-deps && pip install dataclasses-json structlog colorama h5py gym==0.26.2 scikit-learn
     python tools/bench_peers.py --dataset DS --updates 20000 --seeds 0 1 2           # offline
     python tools/bench_peers.py --dataset DS --online-steps 120000 --seeds 0 --skip-offline   # online
+    python tools/bench_peers.py --dataset DS --updates 10000 --learners td3bc --flightrl default critic_layernorm=false
+
+(``--flightrl`` names flightrl's rows: its defaults, and variants of them, each a row of its own.)
 
 (d3rlpy 2.8.1 pins gymnasium 1.0.0; its offline algorithms run with the gymnasium flightrl installs, hence
 --no-deps.) What each library keeps its own, and so differs: flightrl's critics have LayerNorm and take
 3-step returns (`--n-step`); d3rlpy's and SB3's take 1-step returns; SB3 steps one env with one update per
-step where flightrl steps 4 with 2 updates per vector step (the same env steps, half the updates).
+step where flightrl steps 4 with 2 updates per vector step (the same env steps, half the updates). Every learner
+runs on one torch thread, flightrl's default.
 """
 
 from __future__ import annotations
@@ -282,7 +286,7 @@ def main() -> None:
     p.add_argument("--dataset", type=Path, required=True, help="a flightrl dataset (flightrl ingest)")
     p.add_argument("--updates", type=int, default=20_000, help="offline: gradient updates of every learner")
     p.add_argument("--online-steps", type=int, default=0, help="online: env steps of DDPG and SB3 TD3 (0: skip)")
-    p.add_argument("--flightrl", "--ddpg", nargs="*", default=["default"], metavar="VARIANT",
+    p.add_argument("--flightrl", nargs="*", default=["default"], metavar="VARIANT",
                    help="flightrl's rows of each learner: default (flightrl train's defaults) and/or FIELD=VALUE,... "
                         "changes of TrainConfig or AgentConfig fields, e.g. utd_ratio=4 (SB3's one update per env "
                         "step) or n_step=1,critic_layernorm=false (d3rlpy's critic); none given: the peers alone")
