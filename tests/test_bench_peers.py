@@ -55,15 +55,20 @@ def test_an_episode_that_ended_keeps_its_terminal_transition():
 
 
 def test_a_variant_changes_the_loop_and_agent_fields_it_names():
-    variants = peers.flightrl_variants(["default", "n_step=1,critic_layernorm=false", "utd_ratio=4"], "flightrl td3bc")
-    assert variants == {"flightrl td3bc": ({}, {}),
-                        "flightrl td3bc n_step=1,critic_layernorm=false": ({"n_step": 1}, {"critic_layernorm": False}),
-                        "flightrl td3bc utd_ratio=4": ({"utd_ratio": 4}, {})}
+    import argparse
+
+    variants = peers.flightrl_variants(["default", "n_step=1,critic_layernorm=false", "utd_ratio=4"],
+                                       argparse.ArgumentParser())
+    assert variants == {"": ({}, {}), " n_step=1,critic_layernorm=false": ({"n_step": 1}, {"critic_layernorm": False}),
+                        " utd_ratio=4": ({"utd_ratio": 4}, {})}
 
 
-def test_a_variant_with_an_unknown_field_is_refused_by_name():
-    with pytest.raises(SystemExit, match="--flightrl 'n_steps=1'"):
-        peers.flightrl_variants(["n_steps=1"], "flightrl ddpg")
+def test_a_variant_with_an_unknown_field_is_refused_by_name(capsys):
+    import argparse
+
+    with pytest.raises(SystemExit):
+        peers.flightrl_variants(["n_steps=1"], argparse.ArgumentParser())
+    assert "--flightrl 'n_steps=1'" in capsys.readouterr().err
 
 
 def test_every_learner_trains_in_the_env_a_flightrl_run_saves(tmp_path):

@@ -158,7 +158,8 @@ def offline_rows(args, flight, work: Path, seed: int) -> list[dict]:
     rows, controllers, learners = [], {}, offline_learners(args)
     env_config = resolved_env(args, flight)
     for name, (algo, changes) in learners.items():
-        for row, (loop, agent) in flightrl_variants(args.flightrl, f"flightrl {name}").items():
+        for suffix, (loop, agent) in args.flightrl.items():
+            row = f"flightrl {name}{suffix}"
             run, wall = flightrl_run(args, work, seed, algo, changes | agent, offline_only=True, steps=args.updates,
                                      eval_every=args.updates, checkpoint_every=args.updates, **loop)
             controllers[row] = load_run_controller(run, args.episodes, env_config, checkpoint="latest")
@@ -191,7 +192,8 @@ def _quiet_logger():
 def online_rows(args, flight, work: Path, seed: int) -> list[dict]:
     """flightrl DDPG (each of ``--flightrl``'s variants) and SB3 TD3, ``--online-steps`` env steps each."""
     controllers, rows, env_config = {}, [], resolved_env(args, flight)
-    for name, (loop, agent) in flightrl_variants(args.flightrl, "flightrl ddpg").items():
+    for suffix, (loop, agent) in args.flightrl.items():
+        name = f"flightrl ddpg{suffix}"
         run, wall = flightrl_run(args, work, seed, "ddpg", agent, steps=args.online_steps, **loop)
         controllers[name] = load_run_controller(run, args.episodes, env_config, checkpoint="latest")
         rows.append({"learner": name, "wall_s": wall, "updates_s": _updates(run) / wall})
@@ -203,9 +205,10 @@ def online_rows(args, flight, work: Path, seed: int) -> list[dict]:
     return [{**r, "seed": seed, **scores[r["learner"]]} for r in rows]
 
 
-def flightrl_variants(items: list[str], learner: str) -> dict[str, tuple[dict, dict]]:
-    """``--flightrl``'s variants of ``learner``: row name → (TrainConfig changes, AgentConfig changes). ``default``
-    is `flightrl train`'s defaults; ``FIELD=VALUE,FIELD=VALUE`` changes fields of either config (``utd_ratio=4``)."""
+def flightrl_variants(items: list[str], parser) -> dict[str, tuple[dict, dict]]:
+    """``--flightrl``'s variants: row suffix → (TrainConfig changes, AgentConfig changes). ``default`` is `flightrl
+    train`'s defaults (no suffix); ``FIELD=VALUE,FIELD=VALUE`` changes fields of either config (``utd_ratio=4``).
+    A field of neither is ``parser``'s error."""
     from flightrl.agents.config import AgentConfig
 
     loop_defaults, agent_defaults = TrainConfig(dataset="", out=""), AgentConfig()
@@ -213,21 +216,11 @@ def flightrl_variants(items: list[str], learner: str) -> dict[str, tuple[dict, d
     for item in items:
         loop, agent = {}, {}
         for change in [] if item == "default" else item.split(","):
-            name = change.partition("=")[0]
-            if hasattr(agent_defaults, name):
-                agent |= field_changes([change], _Refuse(), agent_defaults, "--flightrl")
-            else:
-                loop |= field_changes([change], _Refuse(), loop_defaults, "--flightrl")
-        variants[learner + ("" if item == "default" else f" {item}")] = (loop, agent)
+            into, defaults = (agent, agent_defaults) if hasattr(agent_defaults, change.partition("=")[0]) else \
+                (loop, loop_defaults)
+            into |= field_changes([change], parser, defaults, "--flightrl")
+        variants["" if item == "default" else f" {item}"] = (loop, agent)
     return variants
-
-
-class _Refuse:
-    """The parser's ``error`` for `field_changes` outside `main`."""
-
-    @staticmethod
-    def error(message: str):
-        raise SystemExit(f"bench_peers.py: error: {message}")
 
 
 def resolved_env(args, flight):
@@ -313,6 +306,7 @@ def main() -> None:
     p.add_argument("--skip-sb3", action="store_true")
     args = p.parse_args()
     args.env_set = field_changes(args.env_set, p)
+    args.flightrl = flightrl_variants(args.flightrl, p)
     if args.flights:
         args.env_set["flight_weights"] = parse_flight_weights(args.flights, None, None)
     import torch
