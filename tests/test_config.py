@@ -10,7 +10,7 @@ import pytest
 from flightrl import configs
 from flightrl.agents.config import AgentConfig, cleanrl_ddpg
 from flightrl.cli import build_parser
-from flightrl.cli.options import config_from_args
+from flightrl.cli.options import config_from_args, parse_value
 from flightrl.env.config import EnvConfig
 from flightrl.errors import ConfigError
 from flightrl.train import reproduce as rp
@@ -61,8 +61,25 @@ def test_flags_of_every_kind_reach_the_config():
     assert cfg.env.random_speed_max_mps == training_env().random_speed_max_mps  # untouched fields keep defaults
     # the paper's episode rule by its old name, and older spellings by argparse's prefix matching
     assert parsed("--paper-episodes").env.terminate_on_engage is None
+    assert parsed("--no-critic-layernorm").agent.critic_layernorm is False
+    assert parsed("--critic-layernorm", "true").agent.critic_layernorm is True
+    assert parsed().agent.critic_layernorm is None  # auto: the algorithm's (`resolve`)
     old = parsed("--offline-ratio-decay", "100", "--bc-warmstart", "7")
     assert old.offline_ratio_decay_steps == 100 and old.agent.bc_warmstart_steps == 7
+
+
+def test_a_field_value_in_text_is_read_as_its_flag_reads_it():
+    """The bench tools' ``FIELD=VALUE`` (`parse_value`): by the field's type, not its default's (a ``bool | None``
+    defaulting to None is still a bool)."""
+    agent, env = AgentConfig(), EnvConfig()
+    assert parse_value(agent, "critic_layernorm", "false") is False and parse_value(agent, "critic_layernorm",
+                                                                                    "auto") is None
+    assert parse_value(env, "terminate_on_engage", "true") is True and parse_value(agent, "twin_critics", "False") is False
+    assert parse_value(agent, "hidden", "64 32") == (64, 32) and parse_value(env, "episode_steps", "none") is None
+    assert parse_value(agent, "td3bc_alpha", "0.05") == 0.05 and parse_value(agent, "noise", "ou") == "ou"
+    for name, text in (("twin_critics", "auto"), ("critic_layernorm", "maybe"), ("policy_delay", "2.5")):
+        with pytest.raises(ValueError):
+            parse_value(agent, name, text)
 
 
 def test_a_config_round_trips_through_json():

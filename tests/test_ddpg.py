@@ -288,7 +288,7 @@ V1_DDPG_CONFIG = {
 
 
 def test_a_version_1_ddpg_config_loads_without_its_loop_keys_and_an_unknown_key_is_still_refused():
-    assert AgentConfig.from_dict(json.loads(json.dumps(V1_DDPG_CONFIG))) == AgentConfig(seed=4)
+    assert AgentConfig.from_dict(json.loads(json.dumps(V1_DDPG_CONFIG))) == AgentConfig(seed=4, critic_layernorm=True)
     with pytest.raises(ConfigError, match="lerning_rate") as err:
         AgentConfig.from_dict({**V1_DDPG_CONFIG, "lerning_rate": 1e-3})
     assert "gamma" not in str(err.value)  # only the unknown key is named, not the loop's

@@ -144,6 +144,17 @@ def test_init_across_algorithms():
         DDPGAgent(3, 2, TINY).load_state_dict(TD3BCAgent(3, 2, TINY).state_dict())
 
 
+def test_the_critics_layernorm_is_the_algorithms_own_unless_asked():
+    # auto: TD3+BC's critic has none (it matched d3rlpy's from expert recordings without), every other keeps it
+    for kind, cls in AGENTS.items():
+        auto, forced = cls(3, 2, TINY), cls(3, 2, dataclasses.replace(TINY, critic_layernorm=kind == "td3bc"))
+        assert auto.config.critic_layernorm is (kind != "td3bc"), kind
+        assert forced.config.critic_layernorm is (kind == "td3bc")
+        # the saved state holds the answer, and the critic is built as it says
+        assert auto.state_dict()["config"]["critic_layernorm"] is (kind != "td3bc")
+        assert (auto.critic.norms is None) is (kind == "td3bc") and (forced.critic.norms is None) is (kind != "td3bc")
+
+
 # ---- offline-only and finetune runs ------------------------------------------------------------------------------
 
 
@@ -255,6 +266,28 @@ def test_finetune_continues_the_offline_run_online(dataset, offline_run, tmp_pat
     assert same_weights(seen["actor"], offline_best.actor.state_dict())
     assert result.env_steps == 80 and result.updates > 0  # it stepped the env and learned online
     assert not same_weights(actor_weights(out), offline_best.actor.state_dict())
+
+
+@pytest.mark.slow
+def test_a_finetune_keeps_the_offline_runs_critic_layers_and_resume_keeps_its_own(dataset, tmp_path):
+    source = tmp_path / "td3bc"
+    train(offline_config(dataset, source, algo="td3bc"), progress=False)
+    assert TrainConfig.from_dict(json.loads((source / "config.json").read_text())).agent.critic_layernorm is False
+    # DDPG's own default is a LayerNorm, but the networks it continues have none: it takes the offline run's
+    out = tmp_path / "finetune"
+    train(small_config(dataset, out, algo="ddpg", finetune=True, init=str(source), steps=80, learning_starts=60),
+          progress=False)
+    assert TrainConfig.from_dict(json.loads((out / "config.json").read_text())).agent.critic_layernorm is False
+    assert best_policy(out).agent.critic.norms is None
+    # asked for, a LayerNorm is kept whatever the algorithm; and --resume with auto takes the run's own (a TD3+BC
+    # run made before auto, with the LayerNorm then every critic's, resumes as it was made)
+    older = tmp_path / "older"
+    train(offline_config(dataset, older, algo="td3bc", agent=AgentConfig(hidden=(16, 16), critic_layernorm=True)),
+          progress=False)
+    assert best_policy(older).agent.critic.norms is not None
+    result = train(dataclasses.replace(offline_config(dataset, older, algo="td3bc"), steps=80), resume=True,
+                   progress=False)
+    assert result.updates == 80 and best_policy(older).agent.critic.norms is not None
 
 
 @pytest.mark.slow

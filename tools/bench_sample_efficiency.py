@@ -54,7 +54,8 @@ def sample_dataset() -> Path:
 
 def field_changes(items: list[str], parser, defaults=None, flag: str = "--env-set") -> dict:
     """``FIELD=VALUE`` items (``--env-set``, ``--finetune-set``) as changes of ``defaults``' dataclass (EnvConfig when
-    None), each value of its field's default's type."""
+    None), each value of its field's type as its flag reads it (`flightrl.cli.options.parse_value`)."""
+    from flightrl.cli.options import parse_value
     from flightrl.env.config import EnvConfig
 
     defaults, changes = defaults if defaults is not None else EnvConfig(), {}
@@ -62,9 +63,10 @@ def field_changes(items: list[str], parser, defaults=None, flag: str = "--env-se
         name, _, value = item.partition("=")
         if not hasattr(defaults, name) or not value:
             parser.error(f"{flag} {item!r}: expected FIELD=VALUE with a {type(defaults).__name__} field")
-        kind = type(getattr(defaults, name))
-        changes[name] = value.lower() in ("1", "true", "yes") if kind is bool else \
-            kind(value) if kind in (int, float) else value
+        try:
+            changes[name] = parse_value(defaults, name, value)
+        except ValueError as err:
+            parser.error(f"{flag} {item!r}: {err}")
     return changes
 
 

@@ -21,6 +21,15 @@ ALGOS = ("ddpg", "td3bc", "iql", "calql", "dagger")
 (`flightrl.agents.td3bc`), IQL (`flightrl.agents.iql`), Cal-QL (`flightrl.agents.calql`) and DAgger from the
 full-state oracle (`flightrl.agents.dagger`)"""
 
+LAYERNORM_FREE_CRITICS = ("td3bc",)
+"""the algorithms whose critic has no LayerNorm unless asked (`AgentConfig.critic_layernorm` auto)"""
+
+
+def default_critic_layernorm(algo: str) -> bool:
+    """What `AgentConfig.critic_layernorm`'s auto means for ``algo`` (an ``ALGOS`` name, or an agent's ``KIND``)."""
+    return algo not in LAYERNORM_FREE_CRITICS
+
+
 # Keys a version-1 config (before the split) kept in the agent's config; the loop reads them now.
 LOOP_KEYS_OF_V1 = ("gamma", "batch_size", "buffer_size", "learning_starts", "n_step", "utd_ratio", "offline_ratio",
                    "offline_ratio_decay_steps")
@@ -52,8 +61,11 @@ class AgentConfig:
     """the actor and the targets update once every this many critic updates (CleanRL's policy_frequency)"""
     twin_critics: bool = True
     """TD3: two Q heads, the target takes their minimum (fights over-estimation)"""
-    critic_layernorm: bool = True
-    """LayerNorm in the critic's hidden layers (RLPD: stable with offline data and several updates per step)"""
+    critic_layernorm: bool | None = None
+    """LayerNorm in the critic's hidden layers (RLPD: stable with offline data and several updates per step). auto:
+    on, but off for TD3+BC (from expert recordings its policy then matches d3rlpy's; with it the result hung on the
+    seed; level on a mediocre recording: README, offline RL); a run started from another (--init, --finetune) and a
+    --resume take that run's"""
     bc_warmstart_steps: int = field(default=0, metadata={"range": "[0, inf)"})
     """the first this many updates train the actor by plain behaviour cloning of the recorded actions"""
     critic_only_updates: int = field(default=0, metadata={"range": "[0, inf)"})

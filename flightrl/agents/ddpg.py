@@ -35,7 +35,7 @@ update; call ``float()`` on them when you log. Its Adam steps and soft target up
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -44,7 +44,7 @@ import torch.nn.functional as F
 
 from flightrl.agents import torch_ops
 from flightrl.agents.buffers import Batch
-from flightrl.agents.config import AgentConfig
+from flightrl.agents.config import AgentConfig, default_critic_layernorm
 from flightrl.agents.networks import Actor, Critic
 from flightrl.errors import CheckpointError, FlightrlError
 
@@ -129,7 +129,10 @@ class DDPGAgent:
 
     def __init__(self, obs_dim: int, act_dim: int, config: AgentConfig | None = None, *,
                  action_low: float = -1.0, action_high: float = 1.0):
-        self.config = config = config or AgentConfig()
+        config = config or AgentConfig()
+        if config.critic_layernorm is None:  # auto: this algorithm's own (the saved config holds the answer)
+            config = replace(config, critic_layernorm=default_critic_layernorm(self.KIND))
+        self.config = config
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.action_low, self.action_high = float(action_low), float(action_high)
         self.device = torch.device(config.device)

@@ -100,6 +100,25 @@ def _optional_bool(text: str) -> bool | None:
     return value
 
 
+def parse_value(cfg: Any, name: str, text: str) -> Any:
+    """``text`` as field ``name`` of ``cfg``'s dataclass, by its flag's rules (the bench tools' ``FIELD=VALUE``):
+    a bool from true/false, ``bool | None`` from true/false/auto, ``X | None`` from none, a tuple from values
+    apart by spaces. ValueError for text its type does not take."""
+    kind = _flag_kind(type_hints(type(cfg))[name])
+    if kind is None:
+        raise ValueError(f"{name} is not a setting of one value")
+    if "action" in kind:  # a plain bool: the flag is --x/--no-x, the value true or false
+        if text.lower() not in ("true", "false"):
+            raise ValueError(f"{name} is true or false, not {text!r}")
+        return text.lower() == "true"
+    try:
+        if "nargs" in kind:
+            return tuple(kind["type"](item) for item in text.split())
+        return kind["type"](text)
+    except argparse.ArgumentTypeError as err:
+        raise ValueError(str(err)) from err
+
+
 def _show(value: Any) -> str:
     if value is None:
         return "none (from the dataset or the other settings)"

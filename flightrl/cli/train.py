@@ -45,6 +45,8 @@ def add_arguments(p):
                    default=argparse.SUPPRESS,
                    help="end training episodes at the first engage in modes table2/1-4 (paper §4.5.1); the same "
                         "as --terminate-on-engage auto")
+    p.add_argument("--no-critic-layernorm", action="store_const", const=False, dest="config:agent.critic_layernorm",
+                   default=argparse.SUPPRESS, help="the same as --critic-layernorm false (the flag before auto)")
     add_flight_flags(p, "train on (and are validated and PID-tuned on)", "every flight of the dataset")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--rerun", metavar="FILE.rrd", default=None,

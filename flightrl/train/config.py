@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from flightrl import configs
-from flightrl.agents.config import ALGOS, LOOP_KEYS_OF_V1, AgentConfig
+from flightrl.agents.config import ALGOS, LOOP_KEYS_OF_V1, AgentConfig, default_critic_layernorm
 from flightrl.env.config import EnvConfig
 from flightrl.errors import ConfigError
-from flightrl.train.run_dir import CONFIG_FILE
+from flightrl.train.run_dir import CONFIG_FILE, config_path, read_config
 from flightrl.train.tuning import TuningConfig
 
 CONTROLLERS = ("ddpg", "pid", "pid-ff", "kalman")
@@ -216,8 +216,24 @@ def upgrade(data: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
-def resolve(cfg: TrainConfig, flight) -> TrainConfig:
-    """``cfg`` with its env config resolved against the dataset (fps, camera, limits...) and the agent seeded."""
+def resolve(cfg: TrainConfig, flight, *, resume: bool = False) -> TrainConfig:
+    """``cfg`` with its env config resolved against the dataset (fps, camera, limits...) and the agent seeded, its
+    auto settings answered (`critic_layernorm`)."""
     from flightrl.env.config import make_config
 
-    return dataclasses.replace(cfg, env=make_config(flight, cfg.env), agent=dataclasses.replace(cfg.agent, seed=cfg.seed))
+    agent = dataclasses.replace(cfg.agent, seed=cfg.seed, critic_layernorm=critic_layernorm(cfg, resume=resume))
+    return dataclasses.replace(cfg, env=make_config(flight, cfg.env), agent=agent)
+
+
+def critic_layernorm(cfg: TrainConfig, *, resume: bool = False) -> bool:
+    """`AgentConfig.critic_layernorm` for this run: as given; else (auto) the run's own on ``resume`` and the
+    started run's with ``--init`` (its networks are loaded, and must have the same layers), else ``--algo``'s
+    (`flightrl.agents.config.default_critic_layernorm`)."""
+    if cfg.agent.critic_layernorm is not None:
+        return cfg.agent.critic_layernorm
+    for run in ([cfg.out] if resume else []) + ([cfg.init] if cfg.init else []):
+        saved = read_config(run) if config_path(run).is_file() else {}
+        if saved.get("controller", "ddpg") == "ddpg" and "agent" in saved:
+            value = saved["agent"].get("critic_layernorm")  # None only in a config written unresolved
+            return value if value is not None else default_critic_layernorm(saved.get("algo", "ddpg"))
+    return default_critic_layernorm(cfg.algo)

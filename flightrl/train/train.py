@@ -83,7 +83,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, progress: bool = True, call
         raise CheckpointError("run folder not found, so there is nothing to resume", where=cfg.out,
                               fix="drop --resume to start a new run there")
     flight = open_flight(cfg.dataset)
-    cfg = resolve(cfg, flight)
+    cfg = resolve(cfg, flight, resume=resume)
     resume = prepare_run_dir(cfg, resume)  # False for a run killed before its first checkpoint: it starts afresh
     if cfg.controller != "ddpg":  # a classical controller: its search, no training
         return _tune(cfg, flight, progress)
