@@ -153,6 +153,8 @@ def test_the_critics_layernorm_is_the_algorithms_own_unless_asked():
         # the saved state holds the answer, and the critic is built as it says
         assert auto.state_dict()["config"]["critic_layernorm"] is (kind != "td3bc")
         assert (auto.critic.norms is None) is (kind == "td3bc") and (forced.critic.norms is None) is (kind != "td3bc")
+    # cloning (TD3+BC at α 0) keeps it: its actor never reads the critic, which is there to be finetuned from
+    assert TD3BCAgent(3, 2, dataclasses.replace(TINY, td3bc_alpha=0.0)).critic.norms is not None
 
 
 # ---- offline-only and finetune runs ------------------------------------------------------------------------------

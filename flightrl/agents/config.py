@@ -21,13 +21,13 @@ ALGOS = ("ddpg", "td3bc", "iql", "calql", "dagger")
 (`flightrl.agents.td3bc`), IQL (`flightrl.agents.iql`), Cal-QL (`flightrl.agents.calql`) and DAgger from the
 full-state oracle (`flightrl.agents.dagger`)"""
 
-LAYERNORM_FREE_CRITICS = ("td3bc",)
-"""the algorithms whose critic has no LayerNorm unless asked (`AgentConfig.critic_layernorm` auto)"""
-
-
-def default_critic_layernorm(algo: str) -> bool:
-    """What `AgentConfig.critic_layernorm`'s auto means for ``algo`` (an ``ALGOS`` name, or an agent's ``KIND``)."""
-    return algo not in LAYERNORM_FREE_CRITICS
+def default_critic_layernorm(algo: str, td3bc_alpha: float) -> bool:
+    """What `AgentConfig.critic_layernorm`'s auto means for ``algo`` (an ``ALGOS`` name, or an agent's ``KIND``): off
+    only where an actor climbs the critic offline, TD3+BC with α > 0 (README, offline RL: from expert recordings its
+    policy then matched d3rlpy's, with the LayerNorm it hung on the seed). Cloning (α 0) keeps it: its critic is
+    there to be finetuned from, and DDPG finetuned from a cloned run without it reached PID+FF's error in 0 of 5
+    seeds, against 3 of 5 with it."""
+    return not (algo == "td3bc" and td3bc_alpha > 0)
 
 
 # Keys a version-1 config (before the split) kept in the agent's config; the loop reads them now.
@@ -63,9 +63,9 @@ class AgentConfig:
     """TD3: two Q heads, the target takes their minimum (fights over-estimation)"""
     critic_layernorm: bool | None = None
     """LayerNorm in the critic's hidden layers (RLPD: stable with offline data and several updates per step). auto:
-    on, but off for TD3+BC (from expert recordings its policy then matches d3rlpy's; with it the result hung on the
-    seed; level on a mediocre recording: README, offline RL); a run started from another (--init, --finetune) and a
-    --resume take that run's"""
+    on, but off for TD3+BC with α > 0 (from expert recordings its policy then matches d3rlpy's; with it the result
+    hung on the seed; level on a mediocre recording: README, offline RL); a run started from another (--init,
+    --finetune) and a --resume take that run's"""
     bc_warmstart_steps: int = field(default=0, metadata={"range": "[0, inf)"})
     """the first this many updates train the actor by plain behaviour cloning of the recorded actions"""
     critic_only_updates: int = field(default=0, metadata={"range": "[0, inf)"})

@@ -131,7 +131,7 @@ class DDPGAgent:
                  action_low: float = -1.0, action_high: float = 1.0):
         config = config or AgentConfig()
         if config.critic_layernorm is None:  # auto: this algorithm's own (the saved config holds the answer)
-            config = replace(config, critic_layernorm=default_critic_layernorm(self.KIND))
+            config = replace(config, critic_layernorm=default_critic_layernorm(self.KIND, config.td3bc_alpha))
         self.config = config
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.action_low, self.action_high = float(action_low), float(action_high)

@@ -234,6 +234,8 @@ def critic_layernorm(cfg: TrainConfig, *, resume: bool = False) -> bool:
     for run in ([cfg.out] if resume else []) + ([cfg.init] if cfg.init else []):
         saved = read_config(run) if config_path(run).is_file() else {}
         if saved.get("controller", "ddpg") == "ddpg" and "agent" in saved:
-            value = saved["agent"].get("critic_layernorm")  # None only in a config written unresolved
-            return value if value is not None else default_critic_layernorm(saved.get("algo", "ddpg"))
-    return default_critic_layernorm(cfg.algo)
+            agent = AgentConfig.from_dict(saved["agent"])
+            if agent.critic_layernorm is not None:  # None only in a config written unresolved
+                return agent.critic_layernorm
+            return default_critic_layernorm(saved.get("algo", "ddpg"), agent.td3bc_alpha)
+    return default_critic_layernorm(cfg.algo, cfg.agent.td3bc_alpha)
