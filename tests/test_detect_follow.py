@@ -72,6 +72,25 @@ def test_a_followed_pad_is_found_as_often_as_by_searching_every_frame_at_a_fract
 
 
 @pytest.mark.slow
+def test_the_whole_frame_is_searched_half_as_often_while_no_pad_has_been_seen_for_a_while():
+    """Through frames without a pad the whole-frame searches are the CPU; after ``idle_after`` frames (or from the
+    start) they slow from ``search_every`` to ``idle_search_every``, and speed up again once a pad has been seen."""
+    config = FollowConfig()
+    ground = background(np.random.default_rng(3), WIDTH, HEIGHT)
+    counting = Counting(threads=1)
+    boxes = PadFollower(counting).detect_flight([ground] * 96)
+    assert not any(boxes) and counting.whole == 96 // config.idle_search_every
+    # a pad in view for the first 30 frames, then gone: the searches come every search_every frames for idle_after
+    frames, truth = flight("h_dark_square", frames=30)
+    frames += [ground] * 96
+    counting, slow = Counting(threads=1), Counting(threads=1)
+    boxes = PadFollower(counting).detect_flight(frames)
+    assert found(boxes[:30], truth)[~np.isnan(truth[:, 0])].mean() >= 0.8 and not any(boxes[40:])
+    PadFollower(slow, replace(config, search_every=config.idle_search_every)).detect_flight(frames)
+    assert counting.whole >= slow.whole + config.idle_after // config.search_every // 2  # 12 against 8
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("style", ["h_light_square", "platform_square"])
 def test_between_window_searches_a_followed_pad_is_found_by_its_look(style):
     """The detector searches a followed pad's window in one frame of ``verify_every``; in the others the pad's

@@ -16,6 +16,7 @@ import pytest
 from flightrl.cli import main
 from flightrl.dataset import schema
 from flightrl.dataset.metadata import FlightMetadata
+from flightrl.ingest.detect.pad_follow import FollowConfig
 from flightrl.ingest.detect.tracker import TargetTracker
 from tests import bagfactory
 
@@ -338,7 +339,7 @@ def test_pad_detector_runs_on_the_written_frames(tmp_path):
     meta = FlightMetadata.load(out)
     assert meta.detector.name == "pad" and meta.detector.stats.visible_frames == 6
     assert meta.detector.settings["region_width"] == 960
-    assert meta.detector.settings["follow"]["search_every"] == 8  # a found pad is followed by default
+    assert meta.detector.settings["follow"]["search_every"] == FollowConfig().search_every  # followed by default
     # --pad-fast and --pad-every-frame reach the detector and are recorded with the dataset.
     assert ingest_cli(written.path, "--out", tmp_path / "fast", "--detector", "pad", "--pad-fast",
                       "--pad-every-frame") == 0

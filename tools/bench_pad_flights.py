@@ -22,6 +22,7 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -33,6 +34,7 @@ sys.path.insert(0, str(REPO / "tools"))
 
 from pad_testset import HEIGHT, WIDTH, backgrounds, iou, karma_frames, shared_data  # noqa: E402
 
+from flightrl.cli.options import field_changes  # noqa: E402
 from flightrl.ingest.detect.pad import PadDetector  # noqa: E402
 from flightrl.ingest.detect.pad_follow import FollowConfig, PadFollower  # noqa: E402
 from flightrl.ingest.detect.pad_styles import PAD_STYLES, decode_jpeg, draw_scene_params, render_flight  # noqa: E402
@@ -55,14 +57,15 @@ def flights(per_style: int, seed: int, frames: int):
             yield style, jpegs, truth
 
 
-def run(mode: str, frames: list[np.ndarray]) -> tuple[list, float]:
-    """(boxes per frame, CPU seconds) of one flight, its frames handed over as ingest does."""
+def run(mode: str, frames: list[np.ndarray], follow: dict | None = None) -> tuple[list, float]:
+    """(boxes per frame, CPU seconds) of one flight, its frames handed over as ingest does; ``follow``: changes
+    of the `FollowConfig` the two following modes run with (``--follow``)."""
     started = time.process_time()
     if mode == "every frame":
         detector = PadDetector(threads=1)
         boxes = [detector.detect_one(f) for f in frames]
     else:
-        config = FollowConfig(verify_every=1) if mode == "window" else FollowConfig()
+        config = replace(FollowConfig(), **{**(follow or {}), **({"verify_every": 1} if mode == "window" else {})})
         boxes = PadFollower(PadDetector(threads=1), config).detect_flight(frames)
     return boxes, time.process_time() - started
 
@@ -86,7 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=90, help="frames per flight (default 90)")
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES),
                         help="the modes to run, side by side (default all: " + ", ".join(MODES) + ")")
+    parser.add_argument("--follow", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="change FollowConfig fields of the following modes (search_every=16 refresh_every=60): "
+                             "their cadences, windows and matching")
     args = parser.parse_args(argv)
+    follow = field_changes(args.follow, FollowConfig(), parser, "--follow")
     if not (shared_data() / "real").is_dir():
         print(f"needs the real frames under {shared_data()} (set FLIGHTRL_SHARED_DATA)", file=sys.stderr)
         return 2
@@ -97,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     for style, jpegs, truth in flights(args.per_style, args.seed, args.frames):
         frames = [decode_jpeg(j) for j in jpegs]
         for mode in modes:
-            boxes, seconds = run(mode, frames)
+            boxes, seconds = run(mode, frames, follow)
             cpu[mode][0] += seconds
             cpu[mode][1] += len(frames)
             counts = rows.setdefault(style, {}).setdefault(mode, np.zeros(3, int))
@@ -107,11 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     karma = karma_frames(shared_data())
     karma_counts, karma_cpu = {}, {}
     for mode in modes:
-        boxes, seconds = run(mode, karma)
+        boxes, seconds = run(mode, karma, follow)
         karma_counts[mode], karma_cpu[mode] = tally(boxes, None)[2], len(karma) / seconds
 
     arrow = " → ".join(modes)
-    print(f"{args.per_style} flights of {args.frames} frames per style, seed {args.seed}; "
+    changed = f" (FollowConfig {', '.join(args.follow)})" if follow else ""
+    print(f"{args.per_style} flights of {args.frames} frames per style, seed {args.seed}{changed}; "
           f"recall (IoU ≥ 0.5) of the frames with the pad in view and false boxes, {arrow}:\n")
     print("| style | frames in view | recall | false boxes |\n|---|---|---|---|")
     total = {mode: np.zeros(3, int) for mode in modes}

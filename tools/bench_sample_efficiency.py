@@ -55,19 +55,10 @@ def sample_dataset() -> Path:
 def field_changes(items: list[str], parser, defaults=None, flag: str = "--env-set") -> dict:
     """``FIELD=VALUE`` items (``--env-set``, ``--finetune-set``) as changes of ``defaults``' dataclass (EnvConfig when
     None), each value of its field's type as its flag reads it (`flightrl.cli.options.parse_value`)."""
-    from flightrl.cli.options import parse_value
+    from flightrl.cli import options
     from flightrl.env.config import EnvConfig
 
-    defaults, changes = defaults if defaults is not None else EnvConfig(), {}
-    for item in items:
-        name, _, value = item.partition("=")
-        if not hasattr(defaults, name) or not value:
-            parser.error(f"{flag} {item!r}: expected FIELD=VALUE with a {type(defaults).__name__} field")
-        try:
-            changes[name] = parse_value(defaults, name, value)
-        except ValueError as err:
-            parser.error(f"{flag} {item!r}: {err}")
-    return changes
+    return options.field_changes(items, defaults if defaults is not None else EnvConfig(), parser, flag)
 
 
 def bench_env(env_set: dict | None = None):

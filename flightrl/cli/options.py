@@ -119,6 +119,22 @@ def parse_value(cfg: Any, name: str, text: str) -> Any:
         raise ValueError(str(err)) from err
 
 
+def field_changes(items: list[str], defaults: Any, parser: argparse.ArgumentParser, flag: str) -> dict[str, Any]:
+    """``FIELD=VALUE`` items (the bench tools' ``--env-set``, ``--follow``...) as changes of ``defaults``' dataclass,
+    each read by `parse_value`; an item naming no field of it, or a value its type does not take, is ``parser``'s
+    error naming ``flag``."""
+    changes = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if not hasattr(defaults, name) or not value:
+            parser.error(f"{flag} {item!r}: expected FIELD=VALUE with a {type(defaults).__name__} field")
+        try:
+            changes[name] = parse_value(defaults, name, value)
+        except ValueError as err:
+            parser.error(f"{flag} {item!r}: {err}")
+    return changes
+
+
 def _show(value: Any) -> str:
     if value is None:
         return "none (from the dataset or the other settings)"

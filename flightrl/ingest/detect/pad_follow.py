@@ -53,8 +53,16 @@ from flightrl.ingest.records import Box
 @dataclass
 class FollowConfig:
     search_every: int = 8
-    """Frames between whole-frame searches while no pad is followed (at 30 fps, a pad in view for
-    under ~¼ s between two searches can be missed)."""
+    """Frames between whole-frame searches while no pad is followed but one was in the last ``idle_after`` frames
+    (lost, or out of view for a moment: it is likely back soon, and a pad the detector finds in only some frames
+    needs the chances). At 30 fps, a pad in view for under ~¼ s between two searches can be missed."""
+    idle_search_every: int = 16
+    """…and while none has been followed for ``idle_after`` frames (or yet, in this flight): the whole-frame searches
+    are then most of the CPU, and 16 instead of 8 found as many pads on rendered flights, about twice as fast
+    through frames without a pad (README, Detection). A pad found is followed back through the batch of
+    ``2 × idle_search_every`` frames."""
+    idle_after: int = 60
+    """Frames without a followed pad after which the searches slow to ``idle_search_every``."""
     refresh_every: int = 30
     """Frames between whole-frame searches while pads are followed."""
     coast: int = 6
@@ -118,7 +126,7 @@ class PadFollower:
         self.detector = detector or PadDetector()
         self.follow = config or FollowConfig()
         self.settings = {**self.detector.settings, "follow": asdict(self.follow)}
-        self.batch_frames = 2 * self.follow.search_every
+        self.batch_frames = 2 * max(self.follow.search_every, self.follow.idle_search_every)
         """Frames the pipeline hands over at once: a found pad is followed back through them."""
         self._threads = self.detector.config.threads or cpu_threads()
         self._pool: ThreadPoolExecutor | None = None  # made at the first search ahead
@@ -128,6 +136,7 @@ class PadFollower:
     def reset(self) -> None:
         self._followed: list[_Followed] = []
         self._since_search = 0
+        self._since_followed = self.follow.idle_after  # no pad yet: idle
 
     def detect_flight(self, frames: list[np.ndarray]) -> list[list[Box]]:
         """Boxes per frame of one flight's frames, in order, handed over ``batch_frames`` at a time as ingest
@@ -145,6 +154,7 @@ class PadFollower:
         for i in range(len(images)):
             self._followed = [g for f in self._followed if (g := self._advance(images, i, f, out, 1))]
             self._since_search += 1
+            self._since_followed = 0 if self._followed else self._since_followed + 1
             if self._search_due(self._since_search, i == last):
                 self._search(images, i, out)
             out[i] = [f.box for f in self._followed if f.since == 0]
@@ -164,16 +174,19 @@ class PadFollower:
         since, last = self._since_search, len(images) - 1
         for i in range(len(images)):
             since += 1
-            if self._search_due(since, i == last):
+            if self._search_due(since, i == last, self._since_followed + i + 1):
                 self._ahead[i] = self._pool.submit(self.detector.detect_one, images[i])
                 since = 0
 
-    def _search_due(self, since_search: int, last_of_batch: bool) -> bool:
-        """Whether a frame is searched whole, ``since_search`` frames after the last such search. With nothing
-        followed a batch's last frame is too: a pad found later cannot be followed back into this batch."""
+    def _search_due(self, since_search: int, last_of_batch: bool, since_followed: int | None = None) -> bool:
+        """Whether a frame is searched whole, ``since_search`` frames after the last such search and
+        ``since_followed`` after a pad was last followed (None: as now). With nothing followed a batch's last frame
+        is too: a pad found later cannot be followed back into this batch."""
         if self._followed:
             return since_search >= self.follow.refresh_every
-        return since_search >= self.follow.search_every or last_of_batch
+        since_followed = self._since_followed if since_followed is None else since_followed
+        idle = since_followed >= self.follow.idle_after
+        return since_search >= (self.follow.idle_search_every if idle else self.follow.search_every) or last_of_batch
 
     # --- the whole frame ----------------------------------------------------------------------
 
