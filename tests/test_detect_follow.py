@@ -67,7 +67,7 @@ def test_a_followed_pad_is_found_as_often_as_by_searching_every_frame_at_a_fract
     print(f"{style}: every frame {every[in_view].mean():.1%}, followed {followed[in_view].mean():.1%}, "
           f"{counting.whole} whole-frame searches of {len(frames)} frames")
     assert followed[in_view].mean() >= max(every[in_view].mean() - 0.02, 0.6)
-    assert counting.whole <= 10  # against 90: every 30 frames while followed, every 8 while out of view
+    assert counting.whole <= 10  # against 90: every 60 frames while followed, every 8 after it left the view
     assert not any(boxes[t] for t in np.flatnonzero(~in_view))  # no box where the pad is out of view
 
 

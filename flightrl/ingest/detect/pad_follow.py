@@ -63,8 +63,10 @@ class FollowConfig:
     ``2 × idle_search_every`` frames."""
     idle_after: int = 60
     """Frames without a followed pad after which the searches slow to ``idle_search_every``."""
-    refresh_every: int = 30
-    """Frames between whole-frame searches while pads are followed."""
+    refresh_every: int = 60
+    """Frames between whole-frame searches while pads are followed (a second pad coming into view beside one is found
+    within 2 s at 30 fps). 60, not 30: on rendered flights (seeds 0, 1, 3, 6) as many pads found, fewer false boxes,
+    1.03–1.18× the frames per CPU-second (README, Detection)."""
     coast: int = 6
     """A followed pad not found for this many frames is dropped."""
     window: float = 1.5
