@@ -21,12 +21,13 @@ ALGOS = ("ddpg", "td3bc", "iql", "calql", "dagger")
 (`flightrl.agents.td3bc`), IQL (`flightrl.agents.iql`), Cal-QL (`flightrl.agents.calql`) and DAgger from the
 full-state oracle (`flightrl.agents.dagger`)"""
 
+
 def default_critic_layernorm(algo: str, td3bc_alpha: float) -> bool:
     """What `AgentConfig.critic_layernorm`'s auto means for ``algo`` (an ``ALGOS`` name, or an agent's ``KIND``): off
     only where an actor climbs the critic offline, TD3+BC with α > 0 (README, offline RL: from expert recordings its
     policy then matched d3rlpy's, with the LayerNorm it hung on the seed). Cloning (α 0) keeps it: its critic is
     there to be finetuned from, and DDPG finetuned from a cloned run without it reached PID+FF's error in 0 of 5
-    seeds, against 3 of 5 with it."""
+    seeds, against 4 of 5 with it."""
     return not (algo == "td3bc" and td3bc_alpha > 0)
 
 

@@ -72,9 +72,9 @@ def add_arguments(p) -> None:
     p.add_argument("--pad-every-frame", action="store_true",
                    help="for --detector pad: search every frame whole; by default a pad once found is followed "
                         "(searched in a window around it one frame in 5, its look matched in the others) and the "
-                        "whole frame is searched every 8 frames while none is followed (16 once none has been for 60 frames), every 60 "
-                        "while one is: "
-                        "about a tenth of the CPU, an ingest about 3x as fast on 2 cores, as many pads found")
+                        "whole frame is searched every 8 frames while none is followed (16 once none has been "
+                        "for 60 frames), every 60 while one is: about a tenth of the CPU, an ingest about 3x as "
+                        "fast on 2 cores, as many pads found")
     p.add_argument("--weights", metavar="FILE.onnx", help="YOLO model exported to ONNX, for --detector yolo")
     p.add_argument("--int8", action="store_true",
                    help="run --detector yolo as a static INT8 copy of --weights: ~1.5x faster on the CPU, "

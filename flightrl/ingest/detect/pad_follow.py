@@ -10,7 +10,8 @@ with the whole frame's reduction and neighbourhood (``PadDetector.detect_one(fra
 the same detector on a few thousand pixels, a fraction of the cost, and it finds a pad about as
 often as the whole-frame search does (README, Detection). The whole frame is still searched:
 
-* while no pad is followed, every ``search_every``-th frame and on the last frame of each batch.
+* while no pad is followed, every ``search_every``-th frame (every ``idle_search_every``-th once none has
+  been for ``idle_after`` frames, or yet) and on the last frame of each batch.
   A pad found there is followed backwards through the frames of the batch before it, so a pad
   that came into view between two searches is reported from the frame it did;
 * while pads are followed, every ``refresh_every``-th frame, for a pad that came into view
