@@ -158,7 +158,7 @@ class PadFollower:
             self._followed = [g for f in self._followed if (g := self._advance(images, i, f, out, 1))]
             self._since_search += 1
             self._since_followed = 0 if self._followed else self._since_followed + 1
-            if self._search_due(self._since_search, i == last):
+            if self._search_due(self._since_search, i == last, self._since_followed):
                 self._search(images, i, out)
             out[i] = [f.box for f in self._followed if f.since == 0]
         for future in self._ahead.values():  # searches the batch turned out not to need
@@ -181,13 +181,12 @@ class PadFollower:
                 self._ahead[i] = self._pool.submit(self.detector.detect_one, images[i])
                 since = 0
 
-    def _search_due(self, since_search: int, last_of_batch: bool, since_followed: int | None = None) -> bool:
+    def _search_due(self, since_search: int, last_of_batch: bool, since_followed: int) -> bool:
         """Whether a frame is searched whole, ``since_search`` frames after the last such search and
-        ``since_followed`` after a pad was last followed (None: as now). With nothing followed a batch's last frame
-        is too: a pad found later cannot be followed back into this batch."""
+        ``since_followed`` after a pad was last followed. With nothing followed a batch's last frame is too: a pad
+        found later cannot be followed back into this batch."""
         if self._followed:
             return since_search >= self.follow.refresh_every
-        since_followed = self._since_followed if since_followed is None else since_followed
         idle = since_followed >= self.follow.idle_after
         return since_search >= (self.follow.idle_search_every if idle else self.follow.search_every) or last_of_batch
 
