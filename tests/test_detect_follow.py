@@ -73,13 +73,21 @@ def test_a_followed_pad_is_found_as_often_as_by_searching_every_frame_at_a_fract
 
 @pytest.mark.slow
 def test_the_whole_frame_is_searched_half_as_often_while_no_pad_has_been_seen_for_a_while():
-    """Through frames without a pad the whole-frame searches are the CPU; after ``idle_after`` frames (or from the
-    start) they slow from ``search_every`` to ``idle_search_every``, and speed up again once a pad has been seen."""
+    """Through frames without a pad the whole-frame searches are the CPU; ``idle_after`` frames after a pad was last
+    followed (or after the flight's start) they slow from ``search_every`` to ``idle_search_every``, and speed up
+    again once a pad has been seen."""
     config = FollowConfig()
     ground = background(np.random.default_rng(3), WIDTH, HEIGHT)
     counting = Counting(threads=1)
-    boxes = PadFollower(counting).detect_flight([ground] * 96)
-    assert not any(boxes) and counting.whole == 96 // config.idle_search_every
+    follower = PadFollower(counting)
+    searches = []  # per batch of the pad-free flight
+    for _ in range(6):
+        before = counting.whole
+        assert not any(follower.detect([ground] * follower.batch_frames))
+        searches.append(counting.whole - before)
+    idle_from = -(-config.idle_after // follower.batch_frames)  # the first batch wholly past idle_after
+    assert searches[0] == follower.batch_frames // config.search_every  # a flight starts at the active cadence
+    assert searches[idle_from:] == [follower.batch_frames // config.idle_search_every] * (6 - idle_from)
     # a pad in view for the first 30 frames, then gone: the searches come every search_every frames for idle_after
     frames, truth = flight("h_dark_square", frames=30)
     frames += [ground] * 96

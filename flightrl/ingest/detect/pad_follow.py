@@ -11,7 +11,7 @@ the same detector on a few thousand pixels, a fraction of the cost, and it finds
 often as the whole-frame search does (README, Detection). The whole frame is still searched:
 
 * while no pad is followed, every ``search_every``-th frame (every ``idle_search_every``-th once none has
-  been for ``idle_after`` frames, or yet) and on the last frame of each batch.
+  been for ``idle_after`` frames, counted from the flight's start too) and on the last frame of each batch.
   A pad found there is followed backwards through the frames of the batch before it, so a pad
   that came into view between two searches is reported from the frame it did;
 * while pads are followed, every ``refresh_every``-th frame, for a pad that came into view
@@ -58,12 +58,12 @@ class FollowConfig:
     (lost, or out of view for a moment: it is likely back soon, and a pad the detector finds in only some frames
     needs the chances). At 30 fps, a pad in view for under ~¼ s between two searches can be missed."""
     idle_search_every: int = 16
-    """…and while none has been followed for ``idle_after`` frames (or yet, in this flight): the whole-frame searches
-    are then most of the CPU, and 16 instead of 8 found as many pads on rendered flights, about twice as fast
-    through frames without a pad (README, Detection). A pad found is followed back through the batch of
-    ``2 × idle_search_every`` frames."""
+    """…and while none has been followed for ``idle_after`` frames: the whole-frame searches are then most of the
+    CPU, and 16 instead of 8 found as many pads on rendered flights, about twice as fast through frames without a
+    pad (README, Detection). A pad found is followed back through the batch of ``2 × idle_search_every`` frames."""
     idle_after: int = 60
-    """Frames without a followed pad after which the searches slow to ``idle_search_every``."""
+    """Frames without a followed pad after which the searches slow to ``idle_search_every``. A flight's first frames
+    count as just after a pad was seen: a pad in view from the start, moving fast, is found at frame 8, not 16."""
     refresh_every: int = 60
     """Frames between whole-frame searches while pads are followed (a second pad coming into view beside one is found
     within 2 s at 30 fps). 60, not 30: on rendered flights (seeds 0, 1, 3, 6) as many pads found, fewer false boxes,
@@ -139,7 +139,7 @@ class PadFollower:
     def reset(self) -> None:
         self._followed: list[_Followed] = []
         self._since_search = 0
-        self._since_followed = self.follow.idle_after  # no pad yet: idle
+        self._since_followed = 0  # a flight starts at the active cadence: its pad may be in view from the first frame
 
     def detect_flight(self, frames: list[np.ndarray]) -> list[list[Box]]:
         """Boxes per frame of one flight's frames, in order, handed over ``batch_frames`` at a time as ingest
