@@ -459,3 +459,32 @@ def test_the_first_mark_of_a_place_with_a_pad_is_measured_and_no_more(monkeypatc
     measured.clear()
     assert detector._first_pad(image, marks).confidence == 0.1  # none reaches conf: the last measured
     assert measured == [0.8, 0.6, 0.5]  # MAX_TRIES of the 4
+
+
+def _painted_helipad_about_as_bright_as_its_ground(rng: np.random.Generator):
+    """(RGB frame, the ring's outer bounds): an orange-yellow H and ring painted on brown earth, the paint 4–5 grey
+    levels from the ground (36 apart in Lab), the ring 2 px wide and worn through in four places."""
+    ground, paint = np.float32([120, 100, 70]), (150, 105, 5)
+    noise = cv2.resize(rng.normal(0, 10, (60, 120)).astype(np.float32), (960, 480))
+    image = np.clip(ground + noise[..., None] + rng.normal(0, 3, (480, 960, 3)), 0, 255).astype(np.uint8)
+    centre, size = np.array([480.0, 240.0]), 30.0
+    outline = (h_template(64).reshape(-1, 2) / 64 - 0.5) * [0.8 * size, size] + centre
+    cv2.fillPoly(image, [np.round(outline * 16).astype(np.int32)], paint, cv2.LINE_AA, 4)
+    radius = 0.95 * size
+    for start in range(0, 360, 90):
+        cv2.ellipse(image, np.round(centre * 16).astype(np.int32).tolist(), (int(radius * 16),) * 2, 0, start + 10,
+                    start + 80, paint, 2, cv2.LINE_AA, 4)
+    return cv2.GaussianBlur(image, (0, 0), 0.8), ellipse_box(*(centre + 0.5), radius + 1, radius + 1, 0.0)
+
+
+def test_a_ring_of_the_hs_paint_is_looked_for_in_its_colour_where_grey_does_not_show_it(monkeypatch):
+    """A yellow ring on brown earth barely differs from it in grey; in the H's paint (Lab distance from the ground
+    along the H's colour) it stands out, and the pad is boxed to it. Without that plane no pad is reported."""
+    from flightrl.ingest.detect import pad
+
+    image, (x0, y0, x1, y1) = _painted_helipad_about_as_bright_as_its_ground(np.random.default_rng(3))
+    truth = ((x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0)
+    boxes = PadDetector(threads=1).detect_one(image)
+    assert len(boxes) == 1 and iou(boxes[0], truth) >= 0.8, boxes
+    monkeypatch.setattr(pad, "_paint_plane", lambda *args: None)
+    assert PadDetector(threads=1).detect_one(image) == []

@@ -28,9 +28,10 @@ A pad is found by its central mark, then measured by its outline:
    box. Without such an outline (``pad_ring.py``): an H inside a ring of its own colour (a
    painted helipad) gets the ring's disc, through the H's own perspective, or else the ring
    fitted as an ellipse along rays from the H (a thin ring, or an H narrower or wider than
-   typical); of the marks found at one place, up to ``MAX_TRIES`` are measured until one has a
-   pad (``_first_pad``); an H on a plain pad,
-   or a platform's mark, gets the pad measured along rays from it; any other H a disc
+   typical), both looked for in grey and then, for a coloured paint about as bright as its
+   ground, in the H's paint (``_paint_plane``); of the marks found at one place, up to
+   ``MAX_TRIES`` are measured until one has a pad (``_first_pad``); an H on a plain pad, or a
+   platform's mark, gets the pad measured along rays from it; any other H a disc
    ``pad_to_h`` times its height, below ``conf``; a fiducial, the marker plus a one-cell margin.
 4. **Whole pads** (``pad_nested.py``), from the same masks and one more at a quarter of the
    reduced size: a convex, compact blob with a centred hole (the pad, and its mark of the
@@ -404,8 +405,13 @@ class PadDetector:
         if gray is not None:
             ox, oy = cx - at[0], cy - at[1]  # the window's corner in the image
             ring = ring_diameter(gray, at, mark.axis, height, width / H_WIDTH, polarity)
-            fitted = None if ring is not None else ring_ellipse(gray, at, max(height, width), polarity,
-                                                                mark.contour - np.float32([ox, oy]))
+            h_outline = mark.contour - np.float32([ox, oy])
+            fitted = None if ring is not None else ring_ellipse(gray, at, max(height, width), polarity, h_outline)
+            if ring is None and fitted is None and image.ndim == 3:  # a coloured paint about as bright as the ground
+                paint = _paint_plane(image, gray.shape, (ox, oy), h_outline)
+                if paint is not None:
+                    ring = ring_diameter(paint, at, mark.axis, height, width / H_WIDTH, 1)
+                    fitted = None if ring is not None else ring_ellipse(paint, at, max(height, width), 1, h_outline)
             if ring is not None:
                 diameter, confidence = ring, 0.55 + 0.45 * mark.score
             elif fitted is not None:
@@ -443,6 +449,26 @@ def _around(image: np.ndarray, mark: Mark, centre, size: float):
     return gray, (centre[0] - x0, centre[1] - y0), h_level, 1 if h_level > float(np.median(gray)) else -1
 
 
+def _paint_plane(image: np.ndarray, shape, corner, h_outline: np.ndarray) -> np.ndarray | None:
+    """The window of ``_around`` (``shape``, its ``corner`` in the image) as how much each pixel is of the H's paint:
+    its Lab colour's distance from the window's median projected on the H's (the ring of a painted helipad is the
+    H's paint, and a yellow ring on brown earth barely differs from it in grey). None where the H's hue is the
+    ground's: grey shows such a paint as well (a white H on a grey road), and textured ground's H-shaped blobs
+    would each cost the search."""
+    x0, y0 = int(round(corner[0])), int(round(corner[1]))
+    lab = cv2.cvtColor(image[y0 : y0 + shape[0], x0 : x0 + shape[1]], cv2.COLOR_RGB2Lab).astype(np.float32)
+    inside = np.zeros(shape, np.uint8)
+    cv2.fillPoly(inside, [np.round(h_outline.reshape(-1, 2)).astype(np.int32)], 1)
+    ground = np.median(lab.reshape(-1, 3), axis=0)
+    towards = np.array(cv2.mean(lab, inside)[:3], np.float32) - ground
+    if float(np.linalg.norm(towards[1:])) < MIN_PAINT_CHROMA:
+        return None
+    return ((lab - ground) @ (towards / float(np.linalg.norm(towards)))).astype(np.float32)
+
+
+MIN_PAINT_CHROMA = 15.0
+"""Least distance in Lab's a, b (OpenCV's 8-bit scale) between an H's colour and its window's median for its ring
+to be looked for in its paint (the test's yellow on brown: 35)."""
 MIN_H_SCORE = 0.15
 """An H scoring less is not reported even inside a pad outline (on karma.mp4 such outlines were
 rocks and surf)."""
