@@ -69,8 +69,8 @@ def test_every_style_is_found_on_real_aerial_frames(tmp_path):
     # Floors a little under what this set measured; the README has the full set's figures.
     assert np.mean([r["hit"] for r in scoped]) >= 0.4
     assert by_style["fiducial"] >= 0.7 and by_style["h_dark_disc"] >= 0.4 and by_style["h_dark_square"] >= 0.4
-    # Painted helipads: 10 of 13 with H's from stable regions and rings fitted as ellipses (8 of
-    # 13 without the H's from stable regions).
+    # Painted helipads: 8 of the 9 in scope (10 of 13 when the scope went by the scenes' nominal size, a round
+    # pad's box being 0.71-1 of it; 8 of those 13 without the H's from stable regions).
     assert by_style["h_circle"] >= 0.7
     hits, false = sum(r["hit"] for r in results), sum(r["false"] for r in results)
     assert hits / (hits + false) >= 0.9  # precision

@@ -117,8 +117,7 @@ def build(out: Path, per_style: int, seed: int = 0) -> list[dict]:
             jpeg, box = render_scene_jpeg(background, params, rng)
             name = f"{style}_{i:04d}.jpg"
             (out / name).write_bytes(jpeg)
-            frames.append({"file": name, "background": source, "box": [float(v) for v in box],
-                           "size_px": float(max(box[2], box[3])), **vars(params)})
+            frames.append({"file": name, "background": source, "box": [float(v) for v in box], **vars(params)})
     labels_path.write_text(json.dumps({"key": key, "frames": frames}))
     return frames
 
@@ -180,9 +179,15 @@ def _precision(rows: list[dict]) -> str:
     return f"{100 * hits / (hits + false):.1f}%" if hits + false else "–"
 
 
+def pad_px(row: dict) -> float:
+    """A labelled pad's size in its frame: the widest side of its true box. (``size_px`` is the scene's nominal
+    size, the projected extent of the pad's square texture: a round pad's box is 0.71–1 of it, by its yaw.)"""
+    return max(row["box"][2], row["box"][3])
+
+
 def in_scope(row: dict) -> bool:
     """The must-show's range: pads ≥ 30 px across, ≤ 45° off vertical."""
-    return row["size_px"] >= 30 and row["tilt_deg"] <= 45
+    return pad_px(row) >= 30 and row["tilt_deg"] <= 45
 
 
 def _bins(edges) -> list[tuple[float, float, str]]:
@@ -203,12 +208,12 @@ def report(results: list[dict], real: dict[str, tuple[int, int]] | None) -> str:
               "| style | " + " | ".join(b[2] for b in size_bins) + " |", "|---" * (len(size_bins) + 1) + "|"]
     for style in [*styles, "all"]:
         cells = [_rate([r for r in results if style in ("all", r["style"]) and r["tilt_deg"] <= 45
-                        and lo <= r["size_px"] < hi]) for lo, hi, _ in size_bins]
+                        and lo <= pad_px(r) < hi]) for lo, hi, _ in size_bins]
         lines.append(f"| {style} | " + " | ".join(cells) + " |")
     lines += ["", "Recall against tilt (degrees off vertical), pads ≥ 30 px:", "",
               "| style | " + " | ".join(b[2] for b in tilt_bins) + " |", "|---" * (len(tilt_bins) + 1) + "|"]
     for style in [*styles, "all"]:
-        cells = [_rate([r for r in results if style in ("all", r["style"]) and r["size_px"] >= 30
+        cells = [_rate([r for r in results if style in ("all", r["style"]) and pad_px(r) >= 30
                         and lo <= r["tilt_deg"] < hi]) for lo, hi, _ in tilt_bins]
         lines.append(f"| {style} | " + " | ".join(cells) + " |")
     if real:
@@ -248,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     real = None if args.skip_real else false_on_real(detector, shared_data())
     print(report(results, real))
     if args.failures:
-        args.failures.write_text("\n".join(f"{r['file']} size={r['size_px']:.0f} tilt={r['tilt_deg']:.0f} "
+        args.failures.write_text("\n".join(f"{r['file']} size={pad_px(r):.0f} tilt={r['tilt_deg']:.0f} "
                                            f"iou={r['best_iou']:.2f} false={r['false']}" for r in results
                                            if not r["hit"] or r["false"]) + "\n")
     return 0

@@ -235,7 +235,8 @@ class SceneParams:
 
     style: str
     size_px: float
-    """Widest extent of the pad's box, pixels."""
+    """Widest extent of the pad's square texture as projected, pixels: a square pad's box; a round pad's box is
+    0.71–1 of it (its disc inside the square, turned by the yaw)."""
     yaw_deg: float
     tilt_deg: float
     """View angle off the pad's normal (0 = straight down)."""
