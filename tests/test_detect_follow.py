@@ -230,3 +230,21 @@ def test_pad_every_frame_without_the_pad_detector_is_a_usage_error(tmp_path, cap
     err = capsys.readouterr().err
     assert "--pad-every-frame" in err and "--detector pad" in err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_a_pad_moving_more_than_a_window_a_frame_is_followed_once_its_motion_is_known():
+    """Until a pad has been found in two frames its motion is unknown and its window is centred where it was: a pad
+    moving 80 px a frame (1.7 pad sizes) has left a window of ``window`` sizes, so the first search after it was
+    found looks ``first_window`` sizes each way. Followed in every frame, as the whole-frame search finds it; with
+    the first window as narrow as the others, in one."""
+    rng = np.random.default_rng(0)
+    params = SceneParams("h_dark_square", 48.0, 20.0, 15.0, 8.0, (60.0, 240.0), 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 2.0, 80)
+    frame, box = render_scene(background(rng, WIDTH, HEIGHT), params, rng)
+    frames = [np.roll(frame, 80 * k, axis=1) for k in range(11)]  # the pad crosses the frame left to right
+    truth = np.array([[box[0] + 80 * k, box[1], box[2], box[3]] for k in range(11)])
+    assert found([PadDetector(threads=1).detect_one(f) for f in frames], truth).all()
+    assert found(PadFollower(PadDetector(threads=1)).detect_flight(frames), truth).all()
+    config = FollowConfig()
+    narrow = PadFollower(PadDetector(threads=1), replace(config, first_window=config.window)).detect_flight(frames)
+    assert found(narrow, truth).mean() <= 0.2

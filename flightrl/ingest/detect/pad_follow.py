@@ -5,8 +5,10 @@ in the frames between two window searches.
 The pad detector's whole-frame search costs about 100 ms of CPU on a 960×480 frame (README,
 Detection). In a flight the pad moves little from one frame to the next, so once it is found
 it is looked for in a window around where it is heading (``window`` pad sizes each side of its
-centre predicted from its motion), reduced so that the pad is at most ``window_pad_px`` across, and searched
-with the whole frame's reduction and neighbourhood (``PadDetector.detect_one(frame_width=)``):
+centre predicted from its motion; ``first_window`` around where it was, until it has been found
+in two frames and its motion is known), reduced so that the pad is at most ``window_pad_px``
+across, and searched with the whole frame's reduction and neighbourhood
+(``PadDetector.detect_one(frame_width=)``):
 the same detector on a few thousand pixels, a fraction of the cost, and it finds a pad about as
 often as the whole-frame search does (README, Detection). The whole frame is still searched:
 
@@ -72,6 +74,9 @@ class FollowConfig:
     """A followed pad not found for this many frames is dropped."""
     window: float = 1.5
     """The window reaches this many pad sizes from the pad's predicted centre, each way."""
+    first_window: float = 3.0
+    """…and this many in the first frame after a pad was found, before its motion is known: a pad moving fast
+    (a pad size a frame and more) has left a window of ``window`` sizes around where it was (README, Detection)."""
     min_window_px: int = 40
     """…and at least this many pixels (a small pad needs ground around it to stand out from)."""
     window_pad_px: int = 64
@@ -114,6 +119,8 @@ class _Followed:
     """How the pad looked where the detector last found it (None: not yet taken)."""
     matched: int = 0
     """Frames in a row it was found by matching its ``look`` since the detector last found it."""
+    moving: bool = False
+    """Whether ``velocity`` was measured (found in two frames); until then it is looked for in a wider window."""
 
     def predicted(self, ahead: int = 1) -> Box:
         steps = self.since + ahead
@@ -232,18 +239,19 @@ class PadFollower:
             if box is not None:
                 return replace(_arrive(followed, box, j, out, direction), look=followed.look,
                                matched=followed.matched + 1)
-        box = self._in_window(images[j], around)
+        box = self._in_window(images[j], around, wide=not followed.moving)
         if box is not None:
             return replace(_arrive(followed, box, j, out, direction), look=self._look(images[j], box, followed.look))
         if followed.since + 1 >= self.follow.coast:
             return None
         return replace(followed, since=followed.since + 1)
 
-    def _in_window(self, image: np.ndarray, around: Box) -> Box | None:
+    def _in_window(self, image: np.ndarray, around: Box, wide: bool = False) -> Box | None:
         """The detector's pad in a window of ``image`` around ``around`` that can be the same pad and is
-        nearest it (``_nearest``), in image pixels; None if there is none."""
+        nearest it (``_nearest``), in image pixels; None if there is none. ``wide``: the pad's motion is not known
+        yet (``first_window``)."""
         cfg = self.follow
-        size, reach = self._reach(around)
+        size, reach = self._reach(around, wide)
         width = image.shape[1]
         window = _crop(image, around.cx - reach, around.cy - reach, around.cx + reach, around.cy + reach, clip=True)
         if window is None or min(window.shape[:2]) < 16:  # the pad has left the frame
@@ -255,7 +263,7 @@ class PadFollower:
         found = self.detector.detect_one(np.ascontiguousarray(window), frame_width=round(width * scale))
         boxes = [replace(b, cx=(b.cx + 0.5) / scale - 0.5 + x0, cy=(b.cy + 0.5) / scale - 0.5 + y0, w=b.w / scale,
                          h=b.h / scale) for b in found]
-        k = self._nearest(boxes, around)
+        k = self._nearest(boxes, around, wide)
         return None if k is None else boxes[k]
 
     def _look(self, image: np.ndarray, box: Box, before: _Look | None = None) -> _Look | None:
@@ -299,16 +307,17 @@ class PadFollower:
             return None
         return replace(around, cx=cx, cy=cy, w=look.w, h=look.h, confidence=look.confidence * score)
 
-    def _reach(self, around: Box) -> tuple[float, float]:
-        """(the pad's size, how far from its centre the window reaches), pixels."""
+    def _reach(self, around: Box, wide: bool = False) -> tuple[float, float]:
+        """(the pad's size, how far from its centre the window reaches), pixels; ``wide``: before its motion is
+        known."""
         size = max(around.w, around.h)
-        return size, max(self.follow.window * size, self.follow.min_window_px)
+        return size, max((self.follow.first_window if wide else self.follow.window) * size, self.follow.min_window_px)
 
-    def _nearest(self, boxes: list[Box], around: Box) -> int | None:
+    def _nearest(self, boxes: list[Box], around: Box, wide: bool = False) -> int | None:
         """Index of the box nearest ``around``'s centre that can be the same pad: its centre within
         the window's reach, its size within ``max_size_change`` of ``around``'s; None if none can."""
         cfg = self.follow
-        size, reach = self._reach(around)
+        size, reach = self._reach(around, wide)
         best, nearest = None, math.inf
         for k, b in enumerate(boxes):
             distance = math.hypot(b.cx - around.cx, b.cy - around.cy)
@@ -352,7 +361,7 @@ def _arrive(followed: _Followed, box: Box, j: int, out: list[list[Box]], directi
         if 0 <= g < len(out):
             out[g] = out[g] + [_between(followed.box, box, (gap - k) / gap)]
     old = followed.box
-    return _Followed(box, ((box.cx - old.cx) / gap, (box.cy - old.cy) / gap))
+    return _Followed(box, ((box.cx - old.cx) / gap, (box.cy - old.cy) / gap), moving=True)
 
 
 def _between(a: Box, b: Box, share: float) -> Box:
