@@ -6,8 +6,9 @@ Each flight is 90 frames (3 s at 30 fps) of one pad rendered with exact boxes in
 frame (AU-AIR, karma.mp4, read from ../shared/data) or the sample flight's ground, which moves with
 it: drift over ±30% of the frame, ±30° of turn, ±25% of altitude, tilt swaying ±5° about its own
 (``pad_styles.render_flight``), and 9 frames with the pad out of view; pads 30–220 px (the scenes' nominal
-size, ``SceneParams.size_px``: a round pad's box is 0.71–1 of it), ≤ 45° off vertical, the labelled set's exposure, shadow, blur, noise and JPEG quality. karma.mp4 itself
-(362 frames, no pad) is the pad-free flight: false boxes counted on it in every mode.
+size, ``SceneParams.size_px``: a round pad's box is 0.71–1 of it), ≤ 45° off vertical, the labelled set's
+exposure, shadow, blur, noise and JPEG quality. karma.mp4 itself (362 frames, no pad) is the pad-free flight:
+false boxes counted on it in every mode.
 
 Recall counts the frames with the pad wholly in view where a box overlaps its true box with
 IoU ≥ 0.5; a box in any other frame, or one that misses the pad, is false. Speed is frames per

@@ -469,6 +469,7 @@ def _paint_plane(image: np.ndarray, shape, corner, h_outline: np.ndarray) -> np.
 MIN_PAINT_CHROMA = 15.0
 """Least distance in Lab's a, b (OpenCV's 8-bit scale) between an H's colour and its window's median for its ring
 to be looked for in its paint (the test's yellow on brown: 35)."""
+
 MIN_H_SCORE = 0.15
 """An H scoring less is not reported even inside a pad outline (on karma.mp4 such outlines were
 rocks and surf)."""

@@ -75,8 +75,8 @@ class FollowConfig:
     window: float = 1.5
     """The window reaches this many pad sizes from the pad's predicted centre, each way."""
     first_window: float = 3.0
-    """…and this many in the first frame after a pad was found, before its motion is known: a pad moving fast
-    (a pad size a frame and more) has left a window of ``window`` sizes around where it was (README, Detection)."""
+    """…and this many around where a pad was found, until it has been found in two frames and its motion is known:
+    a pad moving fast (a pad size a frame and more) has left a window of ``window`` sizes (README, Detection)."""
     min_window_px: int = 40
     """…and at least this many pixels (a small pad needs ground around it to stand out from)."""
     window_pad_px: int = 64
